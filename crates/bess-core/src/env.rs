@@ -1,0 +1,542 @@
+//! The MDP of SPEC §3 with Gymnasium's conventions: `reset(seed) -> (obs, info)`,
+//! `step(action) -> Step { obs, reward, terminated, truncated, info }`.
+//!
+//! `simulate_interval` is the one physics step: the environment and every solver's rollout
+//! (`solver::run_day`) call it, so no second copy of the dynamics exists.
+
+use crate::config::{ConfigError, SystemConfig};
+use crate::safety::{SafetyLayer, SafetyReport};
+use crate::scenario::{Day, Scenario, ScenarioError};
+use crate::uncertainty::NoiseModel;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Powers enter the observation in MW (kW / 1000), prices in $/kWh × 10 (SPEC §3).
+pub const POWER_SCALE_KW: f64 = 1000.0;
+pub const PRICE_SCALE: f64 = 10.0;
+/// Observation length per mode: 8 with `P_unc`, 11 with the four entropies.
+pub const OBS_LEN_UNC: usize = 8;
+pub const OBS_LEN_ENTROPY: usize = 11;
+pub const OBS_MAX: usize = OBS_LEN_ENTROPY;
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ObsMode {
+    /// `u = P_unc / 1000` (paper eq. (16)).
+    #[default]
+    Unc,
+    /// `u` = the day's four entropies (paper eq. (17)).
+    Entropy,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionMode {
+    /// `[p_g, p_b]` from `[-1, 1]^2` (paper eq. (18)).
+    Paper,
+    /// `p_b` alone from `[-1, 1]`; the grid is proposed as `R - p_b`.
+    #[default]
+    Battery,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RewardMode {
+    /// `-ln(C + 1e-3) - penalties` (paper eqs. (21)–(24)).
+    Paper,
+    /// `-cost / cost_scale - penalties`, day's-end term at the last interval only.
+    #[default]
+    Linear,
+}
+
+impl ObsMode {
+    pub fn obs_len(self) -> usize {
+        match self {
+            ObsMode::Unc => OBS_LEN_UNC,
+            ObsMode::Entropy => OBS_LEN_ENTROPY,
+        }
+    }
+}
+
+impl ActionMode {
+    pub fn action_len(self) -> usize {
+        match self {
+            ActionMode::Paper => 2,
+            ActionMode::Battery => 1,
+        }
+    }
+}
+
+/// Reward weights; `Default` holds SPEC §3's values.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RewardConfig {
+    /// `alpha_g`, `alpha_b`: cost weights on normalised powers (paper mode).
+    pub alpha_grid: f64,
+    pub alpha_battery: f64,
+    /// `a_s`: soft-window penalty weight.
+    pub weight_soc_window: f64,
+    /// `a_l`: end-SOC penalty weight (paper mode: every step).
+    pub weight_end_soc: f64,
+    /// `a_p`: weight on the action's power imbalance (MW).
+    pub weight_imbalance: f64,
+    /// `eta`: SOC penalty slope.
+    pub soc_penalty_slope: f64,
+    /// Floor inside the paper's log, $.
+    pub log_floor: f64,
+    /// Linear mode: $ per unit of reward.
+    pub cost_scale: f64,
+    /// Linear mode: the day's-end shortfall is charged at this many times its buy-back value
+    /// at the day's highest realised tariff (SPEC §3 asks for at least 2× the buy-back value).
+    pub end_shortfall_multiple: f64,
+}
+
+impl Default for RewardConfig {
+    fn default() -> Self {
+        Self {
+            alpha_grid: 100.0,
+            alpha_battery: 100.0,
+            weight_soc_window: 1.5,
+            weight_end_soc: 1.5,
+            weight_imbalance: 500.0,
+            soc_penalty_slope: 10.0,
+            log_floor: 1e-3,
+            cost_scale: 100.0,
+            end_shortfall_multiple: 2.0,
+        }
+    }
+}
+
+/// Everything that defines the MDP apart from the day itself.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EnvConfig {
+    pub system: SystemConfig,
+    pub obs_mode: ObsMode,
+    pub action_mode: ActionMode,
+    pub reward_mode: RewardMode,
+    pub reward: RewardConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum EnvError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    #[error("action has {got} numbers, the {mode:?} action mode takes {expected}")]
+    ActionShape { mode: ActionMode, expected: usize, got: usize },
+    #[error("action[{index}] = {value} is not a finite number")]
+    ActionNotFinite { index: usize, value: f64 },
+    #[error("step() called after the day ended; call reset()")]
+    EpisodeOver,
+    #[error("step() called before reset()")]
+    NotReset,
+}
+
+/// A fixed-capacity observation vector (no allocation per step).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Observation {
+    values: [f64; OBS_MAX],
+    len: usize,
+}
+
+impl Observation {
+    pub fn as_slice(&self) -> &[f64] {
+        &self.values[..self.len]
+    }
+}
+
+/// One interval as it happened: realised inputs, the safety layer's work, SOC and true cost.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct IntervalOutcome {
+    pub t: usize,
+    pub soc_before: f64,
+    pub soc_after: f64,
+    pub demand_kw: f64,
+    pub pv_kw: f64,
+    pub tariff: f64,
+    pub battery_cost: f64,
+    pub safety: SafetyReport,
+    /// True money for the interval: `dt (p_g tariff~ + |p_b| battery_cost~)`, $.
+    pub cost: f64,
+}
+
+/// The single physics step. `grid_kw`, `battery_kw` must be finite (callers check).
+#[inline]
+pub fn simulate_interval(
+    system: &SystemConfig,
+    scenario: &Scenario,
+    t: usize,
+    soc: f64,
+    grid_kw: f64,
+    battery_kw: f64,
+) -> IntervalOutcome {
+    let day = &scenario.realised;
+    let dt = day.dt_h;
+    let safety = SafetyLayer::new(system).apply(soc, dt, day.demand_kw[t], day.pv_kw[t], grid_kw, battery_kw);
+    // The clip in step 1 keeps SOC in [0, 1]; the clamp only removes round-off.
+    let soc_after = system.next_soc(soc, safety.battery_kw, dt).clamp(0.0, 1.0);
+    let cost = dt * (safety.grid_kw * day.tariff[t] + safety.battery_kw.abs() * day.battery_cost[t]);
+    IntervalOutcome {
+        t,
+        soc_before: soc,
+        soc_after,
+        demand_kw: day.demand_kw[t],
+        pv_kw: day.pv_kw[t],
+        tariff: day.tariff[t],
+        battery_cost: day.battery_cost[t],
+        safety,
+        cost,
+    }
+}
+
+/// `(sin, cos)` of the time of day at interval `t` of `len`, through libm for portability.
+#[inline]
+pub fn time_features(t: usize, len: usize) -> (f64, f64) {
+    let angle = 2.0 * core::f64::consts::PI * t as f64 / len as f64;
+    (libm::sin(angle), libm::cos(angle))
+}
+
+/// The observation at interval `t` (SPEC §3). At `t = len` (after the last step) the
+/// exogenous part repeats the last interval's values; only SOC and time move on.
+pub fn observe(mode: ObsMode, scenario: &Scenario, t: usize, soc: f64) -> Observation {
+    let (sin, cos) = time_features(t, scenario.len());
+    observe_with_time(mode, scenario, t, soc, sin, cos)
+}
+
+#[inline]
+fn observe_with_time(mode: ObsMode, scenario: &Scenario, t: usize, soc: f64, sin: f64, cos: f64) -> Observation {
+    let i = t.min(scenario.len() - 1);
+    let day = &scenario.nominal;
+    let mut values = [0.0; OBS_MAX];
+    values[0] = day.pv_kw[i] / POWER_SCALE_KW;
+    values[1] = day.demand_kw[i] / POWER_SCALE_KW;
+    values[2] = day.tariff[i] * PRICE_SCALE;
+    values[3] = day.battery_cost[i] * PRICE_SCALE;
+    let len = match mode {
+        ObsMode::Unc => {
+            values[4] = scenario.p_unc_kw(i) / POWER_SCALE_KW;
+            values[5] = soc;
+            values[6] = sin;
+            values[7] = cos;
+            OBS_LEN_UNC
+        }
+        ObsMode::Entropy => {
+            values[4..8].copy_from_slice(&scenario.entropy_bits);
+            values[8] = soc;
+            values[9] = sin;
+            values[10] = cos;
+            OBS_LEN_ENTROPY
+        }
+    };
+    Observation { values, len }
+}
+
+/// Finite bounds of the observation box, per component. Prices span AEMO's floor
+/// (-1,000 $/MWh) to its cap (17,500 $/MWh in 2024-25) with room for 100 % noise.
+pub fn observation_bounds(mode: ObsMode, system: &SystemConfig) -> (Vec<f64>, Vec<f64>) {
+    let power_max = 100.0; // 100 MW: thirty times the district's peak.
+    let (price_lo, price_hi) = (-2.0 * PRICE_SCALE, 35.0 * PRICE_SCALE);
+    let _ = system;
+    let mut low = vec![0.0, 0.0, price_lo, 0.0];
+    let mut high = vec![power_max, power_max, price_hi, 10.0];
+    match mode {
+        ObsMode::Unc => {
+            low.push(-2.0 * power_max);
+            high.push(2.0 * power_max);
+        }
+        ObsMode::Entropy => {
+            let h_max = libm::log2(crate::uncertainty::ENTROPY_BINS as f64);
+            low.extend([0.0; 4]);
+            high.extend([h_max; 4]);
+        }
+    }
+    low.extend([0.0, -1.0, -1.0]);
+    high.extend([1.0, 1.0, 1.0]);
+    (low, high)
+}
+
+/// The agent's action in `[-1, 1]^n` (clamped to it) as kW set points: `(p_g, p_b)`.
+#[inline]
+pub fn map_action(mode: ActionMode, system: &SystemConfig, required_kw: f64, action: &[f64]) -> (f64, f64) {
+    match mode {
+        ActionMode::Paper => {
+            let grid = (action[0].clamp(-1.0, 1.0) + 1.0) / 2.0 * system.grid_max_kw;
+            (grid, action[1].clamp(-1.0, 1.0) * system.battery_power_kw)
+        }
+        ActionMode::Battery => {
+            let battery = action[0].clamp(-1.0, 1.0) * system.battery_power_kw;
+            (required_kw - battery, battery)
+        }
+    }
+}
+
+/// Reward split into its terms, so training logs and the page can show what drove it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct RewardTerms {
+    /// `-ln(C + floor)` (paper) or `-cost / cost_scale` (linear).
+    pub cost_term: f64,
+    pub soc_window_penalty: f64,
+    pub end_soc_penalty: f64,
+    pub imbalance_penalty: f64,
+    pub total: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepInfo {
+    pub outcome: IntervalOutcome,
+    /// The action as mapped to kW, before the safety layer.
+    pub mapped_grid_kw: f64,
+    pub mapped_battery_kw: f64,
+    pub reward_terms: RewardTerms,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Step {
+    pub obs: Observation,
+    pub reward: f64,
+    /// The day is over (time is in the observation, so this is a true terminal state).
+    pub terminated: bool,
+    /// Never set by this environment: days are not cut short.
+    pub truncated: bool,
+    pub info: StepInfo,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ResetInfo {
+    pub seed: Option<u64>,
+    pub entropy_bits: [f64; 4],
+}
+
+enum DaySource {
+    /// A fresh day per reset, drawn from the profile and noise model.
+    Sampled { nominal: Day, noise: NoiseModel, rng: ChaCha8Rng },
+    /// The same day on every reset (evaluation on a given realised day).
+    Fixed,
+}
+
+pub struct Environment {
+    config: EnvConfig,
+    source: DaySource,
+    scenario: Scenario,
+    time: Vec<(f64, f64)>,
+    /// Highest realised tariff of the day, for the linear reward's end term.
+    tariff_max: f64,
+    t: usize,
+    soc: f64,
+    started: bool,
+}
+
+impl Environment {
+    /// An environment drawing a new day from `nominal` and `noise` at each reset.
+    pub fn new(config: EnvConfig, nominal: Day, noise: NoiseModel) -> Result<Self, EnvError> {
+        config.system.validate()?;
+        nominal.validate("profile")?;
+        let scenario = Scenario::sample(&nominal, &noise, 0);
+        let rng = ChaCha8Rng::seed_from_u64(0);
+        Ok(Self::build(config, DaySource::Sampled { nominal, noise, rng }, scenario))
+    }
+
+    /// An environment that replays `scenario` on every reset.
+    pub fn with_scenario(config: EnvConfig, scenario: Scenario) -> Result<Self, EnvError> {
+        config.system.validate()?;
+        scenario.realised.validate("scenario")?;
+        Ok(Self::build(config, DaySource::Fixed, scenario))
+    }
+
+    fn build(config: EnvConfig, source: DaySource, scenario: Scenario) -> Self {
+        let len = scenario.len();
+        let time = (0..=len).map(|t| time_features(t, len)).collect();
+        let soc = config.system.soc_initial;
+        let mut env = Self { config, source, scenario, time, tariff_max: 0.0, t: 0, soc, started: false };
+        env.tariff_max = env.realised_tariff_max();
+        env
+    }
+
+    fn realised_tariff_max(&self) -> f64 {
+        self.scenario.realised.tariff.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+    }
+
+    pub fn config(&self) -> &EnvConfig {
+        &self.config
+    }
+
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    pub fn soc(&self) -> f64 {
+        self.soc
+    }
+
+    pub fn t(&self) -> usize {
+        self.t
+    }
+
+    pub fn obs_len(&self) -> usize {
+        self.config.obs_mode.obs_len()
+    }
+
+    pub fn action_len(&self) -> usize {
+        self.config.action_mode.action_len()
+    }
+
+    /// Start a day. `Some(seed)` reseeds the generator (same seed, same day); `None` draws
+    /// the next day from the running stream. A fixed-scenario environment replays its day.
+    pub fn reset(&mut self, seed: Option<u64>) -> (Observation, ResetInfo) {
+        if let DaySource::Sampled { nominal, noise, rng } = &mut self.source {
+            if let Some(seed) = seed {
+                *rng = ChaCha8Rng::seed_from_u64(seed);
+            }
+            self.scenario = Scenario::sample_with(nominal, noise, rng, seed);
+            self.tariff_max = self.realised_tariff_max();
+        }
+        self.t = 0;
+        self.soc = self.config.system.soc_initial;
+        self.started = true;
+        let info = ResetInfo { seed: self.scenario.seed, entropy_bits: self.scenario.entropy_bits };
+        (self.current_observation(), info)
+    }
+
+    fn current_observation(&self) -> Observation {
+        let (sin, cos) = self.time[self.t];
+        observe_with_time(self.config.obs_mode, &self.scenario, self.t, self.soc, sin, cos)
+    }
+
+    pub fn step(&mut self, action: &[f64]) -> Result<Step, EnvError> {
+        if !self.started {
+            return Err(EnvError::NotReset);
+        }
+        if self.t >= self.scenario.len() {
+            return Err(EnvError::EpisodeOver);
+        }
+        let mode = self.config.action_mode;
+        if action.len() != mode.action_len() {
+            return Err(EnvError::ActionShape { mode, expected: mode.action_len(), got: action.len() });
+        }
+        if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
+            return Err(EnvError::ActionNotFinite { index, value });
+        }
+        let system = &self.config.system;
+        let required = self.scenario.realised.required_kw(self.t);
+        let (grid, battery) = map_action(mode, system, required, action);
+        let outcome = simulate_interval(system, &self.scenario, self.t, self.soc, grid, battery);
+        self.t += 1;
+        self.soc = outcome.soc_after;
+        let terminated = self.t == self.scenario.len();
+        let imbalance_mw = (required - (grid + battery)).abs() / POWER_SCALE_KW;
+        let reward_terms = self.reward(&outcome, imbalance_mw, terminated);
+        Ok(Step {
+            obs: self.current_observation(),
+            reward: reward_terms.total,
+            terminated,
+            truncated: false,
+            info: StepInfo { outcome, mapped_grid_kw: grid, mapped_battery_kw: battery, reward_terms },
+        })
+    }
+
+    fn reward(&self, outcome: &IntervalOutcome, imbalance_mw: f64, terminated: bool) -> RewardTerms {
+        let w = &self.config.reward;
+        let system = &self.config.system;
+        let soc = outcome.soc_after;
+        let window = w.soc_penalty_slope
+            * ((system.soc_soft_min - soc).max(0.0) + (soc - system.soc_soft_max).max(0.0));
+        let imbalance_penalty = w.weight_imbalance * imbalance_mw;
+        let (cost_term, end_soc_penalty) = match self.config.reward_mode {
+            RewardMode::Paper => {
+                let dt = self.scenario.dt_h();
+                let weighted = dt
+                    * (w.alpha_grid * outcome.safety.grid_kw / POWER_SCALE_KW * outcome.tariff
+                        + w.alpha_battery * outcome.safety.battery_kw.abs() / POWER_SCALE_KW * outcome.battery_cost);
+                let end = w.soc_penalty_slope * (system.soc_end_target - soc).max(0.0);
+                (-libm::log(weighted.max(0.0) + w.log_floor), w.weight_end_soc * end)
+            }
+            RewardMode::Linear => {
+                let end = if terminated {
+                    let price = self.tariff_max.max(0.0);
+                    w.end_shortfall_multiple * system.end_shortfall_kwh(soc) * price / w.cost_scale
+                } else {
+                    0.0
+                };
+                (-outcome.cost / w.cost_scale, end)
+            }
+        };
+        let soc_window_penalty = w.weight_soc_window * window;
+        RewardTerms {
+            cost_term,
+            soc_window_penalty,
+            end_soc_penalty,
+            imbalance_penalty,
+            total: cost_term - soc_window_penalty - end_soc_penalty - imbalance_penalty,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::uncertainty::Distribution;
+
+    fn tiny_day() -> Day {
+        // Four half-hours: cheap, cheap, dear, dear.
+        Day::new(0.5, vec![2000.0; 4], vec![500.0; 4], vec![0.05, 0.05, 0.30, 0.30], vec![0.02; 4], "tiny").unwrap()
+    }
+
+    #[test]
+    fn hand_computed_soc_and_cost_lossless_noise_free() {
+        let config = EnvConfig { system: SystemConfig::lossless(), ..EnvConfig::default() };
+        let noise = NoiseModel::new(Distribution::None, 0.1).unwrap();
+        let mut env = Environment::new(config, tiny_day(), noise).unwrap();
+        env.reset(Some(1));
+        // Battery mode: charge 1000, charge 500, discharge 1000, discharge 500 (kW).
+        let actions = [-1.0, -0.5, 1.0, 0.5];
+        let mut soc = 0.8;
+        let mut total = 0.0;
+        for (t, a) in actions.into_iter().enumerate() {
+            let step = env.step(&[a]).unwrap();
+            let pb = a * 1000.0;
+            soc += -pb * 0.5 / 20_000.0;
+            let pg = 1500.0 - pb;
+            let cost = 0.5 * (pg * tiny_day().tariff[t] + pb.abs() * 0.02);
+            assert!((step.info.outcome.soc_after - soc).abs() < 1e-12);
+            assert!((step.info.outcome.cost - cost).abs() < 1e-9);
+            assert!(!step.info.outcome.safety.corrections.any());
+            total += step.info.outcome.cost;
+            assert_eq!(step.terminated, t == 3);
+        }
+        // 0.5*(2500*0.05 + 1000*0.02) + 0.5*(2000*0.05 + 500*0.02) + 0.5*(500*0.3 + 1000*0.02) + 0.5*(1000*0.3 + 500*0.02)
+        assert!((total - (72.5 + 55.0 + 85.0 + 155.0)).abs() < 1e-9);
+        assert!((soc - 0.8).abs() < 1e-12);
+        assert_eq!(env.step(&[0.0]).unwrap_err(), EnvError::EpisodeOver);
+    }
+
+    #[test]
+    fn bad_actions_are_errors_not_panics() {
+        let mut env = Environment::new(EnvConfig::default(), tiny_day(), NoiseModel::default()).unwrap();
+        assert_eq!(env.step(&[0.0]).unwrap_err(), EnvError::NotReset);
+        env.reset(Some(0));
+        assert!(matches!(env.step(&[f64::NAN]), Err(EnvError::ActionNotFinite { index: 0, .. })));
+        assert!(matches!(env.step(&[0.0, 0.0]), Err(EnvError::ActionShape { expected: 1, got: 2, .. })));
+        assert_eq!(env.t(), 0, "a rejected action must not advance time");
+    }
+
+    #[test]
+    fn zero_capacity_is_rejected() {
+        let config = EnvConfig { system: SystemConfig { capacity_kwh: 0.0, ..Default::default() }, ..Default::default() };
+        let err = Environment::new(config, tiny_day(), NoiseModel::default()).err().unwrap();
+        assert!(err.to_string().contains("capacity_kwh"), "{err}");
+    }
+
+    #[test]
+    fn paper_imbalance_is_measured_before_clipping() {
+        let config = EnvConfig { action_mode: ActionMode::Paper, reward_mode: RewardMode::Paper, ..Default::default() };
+        let mut env = Environment::new(config, tiny_day(), NoiseModel::new(Distribution::None, 0.0).unwrap()).unwrap();
+        env.reset(Some(0));
+        // p_g = 0, p_b = -1000: a charge order with R = 1500 leaves |1500 - (-1000)| = 2.5 MW.
+        let step = env.step(&[-1.0, -1.0]).unwrap();
+        assert!((step.info.reward_terms.imbalance_penalty - 500.0 * 2.5).abs() < 1e-9);
+    }
+}

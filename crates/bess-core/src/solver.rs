@@ -1,0 +1,168 @@
+//! One interface for every solver: a `Controller` is asked for a set point each interval,
+//! and `run_day` executes it through the environment's physics and safety layer.
+//!
+//! Planners (the optimum, Adam, the day-ahead schedule) compute a `Schedule` in `begin_day`
+//! and replay it; online controllers (SAC, the price rule) decide from the current state.
+
+use crate::config::SystemConfig;
+use crate::env::{IntervalOutcome, simulate_interval};
+use crate::scenario::Scenario;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// A set point for one interval, kW.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum SetPoint {
+    /// Both powers, as the paper's action mode and the optimum give them.
+    GridAndBattery { grid_kw: f64, battery_kw: f64 },
+    /// Battery only; the grid is proposed as `R - p_b` (the battery action mode).
+    Battery { battery_kw: f64 },
+}
+
+impl SetPoint {
+    /// `(p_g, p_b)` as proposed to the safety layer for required power `R`.
+    pub fn proposal(self, required_kw: f64) -> (f64, f64) {
+        match self {
+            SetPoint::GridAndBattery { grid_kw, battery_kw } => (grid_kw, battery_kw),
+            SetPoint::Battery { battery_kw } => (required_kw - battery_kw, battery_kw),
+        }
+    }
+}
+
+/// How a planner's run ended (cf. Clarabel's `SolverStatus`, argmin's `TerminationReason`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SolverStatus {
+    /// Proven optimal (LP or MILP).
+    Optimal,
+    /// Converged by its own stopping rule (iterative solvers).
+    Converged,
+    /// Stopped at an iteration or time limit with a usable schedule.
+    IterationLimit,
+    /// Online controller or rule: no optimisation ran.
+    #[default]
+    NotApplicable,
+}
+
+/// What a controller reports about its day's preparation.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PlanReport {
+    pub status: SolverStatus,
+    /// The solver's own objective ($ for the optimum), where it has one.
+    pub objective: Option<f64>,
+    pub iterations: u64,
+    /// True when the optimum needed one binary per interval (no simultaneous charge and discharge).
+    pub used_integer_variables: bool,
+}
+
+/// A planner's output: set points for every interval plus how it got them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Schedule {
+    pub set_points: Vec<SetPoint>,
+    pub report: PlanReport,
+}
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SolverError {
+    #[error("{solver}: {message}")]
+    Failed { solver: String, message: String },
+    #[error("{solver}: set point for interval {t} is not finite ({grid_kw}, {battery_kw})")]
+    NotFinite { solver: String, t: usize, grid_kw: f64, battery_kw: f64 },
+    #[error("{solver}: schedule has {got} intervals, the day has {expected}")]
+    WrongLength { solver: String, got: usize, expected: usize },
+}
+
+/// What a controller may look at when it decides interval `t`. Online controllers must use
+/// only the nominal day and `scenario.p_unc_kw(t)`; planners declare what they used.
+pub struct DecisionContext<'a> {
+    pub t: usize,
+    pub soc: f64,
+    pub scenario: &'a Scenario,
+    pub system: &'a SystemConfig,
+}
+
+pub trait Controller {
+    /// Short, stable name used in tables and files (`optimum`, `price-rule`, `sac`, ...).
+    fn name(&self) -> &str;
+
+    /// Prepare for a day (planners solve here). Online controllers keep the default.
+    fn begin_day(&mut self, scenario: &Scenario, system: &SystemConfig) -> Result<PlanReport, SolverError> {
+        let _ = (scenario, system);
+        Ok(PlanReport::default())
+    }
+
+    fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint;
+}
+
+/// A day as executed: every interval's outcome, plus the plan report.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DayTrace {
+    pub solver: String,
+    pub soc_initial: f64,
+    pub intervals: Vec<IntervalOutcome>,
+    pub plan: PlanReport,
+}
+
+impl DayTrace {
+    pub fn total_cost(&self) -> f64 {
+        self.intervals.iter().map(|i| i.cost).sum()
+    }
+
+    pub fn soc_end(&self) -> f64 {
+        self.intervals.last().map_or(self.soc_initial, |i| i.soc_after)
+    }
+
+    /// SOC at every interval boundary, `T + 1` values.
+    pub fn soc_path(&self) -> Vec<f64> {
+        core::iter::once(self.soc_initial).chain(self.intervals.iter().map(|i| i.soc_after)).collect()
+    }
+}
+
+/// Run `controller` through one day. Every set point passes the safety layer.
+pub fn run_day(
+    controller: &mut dyn Controller,
+    scenario: &Scenario,
+    system: &SystemConfig,
+) -> Result<DayTrace, SolverError> {
+    let plan = controller.begin_day(scenario, system)?;
+    let mut soc = system.soc_initial;
+    let mut intervals = Vec::with_capacity(scenario.len());
+    for t in 0..scenario.len() {
+        let set_point = controller.act(&DecisionContext { t, soc, scenario, system });
+        let (grid_kw, battery_kw) = set_point.proposal(scenario.realised.required_kw(t));
+        if !(grid_kw.is_finite() && battery_kw.is_finite()) {
+            return Err(SolverError::NotFinite { solver: controller.name().to_string(), t, grid_kw, battery_kw });
+        }
+        let outcome = simulate_interval(system, scenario, t, soc, grid_kw, battery_kw);
+        soc = outcome.soc_after;
+        intervals.push(outcome);
+    }
+    Ok(DayTrace { solver: controller.name().to_string(), soc_initial: system.soc_initial, intervals, plan })
+}
+
+/// Replays a fixed schedule (an Adam result, a user's set points, a shipped reference).
+pub struct ScheduleReplay {
+    pub name: String,
+    pub schedule: Schedule,
+}
+
+impl Controller for ScheduleReplay {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn begin_day(&mut self, scenario: &Scenario, _system: &SystemConfig) -> Result<PlanReport, SolverError> {
+        if self.schedule.set_points.len() != scenario.len() {
+            return Err(SolverError::WrongLength {
+                solver: self.name.clone(),
+                got: self.schedule.set_points.len(),
+                expected: scenario.len(),
+            });
+        }
+        Ok(self.schedule.report.clone())
+    }
+
+    fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
+        self.schedule.set_points[ctx.t]
+    }
+}
