@@ -1,1 +1,312 @@
-fn main(){}
+//! `trainer`: imports AEMO data, exports realised days, evaluates solvers, benchmarks.
+
+mod aemo;
+mod bench;
+mod evaluation;
+mod profiles;
+
+use anyhow::{Context, Result, bail};
+use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "trainer", version, about = "Battery-storage scheduling simulator: data import, evaluation and training")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Build the half-hourly district profiles in data/ from AEMO's own CSV files.
+    ImportAemo(ImportArgs),
+    /// Draw one realised day and write it as CSV (interval,demand_kw,pv_kw,tariff,battery_cost).
+    Scenario(ScenarioArgs),
+    /// Score every solver on held-out days and print the SPEC §5 table.
+    Evaluate(EvaluateArgs),
+    /// Measure environment throughput and optimum solve times (figures for BENCHMARKS.md).
+    Bench(bench::BenchArgs),
+}
+
+#[derive(Args)]
+struct ImportArgs {
+    /// AEMO aggregated price-and-demand CSVs (PRICE_AND_DEMAND_YYYYMM_REGION.csv); several allowed.
+    #[arg(long, num_args = 1.., default_values_os_t = [profiles::shared_aemo_dir().join("price_and_demand_2023-06-13.csv")])]
+    price_demand: Vec<PathBuf>,
+    /// AEMO MMSDM ROOFTOP_PV_ACTUAL file (estimate type MEASUREMENT is used).
+    #[arg(long, default_value_os_t = profiles::shared_aemo_dir().join("rooftop_pv_2023-06-13.csv"))]
+    rooftop_pv: PathBuf,
+    /// The day to build, NEM time (intervals ending in (D 00:00, D+1 00:00]).
+    #[arg(long, default_value = profiles::DEFAULT_DATE)]
+    date: String,
+    /// Regions to build (NSW, QLD, SA, TAS, VIC, or all).
+    #[arg(long, default_value = "all")]
+    region: String,
+    /// Output folder; profiles go to OUT/DATE/REGION.csv.
+    #[arg(long, default_value_os_t = profiles::default_data_dir())]
+    out: PathBuf,
+}
+
+/// Where the day comes from and how it is perturbed; shared by `scenario` and `evaluate`.
+#[derive(Args, Clone)]
+struct DayArgs {
+    /// Data folder holding DATE/REGION.csv profiles.
+    #[arg(long, default_value_os_t = profiles::default_data_dir())]
+    data: PathBuf,
+    /// Profile date.
+    #[arg(long, default_value = profiles::DEFAULT_DATE)]
+    date: String,
+    /// Noise envelope s (the paper's 0.10).
+    #[arg(long, default_value_t = bess_core::uncertainty::DEFAULT_ENVELOPE)]
+    envelope: f64,
+    /// Battery and grid parameters as JSON (fields of SystemConfig; missing ones keep the SPEC default).
+    #[arg(long)]
+    system: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct ScenarioArgs {
+    #[command(flatten)]
+    day: DayArgs,
+    /// Region: NSW, QLD, SA, TAS or VIC.
+    #[arg(long)]
+    region: String,
+    /// Distribution: none, uniform, normal, exponential, lognormal, lognormal-paper, beta.
+    #[arg(long, default_value = "uniform")]
+    dist: String,
+    #[arg(long)]
+    seed: u64,
+    /// Output CSV (stdout when absent).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct EvaluateArgs {
+    #[command(flatten)]
+    day_args: DayArgs,
+    /// Region (NSW, QLD, SA, TAS, VIC) or all.
+    #[arg(long, default_value = "NSW")]
+    region: String,
+    /// Distribution name, or all (the paper's five).
+    #[arg(long, default_value = "uniform")]
+    dist: String,
+    /// Held-out days per pair (seeds from --seed-base on).
+    #[arg(long, default_value_t = 100)]
+    days: u64,
+    /// First evaluation seed; training never uses seeds at or above the default.
+    #[arg(long, default_value_t = evaluation::EVALUATION_SEED_BASE)]
+    seed_base: u64,
+    /// Score a realised day given as CSV instead (its forecast is the day itself).
+    #[arg(long, conflicts_with_all = ["region", "dist", "days"])]
+    day: Option<PathBuf>,
+    /// Write the summaries as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write one CSV row per pair and solver here.
+    #[arg(long)]
+    csv: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::ImportAemo(args) => import_aemo(args),
+        Command::Scenario(args) => scenario(args),
+        Command::Evaluate(args) => evaluate(args),
+        Command::Bench(args) => bench::run(args),
+    }
+}
+
+fn regions(arg: &str) -> Result<Vec<&'static str>> {
+    if arg.eq_ignore_ascii_case("all") {
+        return Ok(aemo::REGIONS.iter().map(|(short, _)| *short).collect());
+    }
+    arg.split(',')
+        .map(|r| {
+            let id = aemo::region_id(r.trim()).with_context(|| format!("--region `{r}` is not one of NSW, QLD, SA, TAS, VIC, all"))?;
+            Ok(aemo::REGIONS.iter().find(|(_, i)| *i == id).expect("known id").0)
+        })
+        .collect()
+}
+
+fn distributions(arg: &str) -> Result<Vec<Distribution>> {
+    if arg.eq_ignore_ascii_case("all") {
+        return Ok(Distribution::PAPER_FIVE.to_vec());
+    }
+    arg.split(',')
+        .map(|d| {
+            Distribution::from_name(d.trim()).with_context(|| {
+                let names: Vec<_> = Distribution::ALL.iter().map(|d| d.name()).collect();
+                format!("--dist `{d}` is not one of {}, all", names.join(", "))
+            })
+        })
+        .collect()
+}
+
+fn system_config(path: &Option<PathBuf>) -> Result<SystemConfig> {
+    let system = match path {
+        None => SystemConfig::default(),
+        Some(path) => {
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+            serde_json::from_str(&text).with_context(|| format!("{}: not a valid system configuration", path.display()))?
+        }
+    };
+    system.validate().context("system configuration")?;
+    Ok(system)
+}
+
+fn import_aemo(args: ImportArgs) -> Result<()> {
+    let date = aemo::parse_date(&args.date)?;
+    let mut texts = Vec::new();
+    for path in &args.price_demand {
+        texts.push((path.display().to_string(), std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?));
+    }
+    let pv_name = args.rooftop_pv.display().to_string();
+    let pv_text = std::fs::read_to_string(&args.rooftop_pv).with_context(|| format!("cannot read {pv_name}"))?;
+    let mut errors = Vec::new();
+    let mut built = Vec::new();
+    for region in regions(&args.region)? {
+        let id = aemo::region_id(region).expect("validated");
+        let mut price_demand = aemo::PriceDemand::default();
+        for (name, text) in &texts {
+            aemo::read_price_and_demand(text, name, id, date, &mut price_demand, &mut errors);
+        }
+        let pv = aemo::read_rooftop_pv(&pv_text, &pv_name, id, date, &mut errors);
+        if errors.is_empty() {
+            built.push((region, aemo::build_profile(id, date, &price_demand, &pv)?));
+        }
+    }
+    if !errors.is_empty() {
+        for e in errors.iter().take(20) {
+            eprintln!("{e}");
+        }
+        bail!("{} bad row{} in the AEMO files; nothing was written", errors.len(), if errors.len() == 1 { "" } else { "s" });
+    }
+    let folder = args.out.join(&args.date);
+    std::fs::create_dir_all(&folder).with_context(|| format!("cannot create {}", folder.display()))?;
+    let mut manifest_regions = Vec::new();
+    for (region, profile) in &built {
+        let path = profiles::profile_path(&args.out, &args.date, region);
+        std::fs::write(&path, profile.day.to_csv_string()).with_context(|| format!("cannot write {}", path.display()))?;
+        let tariff = &profile.day.tariff;
+        manifest_regions.push(profiles::RegionManifest {
+            region: region.to_string(),
+            region_id: profile.region_id.to_string(),
+            file: format!("{region}.csv"),
+            scale_kw_per_mw: profile.scale_kw_per_mw,
+            peak_underlying_mw: profile.peak_underlying_mw,
+            peak_underlying_kw: profile.day.demand_kw.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            tariff_min: tariff.iter().copied().fold(f64::INFINITY, f64::min),
+            tariff_max: tariff.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        });
+        println!("{region}: scale {:.6} kW/MW (regional peak {:.1} MW) -> {}", profile.scale_kw_per_mw, profile.peak_underlying_mw, path.display());
+    }
+    let file_name = |p: &PathBuf| p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned());
+    let manifest = profiles::Manifest {
+        date: args.date.clone(),
+        source: "Source: AEMO (aggregated price and demand data; MMSDM ROOFTOP_PV_ACTUAL)".into(),
+        generated_by: format!("trainer import-aemo --date {} --region {}", args.date, args.region),
+        trainer_version: env!("CARGO_PKG_VERSION").into(),
+        interval_minutes: 30,
+        time_convention: "row i covers the half-hour ending at 00:30 + 30 i minutes, NEM time (UTC+10)".into(),
+        inputs: args.price_demand.iter().map(file_name).chain([file_name(&args.rooftop_pv)]).collect(),
+        regions: manifest_regions,
+    };
+    let manifest_path = folder.join("profiles.json");
+    std::fs::write(&manifest_path, serde_json::to_string_pretty(&manifest)? + "\n").with_context(|| format!("cannot write {}", manifest_path.display()))?;
+    Ok(())
+}
+
+fn noise(dist: Distribution, envelope: f64) -> Result<NoiseModel> {
+    NoiseModel::new(dist, envelope).context("--envelope")
+}
+
+fn scenario(args: ScenarioArgs) -> Result<()> {
+    let [region] = regions(&args.region)?[..] else { bail!("--region takes one region here") };
+    let [dist] = distributions(&args.dist)?[..] else { bail!("--dist takes one distribution here") };
+    let profile = profiles::load(&args.day.data, &args.day.date, region)?;
+    let realised = Scenario::sample(&profile, &noise(dist, args.day.envelope)?, args.seed).realised;
+    let csv = realised.to_csv_string();
+    match args.out {
+        Some(path) => std::fs::write(&path, csv).with_context(|| format!("cannot write {}", path.display()))?,
+        None => print!("{csv}"),
+    }
+    Ok(())
+}
+
+fn evaluate(args: EvaluateArgs) -> Result<()> {
+    let system = system_config(&args.day_args.system)?;
+    let mut reports = Vec::new();
+    let names: Vec<String> = evaluation::standard_solvers().iter().map(|s| s.name().to_string()).collect();
+    if let Some(path) = &args.day {
+        let day: Day = profiles::load_day_csv(path)?;
+        let scenario = Scenario::from_realised(day);
+        let mut solvers = evaluation::standard_solvers();
+        let results = evaluation::score_day(&mut solvers, &scenario, &system)?;
+        let per_solver: Vec<Vec<_>> = results.into_iter().map(|(_, m)| vec![m]).collect();
+        reports.push(evaluation::PairReport {
+            region: path.display().to_string(),
+            distribution: "given".into(),
+            envelope: 0.0,
+            seeds: vec![],
+            solvers: evaluation::summarise(&names, &per_solver),
+        });
+    } else {
+        let dists = distributions(&args.dist)?;
+        let pairs: Vec<(&str, Distribution)> =
+            regions(&args.region)?.into_iter().flat_map(|r| dists.iter().map(move |&d| (r, d))).collect();
+        let bar = ProgressBar::new(pairs.len() as u64 * args.days);
+        bar.set_style(ProgressStyle::with_template("{prefix:>12} [{bar:30}] {pos}/{len} days, {per_sec}, eta {eta}").expect("valid template").progress_chars("=> "));
+        let seeds: Vec<u64> = (0..args.days).map(|i| args.seed_base + i).collect();
+        for (region, dist) in pairs {
+            bar.set_prefix(format!("{region}/{}", dist.name()));
+            let profile = profiles::load(&args.day_args.data, &args.day_args.date, region)?;
+            let noise = noise(dist, args.day_args.envelope)?;
+            let mut solvers = evaluation::standard_solvers();
+            let mut per_solver = vec![Vec::new(); solvers.len()];
+            for &seed in &seeds {
+                let scenario = Scenario::sample(&profile, &noise, seed);
+                let results = evaluation::score_day(&mut solvers, &scenario, &system)
+                    .with_context(|| format!("{region}/{} seed {seed}", dist.name()))?;
+                for (slot, (_, metrics)) in per_solver.iter_mut().zip(results) {
+                    slot.push(metrics);
+                }
+                bar.inc(1);
+            }
+            let report = evaluation::PairReport {
+                region: region.to_string(),
+                distribution: dist.name().to_string(),
+                envelope: args.day_args.envelope,
+                seeds: seeds.clone(),
+                solvers: evaluation::summarise(&names, &per_solver),
+            };
+            bar.suspend(|| println!("{}", evaluation::format_table(&report)));
+            reports.push(report);
+        }
+        bar.finish_and_clear();
+    }
+    if args.day.is_some() {
+        println!("{}", evaluation::format_table(&reports[0]));
+    }
+    if let Some(path) = &args.json {
+        let doc = serde_json::json!({ "system": system, "reports": reports });
+        std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n").with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if let Some(path) = &args.csv {
+        std::fs::write(path, evaluation::csv_rows(&reports)).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,111 @@
+//! `trainer bench`: throughput and latency figures for BENCHMARKS.md. Ratios are only
+//! meaningful between figures of one run (these machines are noisy).
+
+use crate::profiles;
+use anyhow::Result;
+use bess_core::env::{ActionMode, EnvConfig, Environment, ObsMode, RewardMode};
+use bess_core::optimum;
+use bess_core::{Day, Distribution, NoiseModel, SystemConfig};
+use clap::Args;
+use std::hint::black_box;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    #[arg(long, default_value_os_t = profiles::default_data_dir())]
+    data: PathBuf,
+    #[arg(long, default_value = profiles::DEFAULT_DATE)]
+    date: String,
+    /// Region whose profile is used.
+    #[arg(long, default_value = "NSW")]
+    region: String,
+    /// Environment steps per mode.
+    #[arg(long, default_value_t = 20_000_000)]
+    env_steps: u64,
+    /// Optimum solves (each a different seeded day).
+    #[arg(long, default_value_t = 200)]
+    solves: u64,
+}
+
+fn percentile_ms(samples: &mut [f64], q: f64) -> f64 {
+    samples.sort_by(f64::total_cmp);
+    1e3 * samples[((samples.len() - 1) as f64 * q).round() as usize]
+}
+
+pub fn run(args: BenchArgs) -> Result<()> {
+    let profile = profiles::load(&args.data, &args.date, &args.region)?;
+    println!("bench: region {} {}, one thread", args.region, args.date);
+    for (action_mode, reward_mode) in [(ActionMode::Battery, RewardMode::Linear), (ActionMode::Paper, RewardMode::Paper)] {
+        let config = EnvConfig { action_mode, reward_mode, obs_mode: ObsMode::Unc, ..EnvConfig::default() };
+        let mut env = Environment::new(config, profile.clone(), NoiseModel::new(Distribution::Uniform, 0.1)?)?;
+        env.reset(Some(0));
+        // A cheap deterministic action sequence that exercises clip, rescale and repair.
+        let mut a = 0.37_f64;
+        let mut reward_sum = 0.0;
+        let start = Instant::now();
+        for _ in 0..args.env_steps {
+            a = if a > 0.9 { a - 1.8 } else { a + 0.113 };
+            let action = [a, -a];
+            let step = env.step(&action[..env.action_len()])?;
+            reward_sum += step.reward;
+            if step.terminated {
+                env.reset(None);
+            }
+        }
+        let seconds = start.elapsed().as_secs_f64();
+        black_box(reward_sum);
+        println!(
+            "env {:?}/{:?}: {:.2} M steps/s ({} steps incl. a reset every 48, {:.2} s)",
+            action_mode,
+            reward_mode,
+            args.env_steps as f64 / seconds / 1e6,
+            args.env_steps,
+            seconds
+        );
+    }
+
+    let system = SystemConfig::default();
+    let noise = NoiseModel::new(Distribution::Uniform, 0.1)?;
+    let mut times = Vec::new();
+    for seed in 0..args.solves {
+        let day = bess_core::Scenario::sample(&profile, &noise, seed).realised;
+        let start = Instant::now();
+        let solution = optimum::solve(&system, &day)?;
+        times.push(start.elapsed().as_secs_f64());
+        black_box(solution);
+    }
+    println!(
+        "optimum LP, 48 intervals, {} days: median {:.2} ms, p90 {:.2} ms",
+        args.solves,
+        percentile_ms(&mut times, 0.5),
+        percentile_ms(&mut times, 0.9)
+    );
+
+    // The MILP case: deep negative prices make the LP charge and discharge at once to import more.
+    let mut milp_times = Vec::new();
+    let mut binaries_used = 0;
+    for seed in 0..args.solves.min(50) {
+        let mut day = bess_core::Scenario::sample(&profile, &noise, seed).realised;
+        negative_midday(&mut day);
+        let start = Instant::now();
+        let solution = optimum::solve(&system, &day)?;
+        milp_times.push(start.elapsed().as_secs_f64());
+        binaries_used += usize::from(solution.schedule.report.used_integer_variables);
+    }
+    println!(
+        "optimum MILP case (tariff -1 $/kWh 10:00-15:00), {} days, {} needed binaries: median {:.2} ms, p90 {:.2} ms",
+        milp_times.len(),
+        binaries_used,
+        percentile_ms(&mut milp_times, 0.5),
+        percentile_ms(&mut milp_times, 0.9)
+    );
+    Ok(())
+}
+
+/// Set the tariff to -1 $/kWh from 10:00 to 15:00 (the kind of day SA sees in spring).
+pub fn negative_midday(day: &mut Day) {
+    for t in 20..30 {
+        day.tariff[t] = -1.0;
+    }
+}

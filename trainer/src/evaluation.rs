@@ -1,0 +1,146 @@
+//! Scoring every solver on the same realised days (SPEC §5).
+
+use anyhow::Result;
+use bess_core::baselines::{DayAhead, GridOnly, PriceRule};
+use bess_core::metrics::{DayMetrics, Summary};
+use bess_core::optimum::Optimum;
+use bess_core::solver::{Controller, DayTrace, run_day};
+use bess_core::{Scenario, SystemConfig};
+use serde::Serialize;
+use std::time::Instant;
+
+/// Held-out evaluation days use seeds from here on; training (SAC) draws seeds below it.
+pub const EVALUATION_SEED_BASE: u64 = 1_000_000;
+
+/// The solvers every evaluation runs, optimum first (the others' gaps are taken against it).
+pub fn standard_solvers() -> Vec<Box<dyn Controller>> {
+    vec![Box::new(Optimum::default()), Box::new(DayAhead::default()), Box::new(PriceRule::default()), Box::new(GridOnly)]
+}
+
+/// One solver's day: its trace, and the time it took to plan and roll out.
+pub fn timed_run(solver: &mut dyn Controller, scenario: &Scenario, system: &SystemConfig) -> Result<(DayTrace, f64)> {
+    let start = Instant::now();
+    let trace = run_day(solver, scenario, system)?;
+    Ok((trace, start.elapsed().as_secs_f64()))
+}
+
+/// Run every solver on `scenario`; the first must be the optimum.
+pub fn score_day(solvers: &mut [Box<dyn Controller>], scenario: &Scenario, system: &SystemConfig) -> Result<Vec<(DayTrace, DayMetrics)>> {
+    let mut results = Vec::with_capacity(solvers.len());
+    let mut optimum_cost = None;
+    for solver in solvers.iter_mut() {
+        let (trace, seconds) = timed_run(solver.as_mut(), scenario, system)?;
+        let reference = *optimum_cost.get_or_insert(trace.total_cost());
+        let metrics = DayMetrics::from_trace(&trace, scenario, system, reference, seconds);
+        results.push((trace, metrics));
+    }
+    Ok(results)
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SolverSummary {
+    pub solver: String,
+    pub summary: Summary,
+    pub mean_soc_violations: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PairReport {
+    pub region: String,
+    pub distribution: String,
+    pub envelope: f64,
+    pub seeds: Vec<u64>,
+    pub solvers: Vec<SolverSummary>,
+}
+
+pub fn summarise(names: &[String], per_solver: &[Vec<DayMetrics>]) -> Vec<SolverSummary> {
+    names
+        .iter()
+        .zip(per_solver)
+        .map(|(name, days)| SolverSummary {
+            solver: name.clone(),
+            summary: Summary::over(days),
+            mean_soc_violations: Summary::mean_soc_violations(days),
+        })
+        .collect()
+}
+
+/// The SPEC §5 table for one pair, as plain text.
+pub fn format_table(report: &PairReport) -> String {
+    let mut out = format!(
+        "{} / {} (envelope {}), {} day{}\n",
+        report.region,
+        report.distribution,
+        report.envelope,
+        report.seeds.len(),
+        if report.seeds.len() == 1 { "" } else { "s" }
+    );
+    out.push_str(&format!(
+        "{:<11} {:>10} {:>10} {:>8} {:>8} {:>9} {:>9} {:>6} {:>6} {:>6} {:>6} {:>9} {:>9} {:>14} {:>9}\n",
+        "solver", "cost $", "worst $", "gap %", "worst %", "grid kWh", "thru kWh", "viol", "minSOC", "endSOC", "end≥.5",
+        "unserved", "curtailed", "clip/resc/rep", "ms"
+    ));
+    for s in &report.solvers {
+        let (m, w) = (&s.summary.mean, &s.summary.worst);
+        out.push_str(&format!(
+            "{:<11} {:>10.2} {:>10.2} {:>8.3} {:>8.3} {:>9.0} {:>9.0} {:>6.2} {:>6.3} {:>6.3} {:>5.0}% {:>9.1} {:>9.1} {:>14} {:>9.3}\n",
+            s.solver,
+            m.cost,
+            w.cost,
+            m.gap_pct,
+            w.gap_pct,
+            m.grid_kwh,
+            m.throughput_kwh,
+            s.mean_soc_violations,
+            w.soc_min,
+            m.soc_end,
+            100.0 * s.summary.share_meeting_end_target,
+            m.unserved_kwh,
+            m.curtailed_kwh,
+            format!("{}/{}/{}", m.clip_interventions, m.rescale_interventions, m.repair_interventions),
+            1e3 * m.wall_time_s,
+        ));
+    }
+    out
+}
+
+/// CSV: one row per pair and solver, mean and worst of every figure.
+pub fn csv_rows(reports: &[PairReport]) -> String {
+    let fields = [
+        "cost", "adjusted_cost", "gap_pct", "grid_kwh", "throughput_kwh", "soc_violations", "soc_min", "soc_end",
+        "unserved_kwh", "curtailed_kwh", "clip_interventions", "rescale_interventions", "repair_interventions", "wall_time_s",
+    ];
+    let mut out = String::from("region,distribution,envelope,days,solver,share_meeting_end_target");
+    for f in fields {
+        out.push_str(&format!(",mean_{f},worst_{f}"));
+    }
+    out.push('\n');
+    for r in reports {
+        for s in &r.solvers {
+            let row = |m: &DayMetrics| -> [f64; 14] {
+                [
+                    m.cost, m.adjusted_cost, m.gap_pct, m.grid_kwh, m.throughput_kwh, m.soc_violations as f64, m.soc_min, m.soc_end,
+                    m.unserved_kwh, m.curtailed_kwh, m.clip_interventions as f64, m.rescale_interventions as f64,
+                    m.repair_interventions as f64, m.wall_time_s,
+                ]
+            };
+            let mut mean = row(&s.summary.mean);
+            mean[5] = s.mean_soc_violations;
+            let worst = row(&s.summary.worst);
+            out.push_str(&format!(
+                "{},{},{},{},{},{}",
+                r.region,
+                r.distribution,
+                r.envelope,
+                r.seeds.len(),
+                s.solver,
+                s.summary.share_meeting_end_target
+            ));
+            for (a, b) in mean.iter().zip(worst) {
+                out.push_str(&format!(",{a},{b}"));
+            }
+            out.push('\n');
+        }
+    }
+    out
+}
