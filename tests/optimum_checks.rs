@@ -1,0 +1,137 @@
+//! The optimum (SPEC §4.3) against an independent dynamic program, against every baseline on
+//! the shipped days, and against its own replay through the environment.
+
+use bess_core::baselines::{DayAhead, GridOnly, PriceRule};
+use bess_core::metrics::DayMetrics;
+use bess_core::optimum::{self, Optimum};
+use bess_core::solver::{Controller, run_day};
+use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
+use bess_tests::{REGIONS, dp_optimum, profile};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// A small battery over a few one-hour intervals, so a fine SOC grid is cheap to search.
+fn tiny_system(eta: f64) -> SystemConfig {
+    SystemConfig {
+        capacity_kwh: 100.0,
+        battery_power_kw: 40.0,
+        grid_max_kw: 200.0,
+        eta_charge: eta,
+        eta_discharge: eta,
+        ..SystemConfig::default()
+    }
+}
+
+/// `min_required_kw`: the least `demand - pv` of any interval.
+fn random_tiny_day(rng: &mut ChaCha8Rng, len: usize, negative_prices: bool, min_required_kw: f64) -> Day {
+    let demand: Vec<f64> = (0..len).map(|_| rng.random_range(min_required_kw + 10.0..150.0)).collect();
+    let pv = demand.iter().map(|d| rng.random_range(0.0..*d - min_required_kw)).collect();
+    let low = if negative_prices { -0.8 } else { 0.0 };
+    let tariff = (0..len).map(|_| rng.random_range(low..0.5)).collect();
+    let battery_cost = (0..len).map(|_| rng.random_range(0.0..0.05)).collect();
+    Day::new(24.0 / len as f64, demand, pv, tariff, battery_cost, "tiny").unwrap()
+}
+
+fn replay_cost(system: &SystemConfig, day: &Day) -> (f64, f64) {
+    let scenario = Scenario::from_realised(day.clone());
+    let trace = run_day(&mut Optimum::default(), &scenario, system).unwrap();
+    (trace.total_cost(), trace.soc_end())
+}
+
+#[test]
+fn lossless_optimum_equals_the_dynamic_program_exactly() {
+    // Without losses, and with every interval able to absorb a full-power discharge, each SOC
+    // the LP can end an interval at is a multiple of 1 kWh: the DP over 1 kWh steps is exact.
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let system = tiny_system(1.0);
+    for case in 0..40 {
+        let mut day = random_tiny_day(&mut rng, 6, case % 2 == 1, system.battery_power_kw);
+        day.dt_h = 1.0;
+        let lp = optimum::solve(&system, &day).unwrap();
+        let dp = dp_optimum(&system, &day, 100);
+        assert!((lp.cost - dp).abs() < 1e-6, "case {case}: LP {} vs DP {dp}", lp.cost);
+    }
+}
+
+#[test]
+fn lossy_optimum_is_within_the_dynamic_programs_discretisation() {
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let system = tiny_system(0.95);
+    let steps = 1000;
+    for case in 0..30 {
+        let mut day = random_tiny_day(&mut rng, 5, case % 2 == 0, 0.0);
+        day.dt_h = 1.0;
+        let lp = optimum::solve(&system, &day).unwrap();
+        let dp = dp_optimum(&system, &day, steps);
+        // The DP searches a subset of the LP's schedules, so it can only cost more; by at most
+        // one grid step of energy per interval at the day's dearest price (plus wear).
+        let grid_kwh = system.capacity_kwh / steps as f64;
+        let price = day.tariff.iter().map(|p| p.abs()).fold(0.0, f64::max) + 0.05;
+        let bound = day.len() as f64 * 2.0 * grid_kwh / (system.eta_charge * system.eta_discharge) * price;
+        assert!(lp.cost <= dp + 1e-6, "case {case}: LP {} above DP {dp}", lp.cost);
+        assert!(dp - lp.cost <= bound, "case {case}: DP {dp} exceeds LP {} by more than {bound}", lp.cost);
+    }
+}
+
+#[test]
+fn negative_prices_need_binaries_and_the_answer_stays_executable() {
+    // At -0.8 $/kWh the LP profits from charging and discharging at once; one battery cannot.
+    let system = tiny_system(0.9);
+    let day = Day::new(1.0, vec![100.0; 4], vec![0.0; 4], vec![0.1, -0.8, -0.8, 0.3], vec![0.0; 4], "neg").unwrap();
+    let solution = optimum::solve(&system, &day).unwrap();
+    assert!(solution.schedule.report.used_integer_variables);
+    let dp = dp_optimum(&system, &day, 1000);
+    assert!(solution.cost <= dp + 1e-6 && dp - solution.cost < 0.5, "MILP {} vs DP {dp}", solution.cost);
+    let (replayed, _) = replay_cost(&system, &day);
+    assert!((replayed - solution.cost).abs() < 1e-6, "replay {replayed} vs objective {}", solution.cost);
+}
+
+#[test]
+fn objective_equals_replayed_cost_including_pv_surplus_days() {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for region in REGIONS {
+        let system = SystemConfig::default();
+        let base = profile(region);
+        for case in 0..20 {
+            let mut day = Scenario::sample(&base, &NoiseModel::new(Distribution::Normal, 0.1).unwrap(), case).realised;
+            if case % 4 == 0 {
+                // A sunny, cheap midday: PV above demand by up to 1.5 MW, sometimes at negative prices.
+                for t in 20..30 {
+                    day.pv_kw[t] = day.demand_kw[t] + rng.random_range(0.0..1500.0);
+                    day.tariff[t] = rng.random_range(-0.3..0.05);
+                }
+            }
+            let solution = optimum::solve(&system, &day).unwrap();
+            let scenario = Scenario::from_realised(day.clone());
+            let trace = run_day(&mut Optimum::default(), &scenario, &system).unwrap();
+            let cost = trace.total_cost();
+            assert!((cost - solution.cost).abs() <= 1e-6 * solution.cost.abs().max(1.0), "{region} case {case}: replay {cost} vs objective {}", solution.cost);
+            assert!(system.meets_end_target(trace.soc_end()), "{region} case {case}: end SOC {}", trace.soc_end());
+            for i in &trace.intervals {
+                assert!(!system.outside_soft_window(i.soc_after), "{region} case {case}: SOC {} at t={}", i.soc_after, i.t);
+                assert!((i.safety.grid_kw - i.safety.proposed_grid_kw).abs() < 1e-6, "{region} case {case} t={}: {:?}", i.t, i.safety);
+            }
+        }
+    }
+}
+
+#[test]
+fn optimum_is_never_dearer_than_any_baseline_on_100_days_of_every_region() {
+    let system = SystemConfig::default();
+    let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
+    for region in REGIONS {
+        let base = profile(region);
+        for seed in 0..100 {
+            let scenario = Scenario::sample(&base, &noise, 1_000_000 + seed);
+            let optimum = run_day(&mut Optimum::default(), &scenario, &system).unwrap();
+            let best = optimum.total_cost();
+            let baselines: [Box<dyn Controller>; 3] = [Box::new(DayAhead::default()), Box::new(PriceRule::default()), Box::new(GridOnly)];
+            for mut baseline in baselines {
+                let trace = run_day(baseline.as_mut(), &scenario, &system).unwrap();
+                let metrics = DayMetrics::from_trace(&trace, &scenario, &system, best, 0.0);
+                assert!(metrics.adjusted_cost >= best - 1e-6, "{region} seed {seed}: {} {} < optimum {best}", baseline.name(), metrics.adjusted_cost);
+                assert!(metrics.gap_pct >= -1e-6);
+            }
+        }
+    }
+}
