@@ -23,9 +23,19 @@ fn tiny_system(eta: f64) -> SystemConfig {
 }
 
 /// `min_required_kw`: the least `demand - pv` of any interval.
-fn random_tiny_day(rng: &mut ChaCha8Rng, len: usize, negative_prices: bool, min_required_kw: f64) -> Day {
-    let demand: Vec<f64> = (0..len).map(|_| rng.random_range(min_required_kw + 10.0..150.0)).collect();
-    let pv = demand.iter().map(|d| rng.random_range(0.0..*d - min_required_kw)).collect();
+fn random_tiny_day(
+    rng: &mut ChaCha8Rng,
+    len: usize,
+    negative_prices: bool,
+    min_required_kw: f64,
+) -> Day {
+    let demand: Vec<f64> = (0..len)
+        .map(|_| rng.random_range(min_required_kw + 10.0..150.0))
+        .collect();
+    let pv = demand
+        .iter()
+        .map(|d| rng.random_range(0.0..*d - min_required_kw))
+        .collect();
     let low = if negative_prices { -0.8 } else { 0.0 };
     let tariff = (0..len).map(|_| rng.random_range(low..0.5)).collect();
     let battery_cost = (0..len).map(|_| rng.random_range(0.0..0.05)).collect();
@@ -49,7 +59,11 @@ fn lossless_optimum_equals_the_dynamic_program_exactly() {
         day.dt_h = 1.0;
         let lp = optimum::solve(&system, &day).unwrap();
         let dp = dp_optimum(&system, &day, 100);
-        assert!((lp.cost - dp).abs() < 1e-6, "case {case}: LP {} vs DP {dp}", lp.cost);
+        assert!(
+            (lp.cost - dp).abs() < 1e-6,
+            "case {case}: LP {} vs DP {dp}",
+            lp.cost
+        );
     }
 }
 
@@ -67,9 +81,18 @@ fn lossy_optimum_is_within_the_dynamic_programs_discretisation() {
         // one grid step of energy per interval at the day's dearest price (plus wear).
         let grid_kwh = system.capacity_kwh / steps as f64;
         let price = day.tariff.iter().map(|p| p.abs()).fold(0.0, f64::max) + 0.05;
-        let bound = day.len() as f64 * 2.0 * grid_kwh / (system.eta_charge * system.eta_discharge) * price;
-        assert!(lp.cost <= dp + 1e-6, "case {case}: LP {} above DP {dp}", lp.cost);
-        assert!(dp - lp.cost <= bound, "case {case}: DP {dp} exceeds LP {} by more than {bound}", lp.cost);
+        let bound =
+            day.len() as f64 * 2.0 * grid_kwh / (system.eta_charge * system.eta_discharge) * price;
+        assert!(
+            lp.cost <= dp + 1e-6,
+            "case {case}: LP {} above DP {dp}",
+            lp.cost
+        );
+        assert!(
+            dp - lp.cost <= bound,
+            "case {case}: DP {dp} exceeds LP {} by more than {bound}",
+            lp.cost
+        );
     }
 }
 
@@ -77,13 +100,29 @@ fn lossy_optimum_is_within_the_dynamic_programs_discretisation() {
 fn negative_prices_need_binaries_and_the_answer_stays_executable() {
     // At -0.8 $/kWh the LP profits from charging and discharging at once; one battery cannot.
     let system = tiny_system(0.9);
-    let day = Day::new(1.0, vec![100.0; 4], vec![0.0; 4], vec![0.1, -0.8, -0.8, 0.3], vec![0.0; 4], "neg").unwrap();
+    let day = Day::new(
+        1.0,
+        vec![100.0; 4],
+        vec![0.0; 4],
+        vec![0.1, -0.8, -0.8, 0.3],
+        vec![0.0; 4],
+        "neg",
+    )
+    .unwrap();
     let solution = optimum::solve(&system, &day).unwrap();
     assert!(solution.schedule.report.used_integer_variables);
     let dp = dp_optimum(&system, &day, 1000);
-    assert!(solution.cost <= dp + 1e-6 && dp - solution.cost < 0.5, "MILP {} vs DP {dp}", solution.cost);
+    assert!(
+        solution.cost <= dp + 1e-6 && dp - solution.cost < 0.5,
+        "MILP {} vs DP {dp}",
+        solution.cost
+    );
     let (replayed, _) = replay_cost(&system, &day);
-    assert!((replayed - solution.cost).abs() < 1e-6, "replay {replayed} vs objective {}", solution.cost);
+    assert!(
+        (replayed - solution.cost).abs() < 1e-6,
+        "replay {replayed} vs objective {}",
+        solution.cost
+    );
 }
 
 #[test]
@@ -93,7 +132,12 @@ fn objective_equals_replayed_cost_including_pv_surplus_days() {
         let system = SystemConfig::default();
         let base = profile(region);
         for case in 0..20 {
-            let mut day = Scenario::sample(&base, &NoiseModel::new(Distribution::Normal, 0.1).unwrap(), case).realised;
+            let mut day = Scenario::sample(
+                &base,
+                &NoiseModel::new(Distribution::Normal, 0.1).unwrap(),
+                case,
+            )
+            .realised;
             if case % 4 == 0 {
                 // A sunny, cheap midday: PV above demand by up to 1.5 MW, sometimes at negative prices.
                 for t in 20..30 {
@@ -105,11 +149,29 @@ fn objective_equals_replayed_cost_including_pv_surplus_days() {
             let scenario = Scenario::from_realised(day.clone());
             let trace = run_day(&mut Optimum::default(), &scenario, &system).unwrap();
             let cost = trace.total_cost();
-            assert!((cost - solution.cost).abs() <= 1e-6 * solution.cost.abs().max(1.0), "{region} case {case}: replay {cost} vs objective {}", solution.cost);
-            assert!(system.meets_end_target(trace.soc_end()), "{region} case {case}: end SOC {}", trace.soc_end());
+            assert!(
+                (cost - solution.cost).abs() <= 1e-6 * solution.cost.abs().max(1.0),
+                "{region} case {case}: replay {cost} vs objective {}",
+                solution.cost
+            );
+            assert!(
+                system.meets_end_target(trace.soc_end()),
+                "{region} case {case}: end SOC {}",
+                trace.soc_end()
+            );
             for i in &trace.intervals {
-                assert!(!system.outside_soft_window(i.soc_after), "{region} case {case}: SOC {} at t={}", i.soc_after, i.t);
-                assert!((i.safety.grid_kw - i.safety.proposed_grid_kw).abs() < 1e-6, "{region} case {case} t={}: {:?}", i.t, i.safety);
+                assert!(
+                    !system.outside_soft_window(i.soc_after),
+                    "{region} case {case}: SOC {} at t={}",
+                    i.soc_after,
+                    i.t
+                );
+                assert!(
+                    (i.safety.grid_kw - i.safety.proposed_grid_kw).abs() < 1e-6,
+                    "{region} case {case} t={}: {:?}",
+                    i.t,
+                    i.safety
+                );
             }
         }
     }
@@ -125,11 +187,20 @@ fn optimum_is_never_dearer_than_any_baseline_on_100_days_of_every_region() {
             let scenario = Scenario::sample(&base, &noise, 1_000_000 + seed);
             let optimum = run_day(&mut Optimum::default(), &scenario, &system).unwrap();
             let best = optimum.total_cost();
-            let baselines: [Box<dyn Controller>; 3] = [Box::new(DayAhead::default()), Box::new(PriceRule::default()), Box::new(GridOnly)];
+            let baselines: [Box<dyn Controller>; 3] = [
+                Box::new(DayAhead::default()),
+                Box::new(PriceRule::default()),
+                Box::new(GridOnly),
+            ];
             for mut baseline in baselines {
                 let trace = run_day(baseline.as_mut(), &scenario, &system).unwrap();
                 let metrics = DayMetrics::from_trace(&trace, &scenario, &system, best, 0.0);
-                assert!(metrics.adjusted_cost >= best - 1e-6, "{region} seed {seed}: {} {} < optimum {best}", baseline.name(), metrics.adjusted_cost);
+                assert!(
+                    metrics.adjusted_cost >= best - 1e-6,
+                    "{region} seed {seed}: {} {} < optimum {best}",
+                    baseline.name(),
+                    metrics.adjusted_cost
+                );
                 assert!(metrics.gap_pct >= -1e-6);
             }
         }

@@ -7,14 +7,21 @@ use bess_core::safety::{BALANCE_TOLERANCE_KW, RESCALE_MIN_SUM_KW, SafetyLayer};
 use proptest::prelude::*;
 
 fn system() -> impl Strategy<Value = SystemConfig> {
-    (1.0..40_000.0f64, 0.0..3_000.0f64, 0.0..8_000.0f64, 0.7..=1.0f64, 0.7..=1.0f64).prop_map(|(e, p, g, ec, ed)| SystemConfig {
-        capacity_kwh: e,
-        battery_power_kw: p,
-        grid_max_kw: g,
-        eta_charge: ec,
-        eta_discharge: ed,
-        ..SystemConfig::default()
-    })
+    (
+        1.0..40_000.0f64,
+        0.0..3_000.0f64,
+        0.0..8_000.0f64,
+        0.7..=1.0f64,
+        0.7..=1.0f64,
+    )
+        .prop_map(|(e, p, g, ec, ed)| SystemConfig {
+            capacity_kwh: e,
+            battery_power_kw: p,
+            grid_max_kw: g,
+            eta_charge: ec,
+            eta_discharge: ed,
+            ..SystemConfig::default()
+        })
 }
 
 /// SOC in [0, 1] with the two hard limits themselves drawn often.

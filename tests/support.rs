@@ -23,11 +23,17 @@ pub fn profile(region: &str) -> Day {
 /// as the optimum. One battery power per interval, so it never charges and discharges at once.
 /// Days must have no PV surplus (`pv <= demand`), where curtailment never arises.
 pub fn dp_optimum(system: &SystemConfig, day: &Day, steps: usize) -> f64 {
-    assert!(day.demand_kw.iter().zip(&day.pv_kw).all(|(d, p)| p <= d), "dp_optimum handles days without PV surplus");
+    assert!(
+        day.demand_kw.iter().zip(&day.pv_kw).all(|(d, p)| p <= d),
+        "dp_optimum handles days without PV surplus"
+    );
     let e_cap = system.capacity_kwh;
     let level = |i: usize| i as f64 / steps as f64;
     let start = (system.soc_initial * steps as f64).round() as usize;
-    assert!((level(start) - system.soc_initial).abs() < 1e-12, "initial SOC must lie on the grid");
+    assert!(
+        (level(start) - system.soc_initial).abs() < 1e-12,
+        "initial SOC must lie on the grid"
+    );
     let mut cost = vec![f64::INFINITY; steps + 1];
     cost[start] = 0.0;
     let dt = day.dt_h;
@@ -36,7 +42,11 @@ pub fn dp_optimum(system: &SystemConfig, day: &Day, steps: usize) -> f64 {
         let last = t + 1 == day.len();
         for (j, slot) in next.iter_mut().enumerate() {
             let soc = level(j);
-            let lo = if last { system.soc_soft_min.max(system.soc_end_target) } else { system.soc_soft_min };
+            let lo = if last {
+                system.soc_soft_min.max(system.soc_end_target)
+            } else {
+                system.soc_soft_min
+            };
             if soc < lo - 1e-12 || soc > system.soc_soft_max + 1e-12 {
                 continue;
             }
@@ -45,7 +55,11 @@ pub fn dp_optimum(system: &SystemConfig, day: &Day, steps: usize) -> f64 {
                     continue;
                 }
                 let delta_kwh = (level(j) - level(i)) * e_cap;
-                let battery_kw = if delta_kwh >= 0.0 { -delta_kwh / (system.eta_charge * dt) } else { -delta_kwh * system.eta_discharge / dt };
+                let battery_kw = if delta_kwh >= 0.0 {
+                    -delta_kwh / (system.eta_charge * dt)
+                } else {
+                    -delta_kwh * system.eta_discharge / dt
+                };
                 if battery_kw.abs() > system.battery_power_kw + 1e-9 {
                     continue;
                 }
@@ -55,7 +69,10 @@ pub fn dp_optimum(system: &SystemConfig, day: &Day, steps: usize) -> f64 {
                 }
                 let grid = grid_needed.clamp(0.0, system.grid_max_kw);
                 let unserved = grid_needed - grid;
-                let step = dt * (grid * day.tariff[t] + battery_kw.abs() * day.battery_cost[t] + UNSERVED_PRICE * unserved);
+                let step = dt
+                    * (grid * day.tariff[t]
+                        + battery_kw.abs() * day.battery_cost[t]
+                        + UNSERVED_PRICE * unserved);
                 *slot = slot.min(c + step);
             }
         }

@@ -21,11 +21,20 @@ const FIVE_MIN_PER_HALF_HOUR: usize = 6;
 pub const PV_ESTIMATE_TYPE: &str = "MEASUREMENT";
 
 /// The NEM regions, by the short name users type and AEMO's REGIONID.
-pub const REGIONS: [(&str, &str); 5] = [("NSW", "NSW1"), ("QLD", "QLD1"), ("SA", "SA1"), ("TAS", "TAS1"), ("VIC", "VIC1")];
+pub const REGIONS: [(&str, &str); 5] = [
+    ("NSW", "NSW1"),
+    ("QLD", "QLD1"),
+    ("SA", "SA1"),
+    ("TAS", "TAS1"),
+    ("VIC", "VIC1"),
+];
 
 pub fn region_id(short: &str) -> Option<&'static str> {
     let upper = short.to_ascii_uppercase();
-    REGIONS.iter().find(|(s, id)| *s == upper || *id == upper).map(|(_, id)| *id)
+    REGIONS
+        .iter()
+        .find(|(s, id)| *s == upper || *id == upper)
+        .map(|(_, id)| *id)
 }
 
 /// A problem with one row, located by file and line.
@@ -60,7 +69,11 @@ fn parse_time(text: &str) -> Option<DateTime> {
 }
 
 fn parse_number(text: &str) -> Option<f64> {
-    text.trim().trim_matches('"').parse::<f64>().ok().filter(|v| v.is_finite())
+    text.trim()
+        .trim_matches('"')
+        .parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite())
 }
 
 /// 5-minute TOTALDEMAND (MW) and RRP ($/MWh) of one region and day, per dispatch interval.
@@ -80,17 +93,33 @@ pub fn read_price_and_demand(
     into: &mut PriceDemand,
     errors: &mut Vec<RowError>,
 ) {
-    let mut reader = csv::ReaderBuilder::new().has_headers(true).flexible(true).from_reader(text.as_bytes());
-    let err = |line: u64, message: String| RowError { file: file.to_string(), line, message };
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .flexible(true)
+        .from_reader(text.as_bytes());
+    let err = |line: u64, message: String| RowError {
+        file: file.to_string(),
+        line,
+        message,
+    };
     let header: Vec<String> = match reader.headers() {
         Ok(h) => h.iter().map(|s| s.trim().to_ascii_uppercase()).collect(),
         Err(e) => return errors.push(err(1, format!("cannot read the header: {e}"))),
     };
     let column = |name: &str| header.iter().position(|h| h == name);
-    let (Some(c_region), Some(c_time), Some(c_demand), Some(c_rrp)) =
-        (column("REGION"), column("SETTLEMENTDATE"), column("TOTALDEMAND"), column("RRP"))
-    else {
-        return errors.push(err(1, format!("header `{}` lacks REGION, SETTLEMENTDATE, TOTALDEMAND or RRP", header.join(","))));
+    let (Some(c_region), Some(c_time), Some(c_demand), Some(c_rrp)) = (
+        column("REGION"),
+        column("SETTLEMENTDATE"),
+        column("TOTALDEMAND"),
+        column("RRP"),
+    ) else {
+        return errors.push(err(
+            1,
+            format!(
+                "header `{}` lacks REGION, SETTLEMENTDATE, TOTALDEMAND or RRP",
+                header.join(",")
+            ),
+        ));
     };
     let width = header.len();
     for (index, record) in reader.records().enumerate() {
@@ -103,37 +132,79 @@ pub fn read_price_and_demand(
             }
         };
         if record.len() != width {
-            errors.push(err(line, format!("has {} fields, the header has {width}", record.len())));
+            errors.push(err(
+                line,
+                format!("has {} fields, the header has {width}", record.len()),
+            ));
             continue;
         }
         if record[c_region].trim() != region_id {
             continue;
         }
         let Some(end) = parse_time(&record[c_time]) else {
-            errors.push(err(line, format!("SETTLEMENTDATE `{}` is not YYYY/MM/DD HH:MM:SS", &record[c_time])));
+            errors.push(err(
+                line,
+                format!(
+                    "SETTLEMENTDATE `{}` is not YYYY/MM/DD HH:MM:SS",
+                    &record[c_time]
+                ),
+            ));
             continue;
         };
-        let Some((_, minutes)) = half_hour_of(end, date) else { continue };
+        let Some((_, minutes)) = half_hour_of(end, date) else {
+            continue;
+        };
         if minutes % 5 != 0 {
-            errors.push(err(line, format!("SETTLEMENTDATE `{}` is not on the 5-minute grid", &record[c_time])));
+            errors.push(err(
+                line,
+                format!(
+                    "SETTLEMENTDATE `{}` is not on the 5-minute grid",
+                    &record[c_time]
+                ),
+            ));
             continue;
         }
-        let (Some(demand), Some(rrp)) = (parse_number(&record[c_demand]), parse_number(&record[c_rrp])) else {
-            errors.push(err(line, format!("TOTALDEMAND `{}` or RRP `{}` is not a number", &record[c_demand], &record[c_rrp])));
+        let (Some(demand), Some(rrp)) = (
+            parse_number(&record[c_demand]),
+            parse_number(&record[c_rrp]),
+        ) else {
+            errors.push(err(
+                line,
+                format!(
+                    "TOTALDEMAND `{}` or RRP `{}` is not a number",
+                    &record[c_demand], &record[c_rrp]
+                ),
+            ));
             continue;
         };
         if into.rows.insert(minutes, (demand, rrp)).is_some() {
-            errors.push(err(line, format!("duplicate interval {} for {region_id}", &record[c_time])));
+            errors.push(err(
+                line,
+                format!("duplicate interval {} for {region_id}", &record[c_time]),
+            ));
         }
     }
 }
 
 /// Half-hourly rooftop PV (MW) of one region and day from an MMSDM `ROOFTOP_PV_ACTUAL` file,
 /// estimate type `MEASUREMENT`. `C` lines are comments, the `I` line names the columns.
-pub fn read_rooftop_pv(text: &str, file: &str, region_id: &str, date: Date, errors: &mut Vec<RowError>) -> BTreeMap<usize, f64> {
+pub fn read_rooftop_pv(
+    text: &str,
+    file: &str,
+    region_id: &str,
+    date: Date,
+    errors: &mut Vec<RowError>,
+) -> BTreeMap<usize, f64> {
     let mut out = BTreeMap::new();
-    let err = |line: u64, message: String| RowError { file: file.to_string(), line, message };
-    let mut reader = csv::ReaderBuilder::new().has_headers(false).flexible(true).from_reader(text.as_bytes());
+    let err = |line: u64, message: String| RowError {
+        file: file.to_string(),
+        line,
+        message,
+    };
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .from_reader(text.as_bytes());
     let mut columns: Option<(usize, usize, usize, usize, usize)> = None;
     for (index, record) in reader.records().enumerate() {
         let line = index as u64 + 1;
@@ -146,44 +217,87 @@ pub fn read_rooftop_pv(text: &str, file: &str, region_id: &str, date: Date, erro
         };
         match record.get(0).map(str::trim) {
             Some("I") => {
-                let names: Vec<String> = record.iter().map(|s| s.trim().to_ascii_uppercase()).collect();
+                let names: Vec<String> = record
+                    .iter()
+                    .map(|s| s.trim().to_ascii_uppercase())
+                    .collect();
                 let find = |n: &str| names.iter().position(|h| h == n);
-                match (find("INTERVAL_DATETIME"), find("REGIONID"), find("POWER"), find("TYPE")) {
-                    (Some(t), Some(r), Some(p), Some(ty)) => columns = Some((t, r, p, ty, names.len())),
-                    _ => errors.push(err(line, "I line lacks INTERVAL_DATETIME, REGIONID, POWER or TYPE".into())),
+                match (
+                    find("INTERVAL_DATETIME"),
+                    find("REGIONID"),
+                    find("POWER"),
+                    find("TYPE"),
+                ) {
+                    (Some(t), Some(r), Some(p), Some(ty)) => {
+                        columns = Some((t, r, p, ty, names.len()))
+                    }
+                    _ => errors.push(err(
+                        line,
+                        "I line lacks INTERVAL_DATETIME, REGIONID, POWER or TYPE".into(),
+                    )),
                 }
             }
             Some("D") => {
                 let Some((c_time, c_region, c_power, c_type, width)) = columns else {
-                    errors.push(err(line, "D line before any I line naming the columns".into()));
+                    errors.push(err(
+                        line,
+                        "D line before any I line naming the columns".into(),
+                    ));
                     continue;
                 };
                 if record.len() != width {
-                    errors.push(err(line, format!("has {} fields, the I line has {width}", record.len())));
+                    errors.push(err(
+                        line,
+                        format!("has {} fields, the I line has {width}", record.len()),
+                    ));
                     continue;
                 }
-                if record[c_region].trim() != region_id || record[c_type].trim() != PV_ESTIMATE_TYPE {
+                if record[c_region].trim() != region_id || record[c_type].trim() != PV_ESTIMATE_TYPE
+                {
                     continue;
                 }
                 let Some(end) = parse_time(&record[c_time]) else {
-                    errors.push(err(line, format!("INTERVAL_DATETIME `{}` is not YYYY/MM/DD HH:MM:SS", &record[c_time])));
+                    errors.push(err(
+                        line,
+                        format!(
+                            "INTERVAL_DATETIME `{}` is not YYYY/MM/DD HH:MM:SS",
+                            &record[c_time]
+                        ),
+                    ));
                     continue;
                 };
-                let Some((half_hour, minutes)) = half_hour_of(end, date) else { continue };
+                let Some((half_hour, minutes)) = half_hour_of(end, date) else {
+                    continue;
+                };
                 if minutes % 30 != 0 {
-                    errors.push(err(line, format!("INTERVAL_DATETIME `{}` is not on the half-hour grid", &record[c_time])));
+                    errors.push(err(
+                        line,
+                        format!(
+                            "INTERVAL_DATETIME `{}` is not on the half-hour grid",
+                            &record[c_time]
+                        ),
+                    ));
                     continue;
                 }
                 let Some(power) = parse_number(&record[c_power]).filter(|p| *p >= 0.0) else {
-                    errors.push(err(line, format!("POWER `{}` is not a non-negative number", &record[c_power])));
+                    errors.push(err(
+                        line,
+                        format!("POWER `{}` is not a non-negative number", &record[c_power]),
+                    ));
                     continue;
                 };
                 if out.insert(half_hour, power).is_some() {
-                    errors.push(err(line, format!("duplicate half-hour {} for {region_id}", &record[c_time])));
+                    errors.push(err(
+                        line,
+                        format!("duplicate half-hour {} for {region_id}", &record[c_time]),
+                    ));
                 }
             }
             Some("C") | Some("") | None => {}
-            Some(other) => errors.push(err(line, format!("unknown record type `{other}` (expected C, I or D)"))),
+            Some(other) => errors.push(err(
+                line,
+                format!("unknown record type `{other}` (expected C, I or D)"),
+            )),
         }
     }
     out
@@ -201,7 +315,12 @@ pub struct DistrictProfile {
 
 /// Combine a region's 5-minute price/demand and half-hourly PV into the district profile:
 /// 5-min → 30-min means, underlying demand = TOTALDEMAND + rooftop PV, one scale factor.
-pub fn build_profile(region_id: &'static str, date: Date, price_demand: &PriceDemand, pv_mw: &BTreeMap<usize, f64>) -> Result<DistrictProfile> {
+pub fn build_profile(
+    region_id: &'static str,
+    date: Date,
+    price_demand: &PriceDemand,
+    pv_mw: &BTreeMap<usize, f64>,
+) -> Result<DistrictProfile> {
     let mut demand_mw = Vec::with_capacity(HALF_HOURS);
     let mut rrp = Vec::with_capacity(HALF_HOURS);
     let mut pv = Vec::with_capacity(HALF_HOURS);
@@ -210,7 +329,11 @@ pub fn build_profile(region_id: &'static str, date: Date, price_demand: &PriceDe
         for k in 1..=FIVE_MIN_PER_HALF_HOUR {
             let minutes = (half_hour * 30 + k * 5) as i64;
             let Some(&(d, p)) = price_demand.rows.get(&minutes) else {
-                bail!("{region_id} {date}: no price-and-demand row for the interval ending {:02}:{:02}", minutes / 60 % 24, minutes % 60);
+                bail!(
+                    "{region_id} {date}: no price-and-demand row for the interval ending {:02}:{:02}",
+                    minutes / 60 % 24,
+                    minutes % 60
+                );
             };
             sum.0 += d;
             sum.1 += p;
@@ -219,14 +342,20 @@ pub fn build_profile(region_id: &'static str, date: Date, price_demand: &PriceDe
         rrp.push(sum.1 / FIVE_MIN_PER_HALF_HOUR as f64);
         let Some(&p) = pv_mw.get(&half_hour) else {
             let minutes = (half_hour + 1) * 30;
-            bail!("{region_id} {date}: no rooftop PV ({PV_ESTIMATE_TYPE}) for the half-hour ending {:02}:{:02}", minutes / 60 % 24, minutes % 60);
+            bail!(
+                "{region_id} {date}: no rooftop PV ({PV_ESTIMATE_TYPE}) for the half-hour ending {:02}:{:02}",
+                minutes / 60 % 24,
+                minutes % 60
+            );
         };
         pv.push(p);
     }
     let underlying: Vec<f64> = demand_mw.iter().zip(&pv).map(|(d, p)| d + p).collect();
     let peak = underlying.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     if !(peak > 0.0) {
-        bail!("{region_id} {date}: peak underlying demand is {peak} MW; cannot scale to {DISTRICT_PEAK_KW} kW");
+        bail!(
+            "{region_id} {date}: peak underlying demand is {peak} MW; cannot scale to {DISTRICT_PEAK_KW} kW"
+        );
     }
     let k = DISTRICT_PEAK_KW / peak;
     let day = Day::new(
@@ -238,11 +367,17 @@ pub fn build_profile(region_id: &'static str, date: Date, price_demand: &PriceDe
         region_id,
     )
     .with_context(|| format!("{region_id} {date}: derived profile is invalid"))?;
-    Ok(DistrictProfile { region_id, day, scale_kw_per_mw: k, peak_underlying_mw: peak })
+    Ok(DistrictProfile {
+        region_id,
+        day,
+        scale_kw_per_mw: k,
+        peak_underlying_mw: peak,
+    })
 }
 
 pub fn parse_date(text: &str) -> Result<Date> {
-    text.parse::<Date>().with_context(|| format!("--date `{text}` is not a date like 2023-06-13"))
+    text.parse::<Date>()
+        .with_context(|| format!("--date `{text}` is not a date like 2023-06-13"))
 }
 
 #[cfg(test)]
@@ -260,18 +395,32 @@ mod tests {
         s.push_str(&format!("{region},2023/06/13 00:00:00,9999,9999,TRADE\n"));
         for i in 1..=288 {
             let m = i * 5;
-            let (day, hh, mm) = if m == 1440 { (14, 0, 0) } else { (13, m / 60, m % 60) };
-            s.push_str(&format!("{region},2023/06/{day} {hh:02}:{mm:02}:00,{},{},TRADE\n", 1000 + (i - 1) / 6, 50 + i));
+            let (day, hh, mm) = if m == 1440 {
+                (14, 0, 0)
+            } else {
+                (13, m / 60, m % 60)
+            };
+            s.push_str(&format!(
+                "{region},2023/06/{day} {hh:02}:{mm:02}:00,{},{},TRADE\n",
+                1000 + (i - 1) / 6,
+                50 + i
+            ));
         }
         s.push_str(&format!("{region},2023/06/14 00:05:00,9999,9999,TRADE\n"));
         s
     }
 
     fn pv_fixture(region: &str) -> String {
-        let mut s = String::from("C,SETP.WORLD,DVD_ROOFTOP_PV_ACTUAL,AEMO,PUBLIC\nI,ROOFTOP,ACTUAL,2,INTERVAL_DATETIME,REGIONID,POWER,QI,TYPE,LASTCHANGED\n");
+        let mut s = String::from(
+            "C,SETP.WORLD,DVD_ROOFTOP_PV_ACTUAL,AEMO,PUBLIC\nI,ROOFTOP,ACTUAL,2,INTERVAL_DATETIME,REGIONID,POWER,QI,TYPE,LASTCHANGED\n",
+        );
         for h in 1..=48 {
             let m = h * 30;
-            let (day, hh, mm) = if m == 1440 { (14, 0, 0) } else { (13, m / 60, m % 60) };
+            let (day, hh, mm) = if m == 1440 {
+                (14, 0, 0)
+            } else {
+                (13, m / 60, m % 60)
+            };
             s.push_str(&format!("D,ROOFTOP,ACTUAL,2,\"2023/06/{day} {hh:02}:{mm:02}:00\",{region},{},1,MEASUREMENT,\"x\"\n", h * 10));
             s.push_str(&format!("D,ROOFTOP,ACTUAL,2,\"2023/06/{day} {hh:02}:{mm:02}:00\",{region},77777,0.6,SATELLITE,\"x\"\n"));
         }
@@ -283,7 +432,14 @@ mod tests {
     fn fixture_profile_averages_adds_pv_and_scales() {
         let mut errors = vec![];
         let mut pd = PriceDemand::default();
-        read_price_and_demand(&price_fixture("SA1"), "p.csv", "SA1", date(), &mut pd, &mut errors);
+        read_price_and_demand(
+            &price_fixture("SA1"),
+            "p.csv",
+            "SA1",
+            date(),
+            &mut pd,
+            &mut errors,
+        );
         let pv = read_rooftop_pv(&pv_fixture("SA1"), "pv.csv", "SA1", date(), &mut errors);
         assert!(errors.is_empty(), "{errors:?}");
         let profile = build_profile("SA1", date(), &pd, &pv).unwrap();
@@ -300,19 +456,48 @@ mod tests {
 
     #[test]
     fn bad_rows_name_file_and_line() {
-        let text = price_fixture("NSW1").replacen("NSW1,2023/06/13 00:10:00,1000,52,TRADE", "NSW1,2023/06/13 00:10:00,abc,52,TRADE", 1);
+        let text = price_fixture("NSW1").replacen(
+            "NSW1,2023/06/13 00:10:00,1000,52,TRADE",
+            "NSW1,2023/06/13 00:10:00,abc,52,TRADE",
+            1,
+        );
         let mut errors = vec![];
-        read_price_and_demand(&text, "PRICE_AND_DEMAND_202306_NSW1.csv", "NSW1", date(), &mut PriceDemand::default(), &mut errors);
+        read_price_and_demand(
+            &text,
+            "PRICE_AND_DEMAND_202306_NSW1.csv",
+            "NSW1",
+            date(),
+            &mut PriceDemand::default(),
+            &mut errors,
+        );
         assert_eq!(errors.len(), 1);
         assert_eq!(errors[0].line, 4);
-        assert!(errors[0].to_string().starts_with("PRICE_AND_DEMAND_202306_NSW1.csv:4:"), "{}", errors[0]);
+        assert!(
+            errors[0]
+                .to_string()
+                .starts_with("PRICE_AND_DEMAND_202306_NSW1.csv:4:"),
+            "{}",
+            errors[0]
+        );
 
-        let truncated = price_fixture("NSW1").replacen("NSW1,2023/06/13 00:15:00,1000,53,TRADE", "NSW1,2023/06/13 00:15:00", 1);
+        let truncated = price_fixture("NSW1").replacen(
+            "NSW1,2023/06/13 00:15:00,1000,53,TRADE",
+            "NSW1,2023/06/13 00:15:00",
+            1,
+        );
         let mut errors = vec![];
-        read_price_and_demand(&truncated, "p.csv", "NSW1", date(), &mut PriceDemand::default(), &mut errors);
+        read_price_and_demand(
+            &truncated,
+            "p.csv",
+            "NSW1",
+            date(),
+            &mut PriceDemand::default(),
+            &mut errors,
+        );
         assert_eq!((errors.len(), errors[0].line), (1, 5), "{errors:?}");
 
-        let pv = pv_fixture("NSW1").replacen(",NSW1,10,1,MEASUREMENT", ",NSW1,NaN,1,MEASUREMENT", 1);
+        let pv =
+            pv_fixture("NSW1").replacen(",NSW1,10,1,MEASUREMENT", ",NSW1,NaN,1,MEASUREMENT", 1);
         let mut errors = vec![];
         read_rooftop_pv(&pv, "pv.csv", "NSW1", date(), &mut errors);
         assert_eq!((errors.len(), errors[0].line), (1, 3), "{errors:?}");
@@ -322,21 +507,43 @@ mod tests {
     fn missing_interval_region_or_date_is_an_error() {
         let mut errors = vec![];
         let mut pd = PriceDemand::default();
-        let text = price_fixture("VIC1").replace("VIC1,2023/06/13 12:00:00,", "VIC1,2023/06/12 12:00:00,");
+        let text =
+            price_fixture("VIC1").replace("VIC1,2023/06/13 12:00:00,", "VIC1,2023/06/12 12:00:00,");
         read_price_and_demand(&text, "p.csv", "VIC1", date(), &mut pd, &mut errors);
         let pv = read_rooftop_pv(&pv_fixture("VIC1"), "pv.csv", "VIC1", date(), &mut errors);
-        let err = build_profile("VIC1", date(), &pd, &pv).unwrap_err().to_string();
+        let err = build_profile("VIC1", date(), &pd, &pv)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("ending 12:00"), "{err}");
 
         // A region absent from the files.
         let mut pd = PriceDemand::default();
-        read_price_and_demand(&price_fixture("VIC1"), "p.csv", "TAS1", date(), &mut pd, &mut errors);
+        read_price_and_demand(
+            &price_fixture("VIC1"),
+            "p.csv",
+            "TAS1",
+            date(),
+            &mut pd,
+            &mut errors,
+        );
         assert!(build_profile("TAS1", date(), &pd, &pv).is_err());
         // A date absent from the files.
         let other = parse_date("2023-06-20").unwrap();
         let mut pd = PriceDemand::default();
-        read_price_and_demand(&price_fixture("VIC1"), "p.csv", "VIC1", other, &mut pd, &mut errors);
-        assert!(build_profile("VIC1", other, &pd, &pv).unwrap_err().to_string().contains("no price-and-demand row"));
+        read_price_and_demand(
+            &price_fixture("VIC1"),
+            "p.csv",
+            "VIC1",
+            other,
+            &mut pd,
+            &mut errors,
+        );
+        assert!(
+            build_profile("VIC1", other, &pd, &pv)
+                .unwrap_err()
+                .to_string()
+                .contains("no price-and-demand row")
+        );
         assert!(errors.is_empty());
     }
 
@@ -345,7 +552,14 @@ mod tests {
         let mut text = price_fixture("QLD1");
         text.push_str("QLD1,2023/06/13 00:05:00,1,1,TRADE\n");
         let mut errors = vec![];
-        read_price_and_demand(&text, "p.csv", "QLD1", date(), &mut PriceDemand::default(), &mut errors);
+        read_price_and_demand(
+            &text,
+            "p.csv",
+            "QLD1",
+            date(),
+            &mut PriceDemand::default(),
+            &mut errors,
+        );
         assert!(errors[0].message.contains("duplicate"), "{errors:?}");
     }
 

@@ -36,9 +36,21 @@ fn percentile_ms(samples: &mut [f64], q: f64) -> f64 {
 pub fn run(args: BenchArgs) -> Result<()> {
     let profile = profiles::load(&args.data, &args.date, &args.region)?;
     println!("bench: region {} {}, one thread", args.region, args.date);
-    for (action_mode, reward_mode) in [(ActionMode::Battery, RewardMode::Linear), (ActionMode::Paper, RewardMode::Paper)] {
-        let config = EnvConfig { action_mode, reward_mode, obs_mode: ObsMode::Unc, ..EnvConfig::default() };
-        let mut env = Environment::new(config, profile.clone(), NoiseModel::new(Distribution::Uniform, 0.1)?)?;
+    for (action_mode, reward_mode) in [
+        (ActionMode::Battery, RewardMode::Linear),
+        (ActionMode::Paper, RewardMode::Paper),
+    ] {
+        let config = EnvConfig {
+            action_mode,
+            reward_mode,
+            obs_mode: ObsMode::Unc,
+            ..EnvConfig::default()
+        };
+        let mut env = Environment::new(
+            config,
+            profile.clone(),
+            NoiseModel::new(Distribution::Uniform, 0.1)?,
+        )?;
         env.reset(Some(0));
         // A cheap deterministic action sequence that exercises clip, rescale and repair.
         let mut a = 0.37_f64;
@@ -82,19 +94,42 @@ pub fn run(args: BenchArgs) -> Result<()> {
         percentile_ms(&mut times, 0.9)
     );
 
-    // The MILP case: deep negative prices make the LP charge and discharge at once to import more.
+    // How often do the shipped days need binaries at all? (All regions, the paper's five noises.)
+    let (mut days, mut with_binaries) = (0, 0);
+    for (region, _) in crate::aemo::REGIONS {
+        let base = profiles::load(&args.data, &args.date, region)?;
+        for dist in Distribution::PAPER_FIVE {
+            let noise = NoiseModel::new(dist, 0.1)?;
+            for seed in 0..20 {
+                let day = bess_core::Scenario::sample(&base, &noise, seed).realised;
+                days += 1;
+                with_binaries += usize::from(
+                    optimum::solve(&system, &day)?
+                        .schedule
+                        .report
+                        .used_integer_variables,
+                );
+            }
+        }
+    }
+    println!(
+        "optimum on shipped days: {with_binaries} of {days} (5 regions x 5 distributions x 20 seeds) needed binaries"
+    );
+
+    // The MILP case: the day opens at deep negative prices with the battery at its soft ceiling,
+    // so the LP would charge and discharge at once to import more; binaries forbid it.
     let mut milp_times = Vec::new();
     let mut binaries_used = 0;
     for seed in 0..args.solves.min(50) {
         let mut day = bess_core::Scenario::sample(&profile, &noise, seed).realised;
-        negative_midday(&mut day);
+        negative_night(&mut day);
         let start = Instant::now();
         let solution = optimum::solve(&system, &day)?;
         milp_times.push(start.elapsed().as_secs_f64());
         binaries_used += usize::from(solution.schedule.report.used_integer_variables);
     }
     println!(
-        "optimum MILP case (tariff -1 $/kWh 10:00-15:00), {} days, {} needed binaries: median {:.2} ms, p90 {:.2} ms",
+        "optimum MILP case (tariff -1 $/kWh 00:00-08:00), {} days, {} needed binaries: median {:.2} ms, p90 {:.2} ms",
         milp_times.len(),
         binaries_used,
         percentile_ms(&mut milp_times, 0.5),
@@ -103,9 +138,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// Set the tariff to -1 $/kWh from 10:00 to 15:00 (the kind of day SA sees in spring).
-pub fn negative_midday(day: &mut Day) {
-    for t in 20..30 {
+/// Set the tariff to -1 $/kWh from 00:00 to 08:00, while the battery starts full.
+pub fn negative_night(day: &mut Day) {
+    for t in 0..16 {
         day.tariff[t] = -1.0;
     }
 }

@@ -14,18 +14,31 @@ pub const EVALUATION_SEED_BASE: u64 = 1_000_000;
 
 /// The solvers every evaluation runs, optimum first (the others' gaps are taken against it).
 pub fn standard_solvers() -> Vec<Box<dyn Controller>> {
-    vec![Box::new(Optimum::default()), Box::new(DayAhead::default()), Box::new(PriceRule::default()), Box::new(GridOnly)]
+    vec![
+        Box::new(Optimum::default()),
+        Box::new(DayAhead::default()),
+        Box::new(PriceRule::default()),
+        Box::new(GridOnly),
+    ]
 }
 
 /// One solver's day: its trace, and the time it took to plan and roll out.
-pub fn timed_run(solver: &mut dyn Controller, scenario: &Scenario, system: &SystemConfig) -> Result<(DayTrace, f64)> {
+pub fn timed_run(
+    solver: &mut dyn Controller,
+    scenario: &Scenario,
+    system: &SystemConfig,
+) -> Result<(DayTrace, f64)> {
     let start = Instant::now();
     let trace = run_day(solver, scenario, system)?;
     Ok((trace, start.elapsed().as_secs_f64()))
 }
 
 /// Run every solver on `scenario`; the first must be the optimum.
-pub fn score_day(solvers: &mut [Box<dyn Controller>], scenario: &Scenario, system: &SystemConfig) -> Result<Vec<(DayTrace, DayMetrics)>> {
+pub fn score_day(
+    solvers: &mut [Box<dyn Controller>],
+    scenario: &Scenario,
+    system: &SystemConfig,
+) -> Result<Vec<(DayTrace, DayMetrics)>> {
     let mut results = Vec::with_capacity(solvers.len());
     let mut optimum_cost = None;
     for solver in solvers.iter_mut() {
@@ -107,8 +120,20 @@ pub fn format_table(report: &PairReport) -> String {
 /// CSV: one row per pair and solver, mean and worst of every figure.
 pub fn csv_rows(reports: &[PairReport]) -> String {
     let fields = [
-        "cost", "adjusted_cost", "gap_pct", "grid_kwh", "throughput_kwh", "soc_violations", "soc_min", "soc_end",
-        "unserved_kwh", "curtailed_kwh", "clip_interventions", "rescale_interventions", "repair_interventions", "wall_time_s",
+        "cost",
+        "adjusted_cost",
+        "gap_pct",
+        "grid_kwh",
+        "throughput_kwh",
+        "soc_violations",
+        "soc_min",
+        "soc_end",
+        "unserved_kwh",
+        "curtailed_kwh",
+        "clip_interventions",
+        "rescale_interventions",
+        "repair_interventions",
+        "wall_time_s",
     ];
     let mut out = String::from("region,distribution,envelope,days,solver,share_meeting_end_target");
     for f in fields {
@@ -119,9 +144,20 @@ pub fn csv_rows(reports: &[PairReport]) -> String {
         for s in &r.solvers {
             let row = |m: &DayMetrics| -> [f64; 14] {
                 [
-                    m.cost, m.adjusted_cost, m.gap_pct, m.grid_kwh, m.throughput_kwh, m.soc_violations as f64, m.soc_min, m.soc_end,
-                    m.unserved_kwh, m.curtailed_kwh, m.clip_interventions as f64, m.rescale_interventions as f64,
-                    m.repair_interventions as f64, m.wall_time_s,
+                    m.cost,
+                    m.adjusted_cost,
+                    m.gap_pct,
+                    m.grid_kwh,
+                    m.throughput_kwh,
+                    m.soc_violations as f64,
+                    m.soc_min,
+                    m.soc_end,
+                    m.unserved_kwh,
+                    m.curtailed_kwh,
+                    m.clip_interventions as f64,
+                    m.rescale_interventions as f64,
+                    m.repair_interventions as f64,
+                    m.wall_time_s,
                 ]
             };
             let mut mean = row(&s.summary.mean);

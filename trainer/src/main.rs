@@ -13,7 +13,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "trainer", version, about = "Battery-storage scheduling simulator: data import, evaluation and training")]
+#[command(
+    name = "trainer",
+    version,
+    about = "Battery-storage scheduling simulator: data import, evaluation and training"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -136,8 +140,14 @@ fn regions(arg: &str) -> Result<Vec<&'static str>> {
     }
     arg.split(',')
         .map(|r| {
-            let id = aemo::region_id(r.trim()).with_context(|| format!("--region `{r}` is not one of NSW, QLD, SA, TAS, VIC, all"))?;
-            Ok(aemo::REGIONS.iter().find(|(_, i)| *i == id).expect("known id").0)
+            let id = aemo::region_id(r.trim()).with_context(|| {
+                format!("--region `{r}` is not one of NSW, QLD, SA, TAS, VIC, all")
+            })?;
+            Ok(aemo::REGIONS
+                .iter()
+                .find(|(_, i)| *i == id)
+                .expect("known id")
+                .0)
         })
         .collect()
 }
@@ -160,8 +170,10 @@ fn system_config(path: &Option<PathBuf>) -> Result<SystemConfig> {
     let system = match path {
         None => SystemConfig::default(),
         Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-            serde_json::from_str(&text).with_context(|| format!("{}: not a valid system configuration", path.display()))?
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?;
+            serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a valid system configuration", path.display()))?
         }
     };
     system.validate().context("system configuration")?;
@@ -172,10 +184,15 @@ fn import_aemo(args: ImportArgs) -> Result<()> {
     let date = aemo::parse_date(&args.date)?;
     let mut texts = Vec::new();
     for path in &args.price_demand {
-        texts.push((path.display().to_string(), std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?));
+        texts.push((
+            path.display().to_string(),
+            std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?,
+        ));
     }
     let pv_name = args.rooftop_pv.display().to_string();
-    let pv_text = std::fs::read_to_string(&args.rooftop_pv).with_context(|| format!("cannot read {pv_name}"))?;
+    let pv_text = std::fs::read_to_string(&args.rooftop_pv)
+        .with_context(|| format!("cannot read {pv_name}"))?;
     let mut errors = Vec::new();
     let mut built = Vec::new();
     for region in regions(&args.region)? {
@@ -193,14 +210,20 @@ fn import_aemo(args: ImportArgs) -> Result<()> {
         for e in errors.iter().take(20) {
             eprintln!("{e}");
         }
-        bail!("{} bad row{} in the AEMO files; nothing was written", errors.len(), if errors.len() == 1 { "" } else { "s" });
+        bail!(
+            "{} bad row{} in the AEMO files; nothing was written",
+            errors.len(),
+            if errors.len() == 1 { "" } else { "s" }
+        );
     }
     let folder = args.out.join(&args.date);
-    std::fs::create_dir_all(&folder).with_context(|| format!("cannot create {}", folder.display()))?;
+    std::fs::create_dir_all(&folder)
+        .with_context(|| format!("cannot create {}", folder.display()))?;
     let mut manifest_regions = Vec::new();
     for (region, profile) in &built {
         let path = profiles::profile_path(&args.out, &args.date, region);
-        std::fs::write(&path, profile.day.to_csv_string()).with_context(|| format!("cannot write {}", path.display()))?;
+        std::fs::write(&path, profile.day.to_csv_string())
+            .with_context(|| format!("cannot write {}", path.display()))?;
         let tariff = &profile.day.tariff;
         manifest_regions.push(profiles::RegionManifest {
             region: region.to_string(),
@@ -208,25 +231,53 @@ fn import_aemo(args: ImportArgs) -> Result<()> {
             file: format!("{region}.csv"),
             scale_kw_per_mw: profile.scale_kw_per_mw,
             peak_underlying_mw: profile.peak_underlying_mw,
-            peak_underlying_kw: profile.day.demand_kw.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            peak_underlying_kw: profile
+                .day
+                .demand_kw
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max),
             tariff_min: tariff.iter().copied().fold(f64::INFINITY, f64::min),
             tariff_max: tariff.iter().copied().fold(f64::NEG_INFINITY, f64::max),
         });
-        println!("{region}: scale {:.6} kW/MW (regional peak {:.1} MW) -> {}", profile.scale_kw_per_mw, profile.peak_underlying_mw, path.display());
+        println!(
+            "{region}: scale {:.6} kW/MW (regional peak {:.1} MW) -> {}",
+            profile.scale_kw_per_mw,
+            profile.peak_underlying_mw,
+            path.display()
+        );
     }
-    let file_name = |p: &PathBuf| p.file_name().map_or_else(|| p.display().to_string(), |n| n.to_string_lossy().into_owned());
+    let file_name = |p: &PathBuf| {
+        p.file_name().map_or_else(
+            || p.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        )
+    };
     let manifest = profiles::Manifest {
         date: args.date.clone(),
         source: "Source: AEMO (aggregated price and demand data; MMSDM ROOFTOP_PV_ACTUAL)".into(),
-        generated_by: format!("trainer import-aemo --date {} --region {}", args.date, args.region),
+        generated_by: format!(
+            "trainer import-aemo --date {} --region {}",
+            args.date, args.region
+        ),
         trainer_version: env!("CARGO_PKG_VERSION").into(),
         interval_minutes: 30,
-        time_convention: "row i covers the half-hour ending at 00:30 + 30 i minutes, NEM time (UTC+10)".into(),
-        inputs: args.price_demand.iter().map(file_name).chain([file_name(&args.rooftop_pv)]).collect(),
+        time_convention:
+            "row i covers the half-hour ending at 00:30 + 30 i minutes, NEM time (UTC+10)".into(),
+        inputs: args
+            .price_demand
+            .iter()
+            .map(file_name)
+            .chain([file_name(&args.rooftop_pv)])
+            .collect(),
         regions: manifest_regions,
     };
     let manifest_path = folder.join("profiles.json");
-    std::fs::write(&manifest_path, serde_json::to_string_pretty(&manifest)? + "\n").with_context(|| format!("cannot write {}", manifest_path.display()))?;
+    std::fs::write(
+        &manifest_path,
+        serde_json::to_string_pretty(&manifest)? + "\n",
+    )
+    .with_context(|| format!("cannot write {}", manifest_path.display()))?;
     Ok(())
 }
 
@@ -235,13 +286,18 @@ fn noise(dist: Distribution, envelope: f64) -> Result<NoiseModel> {
 }
 
 fn scenario(args: ScenarioArgs) -> Result<()> {
-    let [region] = regions(&args.region)?[..] else { bail!("--region takes one region here") };
-    let [dist] = distributions(&args.dist)?[..] else { bail!("--dist takes one distribution here") };
+    let [region] = regions(&args.region)?[..] else {
+        bail!("--region takes one region here")
+    };
+    let [dist] = distributions(&args.dist)?[..] else {
+        bail!("--dist takes one distribution here")
+    };
     let profile = profiles::load(&args.day.data, &args.day.date, region)?;
     let realised = Scenario::sample(&profile, &noise(dist, args.day.envelope)?, args.seed).realised;
     let csv = realised.to_csv_string();
     match args.out {
-        Some(path) => std::fs::write(&path, csv).with_context(|| format!("cannot write {}", path.display()))?,
+        Some(path) => std::fs::write(&path, csv)
+            .with_context(|| format!("cannot write {}", path.display()))?,
         None => print!("{csv}"),
     }
     Ok(())
@@ -250,7 +306,10 @@ fn scenario(args: ScenarioArgs) -> Result<()> {
 fn evaluate(args: EvaluateArgs) -> Result<()> {
     let system = system_config(&args.day_args.system)?;
     let mut reports = Vec::new();
-    let names: Vec<String> = evaluation::standard_solvers().iter().map(|s| s.name().to_string()).collect();
+    let names: Vec<String> = evaluation::standard_solvers()
+        .iter()
+        .map(|s| s.name().to_string())
+        .collect();
     if let Some(path) = &args.day {
         let day: Day = profiles::load_day_csv(path)?;
         let scenario = Scenario::from_realised(day);
@@ -266,10 +325,18 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
         });
     } else {
         let dists = distributions(&args.dist)?;
-        let pairs: Vec<(&str, Distribution)> =
-            regions(&args.region)?.into_iter().flat_map(|r| dists.iter().map(move |&d| (r, d))).collect();
+        let pairs: Vec<(&str, Distribution)> = regions(&args.region)?
+            .into_iter()
+            .flat_map(|r| dists.iter().map(move |&d| (r, d)))
+            .collect();
         let bar = ProgressBar::new(pairs.len() as u64 * args.days);
-        bar.set_style(ProgressStyle::with_template("{prefix:>12} [{bar:30}] {pos}/{len} days, {per_sec}, eta {eta}").expect("valid template").progress_chars("=> "));
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{prefix:>12} [{bar:30}] {pos}/{len} days, {per_sec}, eta {eta}",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
+        );
         let seeds: Vec<u64> = (0..args.days).map(|i| args.seed_base + i).collect();
         for (region, dist) in pairs {
             bar.set_prefix(format!("{region}/{}", dist.name()));
@@ -303,10 +370,12 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
     }
     if let Some(path) = &args.json {
         let doc = serde_json::json!({ "system": system, "reports": reports });
-        std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n").with_context(|| format!("cannot write {}", path.display()))?;
+        std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
     }
     if let Some(path) = &args.csv {
-        std::fs::write(path, evaluation::csv_rows(&reports)).with_context(|| format!("cannot write {}", path.display()))?;
+        std::fs::write(path, evaluation::csv_rows(&reports))
+            .with_context(|| format!("cannot write {}", path.display()))?;
     }
     Ok(())
 }

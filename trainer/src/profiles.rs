@@ -10,7 +10,9 @@ pub const DEFAULT_DATE: &str = "2023-06-13";
 
 /// `data/` of this checkout, so commands work from any working directory.
 pub fn default_data_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("data")
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("data")
 }
 
 /// The raw AEMO rows beside the checkout (`../shared/data/aemo/`), the importer's default input.
@@ -29,7 +31,8 @@ pub fn load(data_dir: &Path, date: &str, region: &str) -> Result<Day> {
 }
 
 pub fn load_day_csv(path: &Path) -> Result<Day> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     Ok(Day::from_csv_str(&text, &path.display().to_string())?)
 }
 

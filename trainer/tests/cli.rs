@@ -5,7 +5,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn trainer(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_trainer")).args(args).output().expect("trainer runs")
+    Command::new(env!("CARGO_BIN_EXE_trainer"))
+        .args(args)
+        .output()
+        .expect("trainer runs")
 }
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -23,24 +26,44 @@ fn stderr(out: &Output) -> String {
 fn exported_day_is_scored_like_the_sampled_one() {
     let dir = temp_dir("export");
     let day = dir.join("day.csv");
-    let out = trainer(&["scenario", "--region", "SA", "--dist", "beta", "--seed", "7", "--out", day.to_str().unwrap()]);
+    let out = trainer(&[
+        "scenario",
+        "--region",
+        "SA",
+        "--dist",
+        "beta",
+        "--seed",
+        "7",
+        "--out",
+        day.to_str().unwrap(),
+    ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let text = std::fs::read_to_string(&day).unwrap();
     assert!(text.starts_with("interval,demand_kw,pv_kw,tariff,battery_cost\n"));
     assert_eq!(text.lines().count(), 49);
 
     let json = dir.join("eval.json");
-    let out = trainer(&["evaluate", "--day", day.to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    let out = trainer(&[
+        "evaluate",
+        "--day",
+        day.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let stdout = String::from_utf8_lossy(&out.stdout);
     for solver in ["optimum", "day-ahead", "price-rule", "grid-only"] {
         assert!(stdout.contains(solver), "{stdout}");
     }
-    let doc: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let solvers = doc["reports"][0]["solvers"].as_array().unwrap();
     let optimum = solvers[0]["summary"]["mean"]["cost"].as_f64().unwrap();
     for s in solvers {
-        assert!(s["summary"]["mean"]["adjusted_cost"].as_f64().unwrap() >= optimum - 1e-6, "{s}");
+        assert!(
+            s["summary"]["mean"]["adjusted_cost"].as_f64().unwrap() >= optimum - 1e-6,
+            "{s}"
+        );
     }
     // The day given as realised has no separate forecast: day-ahead is the optimum itself.
     let day_ahead = solvers[1]["summary"]["mean"]["cost"].as_f64().unwrap();
@@ -51,51 +74,131 @@ fn exported_day_is_scored_like_the_sampled_one() {
 fn evaluate_writes_csv_for_several_pairs() {
     let dir = temp_dir("pairs");
     let csv = dir.join("eval.csv");
-    let out = trainer(&["evaluate", "--region", "TAS,VIC", "--dist", "normal,lognormal", "--days", "3", "--csv", csv.to_str().unwrap()]);
+    let out = trainer(&[
+        "evaluate",
+        "--region",
+        "TAS,VIC",
+        "--dist",
+        "normal,lognormal",
+        "--days",
+        "3",
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let text = std::fs::read_to_string(&csv).unwrap();
     // Header + 2 regions × 2 distributions × 4 solvers.
     assert_eq!(text.lines().count(), 1 + 16, "{text}");
-    assert!(text.lines().nth(1).unwrap().starts_with("TAS,normal,0.1,3,optimum,1,"), "{text}");
+    assert!(
+        text.lines()
+            .nth(1)
+            .unwrap()
+            .starts_with("TAS,normal,0.1,3,optimum,1,"),
+        "{text}"
+    );
 }
 
 #[test]
 fn bad_input_is_a_clear_error() {
     let dir = temp_dir("bad");
     let day = dir.join("bad.csv");
-    std::fs::write(&day, "interval,demand_kw,pv_kw,tariff,battery_cost\n0,100,0,0.1,0.02\n1,oops,0,0.1,0.02\n").unwrap();
+    std::fs::write(
+        &day,
+        "interval,demand_kw,pv_kw,tariff,battery_cost\n0,100,0,0.1,0.02\n1,oops,0,0.1,0.02\n",
+    )
+    .unwrap();
     let out = trainer(&["evaluate", "--day", day.to_str().unwrap()]);
     assert!(!out.status.success());
     assert!(stderr(&out).contains("bad.csv, line 3"), "{}", stderr(&out));
 
     let out = trainer(&["evaluate", "--region", "WA"]);
-    assert!(!out.status.success() && stderr(&out).contains("--region `WA`"), "{}", stderr(&out));
+    assert!(
+        !out.status.success() && stderr(&out).contains("--region `WA`"),
+        "{}",
+        stderr(&out)
+    );
 
     let out = trainer(&["evaluate", "--dist", "cauchy"]);
-    assert!(!out.status.success() && stderr(&out).contains("--dist `cauchy`"), "{}", stderr(&out));
+    assert!(
+        !out.status.success() && stderr(&out).contains("--dist `cauchy`"),
+        "{}",
+        stderr(&out)
+    );
 
-    let out = trainer(&["scenario", "--region", "SA", "--seed", "1", "--envelope", "NaN"]);
-    assert!(!out.status.success() && stderr(&out).contains("envelope"), "{}", stderr(&out));
+    let out = trainer(&[
+        "scenario",
+        "--region",
+        "SA",
+        "--seed",
+        "1",
+        "--envelope",
+        "NaN",
+    ]);
+    assert!(
+        !out.status.success() && stderr(&out).contains("envelope"),
+        "{}",
+        stderr(&out)
+    );
 
     let system = dir.join("system.json");
     std::fs::write(&system, r#"{"capacity_kwh": 0}"#).unwrap();
-    let out = trainer(&["evaluate", "--days", "1", "--system", system.to_str().unwrap()]);
-    assert!(!out.status.success() && stderr(&out).contains("capacity_kwh"), "{}", stderr(&out));
+    let out = trainer(&[
+        "evaluate",
+        "--days",
+        "1",
+        "--system",
+        system.to_str().unwrap(),
+    ]);
+    assert!(
+        !out.status.success() && stderr(&out).contains("capacity_kwh"),
+        "{}",
+        stderr(&out)
+    );
 
     std::fs::write(&system, r#"{"capacity": 5}"#).unwrap();
-    let out = trainer(&["evaluate", "--days", "1", "--system", system.to_str().unwrap()]);
-    assert!(!out.status.success() && stderr(&out).contains("unknown field `capacity`"), "{}", stderr(&out));
+    let out = trainer(&[
+        "evaluate",
+        "--days",
+        "1",
+        "--system",
+        system.to_str().unwrap(),
+    ]);
+    assert!(
+        !out.status.success() && stderr(&out).contains("unknown field `capacity`"),
+        "{}",
+        stderr(&out)
+    );
 
     let out = trainer(&["evaluate", "--date", "2031-01-01", "--days", "1"]);
-    assert!(!out.status.success() && stderr(&out).contains("2031-01-01"), "{}", stderr(&out));
+    assert!(
+        !out.status.success() && stderr(&out).contains("2031-01-01"),
+        "{}",
+        stderr(&out)
+    );
 
     // A malformed AEMO file: the error names file and line, and nothing is written.
     let aemo = dir.join("PRICE_AND_DEMAND_202306_SA1.csv");
-    std::fs::write(&aemo, "REGION,SETTLEMENTDATE,TOTALDEMAND,RRP,PERIODTYPE\nSA1,2023/06/13 00:05:00,1200,x,TRADE\n").unwrap();
+    std::fs::write(
+        &aemo,
+        "REGION,SETTLEMENTDATE,TOTALDEMAND,RRP,PERIODTYPE\nSA1,2023/06/13 00:05:00,1200,x,TRADE\n",
+    )
+    .unwrap();
     let out_dir = dir.join("data");
-    let out = trainer(&["import-aemo", "--region", "SA", "--price-demand", aemo.to_str().unwrap(), "--out", out_dir.to_str().unwrap()]);
+    let out = trainer(&[
+        "import-aemo",
+        "--region",
+        "SA",
+        "--price-demand",
+        aemo.to_str().unwrap(),
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
     assert!(!out.status.success());
-    assert!(stderr(&out).contains("PRICE_AND_DEMAND_202306_SA1.csv:2:"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("PRICE_AND_DEMAND_202306_SA1.csv:2:"),
+        "{}",
+        stderr(&out)
+    );
     assert!(!out_dir.exists(), "nothing may be written after a bad row");
 }
 
@@ -106,15 +209,28 @@ fn shipped_profiles_rebuild_from_the_raw_aemo_rows() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let shared = root.join("../shared/data/aemo");
     if !shared.join("price_and_demand_2023-06-13.csv").exists() {
-        eprintln!("SKIPPED shipped_profiles_rebuild_from_the_raw_aemo_rows: {} is not present", shared.display());
+        eprintln!(
+            "SKIPPED shipped_profiles_rebuild_from_the_raw_aemo_rows: {} is not present",
+            shared.display()
+        );
         return;
     }
     let out_dir = temp_dir("rebuild");
     let out = trainer(&["import-aemo", "--out", out_dir.to_str().unwrap()]);
     assert!(out.status.success(), "{}", stderr(&out));
-    for file in ["NSW.csv", "QLD.csv", "SA.csv", "TAS.csv", "VIC.csv", "profiles.json"] {
+    for file in [
+        "NSW.csv",
+        "QLD.csv",
+        "SA.csv",
+        "TAS.csv",
+        "VIC.csv",
+        "profiles.json",
+    ] {
         let rebuilt = std::fs::read(out_dir.join("2023-06-13").join(file)).unwrap();
         let shipped = std::fs::read(root.join("data/2023-06-13").join(file)).unwrap();
-        assert!(rebuilt == shipped, "data/2023-06-13/{file} differs from its rebuild; run `trainer import-aemo`");
+        assert!(
+            rebuilt == shipped,
+            "data/2023-06-13/{file} differs from its rebuild; run `trainer import-aemo`"
+        );
     }
 }

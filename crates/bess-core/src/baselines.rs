@@ -52,11 +52,16 @@ impl Controller for PriceRule {
         "price-rule"
     }
 
-    fn begin_day(&mut self, scenario: &Scenario, system: &SystemConfig) -> Result<PlanReport, SolverError> {
+    fn begin_day(
+        &mut self,
+        scenario: &Scenario,
+        system: &SystemConfig,
+    ) -> Result<PlanReport, SolverError> {
         let forecast = &scenario.nominal;
         self.charge_below = percentile(&forecast.tariff, PRICE_RULE_CHARGE_PERCENTILE);
         self.discharge_above = percentile(&forecast.tariff, PRICE_RULE_DISCHARGE_PERCENTILE);
-        let step_soc = forecast.dt_h * system.eta_charge * system.battery_power_kw / system.capacity_kwh;
+        let step_soc =
+            forecast.dt_h * system.eta_charge * system.battery_power_kw / system.capacity_kwh;
         let mut cheap_after = 0usize;
         self.reserve = vec![0.0; forecast.len()];
         for t in (0..forecast.len()).rev() {
@@ -66,7 +71,10 @@ impl Controller for PriceRule {
                 cheap_after += 1;
             }
         }
-        Ok(PlanReport { status: SolverStatus::NotApplicable, ..PlanReport::default() })
+        Ok(PlanReport {
+            status: SolverStatus::NotApplicable,
+            ..PlanReport::default()
+        })
     }
 
     fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
@@ -77,7 +85,8 @@ impl Controller for PriceRule {
             let room = (s.soc_soft_max - ctx.soc).max(0.0) * s.capacity_kwh / (s.eta_charge * dt);
             -room.min(s.battery_power_kw)
         } else if tariff > self.discharge_above {
-            let spare = (ctx.soc - self.reserve[ctx.t]).max(0.0) * s.capacity_kwh * s.eta_discharge / dt;
+            let spare =
+                (ctx.soc - self.reserve[ctx.t]).max(0.0) * s.capacity_kwh * s.eta_discharge / dt;
             spare.min(s.battery_power_kw)
         } else {
             0.0
@@ -98,22 +107,33 @@ impl Controller for DayAhead {
         "day-ahead"
     }
 
-    fn begin_day(&mut self, scenario: &Scenario, system: &SystemConfig) -> Result<PlanReport, SolverError> {
-        let solution = optimum::solve(system, &scenario.nominal)
-            .map_err(|e| SolverError::Failed { solver: "day-ahead".into(), message: e.to_string() })?;
+    fn begin_day(
+        &mut self,
+        scenario: &Scenario,
+        system: &SystemConfig,
+    ) -> Result<PlanReport, SolverError> {
+        let solution =
+            optimum::solve(system, &scenario.nominal).map_err(|e| SolverError::Failed {
+                solver: "day-ahead".into(),
+                message: e.to_string(),
+            })?;
         self.battery_kw = solution
             .schedule
             .set_points
             .iter()
             .map(|sp| match *sp {
-                SetPoint::GridAndBattery { battery_kw, .. } | SetPoint::Battery { battery_kw } => battery_kw,
+                SetPoint::GridAndBattery { battery_kw, .. } | SetPoint::Battery { battery_kw } => {
+                    battery_kw
+                }
             })
             .collect();
         Ok(solution.schedule.report)
     }
 
     fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
-        SetPoint::Battery { battery_kw: self.battery_kw[ctx.t] }
+        SetPoint::Battery {
+            battery_kw: self.battery_kw[ctx.t],
+        }
     }
 }
 

@@ -73,32 +73,79 @@ pub struct ConfigError {
 impl SystemConfig {
     /// The paper's lossless model (efficiencies 1.0).
     pub fn lossless() -> Self {
-        Self { eta_charge: 1.0, eta_discharge: 1.0, ..Self::default() }
+        Self {
+            eta_charge: 1.0,
+            eta_discharge: 1.0,
+            ..Self::default()
+        }
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
         let check = |field, value: f64, ok: bool, reason| {
-            if value.is_finite() && ok { Ok(()) } else { Err(ConfigError { field, value, reason }) }
+            if value.is_finite() && ok {
+                Ok(())
+            } else {
+                Err(ConfigError {
+                    field,
+                    value,
+                    reason,
+                })
+            }
         };
-        check("capacity_kwh", self.capacity_kwh, self.capacity_kwh > 0.0, "must be a positive energy")?;
-        check("battery_power_kw", self.battery_power_kw, self.battery_power_kw >= 0.0, "must be >= 0")?;
-        check("grid_max_kw", self.grid_max_kw, self.grid_max_kw >= 0.0, "must be >= 0")?;
-        check("soc_initial", self.soc_initial, (0.0..=1.0).contains(&self.soc_initial), "must be in [0, 1]")?;
-        check("eta_charge", self.eta_charge, self.eta_charge > 0.0 && self.eta_charge <= 1.0, "must be in (0, 1]")?;
+        check(
+            "capacity_kwh",
+            self.capacity_kwh,
+            self.capacity_kwh > 0.0,
+            "must be a positive energy",
+        )?;
+        check(
+            "battery_power_kw",
+            self.battery_power_kw,
+            self.battery_power_kw >= 0.0,
+            "must be >= 0",
+        )?;
+        check(
+            "grid_max_kw",
+            self.grid_max_kw,
+            self.grid_max_kw >= 0.0,
+            "must be >= 0",
+        )?;
+        check(
+            "soc_initial",
+            self.soc_initial,
+            (0.0..=1.0).contains(&self.soc_initial),
+            "must be in [0, 1]",
+        )?;
+        check(
+            "eta_charge",
+            self.eta_charge,
+            self.eta_charge > 0.0 && self.eta_charge <= 1.0,
+            "must be in (0, 1]",
+        )?;
         check(
             "eta_discharge",
             self.eta_discharge,
             self.eta_discharge > 0.0 && self.eta_discharge <= 1.0,
             "must be in (0, 1]",
         )?;
-        check("soc_soft_min", self.soc_soft_min, (0.0..=1.0).contains(&self.soc_soft_min), "must be in [0, 1]")?;
+        check(
+            "soc_soft_min",
+            self.soc_soft_min,
+            (0.0..=1.0).contains(&self.soc_soft_min),
+            "must be in [0, 1]",
+        )?;
         check(
             "soc_soft_max",
             self.soc_soft_max,
             (self.soc_soft_min..=1.0).contains(&self.soc_soft_max),
             "must be in [soc_soft_min, 1]",
         )?;
-        check("soc_end_target", self.soc_end_target, (0.0..=1.0).contains(&self.soc_end_target), "must be in [0, 1]")?;
+        check(
+            "soc_end_target",
+            self.soc_end_target,
+            (0.0..=1.0).contains(&self.soc_end_target),
+            "must be in [0, 1]",
+        )?;
         Ok(())
     }
 
@@ -120,7 +167,8 @@ impl SystemConfig {
     /// Largest charge (kW, >= 0) the hard SOC ceiling 1 allows this interval, within the power limit.
     #[inline]
     pub fn max_charge_kw(&self, soc: f64, dt_h: f64) -> f64 {
-        ((1.0 - soc).max(0.0) * self.capacity_kwh / (self.eta_charge * dt_h)).min(self.battery_power_kw)
+        ((1.0 - soc).max(0.0) * self.capacity_kwh / (self.eta_charge * dt_h))
+            .min(self.battery_power_kw)
     }
 
     /// Energy (kWh bought from the grid) needed to lift `soc` to the end target:
@@ -145,11 +193,26 @@ mod tests {
     #[test]
     fn default_is_valid_and_zero_capacity_is_not() {
         SystemConfig::default().validate().unwrap();
-        let err = SystemConfig { capacity_kwh: 0.0, ..Default::default() }.validate().unwrap_err();
+        let err = SystemConfig {
+            capacity_kwh: 0.0,
+            ..Default::default()
+        }
+        .validate()
+        .unwrap_err();
         assert_eq!(err.field, "capacity_kwh");
-        let err = SystemConfig { eta_charge: f64::NAN, ..Default::default() }.validate().unwrap_err();
+        let err = SystemConfig {
+            eta_charge: f64::NAN,
+            ..Default::default()
+        }
+        .validate()
+        .unwrap_err();
         assert_eq!(err.field, "eta_charge");
-        let err = SystemConfig { soc_soft_max: 0.1, ..Default::default() }.validate().unwrap_err();
+        let err = SystemConfig {
+            soc_soft_max: 0.1,
+            ..Default::default()
+        }
+        .validate()
+        .unwrap_err();
         assert_eq!(err.field, "soc_soft_max");
     }
 

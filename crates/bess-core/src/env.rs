@@ -127,7 +127,11 @@ pub enum EnvError {
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
     #[error("action has {got} numbers, the {mode:?} action mode takes {expected}")]
-    ActionShape { mode: ActionMode, expected: usize, got: usize },
+    ActionShape {
+        mode: ActionMode,
+        expected: usize,
+        got: usize,
+    },
     #[error("action[{index}] = {value} is not a finite number")]
     ActionNotFinite { index: usize, value: f64 },
     #[error("step() called after the day ended; call reset()")]
@@ -176,10 +180,18 @@ pub fn simulate_interval(
 ) -> IntervalOutcome {
     let day = &scenario.realised;
     let dt = day.dt_h;
-    let safety = SafetyLayer::new(system).apply(soc, dt, day.demand_kw[t], day.pv_kw[t], grid_kw, battery_kw);
+    let safety = SafetyLayer::new(system).apply(
+        soc,
+        dt,
+        day.demand_kw[t],
+        day.pv_kw[t],
+        grid_kw,
+        battery_kw,
+    );
     // The clip in step 1 keeps SOC in [0, 1]; the clamp only removes round-off.
     let soc_after = system.next_soc(soc, safety.battery_kw, dt).clamp(0.0, 1.0);
-    let cost = dt * (safety.grid_kw * day.tariff[t] + safety.battery_kw.abs() * day.battery_cost[t]);
+    let cost =
+        dt * (safety.grid_kw * day.tariff[t] + safety.battery_kw.abs() * day.battery_cost[t]);
     IntervalOutcome {
         t,
         soc_before: soc,
@@ -208,7 +220,14 @@ pub fn observe(mode: ObsMode, scenario: &Scenario, t: usize, soc: f64) -> Observ
 }
 
 #[inline]
-fn observe_with_time(mode: ObsMode, scenario: &Scenario, t: usize, soc: f64, sin: f64, cos: f64) -> Observation {
+fn observe_with_time(
+    mode: ObsMode,
+    scenario: &Scenario,
+    t: usize,
+    soc: f64,
+    sin: f64,
+    cos: f64,
+) -> Observation {
     let i = t.min(scenario.len() - 1);
     let day = &scenario.nominal;
     let mut values = [0.0; OBS_MAX];
@@ -261,7 +280,12 @@ pub fn observation_bounds(mode: ObsMode, system: &SystemConfig) -> (Vec<f64>, Ve
 
 /// The agent's action in `[-1, 1]^n` (clamped to it) as kW set points: `(p_g, p_b)`.
 #[inline]
-pub fn map_action(mode: ActionMode, system: &SystemConfig, required_kw: f64, action: &[f64]) -> (f64, f64) {
+pub fn map_action(
+    mode: ActionMode,
+    system: &SystemConfig,
+    required_kw: f64,
+    action: &[f64],
+) -> (f64, f64) {
     match mode {
         ActionMode::Paper => {
             let grid = (action[0].clamp(-1.0, 1.0) + 1.0) / 2.0 * system.grid_max_kw;
@@ -313,7 +337,11 @@ pub struct ResetInfo {
 
 enum DaySource {
     /// A fresh day per reset, drawn from the profile and noise model.
-    Sampled { nominal: Day, noise: NoiseModel, rng: ChaCha8Rng },
+    Sampled {
+        nominal: Day,
+        noise: NoiseModel,
+        rng: ChaCha8Rng,
+    },
     /// The same day on every reset (evaluation on a given realised day).
     Fixed,
 }
@@ -337,7 +365,15 @@ impl Environment {
         nominal.validate("profile")?;
         let scenario = Scenario::sample(&nominal, &noise, 0);
         let rng = ChaCha8Rng::seed_from_u64(0);
-        Ok(Self::build(config, DaySource::Sampled { nominal, noise, rng }, scenario))
+        Ok(Self::build(
+            config,
+            DaySource::Sampled {
+                nominal,
+                noise,
+                rng,
+            },
+            scenario,
+        ))
     }
 
     /// An environment that replays `scenario` on every reset.
@@ -351,13 +387,27 @@ impl Environment {
         let len = scenario.len();
         let time = (0..=len).map(|t| time_features(t, len)).collect();
         let soc = config.system.soc_initial;
-        let mut env = Self { config, source, scenario, time, tariff_max: 0.0, t: 0, soc, started: false };
+        let mut env = Self {
+            config,
+            source,
+            scenario,
+            time,
+            tariff_max: 0.0,
+            t: 0,
+            soc,
+            started: false,
+        };
         env.tariff_max = env.realised_tariff_max();
         env
     }
 
     fn realised_tariff_max(&self) -> f64 {
-        self.scenario.realised.tariff.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+        self.scenario
+            .realised
+            .tariff
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max)
     }
 
     pub fn config(&self) -> &EnvConfig {
@@ -387,23 +437,38 @@ impl Environment {
     /// Start a day. `Some(seed)` reseeds the generator (same seed, same day); `None` draws
     /// the next day from the running stream. A fixed-scenario environment replays its day.
     pub fn reset(&mut self, seed: Option<u64>) -> (Observation, ResetInfo) {
-        if let DaySource::Sampled { nominal, noise, rng } = &mut self.source {
+        if let DaySource::Sampled {
+            nominal,
+            noise,
+            rng,
+        } = &mut self.source
+        {
             if let Some(seed) = seed {
                 *rng = ChaCha8Rng::seed_from_u64(seed);
             }
-            self.scenario = Scenario::sample_with(nominal, noise, rng, seed);
+            self.scenario.resample_with(nominal, noise, rng, seed);
             self.tariff_max = self.realised_tariff_max();
         }
         self.t = 0;
         self.soc = self.config.system.soc_initial;
         self.started = true;
-        let info = ResetInfo { seed: self.scenario.seed, entropy_bits: self.scenario.entropy_bits };
+        let info = ResetInfo {
+            seed: self.scenario.seed,
+            entropy_bits: self.scenario.entropy_bits,
+        };
         (self.current_observation(), info)
     }
 
     fn current_observation(&self) -> Observation {
         let (sin, cos) = self.time[self.t];
-        observe_with_time(self.config.obs_mode, &self.scenario, self.t, self.soc, sin, cos)
+        observe_with_time(
+            self.config.obs_mode,
+            &self.scenario,
+            self.t,
+            self.soc,
+            sin,
+            cos,
+        )
     }
 
     pub fn step(&mut self, action: &[f64]) -> Result<Step, EnvError> {
@@ -415,7 +480,11 @@ impl Environment {
         }
         let mode = self.config.action_mode;
         if action.len() != mode.action_len() {
-            return Err(EnvError::ActionShape { mode, expected: mode.action_len(), got: action.len() });
+            return Err(EnvError::ActionShape {
+                mode,
+                expected: mode.action_len(),
+                got: action.len(),
+            });
         }
         if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
             return Err(EnvError::ActionNotFinite { index, value });
@@ -434,11 +503,21 @@ impl Environment {
             reward: reward_terms.total,
             terminated,
             truncated: false,
-            info: StepInfo { outcome, mapped_grid_kw: grid, mapped_battery_kw: battery, reward_terms },
+            info: StepInfo {
+                outcome,
+                mapped_grid_kw: grid,
+                mapped_battery_kw: battery,
+                reward_terms,
+            },
         })
     }
 
-    fn reward(&self, outcome: &IntervalOutcome, imbalance_mw: f64, terminated: bool) -> RewardTerms {
+    fn reward(
+        &self,
+        outcome: &IntervalOutcome,
+        imbalance_mw: f64,
+        terminated: bool,
+    ) -> RewardTerms {
         let w = &self.config.reward;
         let system = &self.config.system;
         let soc = outcome.soc_after;
@@ -450,9 +529,13 @@ impl Environment {
                 let dt = self.scenario.dt_h();
                 let weighted = dt
                     * (w.alpha_grid * outcome.safety.grid_kw / POWER_SCALE_KW * outcome.tariff
-                        + w.alpha_battery * outcome.safety.battery_kw.abs() / POWER_SCALE_KW * outcome.battery_cost);
+                        + w.alpha_battery * outcome.safety.battery_kw.abs() / POWER_SCALE_KW
+                            * outcome.battery_cost);
                 let end = w.soc_penalty_slope * (system.soc_end_target - soc).max(0.0);
-                (-libm::log(weighted.max(0.0) + w.log_floor), w.weight_end_soc * end)
+                (
+                    -libm::log(weighted.max(0.0) + w.log_floor),
+                    w.weight_end_soc * end,
+                )
             }
             RewardMode::Linear => {
                 let end = if terminated {
@@ -482,12 +565,23 @@ mod tests {
 
     fn tiny_day() -> Day {
         // Four half-hours: cheap, cheap, dear, dear.
-        Day::new(0.5, vec![2000.0; 4], vec![500.0; 4], vec![0.05, 0.05, 0.30, 0.30], vec![0.02; 4], "tiny").unwrap()
+        Day::new(
+            0.5,
+            vec![2000.0; 4],
+            vec![500.0; 4],
+            vec![0.05, 0.05, 0.30, 0.30],
+            vec![0.02; 4],
+            "tiny",
+        )
+        .unwrap()
     }
 
     #[test]
     fn hand_computed_soc_and_cost_lossless_noise_free() {
-        let config = EnvConfig { system: SystemConfig::lossless(), ..EnvConfig::default() };
+        let config = EnvConfig {
+            system: SystemConfig::lossless(),
+            ..EnvConfig::default()
+        };
         let noise = NoiseModel::new(Distribution::None, 0.1).unwrap();
         let mut env = Environment::new(config, tiny_day(), noise).unwrap();
         env.reset(Some(1));
@@ -515,25 +609,53 @@ mod tests {
 
     #[test]
     fn bad_actions_are_errors_not_panics() {
-        let mut env = Environment::new(EnvConfig::default(), tiny_day(), NoiseModel::default()).unwrap();
+        let mut env =
+            Environment::new(EnvConfig::default(), tiny_day(), NoiseModel::default()).unwrap();
         assert_eq!(env.step(&[0.0]).unwrap_err(), EnvError::NotReset);
         env.reset(Some(0));
-        assert!(matches!(env.step(&[f64::NAN]), Err(EnvError::ActionNotFinite { index: 0, .. })));
-        assert!(matches!(env.step(&[0.0, 0.0]), Err(EnvError::ActionShape { expected: 1, got: 2, .. })));
+        assert!(matches!(
+            env.step(&[f64::NAN]),
+            Err(EnvError::ActionNotFinite { index: 0, .. })
+        ));
+        assert!(matches!(
+            env.step(&[0.0, 0.0]),
+            Err(EnvError::ActionShape {
+                expected: 1,
+                got: 2,
+                ..
+            })
+        ));
         assert_eq!(env.t(), 0, "a rejected action must not advance time");
     }
 
     #[test]
     fn zero_capacity_is_rejected() {
-        let config = EnvConfig { system: SystemConfig { capacity_kwh: 0.0, ..Default::default() }, ..Default::default() };
-        let err = Environment::new(config, tiny_day(), NoiseModel::default()).err().unwrap();
+        let config = EnvConfig {
+            system: SystemConfig {
+                capacity_kwh: 0.0,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let err = Environment::new(config, tiny_day(), NoiseModel::default())
+            .err()
+            .unwrap();
         assert!(err.to_string().contains("capacity_kwh"), "{err}");
     }
 
     #[test]
     fn paper_imbalance_is_measured_before_clipping() {
-        let config = EnvConfig { action_mode: ActionMode::Paper, reward_mode: RewardMode::Paper, ..Default::default() };
-        let mut env = Environment::new(config, tiny_day(), NoiseModel::new(Distribution::None, 0.0).unwrap()).unwrap();
+        let config = EnvConfig {
+            action_mode: ActionMode::Paper,
+            reward_mode: RewardMode::Paper,
+            ..Default::default()
+        };
+        let mut env = Environment::new(
+            config,
+            tiny_day(),
+            NoiseModel::new(Distribution::None, 0.0).unwrap(),
+        )
+        .unwrap();
         env.reset(Some(0));
         // p_g = 0, p_b = -1000: a charge order with R = 1500 leaves |1500 - (-1000)| = 2.5 MW.
         let step = env.step(&[-1.0, -1.0]).unwrap();

@@ -33,9 +33,19 @@ pub struct DayMetrics {
 impl DayMetrics {
     /// `optimum_cost` is the optimum's cost on the same realised day (its adjusted cost equals
     /// its cost: it always meets the target).
-    pub fn from_trace(trace: &DayTrace, scenario: &Scenario, system: &SystemConfig, optimum_cost: f64, wall_time_s: f64) -> Self {
+    pub fn from_trace(
+        trace: &DayTrace,
+        scenario: &Scenario,
+        system: &SystemConfig,
+        optimum_cost: f64,
+        wall_time_s: f64,
+    ) -> Self {
         let dt = scenario.dt_h();
-        let mut m = DayMetrics { soc_min: trace.soc_initial, wall_time_s, ..Default::default() };
+        let mut m = DayMetrics {
+            soc_min: trace.soc_initial,
+            wall_time_s,
+            ..Default::default()
+        };
         for i in &trace.intervals {
             m.cost += i.cost;
             m.grid_kwh += dt * i.safety.grid_kw;
@@ -51,7 +61,11 @@ impl DayMetrics {
         }
         m.soc_end = trace.soc_end();
         m.meets_end_target = system.meets_end_target(m.soc_end);
-        let shortfall = if m.meets_end_target { 0.0 } else { system.end_shortfall_kwh(m.soc_end) };
+        let shortfall = if m.meets_end_target {
+            0.0
+        } else {
+            system.end_shortfall_kwh(m.soc_end)
+        };
         let realised = &scenario.realised.tariff;
         let mean_tariff = realised.iter().sum::<f64>() / realised.len() as f64;
         m.adjusted_cost = m.cost + shortfall * mean_tariff;
@@ -64,7 +78,11 @@ impl DayMetrics {
 /// gap; the absolute difference in $ is reported instead, so nothing divides by zero.
 pub fn gap_pct(adjusted_cost: f64, optimum_cost: f64) -> f64 {
     let diff = adjusted_cost - optimum_cost;
-    if optimum_cost.abs() < 1e-9 { diff } else { 100.0 * diff / optimum_cost.abs() }
+    if optimum_cost.abs() < 1e-9 {
+        diff
+    } else {
+        100.0 * diff / optimum_cost.abs()
+    }
 }
 
 /// Mean and worst of each figure over days. "Worst" is the max for costs, gaps, energies
@@ -85,7 +103,8 @@ impl Summary {
             return Summary::default();
         }
         let mean_f = |f: fn(&DayMetrics) -> f64| days.iter().map(f).sum::<f64>() / n as f64;
-        let max_f = |f: fn(&DayMetrics) -> f64| days.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
+        let max_f =
+            |f: fn(&DayMetrics) -> f64| days.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
         let min_f = |f: fn(&DayMetrics) -> f64| days.iter().map(f).fold(f64::INFINITY, f64::min);
         let max_u = |f: fn(&DayMetrics) -> u32| days.iter().map(f).max().unwrap_or(0);
         let share = days.iter().filter(|d| d.meets_end_target).count() as f64 / n as f64;
@@ -124,7 +143,12 @@ impl Summary {
             repair_interventions: max_u(|d| d.repair_interventions),
             wall_time_s: max_f(|d| d.wall_time_s),
         };
-        Summary { days: n, mean, worst, share_meeting_end_target: share }
+        Summary {
+            days: n,
+            mean,
+            worst,
+            share_meeting_end_target: share,
+        }
     }
 
     /// Exact mean number of soft-SOC violations a day (the `mean` row rounds it).
@@ -146,8 +170,20 @@ mod tests {
 
     #[test]
     fn summary_worst_takes_the_right_side() {
-        let a = DayMetrics { cost: 1.0, soc_min: 0.3, soc_violations: 2, meets_end_target: true, ..Default::default() };
-        let b = DayMetrics { cost: 3.0, soc_min: 0.2, soc_violations: 0, meets_end_target: false, ..Default::default() };
+        let a = DayMetrics {
+            cost: 1.0,
+            soc_min: 0.3,
+            soc_violations: 2,
+            meets_end_target: true,
+            ..Default::default()
+        };
+        let b = DayMetrics {
+            cost: 3.0,
+            soc_min: 0.2,
+            soc_violations: 0,
+            meets_end_target: false,
+            ..Default::default()
+        };
         let s = Summary::over(&[a, b]);
         assert_eq!(s.mean.cost, 2.0);
         assert_eq!(s.worst.cost, 3.0);

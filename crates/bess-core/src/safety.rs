@@ -65,7 +65,15 @@ impl<'a> SafetyLayer<'a> {
     /// Apply the three steps to a proposed `(p_g, p_b)` (kW, finite) for an interval of `dt_h`
     /// hours starting at `soc`, with realised `demand_kw` and `pv_kw`.
     #[inline]
-    pub fn apply(&self, soc: f64, dt_h: f64, demand_kw: f64, pv_kw: f64, grid_kw: f64, battery_kw: f64) -> SafetyReport {
+    pub fn apply(
+        &self,
+        soc: f64,
+        dt_h: f64,
+        demand_kw: f64,
+        pv_kw: f64,
+        grid_kw: f64,
+        battery_kw: f64,
+    ) -> SafetyReport {
         let c = self.config;
         let required = demand_kw - pv_kw;
         let discharge_max = c.max_discharge_kw(soc, dt_h);
@@ -74,7 +82,10 @@ impl<'a> SafetyLayer<'a> {
         // Step 1: clip to the power bounds and to what the hard SOC limits allow.
         let g1 = grid_kw.clamp(0.0, c.grid_max_kw);
         let b1 = battery_kw.clamp(-charge_max, discharge_max);
-        let mut corrections = Corrections { clipped: g1 != grid_kw || b1 != battery_kw, ..Corrections::default() };
+        let mut corrections = Corrections {
+            clipped: g1 != grid_kw || b1 != battery_kw,
+            ..Corrections::default()
+        };
         let mut report = SafetyReport {
             required_kw: required,
             proposed_grid_kw: grid_kw,

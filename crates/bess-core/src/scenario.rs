@@ -33,13 +33,28 @@ pub enum ScenarioError {
     #[error("{source_name}: the day has no intervals")]
     Empty { source_name: String },
     #[error("{source_name}: series {series} has {got} values, expected {expected}")]
-    LengthMismatch { source_name: String, series: &'static str, got: usize, expected: usize },
+    LengthMismatch {
+        source_name: String,
+        series: &'static str,
+        got: usize,
+        expected: usize,
+    },
     #[error("{source_name}: interval length dt = {dt_h} h must be positive and finite")]
     BadInterval { source_name: String, dt_h: f64 },
     #[error("{source_name}, interval {interval}: {series} = {value} {reason}")]
-    BadValue { source_name: String, interval: usize, series: &'static str, value: f64, reason: &'static str },
+    BadValue {
+        source_name: String,
+        interval: usize,
+        series: &'static str,
+        value: f64,
+        reason: &'static str,
+    },
     #[error("{source_name}, line {line}: {message}")]
-    Csv { source_name: String, line: u64, message: String },
+    Csv {
+        source_name: String,
+        line: u64,
+        message: String,
+    },
 }
 
 impl Day {
@@ -60,7 +75,13 @@ impl Day {
         battery_cost: Vec<f64>,
         source_name: &str,
     ) -> Result<Self, ScenarioError> {
-        let day = Self { dt_h, demand_kw, pv_kw, tariff, battery_cost };
+        let day = Self {
+            dt_h,
+            demand_kw,
+            pv_kw,
+            tariff,
+            battery_cost,
+        };
         day.validate(source_name)?;
         Ok(day)
     }
@@ -69,10 +90,15 @@ impl Day {
         let name = || source_name.to_string();
         let t = self.len();
         if t == 0 {
-            return Err(ScenarioError::Empty { source_name: name() });
+            return Err(ScenarioError::Empty {
+                source_name: name(),
+            });
         }
         if !(self.dt_h.is_finite() && self.dt_h > 0.0) {
-            return Err(ScenarioError::BadInterval { source_name: name(), dt_h: self.dt_h });
+            return Err(ScenarioError::BadInterval {
+                source_name: name(),
+                dt_h: self.dt_h,
+            });
         }
         for (series, values, non_negative) in self.series() {
             if values.len() != t {
@@ -91,7 +117,13 @@ impl Day {
                 } else {
                     continue;
                 };
-                return Err(ScenarioError::BadValue { source_name: name(), interval, series, value, reason });
+                return Err(ScenarioError::BadValue {
+                    source_name: name(),
+                    interval,
+                    series,
+                    value,
+                    reason,
+                });
             }
         }
         Ok(())
@@ -116,13 +148,27 @@ impl Day {
     /// Parse a day CSV (`interval,demand_kw,pv_kw,tariff,battery_cost`, one row per interval,
     /// covering 24 hours). `source_name` is used in errors (a file name, "upload", ...).
     pub fn from_csv_str(text: &str, source_name: &str) -> Result<Self, ScenarioError> {
-        let csv_err = |line: u64, message: String| ScenarioError::Csv { source_name: source_name.to_string(), line, message };
-        let mut reader = csv::ReaderBuilder::new().has_headers(true).trim(csv::Trim::All).from_reader(text.as_bytes());
-        let headers = reader.headers().map_err(|e| csv_err(1, e.to_string()))?.clone();
+        let csv_err = |line: u64, message: String| ScenarioError::Csv {
+            source_name: source_name.to_string(),
+            line,
+            message,
+        };
+        let mut reader = csv::ReaderBuilder::new()
+            .has_headers(true)
+            .trim(csv::Trim::All)
+            .from_reader(text.as_bytes());
+        let headers = reader
+            .headers()
+            .map_err(|e| csv_err(1, e.to_string()))?
+            .clone();
         if headers.iter().ne(DAY_CSV_HEADER.iter().copied()) {
             return Err(csv_err(
                 1,
-                format!("header is `{}`, expected `{}`", headers.iter().collect::<Vec<_>>().join(","), DAY_CSV_HEADER.join(",")),
+                format!(
+                    "header is `{}`, expected `{}`",
+                    headers.iter().collect::<Vec<_>>().join(","),
+                    DAY_CSV_HEADER.join(",")
+                ),
             ));
         }
         let mut columns: [Vec<f64>; 4] = Default::default();
@@ -130,20 +176,43 @@ impl Day {
             let line = row_index as u64 + 2;
             let record = record.map_err(|e| csv_err(line, e.to_string()))?;
             if record.len() != DAY_CSV_HEADER.len() {
-                return Err(csv_err(line, format!("has {} fields, expected {}", record.len(), DAY_CSV_HEADER.len())));
+                return Err(csv_err(
+                    line,
+                    format!(
+                        "has {} fields, expected {}",
+                        record.len(),
+                        DAY_CSV_HEADER.len()
+                    ),
+                ));
             }
-            let interval: usize =
-                record[0].parse().map_err(|_| csv_err(line, format!("interval `{}` is not a whole number", &record[0])))?;
+            let interval: usize = record[0].parse().map_err(|_| {
+                csv_err(
+                    line,
+                    format!("interval `{}` is not a whole number", &record[0]),
+                )
+            })?;
             if interval != row_index {
-                return Err(csv_err(line, format!("interval {interval} out of order, expected {row_index}")));
+                return Err(csv_err(
+                    line,
+                    format!("interval {interval} out of order, expected {row_index}"),
+                ));
             }
             for (column, values) in columns.iter_mut().enumerate() {
                 let field = &record[column + 1];
                 let value: f64 = field.parse().map_err(|_| {
-                    csv_err(line, format!("{} `{field}` is not a number", DAY_CSV_HEADER[column + 1]))
+                    csv_err(
+                        line,
+                        format!("{} `{field}` is not a number", DAY_CSV_HEADER[column + 1]),
+                    )
                 })?;
                 if !value.is_finite() {
-                    return Err(csv_err(line, format!("{} `{field}` is not a finite number", DAY_CSV_HEADER[column + 1])));
+                    return Err(csv_err(
+                        line,
+                        format!(
+                            "{} `{field}` is not a finite number",
+                            DAY_CSV_HEADER[column + 1]
+                        ),
+                    ));
                 }
                 values.push(value);
             }
@@ -151,9 +220,18 @@ impl Day {
         let [demand_kw, pv_kw, tariff, battery_cost] = columns;
         let intervals = demand_kw.len();
         if intervals == 0 {
-            return Err(ScenarioError::Empty { source_name: source_name.to_string() });
+            return Err(ScenarioError::Empty {
+                source_name: source_name.to_string(),
+            });
         }
-        Day::new(HOURS_PER_DAY / intervals as f64, demand_kw, pv_kw, tariff, battery_cost, source_name)
+        Day::new(
+            HOURS_PER_DAY / intervals as f64,
+            demand_kw,
+            pv_kw,
+            tariff,
+            battery_cost,
+            source_name,
+        )
     }
 
     /// Write the day in the CSV format `from_csv_str` reads. Rust's shortest round-trip
@@ -204,23 +282,47 @@ impl Scenario {
     }
 
     /// As `sample`, continuing an existing generator stream (Gymnasium's `reset(None)`).
-    pub fn sample_with(nominal: &Day, noise: &NoiseModel, rng: &mut ChaCha8Rng, seed: Option<u64>) -> Self {
-        let mut realised = nominal.clone();
-        let mut xi: [Vec<f64>; 4] = Default::default();
+    pub fn sample_with(
+        nominal: &Day,
+        noise: &NoiseModel,
+        rng: &mut ChaCha8Rng,
+        seed: Option<u64>,
+    ) -> Self {
+        let mut scenario = Self::from_realised(nominal.clone());
+        scenario.resample_with(nominal, noise, rng, seed);
+        scenario
+    }
+
+    /// Redraw this scenario in place from `nominal` (same draws as `sample_with`), reusing its
+    /// buffers: the environment's reset allocates nothing.
+    pub fn resample_with(
+        &mut self,
+        nominal: &Day,
+        noise: &NoiseModel,
+        rng: &mut ChaCha8Rng,
+        seed: Option<u64>,
+    ) {
+        if self.nominal.len() != nominal.len() {
+            *self = Self::from_realised(nominal.clone());
+        }
+        self.nominal.clone_from(nominal);
+        self.realised.clone_from(nominal);
         for variable in Variable::ALL {
-            let draws: Vec<f64> = (0..nominal.len()).map(|_| noise.draw(rng)).collect();
-            let series = realised.series_mut(variable);
-            for (value, x) in series.iter_mut().zip(&draws) {
+            let xi = &mut self.xi[variable as usize];
+            for x in xi.iter_mut() {
+                *x = noise.draw(rng);
+            }
+            let series = self.realised.series_mut(variable);
+            for (value, x) in series.iter_mut().zip(xi.iter()) {
                 *value *= 1.0 + x;
-                // A negative envelope draw below -100 % would mean negative PV or demand.
+                // A draw below -100 % would mean negative PV or demand.
                 if variable.non_negative() {
                     *value = value.max(0.0);
                 }
             }
-            xi[variable as usize] = draws;
+            self.entropy_bits[variable as usize] = entropy_bits(xi);
         }
-        let entropy_bits = xi.each_ref().map(|x| entropy_bits(x));
-        Self { nominal: nominal.clone(), realised, xi, entropy_bits, seed }
+        self.seed = seed;
     }
 
     /// A day known only as realised values (a user's CSV): forecast and realisation coincide.
@@ -250,7 +352,8 @@ impl Scenario {
     /// `P_unc = (demand~ - demand) - (pv~ - pv)`, the net forecast error (kW).
     #[inline]
     pub fn p_unc_kw(&self, t: usize) -> f64 {
-        (self.realised.demand_kw[t] - self.nominal.demand_kw[t]) - (self.realised.pv_kw[t] - self.nominal.pv_kw[t])
+        (self.realised.demand_kw[t] - self.nominal.demand_kw[t])
+            - (self.realised.pv_kw[t] - self.nominal.pv_kw[t])
     }
 }
 
@@ -260,7 +363,15 @@ mod tests {
     use crate::uncertainty::Distribution;
 
     fn flat_day(t: usize) -> Day {
-        Day::new(24.0 / t as f64, vec![1000.0; t], vec![200.0; t], vec![0.1; t], vec![0.02; t], "test").unwrap()
+        Day::new(
+            24.0 / t as f64,
+            vec![1000.0; t],
+            vec![200.0; t],
+            vec![0.1; t],
+            vec![0.02; t],
+            "test",
+        )
+        .unwrap()
     }
 
     #[test]
@@ -284,19 +395,40 @@ mod tests {
         assert!(err.to_string().contains("not a finite number"), "{err}");
 
         let err = Day::from_csv_str(&good.replace("1,1000,200", "1,-5,200"), "d").unwrap_err();
-        assert!(matches!(err, ScenarioError::BadValue { interval: 1, series: "demand_kw", .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                ScenarioError::BadValue {
+                    interval: 1,
+                    series: "demand_kw",
+                    ..
+                }
+            ),
+            "{err}"
+        );
 
         let err = Day::from_csv_str("interval,demand_kw\n0,1\n", "d").unwrap_err();
         assert!(matches!(err, ScenarioError::Csv { line: 1, .. }), "{err}");
 
         let truncated = "interval,demand_kw,pv_kw,tariff,battery_cost\n0,1,2,3\n";
-        assert!(matches!(Day::from_csv_str(truncated, "d").unwrap_err(), ScenarioError::Csv { line: 2, .. }));
+        assert!(matches!(
+            Day::from_csv_str(truncated, "d").unwrap_err(),
+            ScenarioError::Csv { line: 2, .. }
+        ));
 
         let empty = "interval,demand_kw,pv_kw,tariff,battery_cost\n";
-        assert!(matches!(Day::from_csv_str(empty, "d").unwrap_err(), ScenarioError::Empty { .. }));
+        assert!(matches!(
+            Day::from_csv_str(empty, "d").unwrap_err(),
+            ScenarioError::Empty { .. }
+        ));
 
         let skipped = good.replace("\n1,", "\n2,");
-        assert!(Day::from_csv_str(&skipped, "d").unwrap_err().to_string().contains("out of order"));
+        assert!(
+            Day::from_csv_str(&skipped, "d")
+                .unwrap_err()
+                .to_string()
+                .contains("out of order")
+        );
     }
 
     #[test]

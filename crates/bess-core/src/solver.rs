@@ -23,7 +23,10 @@ impl SetPoint {
     /// `(p_g, p_b)` as proposed to the safety layer for required power `R`.
     pub fn proposal(self, required_kw: f64) -> (f64, f64) {
         match self {
-            SetPoint::GridAndBattery { grid_kw, battery_kw } => (grid_kw, battery_kw),
+            SetPoint::GridAndBattery {
+                grid_kw,
+                battery_kw,
+            } => (grid_kw, battery_kw),
             SetPoint::Battery { battery_kw } => (required_kw - battery_kw, battery_kw),
         }
     }
@@ -67,9 +70,18 @@ pub enum SolverError {
     #[error("{solver}: {message}")]
     Failed { solver: String, message: String },
     #[error("{solver}: set point for interval {t} is not finite ({grid_kw}, {battery_kw})")]
-    NotFinite { solver: String, t: usize, grid_kw: f64, battery_kw: f64 },
+    NotFinite {
+        solver: String,
+        t: usize,
+        grid_kw: f64,
+        battery_kw: f64,
+    },
     #[error("{solver}: schedule has {got} intervals, the day has {expected}")]
-    WrongLength { solver: String, got: usize, expected: usize },
+    WrongLength {
+        solver: String,
+        got: usize,
+        expected: usize,
+    },
 }
 
 /// What a controller may look at when it decides interval `t`. Online controllers must use
@@ -86,7 +98,11 @@ pub trait Controller {
     fn name(&self) -> &str;
 
     /// Prepare for a day (planners solve here). Online controllers keep the default.
-    fn begin_day(&mut self, scenario: &Scenario, system: &SystemConfig) -> Result<PlanReport, SolverError> {
+    fn begin_day(
+        &mut self,
+        scenario: &Scenario,
+        system: &SystemConfig,
+    ) -> Result<PlanReport, SolverError> {
         let _ = (scenario, system);
         Ok(PlanReport::default())
     }
@@ -109,12 +125,16 @@ impl DayTrace {
     }
 
     pub fn soc_end(&self) -> f64 {
-        self.intervals.last().map_or(self.soc_initial, |i| i.soc_after)
+        self.intervals
+            .last()
+            .map_or(self.soc_initial, |i| i.soc_after)
     }
 
     /// SOC at every interval boundary, `T + 1` values.
     pub fn soc_path(&self) -> Vec<f64> {
-        core::iter::once(self.soc_initial).chain(self.intervals.iter().map(|i| i.soc_after)).collect()
+        core::iter::once(self.soc_initial)
+            .chain(self.intervals.iter().map(|i| i.soc_after))
+            .collect()
     }
 }
 
@@ -128,16 +148,31 @@ pub fn run_day(
     let mut soc = system.soc_initial;
     let mut intervals = Vec::with_capacity(scenario.len());
     for t in 0..scenario.len() {
-        let set_point = controller.act(&DecisionContext { t, soc, scenario, system });
+        let set_point = controller.act(&DecisionContext {
+            t,
+            soc,
+            scenario,
+            system,
+        });
         let (grid_kw, battery_kw) = set_point.proposal(scenario.realised.required_kw(t));
         if !(grid_kw.is_finite() && battery_kw.is_finite()) {
-            return Err(SolverError::NotFinite { solver: controller.name().to_string(), t, grid_kw, battery_kw });
+            return Err(SolverError::NotFinite {
+                solver: controller.name().to_string(),
+                t,
+                grid_kw,
+                battery_kw,
+            });
         }
         let outcome = simulate_interval(system, scenario, t, soc, grid_kw, battery_kw);
         soc = outcome.soc_after;
         intervals.push(outcome);
     }
-    Ok(DayTrace { solver: controller.name().to_string(), soc_initial: system.soc_initial, intervals, plan })
+    Ok(DayTrace {
+        solver: controller.name().to_string(),
+        soc_initial: system.soc_initial,
+        intervals,
+        plan,
+    })
 }
 
 /// Replays a fixed schedule (an Adam result, a user's set points, a shipped reference).
@@ -151,7 +186,11 @@ impl Controller for ScheduleReplay {
         &self.name
     }
 
-    fn begin_day(&mut self, scenario: &Scenario, _system: &SystemConfig) -> Result<PlanReport, SolverError> {
+    fn begin_day(
+        &mut self,
+        scenario: &Scenario,
+        _system: &SystemConfig,
+    ) -> Result<PlanReport, SolverError> {
         if self.schedule.set_points.len() != scenario.len() {
             return Err(SolverError::WrongLength {
                 solver: self.name.clone(),

@@ -22,7 +22,12 @@ pub enum Variable {
 }
 
 impl Variable {
-    pub const ALL: [Variable; 4] = [Variable::Demand, Variable::Pv, Variable::Tariff, Variable::BatteryCost];
+    pub const ALL: [Variable; 4] = [
+        Variable::Demand,
+        Variable::Pv,
+        Variable::Tariff,
+        Variable::BatteryCost,
+    ];
 
     /// Demand and PV are powers and never negative once realised; prices may be.
     pub fn non_negative(self) -> bool {
@@ -84,7 +89,11 @@ impl Distribution {
 
     pub fn from_name(name: &str) -> Option<Self> {
         let name = name.to_ascii_lowercase();
-        let name = if name == "gauss" { "normal" } else { name.as_str() };
+        let name = if name == "gauss" {
+            "normal"
+        } else {
+            name.as_str()
+        };
         Self::ALL.into_iter().find(|d| d.name() == name)
     }
 }
@@ -127,7 +136,10 @@ impl TryFrom<NoiseSpec> for NoiseModel {
 
 impl From<NoiseModel> for NoiseSpec {
     fn from(model: NoiseModel) -> Self {
-        NoiseSpec { distribution: model.distribution, envelope: model.envelope }
+        NoiseSpec {
+            distribution: model.distribution,
+            envelope: model.envelope,
+        }
     }
 }
 
@@ -136,10 +148,21 @@ enum Sampler {
     #[default]
     Zero,
     Uniform(Uniform<f64>),
-    Normal { sigma: f64 },
-    Exponential { exp: Exp<f64>, shift: f64 },
-    Lognormal { sigma: f64, shift: f64 },
-    Beta { beta: Beta<f64>, scale: f64 },
+    Normal {
+        sigma: f64,
+    },
+    Exponential {
+        exp: Exp<f64>,
+        shift: f64,
+    },
+    Lognormal {
+        sigma: f64,
+        shift: f64,
+    },
+    Beta {
+        beta: Beta<f64>,
+        scale: f64,
+    },
 }
 
 impl NoiseModel {
@@ -151,14 +174,32 @@ impl NoiseModel {
         let sampler = match distribution {
             _ if s == 0.0 => Sampler::Zero,
             Distribution::None => Sampler::Zero,
-            Distribution::Uniform => Sampler::Uniform(Uniform::new_inclusive(-s, s).expect("s > 0 is finite")),
+            Distribution::Uniform => {
+                Sampler::Uniform(Uniform::new_inclusive(-s, s).expect("s > 0 is finite"))
+            }
             Distribution::Normal => Sampler::Normal { sigma: s },
-            Distribution::Exponential => Sampler::Exponential { exp: Exp::new(1.0 / s).expect("s > 0"), shift: s },
-            Distribution::Lognormal => Sampler::Lognormal { sigma: s, shift: libm::exp(s * s / 2.0) },
-            Distribution::LognormalPaper => Sampler::Lognormal { sigma: s, shift: PAPER_LOGNORMAL_SHIFT },
-            Distribution::Beta => Sampler::Beta { beta: Beta::new(2.0, 2.0).expect("valid shape"), scale: 2.0 * s },
+            Distribution::Exponential => Sampler::Exponential {
+                exp: Exp::new(1.0 / s).expect("s > 0"),
+                shift: s,
+            },
+            Distribution::Lognormal => Sampler::Lognormal {
+                sigma: s,
+                shift: libm::exp(s * s / 2.0),
+            },
+            Distribution::LognormalPaper => Sampler::Lognormal {
+                sigma: s,
+                shift: PAPER_LOGNORMAL_SHIFT,
+            },
+            Distribution::Beta => Sampler::Beta {
+                beta: Beta::new(2.0, 2.0).expect("valid shape"),
+                scale: 2.0 * s,
+            },
         };
-        Ok(Self { distribution, envelope, sampler })
+        Ok(Self {
+            distribution,
+            envelope,
+            sampler,
+        })
     }
 
     pub fn distribution(&self) -> Distribution {
@@ -199,7 +240,10 @@ impl NoiseModel {
             Sampler::Exponential { .. } => (0.0, s),
             Sampler::Lognormal { sigma, shift } => {
                 let mean = libm::exp(sigma * sigma / 2.0);
-                (mean - shift, ((libm::exp(sigma * sigma) - 1.0) * libm::exp(sigma * sigma)).sqrt())
+                (
+                    mean - shift,
+                    ((libm::exp(sigma * sigma) - 1.0) * libm::exp(sigma * sigma)).sqrt(),
+                )
             }
             // Beta(2, 2) has variance 1/20.
             Sampler::Beta { scale, .. } => (0.0, scale * (1.0f64 / 20.0).sqrt()),
@@ -216,7 +260,11 @@ impl Default for NoiseModel {
 /// Shannon entropy (bits) of `samples` in `ENTROPY_BINS` equal-width bins spanning their
 /// min..max (paper eq. (15)). A constant series (no noise) has entropy 0.
 pub fn entropy_bits(samples: &[f64]) -> f64 {
-    let (min, max) = samples.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| (lo.min(x), hi.max(x)));
+    let (min, max) = samples
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
+            (lo.min(x), hi.max(x))
+        });
     if samples.is_empty() || !(max > min) {
         return 0.0;
     }
@@ -228,7 +276,12 @@ pub fn entropy_bits(samples: &[f64]) -> f64 {
         counts[bin] += 1;
     }
     let n = samples.len() as f64;
-    -counts.iter().filter(|&&c| c > 0).map(|&c| c as f64 / n).map(|p| p * libm::log2(p)).sum::<f64>()
+    -counts
+        .iter()
+        .filter(|&&c| c > 0)
+        .map(|&c| c as f64 / n)
+        .map(|p| p * libm::log2(p))
+        .sum::<f64>()
 }
 
 #[cfg(test)]
@@ -245,11 +298,18 @@ mod tests {
             let mut rng = ChaCha8Rng::seed_from_u64(42);
             let draws: Vec<f64> = (0..N).map(|_| noise.draw(&mut rng)).collect();
             let mean = draws.iter().sum::<f64>() / N as f64;
-            let sd = (draws.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (N - 1) as f64).sqrt();
+            let sd =
+                (draws.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (N - 1) as f64).sqrt();
             let (want_mean, want_sd) = noise.moments();
             // Standard error of the mean is sd / sqrt(N) ~ 2.2e-4; allow 5 of them.
-            assert!((mean - want_mean).abs() < 5.0 * want_sd.max(1e-12) / (N as f64).sqrt() + 1e-12, "{distribution:?}: mean {mean} vs {want_mean}");
-            assert!((sd - want_sd).abs() < 0.01 * want_sd + 1e-12, "{distribution:?}: sd {sd} vs {want_sd}");
+            assert!(
+                (mean - want_mean).abs() < 5.0 * want_sd.max(1e-12) / (N as f64).sqrt() + 1e-12,
+                "{distribution:?}: mean {mean} vs {want_mean}"
+            );
+            assert!(
+                (sd - want_sd).abs() < 0.01 * want_sd + 1e-12,
+                "{distribution:?}: sd {sd} vs {want_sd}"
+            );
         }
     }
 
@@ -258,7 +318,11 @@ mod tests {
         for distribution in [Distribution::Uniform, Distribution::Beta] {
             let noise = NoiseModel::new(distribution, 0.1).unwrap();
             let mut rng = ChaCha8Rng::seed_from_u64(7);
-            assert!((0..50_000).map(|_| noise.draw(&mut rng)).all(|x| (-0.1..=0.1).contains(&x)));
+            assert!(
+                (0..50_000)
+                    .map(|_| noise.draw(&mut rng))
+                    .all(|x| (-0.1..=0.1).contains(&x))
+            );
         }
         let noise = NoiseModel::new(Distribution::Exponential, 0.1).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(7);
@@ -285,10 +349,16 @@ mod tests {
 
     #[test]
     fn envelope_is_validated() {
-        assert!(matches!(NoiseModel::new(Distribution::Normal, f64::NAN), Err(NoiseError::BadEnvelope(_))));
+        assert!(matches!(
+            NoiseModel::new(Distribution::Normal, f64::NAN),
+            Err(NoiseError::BadEnvelope(_))
+        ));
         assert!(NoiseModel::new(Distribution::Normal, -0.1).is_err());
         assert!(NoiseModel::new(Distribution::Normal, 1.5).is_err());
         assert_eq!(Distribution::from_name("Gauss"), Some(Distribution::Normal));
-        assert_eq!(Distribution::from_name("lognormal-paper"), Some(Distribution::LognormalPaper));
+        assert_eq!(
+            Distribution::from_name("lognormal-paper"),
+            Some(Distribution::LognormalPaper)
+        );
     }
 }

@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Run every test: formatting, the core's wasm32 build, all native tests, and (when the wasm
+# crate and page exist) the headless-Chromium tests. Installs what it needs first.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+bash scripts/setup.sh
+
+echo "[test] cargo fmt --check"
+cargo fmt --all --check
+
+echo "[test] the core builds for wasm32-unknown-unknown"
+cargo build -p bess-core --target wasm32-unknown-unknown --quiet
+
+if [ -f ../shared/data/aemo/price_and_demand_2023-06-13.csv ]; then
+  echo "[test] ../shared/data/aemo is present: the data/ rebuild check runs"
+else
+  echo "[test] ../shared/data/aemo is NOT present: the data/ rebuild check is SKIPPED"
+fi
+
+echo "[test] native tests"
+cargo test --workspace --quiet
+
+if [ -d crates/bess-wasm ]; then
+  echo "[test] wasm-bindgen tests in headless Chromium"
+  bash scripts/wasm-tests.sh
+fi
+if [ -f tests/e2e/page.test.mjs ]; then
+  echo "[test] end-to-end page test in headless Chromium"
+  bash scripts/build-web.sh
+  node --test tests/e2e/
+fi
