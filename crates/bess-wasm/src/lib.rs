@@ -1,0 +1,326 @@
+//! The page's view of the simulator: pick a shipped day, perturb it, run every solver through
+//! the core's environment and safety layer, return figures and per-interval series.
+//!
+//! `simulate` is plain Rust (tested natively and in the browser against the same golden
+//! files); the `#[wasm_bindgen]` exports only convert to and from JS values.
+
+use bess_core::baselines::{DayAhead, GridOnly, PriceRule};
+use bess_core::metrics::DayMetrics;
+use bess_core::optimum::Optimum;
+use bess_core::scenario::ScenarioError;
+use bess_core::solver::{Controller, DayTrace, Schedule, ScheduleReplay, SetPoint, run_day};
+use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+use wasm_bindgen::prelude::*;
+
+/// The shipped profiles, compiled in so the page needs no second download.
+pub const PROFILES: [(&str, &str); 5] = [
+    ("NSW", include_str!("../../../data/2023-06-13/NSW.csv")),
+    ("QLD", include_str!("../../../data/2023-06-13/QLD.csv")),
+    ("SA", include_str!("../../../data/2023-06-13/SA.csv")),
+    ("TAS", include_str!("../../../data/2023-06-13/TAS.csv")),
+    ("VIC", include_str!("../../../data/2023-06-13/VIC.csv")),
+];
+pub const PROFILE_DATE: &str = "2023-06-13";
+
+/// What the page asks for. Field names are the JS object's keys.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "camelCase")]
+pub struct RunOptions {
+    pub region: String,
+    #[serde(default)]
+    pub distribution: Distribution,
+    #[serde(default = "default_envelope")]
+    pub envelope: f64,
+    #[serde(default)]
+    pub seed: u64,
+    /// Battery and grid; missing fields keep the SPEC's defaults.
+    #[serde(default)]
+    pub system: SystemConfig,
+    /// Replaces the forecast tariff ($/kWh, one per interval) before noise is applied.
+    #[serde(default)]
+    pub tariff: Option<Vec<f64>>,
+    /// The user's own battery set points (kW, discharge > 0), scored like every solver.
+    #[serde(default)]
+    pub user_battery_kw: Option<Vec<f64>>,
+}
+
+fn default_envelope() -> f64 {
+    bess_core::uncertainty::DEFAULT_ENVELOPE
+}
+
+#[derive(Debug, Error)]
+pub enum RunError {
+    #[error("unknown region `{0}` (choose NSW, QLD, SA, TAS or VIC)")]
+    UnknownRegion(String),
+    #[error("battery/grid setting: {0}")]
+    Config(#[from] bess_core::config::ConfigError),
+    #[error("uncertainty: {0}")]
+    Noise(#[from] bess_core::uncertainty::NoiseError),
+    #[error("{0}")]
+    Day(#[from] ScenarioError),
+    #[error("{field}: expected {expected} values, got {got}")]
+    Length {
+        field: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error("{field}[{index}] = {value} is not a finite number")]
+    NotFinite {
+        field: &'static str,
+        index: usize,
+        value: f64,
+    },
+    #[error("{0}")]
+    Solver(#[from] bess_core::solver::SolverError),
+}
+
+/// One solver's day, columnar for plotting (uPlot takes `[x, y1, ...]` arrays).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase")]
+pub struct SolverRun {
+    pub name: String,
+    pub metrics: DayMetrics,
+    pub grid_kw: Vec<f64>,
+    pub battery_kw: Vec<f64>,
+    /// Proposed before the safety layer, so the page can show what it corrected.
+    pub proposed_battery_kw: Vec<f64>,
+    /// SOC at each interval boundary (T + 1 values).
+    pub soc: Vec<f64>,
+    pub cumulative_cost: Vec<f64>,
+    pub curtailed_kw: Vec<f64>,
+    pub unserved_kw: Vec<f64>,
+    /// Per interval: 0 untouched, 1 clipped, 2 rescaled, 3 repaired (the last rule that fired).
+    pub correction: Vec<u8>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase")]
+pub struct RunResult {
+    pub region: String,
+    pub date: String,
+    pub dt_h: f64,
+    pub nominal: Day,
+    pub realised: Day,
+    pub entropy_bits: [f64; 4],
+    pub solvers: Vec<SolverRun>,
+}
+
+pub fn profile(region: &str) -> Result<Day, RunError> {
+    let (name, text) = PROFILES
+        .iter()
+        .find(|(name, _)| name.eq_ignore_ascii_case(region))
+        .ok_or_else(|| RunError::UnknownRegion(region.to_string()))?;
+    Ok(Day::from_csv_str(
+        text,
+        &format!("data/{PROFILE_DATE}/{name}.csv"),
+    )?)
+}
+
+fn check_series(field: &'static str, values: &[f64], expected: usize) -> Result<(), RunError> {
+    if values.len() != expected {
+        return Err(RunError::Length {
+            field,
+            expected,
+            got: values.len(),
+        });
+    }
+    match values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        Some((index, &value)) => Err(RunError::NotFinite {
+            field,
+            index,
+            value,
+        }),
+        None => Ok(()),
+    }
+}
+
+fn solver_run(trace: &DayTrace, metrics: DayMetrics) -> SolverRun {
+    let mut cumulative = 0.0;
+    SolverRun {
+        name: trace.solver.clone(),
+        metrics,
+        grid_kw: trace.intervals.iter().map(|i| i.safety.grid_kw).collect(),
+        battery_kw: trace
+            .intervals
+            .iter()
+            .map(|i| i.safety.battery_kw)
+            .collect(),
+        proposed_battery_kw: trace
+            .intervals
+            .iter()
+            .map(|i| i.safety.proposed_battery_kw)
+            .collect(),
+        soc: trace.soc_path(),
+        cumulative_cost: trace
+            .intervals
+            .iter()
+            .map(|i| {
+                cumulative += i.cost;
+                cumulative
+            })
+            .collect(),
+        curtailed_kw: trace
+            .intervals
+            .iter()
+            .map(|i| i.safety.curtailed_kw)
+            .collect(),
+        unserved_kw: trace
+            .intervals
+            .iter()
+            .map(|i| i.safety.unserved_kw)
+            .collect(),
+        correction: trace
+            .intervals
+            .iter()
+            .map(|i| {
+                let c = i.safety.corrections;
+                if c.repaired {
+                    3
+                } else if c.rescale_kappa.is_some() {
+                    2
+                } else {
+                    u8::from(c.clipped)
+                }
+            })
+            .collect(),
+    }
+}
+
+/// Run every solver on the requested day. `clock` returns seconds (the page passes
+/// `performance.now()`, tests a constant so results are reproducible).
+pub fn simulate(options: &RunOptions, clock: &dyn Fn() -> f64) -> Result<RunResult, RunError> {
+    options.system.validate()?;
+    let noise = NoiseModel::new(options.distribution, options.envelope)?;
+    let mut nominal = profile(&options.region)?;
+    if let Some(tariff) = &options.tariff {
+        check_series("tariff", tariff, nominal.len())?;
+        nominal.tariff.clone_from(tariff);
+    }
+    let scenario = Scenario::sample(&nominal, &noise, options.seed);
+    let mut solvers: Vec<Box<dyn Controller>> = vec![
+        Box::new(Optimum::default()),
+        Box::new(DayAhead::default()),
+        Box::new(PriceRule::default()),
+        Box::new(GridOnly),
+    ];
+    if let Some(user) = &options.user_battery_kw {
+        check_series("userBatteryKw", user, nominal.len())?;
+        let set_points = user
+            .iter()
+            .map(|&battery_kw| SetPoint::Battery { battery_kw })
+            .collect();
+        solvers.push(Box::new(ScheduleReplay {
+            name: "your schedule".into(),
+            schedule: Schedule {
+                set_points,
+                report: Default::default(),
+            },
+        }));
+    }
+    let mut runs = Vec::with_capacity(solvers.len());
+    let mut optimum_cost = None;
+    for solver in solvers.iter_mut() {
+        let start = clock();
+        let trace = run_day(solver.as_mut(), &scenario, &options.system)?;
+        let seconds = clock() - start;
+        let reference = *optimum_cost.get_or_insert(trace.total_cost());
+        let metrics =
+            DayMetrics::from_trace(&trace, &scenario, &options.system, reference, seconds);
+        runs.push(solver_run(&trace, metrics));
+    }
+    Ok(RunResult {
+        region: options.region.to_ascii_uppercase(),
+        date: PROFILE_DATE.into(),
+        dt_h: scenario.dt_h(),
+        entropy_bits: scenario.entropy_bits,
+        nominal: scenario.nominal,
+        realised: scenario.realised,
+        solvers: runs,
+    })
+}
+
+fn now_seconds() -> f64 {
+    // `performance` exists in windows and workers; Date.now() is the fallback.
+    let performance =
+        js_sys::Reflect::get(&js_sys::global(), &JsValue::from_str("performance")).ok();
+    match performance.and_then(|p| {
+        js_sys::Reflect::get(&p, &JsValue::from_str("now"))
+            .ok()
+            .map(|f| (p, f))
+    }) {
+        Some((p, now)) if now.is_function() => {
+            let now: js_sys::Function = now.into();
+            now.call0(&p)
+                .ok()
+                .and_then(|v| v.as_f64())
+                .unwrap_or_else(js_sys::Date::now)
+                / 1000.0
+        }
+        _ => js_sys::Date::now() / 1000.0,
+    }
+}
+
+/// The simulator as the page sees it.
+#[wasm_bindgen]
+pub struct Simulator;
+
+#[wasm_bindgen]
+impl Simulator {
+    #[wasm_bindgen(constructor)]
+    pub fn new() -> Simulator {
+        console_error_panic_hook::set_once();
+        Simulator
+    }
+
+    /// Region names with a shipped profile.
+    pub fn regions(&self) -> Vec<String> {
+        PROFILES.iter().map(|(name, _)| name.to_string()).collect()
+    }
+
+    /// Distribution names the page may pass.
+    pub fn distributions(&self) -> Vec<String> {
+        Distribution::ALL
+            .iter()
+            .map(|d| d.name().to_string())
+            .collect()
+    }
+
+    /// The nominal (forecast) day of a region.
+    pub fn profile(&self, region: &str) -> Result<JsValue, JsError> {
+        let day = profile(region).map_err(|e| JsError::new(&e.to_string()))?;
+        Ok(serde_wasm_bindgen::to_value(&day)?)
+    }
+
+    /// Run every solver (and the user's schedule, if given) on the day `options` describes.
+    pub fn run(&self, options: JsValue) -> Result<JsValue, JsError> {
+        let options: RunOptions = serde_wasm_bindgen::from_value(options)
+            .map_err(|e| JsError::new(&format!("settings: {e}")))?;
+        let result = simulate(&options, &now_seconds).map_err(|e| JsError::new(&e.to_string()))?;
+        Ok(serde_wasm_bindgen::to_value(&result)?)
+    }
+
+    /// The realised day as CSV (`interval,demand_kw,pv_kw,tariff,battery_cost`), for `trainer evaluate --day`.
+    pub fn realised_csv(&self, options: JsValue) -> Result<String, JsError> {
+        let options: RunOptions = serde_wasm_bindgen::from_value(options)
+            .map_err(|e| JsError::new(&format!("settings: {e}")))?;
+        let noise = NoiseModel::new(options.distribution, options.envelope)
+            .map_err(|e| JsError::new(&e.to_string()))?;
+        let mut nominal = profile(&options.region).map_err(|e| JsError::new(&e.to_string()))?;
+        if let Some(tariff) = &options.tariff {
+            check_series("tariff", tariff, nominal.len())
+                .map_err(|e| JsError::new(&e.to_string()))?;
+            nominal.tariff.clone_from(tariff);
+        }
+        Ok(Scenario::sample(&nominal, &noise, options.seed)
+            .realised
+            .to_csv_string())
+    }
+}
+
+impl Default for Simulator {
+    fn default() -> Self {
+        Self::new()
+    }
+}

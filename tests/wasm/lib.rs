@@ -1,0 +1,64 @@
+//! The golden cases shared by the native writer (`tests/golden_runs.rs`) and the browser
+//! check (`tests/wasm/parity.rs`): one region per distribution, fixed seeds.
+
+use bess_core::Distribution;
+use bess_wasm::{RunOptions, simulate};
+
+pub const CASES: [(&str, Distribution, u64); 5] = [
+    ("NSW", Distribution::Uniform, 1_000_001),
+    ("QLD", Distribution::Normal, 1_000_002),
+    ("SA", Distribution::Exponential, 1_000_003),
+    ("TAS", Distribution::Lognormal, 1_000_004),
+    ("VIC", Distribution::Beta, 1_000_005),
+];
+
+pub fn golden_name(region: &str, distribution: Distribution) -> String {
+    format!("run_{}_{}.json", region, distribution.name())
+}
+
+/// The run a golden file holds, as JSON text. The clock is fixed so wall times are 0.
+pub fn golden_json(region: &str, distribution: Distribution, seed: u64) -> String {
+    let mut options = RunOptions {
+        region: region.into(),
+        distribution,
+        envelope: 0.1,
+        seed,
+        system: Default::default(),
+        tariff: None,
+        user_battery_kw: None,
+    };
+    // One case also scores a user schedule, so that path is checked on both sides.
+    if region == "SA" {
+        options.user_battery_kw = Some(
+            (0..48)
+                .map(|t| {
+                    if t < 12 {
+                        -800.0
+                    } else if t >= 34 && t < 44 {
+                        900.0
+                    } else {
+                        0.0
+                    }
+                })
+                .collect(),
+        );
+    }
+    let result = simulate(&options, &|| 0.0).expect("golden case runs");
+    serde_json::to_string_pretty(&result).expect("serialisable") + "\n"
+}
+
+/// Where two texts first differ, for a readable failure.
+pub fn first_difference(a: &str, b: &str) -> Option<String> {
+    let at = a
+        .bytes()
+        .zip(b.bytes())
+        .position(|(x, y)| x != y)
+        .or((a.len() != b.len()).then_some(a.len().min(b.len())))?;
+    let line = a[..at].matches('\n').count() + 1;
+    let show = |s: &str| {
+        s.get(at.saturating_sub(40)..(at + 40).min(s.len()))
+            .unwrap_or("")
+            .to_string()
+    };
+    Some(format!("line {line}: `{}` vs `{}`", show(a), show(b)))
+}
