@@ -69,6 +69,33 @@ struct DayArgs {
     /// Battery and grid parameters as JSON (fields of SystemConfig; missing ones keep the SPEC default).
     #[arg(long)]
     system: Option<PathBuf>,
+    /// Replace the forecast tariff of one interval before noise, as INTERVAL=$/kWh (repeatable),
+    /// like dragging a point on the page's tariff chart.
+    #[arg(long = "set-tariff", value_name = "INTERVAL=PRICE")]
+    set_tariff: Vec<String>,
+}
+
+impl DayArgs {
+    /// The region's profile with the `--set-tariff` edits applied.
+    fn profile(&self, region: &str) -> Result<Day> {
+        let mut day = profiles::load(&self.data, &self.date, region)?;
+        for edit in &self.set_tariff {
+            let parsed = edit.split_once('=').and_then(|(t, p)| {
+                Some((
+                    t.trim().parse::<usize>().ok()?,
+                    p.trim().parse::<f64>().ok()?,
+                ))
+            });
+            let Some((t, price)) = parsed.filter(|(t, p)| *t < day.len() && p.is_finite()) else {
+                bail!(
+                    "--set-tariff `{edit}`: expected INTERVAL=PRICE with INTERVAL in 0..{} and a finite price",
+                    day.len()
+                );
+            };
+            day.tariff[t] = price;
+        }
+        Ok(day)
+    }
 }
 
 #[derive(Args)]
@@ -113,6 +140,18 @@ struct EvaluateArgs {
     /// Write one CSV row per pair and solver here.
     #[arg(long)]
     csv: Option<PathBuf>,
+}
+
+/// Print to stdout; a closed pipe (`trainer evaluate | head`) ends the program quietly.
+fn emit(text: &str) {
+    use std::io::Write;
+    if let Err(err) = writeln!(std::io::stdout().lock(), "{text}") {
+        if err.kind() == std::io::ErrorKind::BrokenPipe {
+            std::process::exit(0);
+        }
+        eprintln!("error: cannot write to stdout: {err}");
+        std::process::exit(1);
+    }
 }
 
 fn main() -> ExitCode {
@@ -292,7 +331,7 @@ fn scenario(args: ScenarioArgs) -> Result<()> {
     let [dist] = distributions(&args.dist)?[..] else {
         bail!("--dist takes one distribution here")
     };
-    let profile = profiles::load(&args.day.data, &args.day.date, region)?;
+    let profile = args.day.profile(region)?;
     let realised = Scenario::sample(&profile, &noise(dist, args.day.envelope)?, args.seed).realised;
     let csv = realised.to_csv_string();
     match args.out {
@@ -340,7 +379,7 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
         let seeds: Vec<u64> = (0..args.days).map(|i| args.seed_base + i).collect();
         for (region, dist) in pairs {
             bar.set_prefix(format!("{region}/{}", dist.name()));
-            let profile = profiles::load(&args.day_args.data, &args.day_args.date, region)?;
+            let profile = args.day_args.profile(region)?;
             let noise = noise(dist, args.day_args.envelope)?;
             let mut solvers = evaluation::standard_solvers();
             let mut per_solver = vec![Vec::new(); solvers.len()];
@@ -360,13 +399,13 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
                 seeds: seeds.clone(),
                 solvers: evaluation::summarise(&names, &per_solver),
             };
-            bar.suspend(|| println!("{}", evaluation::format_table(&report)));
+            bar.suspend(|| emit(&evaluation::format_table(&report)));
             reports.push(report);
         }
         bar.finish_and_clear();
     }
     if args.day.is_some() {
-        println!("{}", evaluation::format_table(&reports[0]));
+        emit(&evaluation::format_table(&reports[0]));
     }
     if let Some(path) = &args.json {
         let doc = serde_json::json!({ "system": system, "reports": reports });

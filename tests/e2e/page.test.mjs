@@ -1,0 +1,126 @@
+// The built page in a real headless Chromium: change region, distribution, seed and a tariff
+// point, and check the KPI table against the native CLI for the same settings; then bad input.
+import { test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import { execFileSync } from 'node:child_process';
+import fs from 'node:fs';
+import os from 'node:os';
+import path from 'node:path';
+import { fileURLToPath } from 'node:url';
+import { chromium } from 'playwright-core';
+import { serve, CHROMIUM_ARGS } from './serve.mjs';
+
+const repo = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..');
+let server, url, browser, page;
+
+before(async () => {
+  ({ server, url } = await serve(path.join(repo, 'web')));
+  // Playwright gives every launch a fresh, empty profile of its own.
+  browser = await chromium.launch({ executablePath: process.env.CHROMIUM ?? '/usr/bin/chromium', args: CHROMIUM_ARGS });
+  page = await browser.newPage({ viewport: { width: 1280, height: 900 } });
+  page.on('pageerror', (e) => { throw e; });
+  await page.goto(url);
+  await page.waitForSelector('body[data-ready="true"]');
+});
+
+after(async () => {
+  await browser?.close();
+  server?.close();
+});
+
+async function kpi() {
+  return page.$$eval('#kpi tbody tr', (rows) => Object.fromEntries(rows.map((r) => [r.dataset.solver,
+    Object.fromEntries([...r.querySelectorAll('td[data-value]')].map((td) => [td.dataset.field, Number(td.dataset.value)]))])));
+}
+
+async function runs() { return Number(await page.getAttribute('body', 'data-runs')); }
+
+async function settle(before) {
+  await page.waitForFunction((n) => Number(document.body.dataset.runs) > n, before);
+}
+
+function nativeFigures(args) {
+  const out = path.join(fs.mkdtempSync(path.join(os.tmpdir(), 'bess-e2e-')), 'eval.json');
+  execFileSync('cargo', ['run', '--release', '--quiet', '-p', 'bess-trainer', '--', 'evaluate', ...args, '--json', out], { cwd: repo, stdio: ['ignore', 'ignore', 'inherit'] });
+  const doc = JSON.parse(fs.readFileSync(out, 'utf8'));
+  return Object.fromEntries(doc.reports[0].solvers.map((s) => [s.solver, s.summary.mean]));
+}
+
+test('KPI table equals the native CLI for the same settings', async () => {
+  let n = await runs();
+  await page.selectOption('#region', 'SA');
+  await settle(n);
+  n = await runs();
+  await page.selectOption('#dist', 'beta');
+  await settle(n);
+  n = await runs();
+  await page.fill('#seed', '1000007');
+  await page.press('#seed', 'Tab');
+  await settle(n);
+  n = await runs();
+  await page.fill('#tariff-interval', '36');
+  await page.fill('#tariff-value', '0.75');
+  await page.click('#tariff-set');
+  await settle(n);
+  assert.match(page.url(), /region=SA/);
+  assert.match(page.url(), /tariff=36%3A0.75/);
+
+  const shown = await kpi();
+  const native = nativeFigures(['--region', 'SA', '--dist', 'beta', '--seed-base', '1000007', '--days', '1', '--set-tariff', '36=0.75']);
+  assert.deepEqual(Object.keys(shown), Object.keys(native));
+  for (const [solver, m] of Object.entries(native)) {
+    const close = (a, b) => Math.abs(a - b) <= 1e-9 * Math.max(1, Math.abs(b));
+    assert.ok(close(shown[solver].cost, m.cost), `${solver} cost: page ${shown[solver].cost} vs native ${m.cost}`);
+    assert.ok(close(shown[solver].gap_pct, m.gap_pct), `${solver} gap: page ${shown[solver].gap_pct} vs native ${m.gap_pct}`);
+    assert.ok(close(shown[solver].soc_end, m.soc_end), `${solver} end SOC`);
+    assert.equal(shown[solver].soc_violations, m.soc_violations, `${solver} SOC violations`);
+    assert.ok(close(shown[solver].unserved_kwh, m.unserved_kwh) && close(shown[solver].curtailed_kwh, m.curtailed_kwh), `${solver} energy`);
+  }
+  // The optimum is the cheapest, and the edited price reached the solvers.
+  for (const m of Object.values(shown)) assert.ok(m.cost >= shown.optimum.cost - 1e-6);
+  fs.mkdirSync(path.join(repo, 'target/e2e'), { recursive: true });
+  await page.screenshot({ path: path.join(repo, 'target/e2e/page.png'), fullPage: true });
+});
+
+test('bad values give a clear message and the page keeps working', async () => {
+  let n = await runs();
+  await page.fill('#capacity', '0');
+  await page.press('#capacity', 'Tab');
+  await page.waitForFunction(() => document.getElementById('message').textContent.includes('Capacity'));
+  assert.match(await page.textContent('#message'), /Capacity \(kWh\): 0 is not allowed/);
+
+  // Text typed into a number field: Chromium drops most letters but keeps `e`, so "1e" is what
+  // a user's stray text leaves there (a malformed number, badInput).
+  await page.click('#power', { clickCount: 3 });
+  await page.keyboard.type('1eabc');
+  await page.press('#power', 'Tab');
+  await page.waitForFunction(() => document.getElementById('message').textContent.includes('Power'));
+  assert.match(await page.textContent('#message'), /Power \(kW\): what was typed is not a number/);
+
+  // An emptied field.
+  await page.fill('#capacity', '');
+  await page.press('#capacity', 'Tab');
+  await page.waitForFunction(() => document.getElementById('message').textContent.includes('enter a number'));
+
+  // Mend both: the message clears and a new run fills the table.
+  n = await runs();
+  await page.fill('#power', '1000');
+  await page.fill('#capacity', '20000');
+  await page.press('#capacity', 'Tab');
+  await settle(n);
+  assert.equal((await page.textContent('#message')).trim(), '');
+  assert.ok(Object.keys(await kpi()).includes('optimum'));
+});
+
+test('settings survive a reload through the URL', async () => {
+  await page.selectOption('#dist', 'normal');
+  await page.waitForFunction(() => location.hash.includes('dist=normal'));
+  const shared = page.url();
+  const other = await browser.newPage();
+  await other.goto(shared);
+  await other.waitForSelector('body[data-ready="true"]');
+  assert.equal(await other.inputValue('#dist'), 'normal');
+  assert.equal(await other.inputValue('#region'), 'SA');
+  assert.equal(await other.inputValue('#seed'), '1000007');
+  await other.close();
+});

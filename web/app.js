@@ -1,0 +1,350 @@
+// The page: settings in, one call to the wasm Simulator, charts and figures out.
+// All physics, sampling and solving happen in Rust (crates/bess-core via crates/bess-wasm);
+// this file only gathers settings, draws, and keeps the settings in the URL.
+import init, { Simulator } from './pkg/bess_wasm.js';
+
+const COLORS = {
+  optimum: '#1b9e77', 'day-ahead': '#7570b3', 'price-rule': '#d95f02', 'grid-only': '#6b6b6b',
+  'your schedule': '#e7298a', sac: '#1f78b4',
+};
+const LABELS = {
+  capacity_kwh: 'Capacity (kWh)', battery_power_kw: 'Power (kW)', soc_initial: 'Initial SOC',
+  eta_charge: 'Efficiency', eta_discharge: 'Efficiency', envelope: 'Envelope',
+};
+const $ = (id) => document.getElementById(id);
+const INTERVALS = 48;
+
+let sim;
+let last = null;          // the last successful RunResult
+let charts = [];          // uPlot instances
+let chartKey = '';        // which solvers the charts were built for
+const state = { tariffEdits: new Map(), user: null };
+
+class SettingsError extends Error {}
+
+function numberField(id, label, { min = -Infinity, max = Infinity, integer = false } = {}) {
+  const el = $(id);
+  const text = el.value.trim();
+  const value = Number(text);
+  // A number input holding text reports value '' with validity.badInput set.
+  if (el.validity.badInput) throw new SettingsError(`${label}: what was typed is not a number.`);
+  if (text === '') throw new SettingsError(`${label}: enter a number.`);
+  if (!Number.isFinite(value)) throw new SettingsError(`${label}: “${text}” is not a number.`);
+  if (integer && !Number.isInteger(value)) throw new SettingsError(`${label}: use a whole number.`);
+  if (value < min || value > max) throw new SettingsError(`${label}: ${value} is outside ${min} to ${max}.`);
+  return value;
+}
+
+function forecastTariff(region) {
+  const aemo = sim.profile(region).tariff;
+  const mean = aemo.reduce((a, b) => a + b, 0) / aemo.length;
+  const hour = (t) => t * 24 / INTERVALS;          // start of interval t
+  const preset = $('preset').value;
+  const base = aemo.map((p, t) => {
+    switch (preset) {
+      case 'flat': return mean;
+      case 'tou': { const h = hour(t); return h >= 16 && h < 21 ? 0.35 : (h >= 7 && h < 22 ? 0.15 : 0.08); }
+      case 'spike': { const h = hour(t); return h >= 17 && h < 19 ? 2.0 : p; }
+      case 'negative': { const h = hour(t); return h >= 10 && h < 15 ? -0.05 : p; }
+      default: return p;
+    }
+  });
+  for (const [t, v] of state.tariffEdits) base[t] = v;
+  return base;
+}
+
+function readOptions() {
+  const efficiency = numberField('efficiency', 'Efficiency');
+  const options = {
+    region: $('region').value,
+    distribution: $('dist').value,
+    envelope: numberField('envelope', 'Envelope'),
+    seed: numberField('seed', 'Seed', { min: 0, max: Number.MAX_SAFE_INTEGER, integer: true }),
+    system: {
+      soc_initial: numberField('soc0', 'Initial SOC'),
+      capacity_kwh: numberField('capacity', 'Capacity (kWh)'),
+      battery_power_kw: numberField('power', 'Power (kW)'),
+      eta_charge: efficiency,
+      eta_discharge: efficiency,
+    },
+    tariff: forecastTariff($('region').value),
+  };
+  if ($('user-on').checked) options.userBatteryKw = state.user ?? new Array(INTERVALS).fill(0);
+  return options;
+}
+
+// Rust's messages name the field (`invalid capacity_kwh = 0: ...`); say it with the page's label.
+function friendly(message) {
+  return message.replace(/invalid (\w+) = ([^:]+): (.*)/, (all, field, value, why) =>
+    LABELS[field] ? `${LABELS[field]}: ${value} is not allowed (${why}).` : all);
+}
+
+function showMessage(text) { $('message').textContent = text; }
+
+function hours(n, dt) { return Array.from({ length: n + 1 }, (_, i) => i * dt); }
+function padded(series) { return [...series, series[series.length - 1]]; }
+
+function chartSpec(result) {
+  const dt = result.dtH;
+  const x = hours(result.nominal.tariff.length, dt);
+  const stepped = uPlot.paths.stepped({ align: 1 });
+  const line = (label, stroke, values, extra = {}) => ({ series: { label, stroke, width: 1.5, paths: stepped, ...extra }, values });
+  const solvers = result.solvers;
+  const perSolver = (key, transform = padded) => solvers.map((s) => line(s.name, COLORS[s.name] ?? '#333', transform(s[key])));
+  const soc = solvers.map((s) => ({ series: { label: s.name, stroke: COLORS[s.name] ?? '#333', width: 1.5 }, values: s.soc }));
+  const constant = (v) => x.map(() => v);
+  const corrections = solvers.filter((s) => s.correction.some((c) => c > 0)).map((s) => ({
+    series: { label: `${s.name}: proposed, corrected`, stroke: COLORS[s.name] ?? '#333', paths: () => null, points: { show: true, size: 7, fill: '#fff' } },
+    values: padded(s.proposedBatteryKw.map((p, t) => (s.correction[t] > 0 ? p : null))),
+  }));
+  const specs = [
+    { id: 'tariff', title: 'Tariff ($/kWh) — drag to edit the forecast', editable: 'tariff', lines: [
+      line('forecast', '#0b6e4f', padded(result.nominal.tariff), { width: 2 }),
+      line('realised', '#8fbfa8', padded(result.realised.tariff)) ] },
+    { id: 'load', title: 'Demand and PV (kW)', lines: [
+      line('demand forecast', '#3b4c5a', padded(result.nominal.demand_kw)),
+      line('demand realised', '#9aa8b5', padded(result.realised.demand_kw)),
+      line('PV forecast', '#e6a100', padded(result.nominal.pv_kw)),
+      line('PV realised', '#f3d27a', padded(result.realised.pv_kw)) ] },
+    { id: 'grid', title: 'Grid power (kW, import)', lines: perSolver('gridKw') },
+    { id: 'battery', title: 'Battery power (kW, discharge > 0); circles: set points the safety layer corrected', lines: [...perSolver('batteryKw'), ...corrections] },
+    { id: 'soc', title: 'State of charge (window 0.2–0.8, end target 0.5)', lines: [...soc,
+      { series: { label: 'soft window', stroke: '#c44', dash: [4, 4], width: 1 }, values: constant(0.2) },
+      { series: { label: 'soft window (top)', stroke: '#c44', dash: [4, 4], width: 1 }, values: constant(0.8) },
+      { series: { label: 'end target', stroke: '#555', dash: [2, 6], width: 1 }, values: constant(0.5) } ] },
+    { id: 'cost', title: 'Cumulative cost ($)', lines: solvers.map((s) => ({ series: { label: s.name, stroke: COLORS[s.name] ?? '#333', width: 1.5 }, values: [0, ...s.cumulativeCost] })) },
+  ];
+  if ($('user-on').checked) {
+    const power = Number($('power').value) || 1000;
+    specs.push({ id: 'user', title: 'Your schedule (kW, discharge > 0) — drag to draw', editable: 'user', yRange: [-power, power],
+      lines: [line('your set points', COLORS['your schedule'], padded(state.user ?? new Array(INTERVALS).fill(0)), { width: 2 })] });
+  }
+  return { x, specs };
+}
+
+function buildCharts(result) {
+  const { x, specs } = chartSpec(result);
+  const key = specs.map((s) => `${s.id}:${s.yRange ?? ''}:${s.lines.map((l) => l.series.label).join('|')}`).join(';');
+  const container = $('charts');
+  if (key !== chartKey) {
+    charts.forEach((c) => c.destroy());
+    container.replaceChildren();
+    // Lay every box out first, so each chart is sized to its own grid cell.
+    const boxes = specs.map((spec) => {
+      const box = document.createElement('div');
+      box.className = `chart${spec.editable ? ' editable' : ''}`;
+      box.id = `chart-${spec.id}`;
+      const h2 = document.createElement('h2');
+      h2.textContent = spec.title;
+      box.append(h2);
+      container.append(box);
+      return box;
+    });
+    charts = specs.map((spec, i) => {
+      const box = boxes[i];
+      const opts = {
+        width: Math.max(280, box.clientWidth || 560), height: 210,
+        cursor: { sync: { key: 'day' }, drag: { x: false, y: false } },
+        scales: spec.yRange ? { x: { time: false }, y: { range: spec.yRange } } : { x: { time: false } },
+        axes: [{ label: 'hour (NEM time)' }, {}],
+        series: [{ label: 'hour' }, ...spec.lines.map((l) => l.series)],
+      };
+      const chart = new uPlot(opts, [x, ...spec.lines.map((l) => l.values)], box);
+      if (spec.editable) attachEditing(chart, spec.editable, result.dtH);
+      return chart;
+    });
+    chartKey = key;
+  } else {
+    specs.forEach((spec, i) => charts[i].setData([x, ...spec.lines.map((l) => l.values)]));
+  }
+}
+
+// Dragging on an editable chart sets the value under the pointer for each interval crossed.
+function attachEditing(chart, target, dt) {
+  let dragging = false;
+  const apply = (event) => {
+    const rect = chart.over.getBoundingClientRect();
+    const t = Math.min(INTERVALS - 1, Math.max(0, Math.floor(chart.posToVal(event.clientX - rect.left, 'x') / dt)));
+    const value = chart.posToVal(event.clientY - rect.top, 'y');
+    if (target === 'tariff') state.tariffEdits.set(t, Math.round(value * 1000) / 1000);
+    else {
+      state.user ??= new Array(INTERVALS).fill(0);
+      const limit = Number($('power').value) || 1000;
+      state.user[t] = Math.round(Math.max(-limit, Math.min(limit, value)));
+    }
+  };
+  chart.over.addEventListener('pointerdown', (e) => { dragging = true; chart.over.setPointerCapture(e.pointerId); apply(e); scheduleRun(); });
+  chart.over.addEventListener('pointermove', (e) => { if (dragging) { apply(e); scheduleRun(); } });
+  chart.over.addEventListener('pointerup', () => { dragging = false; scheduleRun(); });
+}
+
+function fmt(v, digits) { return Number.isFinite(v) ? v.toFixed(digits) : '—'; }
+
+function renderTable(result) {
+  const body = $('kpi').querySelector('tbody');
+  body.replaceChildren(...result.solvers.map((s) => {
+    const m = s.metrics;
+    const tr = document.createElement('tr');
+    tr.dataset.solver = s.name;
+    const cells = [
+      ['cost', m.cost, 2], ['gap_pct', m.gap_pct, 2], ['soc_violations', m.soc_violations, 0], ['soc_end', m.soc_end, 3],
+      ['interventions', null, 0], ['unserved_kwh', m.unserved_kwh, 1], ['curtailed_kwh', m.curtailed_kwh, 1], ['wall_time_ms', m.wall_time_s * 1e3, 2],
+    ];
+    const name = document.createElement('th');
+    name.scope = 'row';
+    name.innerHTML = `<span class="swatch" style="background:${COLORS[s.name] ?? '#333'}"></span>`;
+    name.append(s.name);
+    tr.append(name);
+    for (const [field, value, digits] of cells) {
+      const td = document.createElement('td');
+      td.dataset.field = field;
+      if (field === 'interventions') {
+        td.textContent = `${m.clip_interventions} / ${m.rescale_interventions} / ${m.repair_interventions}`;
+      } else {
+        td.dataset.value = String(value);
+        td.textContent = field === 'soc_end' && !m.meets_end_target ? `${fmt(value, digits)} (below 0.5)` : fmt(value, digits);
+      }
+      tr.append(td);
+    }
+    return tr;
+  }));
+  const select = $('export-solver');
+  const chosen = select.value;
+  select.replaceChildren(...[...result.solvers.map((s) => s.name), 'realised day'].map((n) => new Option(n, n)));
+  if ([...select.options].some((o) => o.value === chosen)) select.value = chosen;
+}
+
+function run() {
+  let options;
+  try {
+    options = readOptions();
+  } catch (e) {
+    if (e instanceof SettingsError) { showMessage(e.message); return; }
+    throw e;
+  }
+  try {
+    last = sim.run(options);
+  } catch (e) {
+    showMessage(friendly(String(e.message ?? e)));
+    return;
+  }
+  showMessage('');
+  renderTable(last);
+  buildCharts(last);
+  writeUrl();
+  document.body.dataset.runs = String(Number(document.body.dataset.runs ?? 0) + 1);
+}
+
+let pending = 0;
+function scheduleRun() {
+  cancelAnimationFrame(pending);
+  pending = requestAnimationFrame(run);
+}
+
+// --- URL state: every setting, so a teacher can share a link -------------------------------
+const FIELDS = { region: 'region', dist: 'dist', envelope: 'envelope', seed: 'seed', soc0: 'soc0', capacity: 'capacity', power: 'power', efficiency: 'efficiency', preset: 'preset' };
+
+function writeUrl() {
+  const p = new URLSearchParams();
+  for (const [key, id] of Object.entries(FIELDS)) p.set(key, $(id).value);
+  if (state.tariffEdits.size) p.set('tariff', [...state.tariffEdits].map(([t, v]) => `${t}:${v}`).join(','));
+  if ($('user-on').checked) p.set('user', (state.user ?? []).join(','));
+  history.replaceState(null, '', `#${p}`);
+}
+
+function applySettings(p) {
+  for (const [key, id] of Object.entries(FIELDS)) if (p.has(key)) $(id).value = p.get(key);
+  state.tariffEdits = new Map();
+  for (const pair of (p.get('tariff') ?? '').split(',').filter(Boolean)) {
+    const [t, v] = pair.split(':').map(Number);
+    if (Number.isInteger(t) && t >= 0 && t < INTERVALS && Number.isFinite(v)) state.tariffEdits.set(t, v);
+  }
+  $('user-on').checked = p.has('user');
+  const user = (p.get('user') ?? '').split(',').filter((s) => s !== '').map(Number);
+  state.user = user.length === INTERVALS && user.every(Number.isFinite) ? user : null;
+}
+
+// --- Classroom helpers -------------------------------------------------------------------------
+function fillFromRule() {
+  const low = numberField('rule-low', 'Charge below');
+  const high = numberField('rule-high', 'Discharge above');
+  const power = numberField('power', 'Power (kW)');
+  state.user = forecastTariff($('region').value).map((p) => (p <= low ? -power : p >= high ? power : 0));
+  $('user-on').checked = true;
+}
+
+function download(name, text) {
+  const url = URL.createObjectURL(new Blob([text], { type: 'text/csv' }));
+  const a = Object.assign(document.createElement('a'), { href: url, download: name });
+  document.body.append(a);
+  a.click();
+  a.remove();
+  URL.revokeObjectURL(url);
+}
+
+function exportCsv() {
+  if (!last) return;
+  const which = $('export-solver').value;
+  if (which === 'realised day') {
+    download(`${last.region}_realised_seed${$('seed').value}.csv`, sim.realised_csv(readOptions()));
+    return;
+  }
+  const s = last.solvers.find((x) => x.name === which);
+  const rows = ['interval,start_h,tariff,demand_kw,pv_kw,grid_kw,battery_kw,proposed_battery_kw,soc_end,cumulative_cost,curtailed_kw,unserved_kw,correction'];
+  s.gridKw.forEach((g, t) => rows.push([t, t * last.dtH, last.realised.tariff[t], last.realised.demand_kw[t], last.realised.pv_kw[t], g,
+    s.batteryKw[t], s.proposedBatteryKw[t], s.soc[t + 1], s.cumulativeCost[t], s.curtailedKw[t], s.unservedKw[t],
+    ['none', 'clip', 'rescale', 'repair'][s.correction[t]]].join(',')));
+  download(`${last.region}_${which.replace(/\s+/g, '-')}.csv`, `${rows.join('\n')}\n`);
+}
+
+async function loadExercises() {
+  try {
+    const exercises = await (await fetch('exercises.json')).json();
+    const select = $('exercise');
+    for (const ex of exercises) select.append(new Option(ex.title, ex.id));
+    select.addEventListener('change', () => {
+      const ex = exercises.find((e) => e.id === select.value);
+      $('exercise-text').textContent = ex ? `${ex.question} Look at: ${ex.look_at}` : '';
+      if (ex) { applySettings(new URLSearchParams(ex.settings)); run(); }
+    });
+  } catch (e) {
+    $('exercise-text').textContent = 'Exercises could not be loaded.';
+  }
+}
+
+async function main() {
+  await init();
+  sim = new Simulator();
+  for (const r of sim.regions()) $('region').append(new Option(r, r));
+  for (const d of sim.distributions()) $('dist').append(new Option(d, d));
+  $('dist').value = 'uniform';
+  applySettings(new URLSearchParams(location.hash.slice(1)));
+  document.querySelectorAll('#settings select, #settings input').forEach((el) => {
+    if (!el.id.startsWith('tariff-') && !el.id.startsWith('rule-') && el.id !== 'exercise' && el.id !== 'export-solver') {
+      el.addEventListener('change', () => { if (el.id === 'preset' || el.id === 'region') state.tariffEdits.clear(); scheduleRun(); });
+    }
+  });
+  $('tariff-set').addEventListener('click', () => {
+    try {
+      const t = numberField('tariff-interval', 'Interval', { min: 0, max: INTERVALS - 1, integer: true });
+      state.tariffEdits.set(t, numberField('tariff-value', 'Price ($/kWh)'));
+      run();
+    } catch (e) { if (e instanceof SettingsError) showMessage(e.message); else throw e; }
+  });
+  $('rule-fill').addEventListener('click', () => {
+    try { fillFromRule(); run(); } catch (e) { if (e instanceof SettingsError) showMessage(e.message); else throw e; }
+  });
+  $('user-clear').addEventListener('click', () => { state.user = new Array(INTERVALS).fill(0); run(); });
+  $('export').addEventListener('click', exportCsv);
+  $('share').addEventListener('click', async () => {
+    try { await navigator.clipboard.writeText(location.href); showMessage(''); $('exercise-text').textContent = 'Link copied.'; }
+    catch { $('exercise-text').textContent = location.href; }
+  });
+  window.addEventListener('resize', () => { chartKey = ''; if (last) buildCharts(last); });
+  loadExercises();
+  run();
+  performance.mark('first-plot');
+  document.body.dataset.ready = 'true';
+}
+
+main().catch((e) => showMessage(`The simulator failed to start: ${e.message ?? e}`));
