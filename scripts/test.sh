@@ -28,5 +28,6 @@ fi
 if [ -f tests/e2e/page.test.mjs ]; then
   echo "[test] end-to-end page test in headless Chromium"
   bash scripts/build-web.sh
+  cargo build --release --quiet -p bess-trainer
   node --test tests/e2e/
 fi

@@ -109,9 +109,9 @@ function chartSpec(result) {
     { id: 'grid', title: 'Grid power (kW, import)', lines: perSolver('gridKw') },
     { id: 'battery', title: 'Battery power (kW, discharge > 0); circles: set points the safety layer corrected', lines: [...perSolver('batteryKw'), ...corrections] },
     { id: 'soc', title: 'State of charge (window 0.2–0.8, end target 0.5)', lines: [...soc,
-      { series: { label: 'soft window', stroke: '#c44', dash: [4, 4], width: 1 }, values: constant(0.2) },
-      { series: { label: 'soft window (top)', stroke: '#c44', dash: [4, 4], width: 1 }, values: constant(0.8) },
-      { series: { label: 'end target', stroke: '#555', dash: [2, 6], width: 1 }, values: constant(0.5) } ] },
+      { series: { label: 'soft window', stroke: '#c44', dash: [4, 4], width: 1, points: { show: false } }, values: constant(0.2) },
+      { series: { label: 'soft window (top)', stroke: '#c44', dash: [4, 4], width: 1, points: { show: false } }, values: constant(0.8) },
+      { series: { label: 'end target', stroke: '#555', dash: [2, 6], width: 1, points: { show: false } }, values: constant(0.5) } ] },
     { id: 'cost', title: 'Cumulative cost ($)', lines: solvers.map((s) => ({ series: { label: s.name, stroke: COLORS[s.name] ?? '#333', width: 1.5 }, values: [0, ...s.cumulativeCost] })) },
   ];
   if ($('user-on').checked) {
@@ -146,7 +146,7 @@ function buildCharts(result) {
         width: Math.max(280, box.clientWidth || 560), height: 210,
         cursor: { sync: { key: 'day' }, drag: { x: false, y: false } },
         scales: spec.yRange ? { x: { time: false }, y: { range: spec.yRange } } : { x: { time: false } },
-        axes: [{ label: 'hour (NEM time)' }, {}],
+        axes: [{ label: 'hour (NEM time)' }, { size: 64 }],
         series: [{ label: 'hour' }, ...spec.lines.map((l) => l.series)],
       };
       const chart = new uPlot(opts, [x, ...spec.lines.map((l) => l.values)], box);
