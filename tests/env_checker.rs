@@ -14,7 +14,7 @@ fn all_configs() -> Vec<EnvConfig> {
     let mut configs = Vec::new();
     for obs_mode in [ObsMode::Unc, ObsMode::Entropy] {
         for action_mode in [ActionMode::Paper, ActionMode::Battery] {
-            for reward_mode in [RewardMode::Paper, RewardMode::Linear] {
+            for reward_mode in [RewardMode::Paper, RewardMode::Linear, RewardMode::Savings] {
                 configs.push(EnvConfig {
                     obs_mode,
                     action_mode,

@@ -2,6 +2,7 @@
 //! meaningful between figures of one run (these machines are noisy).
 
 use crate::profiles;
+
 use anyhow::Result;
 use bess_core::env::{ActionMode, EnvConfig, Environment, ObsMode, RewardMode};
 use bess_core::optimum;

@@ -1,12 +1,11 @@
 //! `trainer`: imports AEMO data, exports realised days, evaluates solvers, benchmarks.
 
-mod aemo;
-mod bench;
-mod evaluation;
-mod profiles;
+use bess_trainer::{aemo, bench, evaluation, profiles, training};
 
 use anyhow::{Context, Result, bail};
+use bess_core::env::{ActionMode, EnvConfig, ObsMode, RewardMode};
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
+use bess_trainer::sac::SacConfig;
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
@@ -33,6 +32,67 @@ enum Command {
     Evaluate(EvaluateArgs),
     /// Measure environment throughput and optimum solve times (figures for BENCHMARKS.md).
     Bench(bench::BenchArgs),
+    /// Train SAC policies (one per region and distribution) and write them to policies/.
+    TrainSac(TrainSacArgs),
+}
+
+#[derive(Args)]
+struct TrainSacArgs {
+    #[command(flatten)]
+    day: DayArgs,
+    /// Region (NSW, QLD, SA, TAS, VIC) or all.
+    #[arg(long, default_value = "NSW")]
+    region: String,
+    /// Distribution name, or all (the paper's five).
+    #[arg(long, default_value = "uniform")]
+    dist: String,
+    /// Environment steps (warm-up included).
+    #[arg(long, default_value_t = SacConfig::default().total_timesteps)]
+    steps: u64,
+    /// Seed of weights, warm-up, replay sampling, policy noise and training days.
+    #[arg(long, default_value_t = SacConfig::default().seed)]
+    seed: u64,
+    /// Observation mode: unc (P_unc) or entropy.
+    #[arg(long, value_enum, default_value_t = ObsArg::Unc)]
+    obs_mode: ObsArg,
+    /// Action mode: battery (p_b only) or paper ([p_g, p_b]).
+    #[arg(long, value_enum, default_value_t = ActionArg::Battery)]
+    action_mode: ActionArg,
+    /// Reward mode: savings (linear less the grid-only cost), linear, or paper.
+    #[arg(long, value_enum, default_value_t = RewardArg::Savings)]
+    reward_mode: RewardArg,
+    /// Discount factor. SAC's usual 0.99 discounts the day's last prices and its end-SOC term
+    /// by up to 38 % over 48 steps, although the true objective is the undiscounted day.
+    #[arg(long, default_value_t = SacConfig::default().gamma)]
+    gamma: f64,
+    /// Evaluate on the validation days every this many steps.
+    #[arg(long, default_value_t = 5_000)]
+    eval_every: u64,
+    /// Fixed validation days (seeds 900,000 on) scored during training.
+    #[arg(long, default_value_t = 10)]
+    validation_days: u64,
+    /// Output folder for <REGION>_<dist>.{safetensors,json,curve.csv}.
+    #[arg(long, default_value_os_t = profiles::default_policies_dir())]
+    out: PathBuf,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ObsArg {
+    Unc,
+    Entropy,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ActionArg {
+    Battery,
+    Paper,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum RewardArg {
+    Savings,
+    Linear,
+    Paper,
 }
 
 #[derive(Args)]
@@ -140,6 +200,9 @@ struct EvaluateArgs {
     /// Write one CSV row per pair and solver here.
     #[arg(long)]
     csv: Option<PathBuf>,
+    /// Folder of trained policies; SAC is scored where <REGION>_<dist>.json exists.
+    #[arg(long, default_value_os_t = profiles::default_policies_dir())]
+    policies: PathBuf,
 }
 
 /// Print to stdout; a closed pipe (`trainer evaluate | head`) ends the program quietly.
@@ -155,6 +218,12 @@ fn emit(text: &str) {
 }
 
 fn main() -> ExitCode {
+    // candle's CPU kernels read RAYON_NUM_THREADS; one thread keeps training bit-reproducible
+    // (reductions split across threads change the rounding) and is what BENCHMARKS.md measures.
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        // SAFETY: set before any thread exists.
+        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    }
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {
@@ -170,6 +239,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Scenario(args) => scenario(args),
         Command::Evaluate(args) => evaluate(args),
         Command::Bench(args) => bench::run(args),
+        Command::TrainSac(args) => train_sac(args),
     }
 }
 
@@ -342,17 +412,18 @@ fn scenario(args: ScenarioArgs) -> Result<()> {
     Ok(())
 }
 
+fn names_of(solvers: &[Box<dyn bess_core::Controller>]) -> Vec<String> {
+    solvers.iter().map(|s| s.name().to_string()).collect()
+}
+
 fn evaluate(args: EvaluateArgs) -> Result<()> {
     let system = system_config(&args.day_args.system)?;
     let mut reports = Vec::new();
-    let names: Vec<String> = evaluation::standard_solvers()
-        .iter()
-        .map(|s| s.name().to_string())
-        .collect();
     if let Some(path) = &args.day {
         let day: Day = profiles::load_day_csv(path)?;
         let scenario = Scenario::from_realised(day);
         let mut solvers = evaluation::standard_solvers();
+        let names = names_of(&solvers);
         let results = evaluation::score_day(&mut solvers, &scenario, &system)?;
         let per_solver: Vec<Vec<_>> = results.into_iter().map(|(_, m)| vec![m]).collect();
         reports.push(evaluation::PairReport {
@@ -382,6 +453,13 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
             let profile = args.day_args.profile(region)?;
             let noise = noise(dist, args.day_args.envelope)?;
             let mut solvers = evaluation::standard_solvers();
+            if let Some((policy, manifest)) = training::load_policy(&args.policies, region, dist)? {
+                if manifest.env.system != system {
+                    bail!("{region}/{}: the shipped policy was trained for another battery/grid configuration", dist.name());
+                }
+                solvers.push(Box::new(policy));
+            }
+            let names = names_of(&solvers);
             let mut per_solver = vec![Vec::new(); solvers.len()];
             for &seed in &seeds {
                 let scenario = Scenario::sample(&profile, &noise, seed);
@@ -415,6 +493,70 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
     if let Some(path) = &args.csv {
         std::fs::write(path, evaluation::csv_rows(&reports))
             .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn train_sac(args: TrainSacArgs) -> Result<()> {
+    let system = system_config(&args.day.system)?;
+    let env = EnvConfig {
+        system,
+        obs_mode: match args.obs_mode {
+            ObsArg::Unc => ObsMode::Unc,
+            ObsArg::Entropy => ObsMode::Entropy,
+        },
+        action_mode: match args.action_mode {
+            ActionArg::Battery => ActionMode::Battery,
+            ActionArg::Paper => ActionMode::Paper,
+        },
+        reward_mode: match args.reward_mode {
+            RewardArg::Savings => RewardMode::Savings,
+            RewardArg::Linear => RewardMode::Linear,
+            RewardArg::Paper => RewardMode::Paper,
+        },
+        ..EnvConfig::default()
+    };
+    let dists = distributions(&args.dist)?;
+    let pairs: Vec<(&str, Distribution)> = regions(&args.region)?.into_iter().flat_map(|r| dists.iter().map(move |&d| (r, d))).collect();
+    let command = std::env::args().skip(1).collect::<Vec<_>>().join(" ");
+    for (region, dist) in pairs {
+        let nominal = args.day.profile(region)?;
+        let sac = SacConfig { total_timesteps: args.steps, seed: args.seed, gamma: args.gamma, ..SacConfig::default() };
+        let bar = ProgressBar::new(args.steps);
+        bar.set_style(
+            ProgressStyle::with_template("{prefix:>16} [{bar:30}] {pos}/{len} steps, {per_sec}, eta {eta} {msg}").expect("valid template").progress_chars("=> "),
+        );
+        bar.set_prefix(format!("{region}/{}", dist.name()));
+        let request = training::TrainRequest {
+            region,
+            distribution: dist,
+            envelope: args.day.envelope,
+            nominal,
+            env: env.clone(),
+            sac,
+            eval_every: args.eval_every,
+            validation_days: args.validation_days,
+            command: format!("trainer {command}"),
+        };
+        let trained = training::train(request, &mut |step, point| {
+            bar.set_position(step);
+            if point.step > 0 {
+                bar.set_message(format!("val gap {:.2} %, end≥0.5 {:.0} %", point.eval_gap_pct, 100.0 * point.eval_end_target_share));
+            }
+        })?;
+        bar.finish_and_clear();
+        let path = training::write(&trained, &args.out, &training::policy_stem(region, dist))?;
+        let last = trained.curve.last().cloned().unwrap_or_default();
+        emit(&format!(
+            "{region}/{}: {} steps in {:.1} s ({:.0} steps/s); validation gap {:.2} %, end target met on {:.0} % -> {}",
+            dist.name(),
+            args.steps,
+            trained.manifest.training["wall_time_s"].as_f64().unwrap_or(f64::NAN),
+            last.steps_per_second,
+            last.eval_gap_pct,
+            100.0 * last.eval_end_target_share,
+            path.display()
+        ));
     }
     Ok(())
 }

@@ -15,6 +15,11 @@ pub fn default_data_dir() -> PathBuf {
         .join("data")
 }
 
+/// `policies/` of this checkout.
+pub fn default_policies_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("policies")
+}
+
 /// The raw AEMO rows beside the checkout (`../shared/data/aemo/`), the importer's default input.
 pub fn shared_aemo_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/aemo")

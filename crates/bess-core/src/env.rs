@@ -47,8 +47,13 @@ pub enum RewardMode {
     /// `-ln(C + 1e-3) - penalties` (paper eqs. (21)–(24)).
     Paper,
     /// `-cost / cost_scale - penalties`, day's-end term at the last interval only.
-    #[default]
     Linear,
+    /// As `Linear`, less the action-independent `dt R~ tariff~` (what the grid alone would
+    /// charge for the interval): only what the battery changes is left. A term that no action
+    /// can change leaves the optimal policy as it is, but removes the demand noise that
+    /// otherwise dominates the reward's variance. The project's own addition (ARCHITECTURE.md).
+    #[default]
+    Savings,
 }
 
 impl ObsMode {
@@ -537,14 +542,18 @@ impl Environment {
                     w.weight_end_soc * end,
                 )
             }
-            RewardMode::Linear => {
+            RewardMode::Linear | RewardMode::Savings => {
                 let end = if terminated {
                     let price = self.tariff_max.max(0.0);
                     w.end_shortfall_multiple * system.end_shortfall_kwh(soc) * price / w.cost_scale
                 } else {
                     0.0
                 };
-                (-outcome.cost / w.cost_scale, end)
+                let baseline = match self.config.reward_mode {
+                    RewardMode::Savings => self.scenario.dt_h() * outcome.safety.required_kw * outcome.tariff,
+                    _ => 0.0,
+                };
+                (-(outcome.cost - baseline) / w.cost_scale, end)
             }
         };
         let soc_window_penalty = w.weight_soc_window * window;
@@ -641,6 +650,22 @@ mod tests {
             .err()
             .unwrap();
         assert!(err.to_string().contains("capacity_kwh"), "{err}");
+    }
+
+    #[test]
+    fn savings_reward_is_linear_less_an_action_independent_term() {
+        let noise = NoiseModel::new(Distribution::Normal, 0.1).unwrap();
+        let make = |reward_mode| Environment::new(EnvConfig { reward_mode, ..EnvConfig::default() }, tiny_day(), noise).unwrap();
+        let (mut linear, mut savings) = (make(RewardMode::Linear), make(RewardMode::Savings));
+        for action in [-1.0, -0.3, 0.0, 0.8] {
+            linear.reset(Some(4));
+            savings.reset(Some(4));
+            let (a, b) = (linear.step(&[action]).unwrap(), savings.step(&[action]).unwrap());
+            let day = &savings.scenario().realised;
+            let offset = 0.5 * (day.demand_kw[0] - day.pv_kw[0]) * day.tariff[0] / 100.0;
+            assert!((b.reward - (a.reward + offset)).abs() < 1e-12, "action {action}");
+            assert_eq!(a.info.outcome, b.info.outcome);
+        }
     }
 
     #[test]

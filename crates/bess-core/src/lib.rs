@@ -11,6 +11,7 @@ pub mod config;
 pub mod env;
 pub mod metrics;
 pub mod optimum;
+pub mod policy;
 pub mod safety;
 pub mod scenario;
 pub mod solver;

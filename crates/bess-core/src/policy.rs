@@ -1,0 +1,209 @@
+//! Trained SAC policies: the file format and the inference-side forward pass.
+//!
+//! A policy is two files written by `trainer train-sac`: `<name>.safetensors` (candle's own
+//! format: the actor's tensors, named as candle-nn names them, f32) and `<name>.json`
+//! (`PolicyManifest`: what the network expects and how it was made). This module reads them
+//! without candle, with nalgebra, so the browser can act with the same weights.
+
+use crate::env::{EnvConfig, map_action, observe};
+use crate::solver::{Controller, DecisionContext, SetPoint};
+use nalgebra::{DMatrix, DVector};
+use safetensors::SafeTensors;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+/// Bumped whenever the tensor layout or the manifest's meaning changes.
+pub const POLICY_FORMAT_VERSION: u32 = 1;
+pub const POLICY_FORMAT: &str = "bess-sac-policy";
+/// The actor's layers, in order; each has `.weight` `[out, in]` and `.bias` `[out]`.
+pub const ACTOR_HIDDEN_LAYERS: [&str; 2] = ["actor.fc1", "actor.fc2"];
+pub const ACTOR_MEAN_LAYER: &str = "actor.fc_mean";
+pub const ACTOR_LOG_STD_LAYER: &str = "actor.fc_logstd";
+
+/// Network shape as recorded in the manifest and the safetensors metadata.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NetworkShape {
+    pub obs_len: usize,
+    pub hidden: Vec<usize>,
+    pub action_len: usize,
+    /// Hidden activation and output squashing; only "relu" and "tanh" exist.
+    pub activation: String,
+    pub squash: String,
+}
+
+/// Everything recorded beside the weights. `training` and `evaluation` are free-form JSON
+/// written by the trainer (hyperparameters, command, seed, timings, figures).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PolicyManifest {
+    pub format: String,
+    pub format_version: u32,
+    pub region: String,
+    pub distribution: String,
+    pub envelope: f64,
+    /// The MDP the policy was trained on (modes, system, reward weights).
+    pub env: EnvConfig,
+    pub network: NetworkShape,
+    /// Observation component names, in order (SPEC §3), with their scaling.
+    pub observation: Vec<String>,
+    pub training: serde_json::Value,
+    #[serde(default)]
+    pub evaluation: serde_json::Value,
+}
+
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum PolicyError {
+    #[error("{file}: not a policy manifest: {message}")]
+    Manifest { file: String, message: String },
+    #[error("{file}: format `{format}` version {version}, this build reads `{POLICY_FORMAT}` version {POLICY_FORMAT_VERSION}")]
+    Version { file: String, format: String, version: u32 },
+    #[error("{file}: not a safetensors file: {message}")]
+    Safetensors { file: String, message: String },
+    #[error("{file}: tensor `{name}` is missing")]
+    MissingTensor { file: String, name: String },
+    #[error("{file}: tensor `{name}` has shape {got:?}, expected {expected:?}")]
+    Shape { file: String, name: String, got: Vec<usize>, expected: Vec<usize> },
+    #[error("{file}: tensor `{name}` is {dtype}, expected F32")]
+    Dtype { file: String, name: String, dtype: String },
+    #[error("{file}: tensor `{name}` holds a non-finite value")]
+    NotFinite { file: String, name: String },
+    #[error("{file}: {message}")]
+    Mismatch { file: String, message: String },
+}
+
+impl PolicyManifest {
+    pub fn from_json(text: &str, file: &str) -> Result<Self, PolicyError> {
+        let manifest: PolicyManifest =
+            serde_json::from_str(text).map_err(|e| PolicyError::Manifest { file: file.into(), message: e.to_string() })?;
+        if manifest.format != POLICY_FORMAT || manifest.format_version != POLICY_FORMAT_VERSION {
+            return Err(PolicyError::Version { file: file.into(), format: manifest.format, version: manifest.format_version });
+        }
+        let obs_len = manifest.env.obs_mode.obs_len();
+        let action_len = manifest.env.action_mode.action_len();
+        let n = &manifest.network;
+        if n.obs_len != obs_len || n.action_len != action_len || n.activation != "relu" || n.squash != "tanh" || n.hidden.is_empty() {
+            return Err(PolicyError::Mismatch {
+                file: file.into(),
+                message: format!(
+                    "network {n:?} does not fit the {:?} observation ({obs_len}) and {:?} action ({action_len}) modes",
+                    manifest.env.obs_mode, manifest.env.action_mode
+                ),
+            });
+        }
+        Ok(manifest)
+    }
+}
+
+/// One dense layer, `y = W x + b`, in f32 like the candle side.
+#[derive(Clone, Debug, PartialEq)]
+struct Dense {
+    weight: DMatrix<f32>,
+    bias: DVector<f32>,
+}
+
+/// The actor's deterministic forward pass: `tanh(mean(obs))`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicyNet {
+    hidden: Vec<Dense>,
+    mean: Dense,
+}
+
+fn dense(tensors: &SafeTensors<'_>, file: &str, name: &str, inputs: usize, outputs: usize) -> Result<Dense, PolicyError> {
+    let read = |suffix: &str, shape: Vec<usize>| -> Result<Vec<f32>, PolicyError> {
+        let full = format!("{name}.{suffix}");
+        let view = tensors.tensor(&full).map_err(|_| PolicyError::MissingTensor { file: file.into(), name: full.clone() })?;
+        if view.dtype() != safetensors::Dtype::F32 {
+            return Err(PolicyError::Dtype { file: file.into(), name: full, dtype: format!("{:?}", view.dtype()) });
+        }
+        if view.shape() != shape.as_slice() {
+            return Err(PolicyError::Shape { file: file.into(), name: full, got: view.shape().to_vec(), expected: shape });
+        }
+        let values: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        if values.iter().any(|v| !v.is_finite()) {
+            return Err(PolicyError::NotFinite { file: file.into(), name: full });
+        }
+        Ok(values)
+    };
+    let weight = read("weight", vec![outputs, inputs])?;
+    let bias = read("bias", vec![outputs])?;
+    Ok(Dense { weight: DMatrix::from_row_slice(outputs, inputs, &weight), bias: DVector::from_vec(bias) })
+}
+
+impl PolicyNet {
+    /// Read the actor from safetensors bytes and check every tensor against `shape`.
+    pub fn from_safetensors(bytes: &[u8], shape: &NetworkShape, file: &str) -> Result<Self, PolicyError> {
+        let tensors =
+            SafeTensors::deserialize(bytes).map_err(|e| PolicyError::Safetensors { file: file.into(), message: e.to_string() })?;
+        if shape.hidden.len() != ACTOR_HIDDEN_LAYERS.len() {
+            return Err(PolicyError::Mismatch { file: file.into(), message: format!("expected {} hidden layers", ACTOR_HIDDEN_LAYERS.len()) });
+        }
+        let mut inputs = shape.obs_len;
+        let mut hidden = Vec::new();
+        for (name, &width) in ACTOR_HIDDEN_LAYERS.iter().zip(&shape.hidden) {
+            hidden.push(dense(&tensors, file, name, inputs, width)?);
+            inputs = width;
+        }
+        let mean = dense(&tensors, file, ACTOR_MEAN_LAYER, inputs, shape.action_len)?;
+        Ok(Self { hidden, mean })
+    }
+
+    pub fn obs_len(&self) -> usize {
+        self.hidden[0].weight.ncols()
+    }
+
+    pub fn action_len(&self) -> usize {
+        self.mean.weight.nrows()
+    }
+
+    /// The deterministic action in [-1, 1]^n for an observation (f64 in, f32 inside).
+    pub fn act(&self, obs: &[f64]) -> Vec<f64> {
+        let mut x = DVector::from_iterator(obs.len(), obs.iter().map(|&v| v as f32));
+        for layer in &self.hidden {
+            x = (&layer.weight * &x + &layer.bias).map(|v| v.max(0.0));
+        }
+        let mean = &self.mean.weight * &x + &self.mean.bias;
+        mean.iter().map(|&m| libm::tanhf(m) as f64).collect()
+    }
+}
+
+/// A trained policy acting online: it sees only the observation of SPEC §3.
+pub struct SacPolicy {
+    pub name: String,
+    pub net: PolicyNet,
+    pub env: EnvConfig,
+}
+
+impl SacPolicy {
+    /// Load from the two files' contents; `file` names them in errors.
+    pub fn load(manifest_json: &str, weights: &[u8], file: &str) -> Result<(Self, PolicyManifest), PolicyError> {
+        let manifest = PolicyManifest::from_json(manifest_json, &format!("{file}.json"))?;
+        let net = PolicyNet::from_safetensors(weights, &manifest.network, &format!("{file}.safetensors"))?;
+        Ok((Self { name: "sac".into(), net, env: manifest.env.clone() }, manifest))
+    }
+}
+
+impl Controller for SacPolicy {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
+        let obs = observe(self.env.obs_mode, ctx.scenario, ctx.t, ctx.soc);
+        let action = self.net.act(obs.as_slice());
+        let (grid_kw, battery_kw) = map_action(self.env.action_mode, ctx.system, ctx.scenario.realised.required_kw(ctx.t), &action);
+        SetPoint::GridAndBattery { grid_kw, battery_kw }
+    }
+}
+
+/// Observation component names for the manifest (SPEC §3 scaling in brackets).
+pub fn observation_names(env: &EnvConfig) -> Vec<String> {
+    let mut names: Vec<String> =
+        ["pv [MW]", "demand [MW]", "tariff [$/kWh x 10]", "battery_cost [$/kWh x 10]"].iter().map(|s| s.to_string()).collect();
+    match env.obs_mode {
+        crate::env::ObsMode::Unc => names.push("p_unc [MW]".into()),
+        crate::env::ObsMode::Entropy => {
+            names.extend(["entropy demand [bits]", "entropy pv [bits]", "entropy tariff [bits]", "entropy battery_cost [bits]"].map(String::from))
+        }
+    }
+    names.extend(["soc", "sin(2 pi t / T)", "cos(2 pi t / T)"].map(String::from));
+    names
+}

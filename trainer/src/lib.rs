@@ -1,0 +1,9 @@
+//! The native side of the simulator: AEMO import, evaluation, SAC training and benchmarks.
+//! Everything that touches files or clocks lives here, never in `bess-core`.
+
+pub mod aemo;
+pub mod bench;
+pub mod evaluation;
+pub mod profiles;
+pub mod sac;
+pub mod training;

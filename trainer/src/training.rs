@@ -1,0 +1,195 @@
+//! `trainer train-sac`: train one policy per region and distribution, scoring it during
+//! training on fixed validation days against the optimum, and write it to `policies/`.
+
+use crate::evaluation;
+use crate::sac::{self, CurvePoint, Sac, SacConfig};
+use anyhow::{Context, Result};
+use bess_core::env::EnvConfig;
+use bess_core::metrics::DayMetrics;
+use bess_core::optimum::Optimum;
+use bess_core::policy::{POLICY_FORMAT, POLICY_FORMAT_VERSION, PolicyManifest, SacPolicy, observation_names};
+use bess_core::solver::run_day;
+use bess_core::{Day, Distribution, NoiseModel, Scenario};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Validation days (scored during training) use seeds from here: never training days (those
+/// come from the training seed's own stream) and never the held-out evaluation seeds.
+pub const VALIDATION_SEED_BASE: u64 = 900_000;
+
+/// Fixed validation days with their optimum cost, for the evaluator.
+pub struct Validation {
+    pub scenarios: Vec<Scenario>,
+    pub optimum_costs: Vec<f64>,
+}
+
+impl Validation {
+    pub fn new(nominal: &Day, noise: &NoiseModel, days: u64, env: &EnvConfig) -> Result<Self> {
+        let scenarios: Vec<Scenario> = (0..days).map(|i| Scenario::sample(nominal, noise, VALIDATION_SEED_BASE + i)).collect();
+        let optimum_costs = scenarios
+            .iter()
+            .map(|s| Ok(run_day(&mut Optimum::default(), s, &env.system)?.total_cost()))
+            .collect::<Result<_>>()?;
+        Ok(Self { scenarios, optimum_costs })
+    }
+
+    /// Per-day figures of a controller on the validation days.
+    pub fn score(&self, policy: &mut SacPolicy, env: &EnvConfig) -> Result<Vec<DayMetrics>> {
+        self.scenarios
+            .iter()
+            .zip(&self.optimum_costs)
+            .map(|(s, &best)| Ok(DayMetrics::from_trace(&run_day(policy, s, &env.system)?, s, &env.system, best, 0.0)))
+            .collect()
+    }
+
+    /// `(mean cost, mean gap %, share meeting the end target)` of the agent's deterministic policy.
+    pub fn evaluate(&self, agent: &Sac) -> Result<(f64, f64, f64)> {
+        let mut policy = SacPolicy { name: "sac".into(), net: agent.policy_net()?, env: agent.env_config.clone() };
+        let days = self.score(&mut policy, &agent.env_config)?;
+        let n = days.len().max(1) as f64;
+        Ok((
+            days.iter().map(|d| d.cost).sum::<f64>() / n,
+            days.iter().map(|d| d.gap_pct).sum::<f64>() / n,
+            days.iter().filter(|d| d.meets_end_target).count() as f64 / n,
+        ))
+    }
+}
+
+/// The checkout's commit (with `-dirty` when the work tree differs), so a policy names the
+/// exact code that trained it; "unknown" outside a git checkout.
+pub fn git_commit() -> String {
+    let run = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    match run(&["rev-parse", "HEAD"]) {
+        Some(commit) => {
+            let dirty = run(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
+            if dirty { format!("{commit}-dirty") } else { commit }
+        }
+        None => "unknown".into(),
+    }
+}
+
+pub fn policy_stem(region: &str, distribution: Distribution) -> String {
+    format!("{region}_{}", distribution.name())
+}
+
+/// What one training run produced, ready to be written.
+pub struct TrainedPolicy {
+    pub agent: Sac,
+    pub curve: Vec<CurvePoint>,
+    pub manifest: PolicyManifest,
+}
+
+pub struct TrainRequest<'a> {
+    pub region: &'a str,
+    pub distribution: Distribution,
+    pub envelope: f64,
+    pub nominal: Day,
+    pub env: EnvConfig,
+    pub sac: SacConfig,
+    pub eval_every: u64,
+    pub validation_days: u64,
+    pub command: String,
+}
+
+pub fn train(request: TrainRequest<'_>, on_progress: &mut dyn FnMut(u64, &CurvePoint)) -> Result<TrainedPolicy> {
+    let noise = NoiseModel::new(request.distribution, request.envelope)?;
+    let validation = Validation::new(&request.nominal, &noise, request.validation_days, &request.env)?;
+    let start = std::time::Instant::now();
+    let (agent, curve) = sac::train(
+        request.sac.clone(),
+        request.env.clone(),
+        request.nominal.clone(),
+        noise,
+        request.eval_every,
+        &mut |agent| validation.evaluate(agent),
+        on_progress,
+    )?;
+    let wall_time_s = start.elapsed().as_secs_f64();
+    let last = curve.last().cloned().unwrap_or_default();
+    let manifest = PolicyManifest {
+        format: POLICY_FORMAT.into(),
+        format_version: POLICY_FORMAT_VERSION,
+        region: request.region.into(),
+        distribution: request.distribution.name().into(),
+        envelope: request.envelope,
+        env: request.env.clone(),
+        network: agent.network_shape(),
+        observation: observation_names(&request.env),
+        training: serde_json::json!({
+            "command": request.command,
+            "trainer_version": env!("CARGO_PKG_VERSION"),
+            "git_commit": git_commit(),
+            "seed": request.sac.seed,
+            "sac": request.sac,
+            "training_steps": request.sac.total_timesteps,
+            "wall_time_s": wall_time_s,
+            "steps_per_second": request.sac.total_timesteps as f64 / wall_time_s,
+            "threads": 1,
+            "training_days": "drawn from ChaCha8 seeded with `seed`, one per episode",
+            "validation_seeds": format!("{}..{}", VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + request.validation_days),
+        }),
+        evaluation: serde_json::json!({
+            "validation_days": request.validation_days,
+            "mean_cost": last.eval_cost,
+            "mean_gap_pct": last.eval_gap_pct,
+            "share_meeting_end_target": last.eval_end_target_share,
+            "held_out_seeds_from": evaluation::EVALUATION_SEED_BASE,
+        }),
+    };
+    Ok(TrainedPolicy { agent, curve, manifest })
+}
+
+pub fn curve_csv(curve: &[CurvePoint]) -> String {
+    let mut out = String::from(
+        "step,episodes,charts/episodic_return,losses/qf_loss,losses/actor_loss,losses/alpha,eval/cost,eval/gap_pct,eval/end_target_share,charts/SPS\n",
+    );
+    for p in curve {
+        out.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{},{}\n",
+            p.step, p.episodes, p.episodic_return, p.qf_loss, p.actor_loss, p.alpha, p.eval_cost, p.eval_gap_pct, p.eval_end_target_share, p.steps_per_second
+        ));
+    }
+    out
+}
+
+/// Write `<stem>.safetensors`, `<stem>.json` and `<stem>.curve.csv` into `dir`.
+pub fn write(trained: &TrainedPolicy, dir: &Path, stem: &str) -> Result<PathBuf> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let m = &trained.manifest;
+    let metadata = BTreeMap::from([
+        ("region".to_string(), m.region.clone()),
+        ("distribution".to_string(), m.distribution.clone()),
+        ("obs_mode".to_string(), format!("{:?}", m.env.obs_mode)),
+        ("action_mode".to_string(), format!("{:?}", m.env.action_mode)),
+        ("hidden".to_string(), format!("{:?}", m.network.hidden)),
+    ]);
+    let weights = dir.join(format!("{stem}.safetensors"));
+    std::fs::write(&weights, trained.agent.to_safetensors(metadata)?).with_context(|| format!("cannot write {}", weights.display()))?;
+    let manifest = dir.join(format!("{stem}.json"));
+    std::fs::write(&manifest, serde_json::to_string_pretty(m)? + "\n").with_context(|| format!("cannot write {}", manifest.display()))?;
+    let curve = dir.join(format!("{stem}.curve.csv"));
+    std::fs::write(&curve, curve_csv(&trained.curve)).with_context(|| format!("cannot write {}", curve.display()))?;
+    Ok(weights)
+}
+
+/// Load a shipped policy for evaluation; `None` when there is none for the pair.
+pub fn load_policy(dir: &Path, region: &str, distribution: Distribution) -> Result<Option<(SacPolicy, PolicyManifest)>> {
+    let stem = policy_stem(region, distribution);
+    let manifest_path = dir.join(format!("{stem}.json"));
+    if !manifest_path.exists() {
+        return Ok(None);
+    }
+    let manifest = std::fs::read_to_string(&manifest_path).with_context(|| format!("cannot read {}", manifest_path.display()))?;
+    let weights_path = dir.join(format!("{stem}.safetensors"));
+    let weights = std::fs::read(&weights_path).with_context(|| format!("cannot read {}", weights_path.display()))?;
+    let file = dir.join(&stem).display().to_string();
+    Ok(Some(SacPolicy::load(&manifest, &weights, &file)?))
+}

@@ -1,0 +1,144 @@
+//! SAC on candle against the inference side, and a short training run that must learn.
+
+use bess_core::env::{ActionMode, EnvConfig, map_action};
+use bess_core::metrics::DayMetrics;
+use bess_core::optimum::Optimum;
+use bess_core::policy::{PolicyError, PolicyManifest, PolicyNet, SacPolicy};
+use bess_core::solver::{Controller, DecisionContext, SetPoint, run_day};
+use bess_core::{Day, Distribution, NoiseModel, Scenario};
+use bess_trainer::sac::{Sac, SacConfig};
+use bess_trainer::training::{self, TrainRequest};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+fn nsw() -> Day {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/2023-06-13/NSW.csv");
+    Day::from_csv_str(&std::fs::read_to_string(&path).unwrap(), "NSW.csv").unwrap()
+}
+
+fn one_thread() {
+    // SAFETY: tests in this file only read this variable; it is set before candle runs.
+    unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+}
+
+fn random_observations(n: usize, len: usize) -> Vec<Vec<f64>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    (0..n).map(|_| (0..len).map(|_| rng.random_range(-3.0..3.0)).collect()).collect()
+}
+
+#[test]
+fn inference_forward_equals_candle_on_1000_observations() {
+    one_thread();
+    for env in [EnvConfig::default(), EnvConfig { action_mode: ActionMode::Paper, obs_mode: bess_core::ObsMode::Entropy, ..EnvConfig::default() }] {
+        let agent = Sac::new(SacConfig { seed: 5, ..SacConfig::default() }, env.clone()).unwrap();
+        let net = agent.policy_net().unwrap();
+        let obs = random_observations(1000, env.obs_mode.obs_len());
+        let candle = agent.deterministic_actions(&obs).unwrap();
+        for (o, c) in obs.iter().zip(&candle) {
+            let ours = net.act(o);
+            assert_eq!(ours.len(), c.len());
+            for (a, b) in ours.iter().zip(c) {
+                assert!((a - f64::from(*b)).abs() <= 1e-5, "{a} vs {b}");
+            }
+        }
+    }
+}
+
+#[test]
+fn saved_policy_reloads_bit_exact() {
+    one_thread();
+    let env = EnvConfig::default();
+    let a = Sac::new(SacConfig { seed: 1, ..SacConfig::default() }, env.clone()).unwrap();
+    let mut b = Sac::new(SacConfig { seed: 2, ..SacConfig::default() }, env).unwrap();
+    assert!(!a.weights_equal(&b).unwrap());
+    b.load_safetensors(&a.to_safetensors(BTreeMap::new()).unwrap(), "a").unwrap();
+    assert!(a.weights_equal(&b).unwrap());
+}
+
+fn short_run(seed: u64, steps: u64) -> training::TrainedPolicy {
+    one_thread();
+    let request = TrainRequest {
+        region: "NSW",
+        distribution: Distribution::Uniform,
+        envelope: 0.1,
+        nominal: nsw(),
+        env: EnvConfig::default(),
+        sac: SacConfig { total_timesteps: steps, seed, ..SacConfig::default() },
+        eval_every: steps / 3,
+        validation_days: 4,
+        command: "test".into(),
+    };
+    training::train(request, &mut |_, _| {}).unwrap()
+}
+
+#[test]
+fn same_seed_gives_bit_identical_weights() {
+    let a = short_run(3, 900);
+    let b = short_run(3, 900);
+    let c = short_run(4, 900);
+    assert!(a.agent.weights_equal(&b.agent).unwrap());
+    assert!(!a.agent.weights_equal(&c.agent).unwrap());
+}
+
+/// Uniformly random battery actions, the reference a learner must clearly beat.
+struct RandomPolicy(ChaCha8Rng);
+
+impl Controller for RandomPolicy {
+    fn name(&self) -> &str {
+        "random"
+    }
+    fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
+        let a = self.0.random_range(-1.0..=1.0);
+        let (grid_kw, battery_kw) = map_action(ActionMode::Battery, ctx.system, ctx.scenario.realised.required_kw(ctx.t), &[a]);
+        SetPoint::GridAndBattery { grid_kw, battery_kw }
+    }
+}
+
+#[test]
+fn a_short_training_run_learns() {
+    let trained = short_run(1, 3000);
+    let env = EnvConfig::default();
+    let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
+    let mut policy = SacPolicy { name: "sac".into(), net: trained.agent.policy_net().unwrap(), env: env.clone() };
+    let mut random = RandomPolicy(ChaCha8Rng::seed_from_u64(7));
+    let (mut learned, mut baseline) = (0.0, 0.0);
+    for seed in 1_000_000..1_000_010 {
+        let s = Scenario::sample(&nsw(), &noise, seed);
+        let best = run_day(&mut Optimum::default(), &s, &env.system).unwrap().total_cost();
+        learned += DayMetrics::from_trace(&run_day(&mut policy, &s, &env.system).unwrap(), &s, &env.system, best, 0.0).adjusted_cost;
+        baseline += DayMetrics::from_trace(&run_day(&mut random, &s, &env.system).unwrap(), &s, &env.system, best, 0.0).adjusted_cost;
+    }
+    // "Clearly below": at least 3 % cheaper than random actions on the same ten days.
+    assert!(learned < 0.97 * baseline, "learned {learned} vs random {baseline}");
+    let curve = &trained.curve;
+    let (first, last) = (curve.first().unwrap().qf_loss, curve.last().unwrap().qf_loss);
+    assert!(last < first, "critic loss must fall: {first} -> {last}");
+}
+
+#[test]
+fn wrong_shape_or_version_is_a_clear_error() {
+    one_thread();
+    let trained = short_run(1, 600);
+    let manifest = serde_json::to_string(&trained.manifest).unwrap();
+    let weights = trained.agent.to_safetensors(BTreeMap::new()).unwrap();
+    SacPolicy::load(&manifest, &weights, "ok").unwrap();
+
+    // A manifest that promises the entropy observation (11 inputs) for weights made for 8.
+    let mut m: PolicyManifest = trained.manifest.clone();
+    m.env.obs_mode = bess_core::ObsMode::Entropy;
+    m.network.obs_len = 11;
+    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p").err().unwrap();
+    assert!(matches!(err, PolicyError::Shape { .. }), "{err}");
+    assert!(err.to_string().contains("actor.fc1.weight"), "{err}");
+
+    let mut m = trained.manifest.clone();
+    m.format_version = 99;
+    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p").err().unwrap();
+    assert!(matches!(err, PolicyError::Version { .. }), "{err}");
+
+    let err = PolicyNet::from_safetensors(b"not a file", &trained.manifest.network, "junk.safetensors").unwrap_err();
+    assert!(err.to_string().starts_with("junk.safetensors"), "{err}");
+    assert!(PolicyManifest::from_json("{}", "empty.json").unwrap_err().to_string().starts_with("empty.json"));
+}
