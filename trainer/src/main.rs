@@ -455,7 +455,10 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
             let mut solvers = evaluation::standard_solvers();
             if let Some((policy, manifest)) = training::load_policy(&args.policies, region, dist)? {
                 if manifest.env.system != system {
-                    bail!("{region}/{}: the shipped policy was trained for another battery/grid configuration", dist.name());
+                    bail!(
+                        "{region}/{}: the shipped policy was trained for another battery/grid configuration",
+                        dist.name()
+                    );
                 }
                 solvers.push(Box::new(policy));
             }
@@ -517,14 +520,26 @@ fn train_sac(args: TrainSacArgs) -> Result<()> {
         ..EnvConfig::default()
     };
     let dists = distributions(&args.dist)?;
-    let pairs: Vec<(&str, Distribution)> = regions(&args.region)?.into_iter().flat_map(|r| dists.iter().map(move |&d| (r, d))).collect();
+    let pairs: Vec<(&str, Distribution)> = regions(&args.region)?
+        .into_iter()
+        .flat_map(|r| dists.iter().map(move |&d| (r, d)))
+        .collect();
     let command = std::env::args().skip(1).collect::<Vec<_>>().join(" ");
     for (region, dist) in pairs {
         let nominal = args.day.profile(region)?;
-        let sac = SacConfig { total_timesteps: args.steps, seed: args.seed, gamma: args.gamma, ..SacConfig::default() };
+        let sac = SacConfig {
+            total_timesteps: args.steps,
+            seed: args.seed,
+            gamma: args.gamma,
+            ..SacConfig::default()
+        };
         let bar = ProgressBar::new(args.steps);
         bar.set_style(
-            ProgressStyle::with_template("{prefix:>16} [{bar:30}] {pos}/{len} steps, {per_sec}, eta {eta} {msg}").expect("valid template").progress_chars("=> "),
+            ProgressStyle::with_template(
+                "{prefix:>16} [{bar:30}] {pos}/{len} steps, {per_sec}, eta {eta} {msg}",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
         );
         bar.set_prefix(format!("{region}/{}", dist.name()));
         let request = training::TrainRequest {
@@ -541,7 +556,11 @@ fn train_sac(args: TrainSacArgs) -> Result<()> {
         let trained = training::train(request, &mut |step, point| {
             bar.set_position(step);
             if point.step > 0 {
-                bar.set_message(format!("val gap {:.2} %, end≥0.5 {:.0} %", point.eval_gap_pct, 100.0 * point.eval_end_target_share));
+                bar.set_message(format!(
+                    "val gap {:.2} %, end≥0.5 {:.0} %",
+                    point.eval_gap_pct,
+                    100.0 * point.eval_end_target_share
+                ));
             }
         })?;
         bar.finish_and_clear();
@@ -551,7 +570,9 @@ fn train_sac(args: TrainSacArgs) -> Result<()> {
             "{region}/{}: {} steps in {:.1} s ({:.0} steps/s); validation gap {:.2} %, end target met on {:.0} % -> {}",
             dist.name(),
             args.steps,
-            trained.manifest.training["wall_time_s"].as_f64().unwrap_or(f64::NAN),
+            trained.manifest.training["wall_time_s"]
+                .as_f64()
+                .unwrap_or(f64::NAN),
             last.steps_per_second,
             last.eval_gap_pct,
             100.0 * last.eval_end_target_share,

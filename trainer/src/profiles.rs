@@ -17,7 +17,9 @@ pub fn default_data_dir() -> PathBuf {
 
 /// `policies/` of this checkout.
 pub fn default_policies_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("policies")
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("policies")
 }
 
 /// The raw AEMO rows beside the checkout (`../shared/data/aemo/`), the importer's default input.

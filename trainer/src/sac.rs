@@ -8,7 +8,10 @@
 
 use anyhow::{Context, Result, bail};
 use bess_core::env::{EnvConfig, Environment};
-use bess_core::policy::{ACTOR_HIDDEN_LAYERS, ACTOR_LOG_STD_LAYER, ACTOR_MEAN_LAYER, NetworkShape, POLICY_FORMAT, POLICY_FORMAT_VERSION, PolicyNet};
+use bess_core::policy::{
+    ACTOR_HIDDEN_LAYERS, ACTOR_LOG_STD_LAYER, ACTOR_MEAN_LAYER, NetworkShape, POLICY_FORMAT,
+    POLICY_FORMAT_VERSION, PolicyNet,
+};
 use bess_core::{Day, NoiseModel};
 use candle_core::{Device, Module, Tensor, Var};
 use candle_nn::{AdamW, Linear, Optimizer, ParamsAdamW};
@@ -69,20 +72,35 @@ impl Default for SacConfig {
 
 impl SacConfig {
     pub fn validate(&self) -> Result<()> {
-        let positive = [("learning_rate", self.learning_rate), ("tau", self.tau), ("alpha", self.alpha)];
+        let positive = [
+            ("learning_rate", self.learning_rate),
+            ("tau", self.tau),
+            ("alpha", self.alpha),
+        ];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
                 bail!("SAC setting {field} = {value} must be a positive number");
             }
         }
         if !(0.0..=1.0).contains(&self.gamma) || self.tau > 1.0 {
-            bail!("SAC settings gamma = {} and tau = {} must lie in [0, 1]", self.gamma, self.tau);
+            bail!(
+                "SAC settings gamma = {} and tau = {} must lie in [0, 1]",
+                self.gamma,
+                self.tau
+            );
         }
         if self.batch_size == 0 || self.buffer_size < self.batch_size {
-            bail!("SAC settings: batch_size {} must be in 1..=buffer_size {}", self.batch_size, self.buffer_size);
+            bail!(
+                "SAC settings: batch_size {} must be in 1..=buffer_size {}",
+                self.batch_size,
+                self.buffer_size
+            );
         }
         if self.hidden.len() != ACTOR_HIDDEN_LAYERS.len() || self.hidden.contains(&0) {
-            bail!("SAC setting hidden = {:?}: the policy format has exactly two hidden layers", self.hidden);
+            bail!(
+                "SAC setting hidden = {:?}: the policy format has exactly two hidden layers",
+                self.hidden
+            );
         }
         Ok(())
     }
@@ -95,10 +113,21 @@ struct Params {
 
 impl Params {
     /// A dense layer with PyTorch's default init, `U(-1/sqrt(in), 1/sqrt(in))`, from our RNG.
-    fn linear(&mut self, name: &str, inputs: usize, outputs: usize, rng: &mut ChaCha8Rng) -> Result<Linear> {
+    fn linear(
+        &mut self,
+        name: &str,
+        inputs: usize,
+        outputs: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Linear> {
         let bound = 1.0 / (inputs as f32).sqrt();
-        let mut draw = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-bound..bound)).collect() };
-        let weight = Var::from_tensor(&Tensor::from_vec(draw(outputs * inputs), (outputs, inputs), &Device::Cpu)?)?;
+        let mut draw =
+            |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-bound..bound)).collect() };
+        let weight = Var::from_tensor(&Tensor::from_vec(
+            draw(outputs * inputs),
+            (outputs, inputs),
+            &Device::Cpu,
+        )?)?;
         let bias = Var::from_tensor(&Tensor::from_vec(draw(outputs), outputs, &Device::Cpu)?)?;
         let layer = Linear::new(weight.as_tensor().clone(), Some(bias.as_tensor().clone()));
         self.vars.insert(format!("{name}.weight"), weight);
@@ -107,7 +136,11 @@ impl Params {
     }
 
     fn with_prefix(&self, prefix: &str) -> Vec<Var> {
-        self.vars.iter().filter(|(k, _)| k.starts_with(prefix)).map(|(_, v)| v.clone()).collect()
+        self.vars
+            .iter()
+            .filter(|(k, _)| k.starts_with(prefix))
+            .map(|(_, v)| v.clone())
+            .collect()
     }
 }
 
@@ -119,7 +152,13 @@ struct Actor {
 }
 
 impl Actor {
-    fn new(params: &mut Params, obs_len: usize, hidden: &[usize], action_len: usize, rng: &mut ChaCha8Rng) -> Result<Self> {
+    fn new(
+        params: &mut Params,
+        obs_len: usize,
+        hidden: &[usize],
+        action_len: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Self> {
         let mut layers = Vec::new();
         let mut inputs = obs_len;
         for (name, &width) in ACTOR_HIDDEN_LAYERS.iter().zip(hidden) {
@@ -128,7 +167,11 @@ impl Actor {
         }
         let mean = params.linear(ACTOR_MEAN_LAYER, inputs, action_len, rng)?;
         let log_std = params.linear(ACTOR_LOG_STD_LAYER, inputs, action_len, rng)?;
-        Ok(Self { hidden: layers, mean, log_std })
+        Ok(Self {
+            hidden: layers,
+            mean,
+            log_std,
+        })
     }
 
     /// `(mean, log_std)`, log_std squashed into [LOG_STD_MIN, LOG_STD_MAX] as CleanRL does.
@@ -139,7 +182,10 @@ impl Actor {
         }
         let mean = self.mean.forward(&x)?;
         let log_std = self.log_std.forward(&x)?.tanh()?;
-        let log_std = log_std.affine(0.5 * (LOG_STD_MAX - LOG_STD_MIN), LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN))?;
+        let log_std = log_std.affine(
+            0.5 * (LOG_STD_MAX - LOG_STD_MIN),
+            LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN),
+        )?;
         Ok((mean, log_std))
     }
 
@@ -167,7 +213,13 @@ struct SoftQ {
 }
 
 impl SoftQ {
-    fn new(params: &mut Params, prefix: &str, inputs: usize, hidden: &[usize], rng: &mut ChaCha8Rng) -> Result<Self> {
+    fn new(
+        params: &mut Params,
+        prefix: &str,
+        inputs: usize,
+        hidden: &[usize],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Self> {
         Ok(Self {
             layers: [
                 params.linear(&format!("{prefix}.fc1"), inputs, hidden[0], rng)?,
@@ -216,7 +268,14 @@ impl ReplayBuffer {
         }
     }
 
-    fn add(&mut self, obs: &[f64], action: &[f64], reward: f64, next_obs: &[f64], terminated: bool) {
+    fn add(
+        &mut self,
+        obs: &[f64],
+        action: &[f64],
+        reward: f64,
+        next_obs: &[f64],
+        terminated: bool,
+    ) {
         let i = self.cursor;
         let (o, a) = (self.obs_len, self.action_len);
         for (dst, src) in self.obs[i * o..(i + 1) * o].iter_mut().zip(obs) {
@@ -238,7 +297,12 @@ impl ReplayBuffer {
     fn sample(&self, batch: usize, rng: &mut ChaCha8Rng) -> Result<[Tensor; 5]> {
         let (o, a) = (self.obs_len, self.action_len);
         let picks: Vec<usize> = (0..batch).map(|_| rng.random_range(0..self.len)).collect();
-        let gather = |source: &[f32], width: usize| -> Vec<f32> { picks.iter().flat_map(|&i| source[i * width..(i + 1) * width].iter().copied()).collect() };
+        let gather = |source: &[f32], width: usize| -> Vec<f32> {
+            picks
+                .iter()
+                .flat_map(|&i| source[i * width..(i + 1) * width].iter().copied())
+                .collect()
+        };
         let dev = &Device::Cpu;
         Ok([
             Tensor::from_vec(gather(&self.obs, o), (batch, o), dev)?,
@@ -283,7 +347,16 @@ pub struct Sac {
 
 fn adam(vars: Vec<Var>, lr: f64) -> Result<AdamW> {
     // AdamW with no weight decay is Adam.
-    Ok(AdamW::new(vars, ParamsAdamW { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 })?)
+    Ok(AdamW::new(
+        vars,
+        ParamsAdamW {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.0,
+        },
+    )?)
 }
 
 impl Sac {
@@ -292,7 +365,9 @@ impl Sac {
         let obs_len = env_config.obs_mode.obs_len();
         let action_len = env_config.action_mode.action_len();
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
-        let mut params = Params { vars: BTreeMap::new() };
+        let mut params = Params {
+            vars: BTreeMap::new(),
+        };
         let h = &config.hidden;
         let actor = Actor::new(&mut params, obs_len, h, action_len, &mut rng)?;
         let qf1 = SoftQ::new(&mut params, "qf1", obs_len + action_len, h, &mut rng)?;
@@ -301,8 +376,14 @@ impl Sac {
         let qf1_target = SoftQ::new(&mut params, "qf1_target", obs_len + action_len, h, &mut rng)?;
         let qf2_target = SoftQ::new(&mut params, "qf2_target", obs_len + action_len, h, &mut rng)?;
         for net in ["qf1", "qf2"] {
-            for (name, var) in params.vars.clone().iter().filter(|(k, _)| k.starts_with(&format!("{net}."))) {
-                params.vars[&name.replacen(net, &format!("{net}_target"), 1)].set(var.as_tensor())?;
+            for (name, var) in params
+                .vars
+                .clone()
+                .iter()
+                .filter(|(k, _)| k.starts_with(&format!("{net}.")))
+            {
+                params.vars[&name.replacen(net, &format!("{net}_target"), 1)]
+                    .set(var.as_tensor())?;
             }
         }
         let log_alpha = Var::from_tensor(&Tensor::new(&[config.alpha.ln() as f32], &Device::Cpu)?)?;
@@ -335,19 +416,34 @@ impl Sac {
     }
 
     fn normal(&mut self, rows: usize) -> Result<Tensor> {
-        let values: Vec<f32> = (0..rows * self.action_len).map(|_| StandardNormal.sample(&mut self.rng)).collect();
-        Ok(Tensor::from_vec(values, (rows, self.action_len), &Device::Cpu)?)
+        let values: Vec<f32> = (0..rows * self.action_len)
+            .map(|_| StandardNormal.sample(&mut self.rng))
+            .collect();
+        Ok(Tensor::from_vec(
+            values,
+            (rows, self.action_len),
+            &Device::Cpu,
+        )?)
     }
 
     fn obs_tensor(&self, obs: &[f64]) -> Result<Tensor> {
-        Ok(Tensor::from_vec(obs.iter().map(|&x| x as f32).collect::<Vec<_>>(), (1, self.obs_len), &Device::Cpu)?)
+        Ok(Tensor::from_vec(
+            obs.iter().map(|&x| x as f32).collect::<Vec<_>>(),
+            (1, self.obs_len),
+            &Device::Cpu,
+        )?)
     }
 
     /// A stochastic action for exploration (after warm-up).
     pub fn explore(&mut self, obs: &[f64]) -> Result<Vec<f64>> {
         let eps = self.normal(1)?;
         let (action, _) = self.actor.sample(&self.obs_tensor(obs)?, &eps)?;
-        Ok(action.flatten_all()?.to_vec1::<f32>()?.into_iter().map(f64::from).collect())
+        Ok(action
+            .flatten_all()?
+            .to_vec1::<f32>()?
+            .into_iter()
+            .map(f64::from)
+            .collect())
     }
 
     /// candle's deterministic action `tanh(mean)`, for checking the inference side against.
@@ -359,27 +455,38 @@ impl Sac {
 
     /// One gradient step on critics, actor and temperature, then the Polyak update.
     fn update(&mut self) -> Result<UpdateStats> {
-        let [obs, actions, rewards, next_obs, terminations] = self.buffer.sample(self.config.batch_size, &mut self.rng)?;
+        let [obs, actions, rewards, next_obs, terminations] =
+            self.buffer.sample(self.config.batch_size, &mut self.rng)?;
         let batch = self.config.batch_size;
         let alpha = self.log_alpha.as_tensor().exp()?.detach();
 
         // Soft Bellman target: r + gamma (1 - terminated) (min_i Q_targ_i(s', a') - alpha log pi(a'|s')).
         let eps = self.normal(batch)?;
         let (next_action, next_log_prob) = self.actor.sample(&next_obs, &eps)?;
-        let min_q_next = self.qf1_target.forward(&next_obs, &next_action)?.minimum(&self.qf2_target.forward(&next_obs, &next_action)?)?;
+        let min_q_next = self
+            .qf1_target
+            .forward(&next_obs, &next_action)?
+            .minimum(&self.qf2_target.forward(&next_obs, &next_action)?)?;
         let soft_value = (min_q_next - alpha.broadcast_mul(&next_log_prob)?)?;
         let not_done = terminations.affine(-1.0, 1.0)?;
         let target = (rewards + (not_done * soft_value)?.affine(self.config.gamma, 0.0)?)?.detach();
 
         // Critic loss: mean squared TD error of both critics.
-        let qf1_loss = (self.qf1.forward(&obs, &actions)? - &target)?.sqr()?.mean_all()?;
-        let qf2_loss = (self.qf2.forward(&obs, &actions)? - &target)?.sqr()?.mean_all()?;
+        let qf1_loss = (self.qf1.forward(&obs, &actions)? - &target)?
+            .sqr()?
+            .mean_all()?;
+        let qf2_loss = (self.qf2.forward(&obs, &actions)? - &target)?
+            .sqr()?
+            .mean_all()?;
         self.q_optimizer.backward_step(&(&qf1_loss + &qf2_loss)?)?;
 
         // Actor loss: E[alpha log pi(a|s) - min_i Q_i(s, a)], a reparameterised.
         let eps = self.normal(batch)?;
         let (pi, log_prob) = self.actor.sample(&obs, &eps)?;
-        let min_q_pi = self.qf1.forward(&obs, &pi)?.minimum(&self.qf2.forward(&obs, &pi)?)?;
+        let min_q_pi = self
+            .qf1
+            .forward(&obs, &pi)?
+            .minimum(&self.qf2.forward(&obs, &pi)?)?;
         let actor_loss = (alpha.broadcast_mul(&log_prob)? - min_q_pi)?.mean_all()?;
         self.actor_optimizer.backward_step(&actor_loss)?;
 
@@ -387,7 +494,13 @@ impl Sac {
         let mut alpha_loss_value = 0.0;
         if self.config.autotune {
             let entropy_gap = log_prob.detach().affine(1.0, self.target_entropy)?;
-            let alpha_loss = (self.log_alpha.as_tensor().exp()?.broadcast_mul(&entropy_gap)? * -1.0)?.mean_all()?;
+            let alpha_loss = (self
+                .log_alpha
+                .as_tensor()
+                .exp()?
+                .broadcast_mul(&entropy_gap)?
+                * -1.0)?
+                .mean_all()?;
             self.alpha_optimizer.backward_step(&alpha_loss)?;
             alpha_loss_value = alpha_loss.to_scalar::<f32>()?;
         }
@@ -395,9 +508,15 @@ impl Sac {
         // Polyak averaging of the target critics.
         let tau = self.config.tau;
         for net in ["qf1", "qf2"] {
-            for (name, source) in self.params.vars.iter().filter(|(k, _)| k.starts_with(&format!("{net}."))) {
+            for (name, source) in self
+                .params
+                .vars
+                .iter()
+                .filter(|(k, _)| k.starts_with(&format!("{net}.")))
+            {
                 let target = &self.params.vars[&name.replacen(net, &format!("{net}_target"), 1)];
-                target.set(&((source.as_tensor() * tau)? + (target.as_tensor() * (1.0 - tau))?)?)?;
+                target
+                    .set(&((source.as_tensor() * tau)? + (target.as_tensor() * (1.0 - tau))?)?)?;
             }
         }
         Ok(UpdateStats {
@@ -411,15 +530,33 @@ impl Sac {
 
     /// Every tensor (actor, critics, targets, temperature) as safetensors, with `metadata`.
     pub fn to_safetensors(&self, metadata: BTreeMap<String, String>) -> Result<Vec<u8>> {
-        let tensors: Vec<(String, Tensor)> = self.params.vars.iter().map(|(k, v)| (k.clone(), v.as_tensor().clone())).collect();
+        let tensors: Vec<(String, Tensor)> = self
+            .params
+            .vars
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+            .collect();
         let mut bytes: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
         for (name, tensor) in &tensors {
             let values: Vec<f32> = tensor.flatten_all()?.to_vec1()?;
-            bytes.push((name.clone(), tensor.dims().to_vec(), values.iter().flat_map(|v| v.to_le_bytes()).collect()));
+            bytes.push((
+                name.clone(),
+                tensor.dims().to_vec(),
+                values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            ));
         }
         let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
             .iter()
-            .map(|(name, shape, data)| Ok((name.clone(), safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.clone(), data)?)))
+            .map(|(name, shape, data)| {
+                Ok((
+                    name.clone(),
+                    safetensors::tensor::TensorView::new(
+                        safetensors::Dtype::F32,
+                        shape.clone(),
+                        data,
+                    )?,
+                ))
+            })
             .collect::<Result<_, safetensors::SafeTensorError>>()?;
         let mut info: std::collections::HashMap<String, String> = metadata.into_iter().collect();
         info.insert("format".into(), POLICY_FORMAT.into());
@@ -429,13 +566,25 @@ impl Sac {
 
     /// Load every tensor back (bit-exact) from `to_safetensors` output.
     pub fn load_safetensors(&mut self, bytes: &[u8], file: &str) -> Result<()> {
-        let tensors = safetensors::SafeTensors::deserialize(bytes).with_context(|| format!("{file}: not a safetensors file"))?;
+        let tensors = safetensors::SafeTensors::deserialize(bytes)
+            .with_context(|| format!("{file}: not a safetensors file"))?;
         for (name, var) in &self.params.vars {
-            let view = tensors.tensor(name).with_context(|| format!("{file}: tensor `{name}` is missing"))?;
+            let view = tensors
+                .tensor(name)
+                .with_context(|| format!("{file}: tensor `{name}` is missing"))?;
             if view.shape() != var.dims() || view.dtype() != safetensors::Dtype::F32 {
-                bail!("{file}: tensor `{name}` is {:?} {:?}, expected F32 {:?}", view.dtype(), view.shape(), var.dims());
+                bail!(
+                    "{file}: tensor `{name}` is {:?} {:?}, expected F32 {:?}",
+                    view.dtype(),
+                    view.shape(),
+                    var.dims()
+                );
             }
-            let values: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            let values: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
             var.set(&Tensor::from_vec(values, view.shape(), &Device::Cpu)?)?;
         }
         Ok(())
@@ -454,7 +603,11 @@ impl Sac {
     /// The inference-side network for the current weights (as the browser would load them).
     pub fn policy_net(&self) -> Result<PolicyNet> {
         let bytes = self.to_safetensors(BTreeMap::new())?;
-        Ok(PolicyNet::from_safetensors(&bytes, &self.network_shape(), "in-memory policy")?)
+        Ok(PolicyNet::from_safetensors(
+            &bytes,
+            &self.network_shape(),
+            "in-memory policy",
+        )?)
     }
 
     pub fn parameter_count(&self) -> usize {
@@ -464,7 +617,10 @@ impl Sac {
     pub fn weights_equal(&self, other: &Sac) -> Result<bool> {
         for (name, var) in &self.params.vars {
             let a: Vec<f32> = var.as_tensor().flatten_all()?.to_vec1()?;
-            let b: Vec<f32> = other.params.vars[name].as_tensor().flatten_all()?.to_vec1()?;
+            let b: Vec<f32> = other.params.vars[name]
+                .as_tensor()
+                .flatten_all()?
+                .to_vec1()?;
             if a.iter().zip(&b).any(|(x, y)| x.to_bits() != y.to_bits()) {
                 return Ok(false);
             }
@@ -515,13 +671,21 @@ pub fn train(
     for global_step in 0..config.total_timesteps {
         // Uniform random actions until learning starts, then the stochastic policy.
         let action: Vec<f64> = if global_step < config.learning_starts {
-            (0..agent.action_len).map(|_| agent.rng.random_range(-1.0..=1.0)).collect()
+            (0..agent.action_len)
+                .map(|_| agent.rng.random_range(-1.0..=1.0))
+                .collect()
         } else {
             agent.explore(&obs)?
         };
         let step = env.step(&action)?;
         // Store the agent's own action, before the safety layer changed anything.
-        agent.buffer.add(&obs, &action, step.reward, step.obs.as_slice(), step.terminated);
+        agent.buffer.add(
+            &obs,
+            &action,
+            step.reward,
+            step.obs.as_slice(),
+            step.terminated,
+        );
         episode_return += step.reward;
         obs = if step.terminated || step.truncated {
             returns.push(episode_return);
@@ -540,7 +704,13 @@ pub fn train(
         let done = global_step + 1 == config.total_timesteps;
         if (global_step + 1) % eval_every == 0 || done {
             let (eval_cost, eval_gap_pct, eval_end_target_share) = evaluate(&agent)?;
-            let mean = |v: &[f64]| if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 };
+            let mean = |v: &[f64]| {
+                if v.is_empty() {
+                    f64::NAN
+                } else {
+                    v.iter().sum::<f64>() / v.len() as f64
+                }
+            };
             let point = CurvePoint {
                 step: global_step + 1,
                 episodes,
@@ -559,7 +729,10 @@ pub fn train(
             qf_losses.clear();
             actor_losses.clear();
         } else if global_step % 100 == 0 {
-            on_progress(global_step + 1, curve.last().unwrap_or(&CurvePoint::default()));
+            on_progress(
+                global_step + 1,
+                curve.last().unwrap_or(&CurvePoint::default()),
+            );
         }
     }
     Ok((agent, curve))

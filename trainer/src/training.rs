@@ -7,7 +7,9 @@ use anyhow::{Context, Result};
 use bess_core::env::EnvConfig;
 use bess_core::metrics::DayMetrics;
 use bess_core::optimum::Optimum;
-use bess_core::policy::{POLICY_FORMAT, POLICY_FORMAT_VERSION, PolicyManifest, SacPolicy, observation_names};
+use bess_core::policy::{
+    POLICY_FORMAT, POLICY_FORMAT_VERSION, PolicyManifest, SacPolicy, observation_names,
+};
 use bess_core::solver::run_day;
 use bess_core::{Day, Distribution, NoiseModel, Scenario};
 use std::collections::BTreeMap;
@@ -25,12 +27,17 @@ pub struct Validation {
 
 impl Validation {
     pub fn new(nominal: &Day, noise: &NoiseModel, days: u64, env: &EnvConfig) -> Result<Self> {
-        let scenarios: Vec<Scenario> = (0..days).map(|i| Scenario::sample(nominal, noise, VALIDATION_SEED_BASE + i)).collect();
+        let scenarios: Vec<Scenario> = (0..days)
+            .map(|i| Scenario::sample(nominal, noise, VALIDATION_SEED_BASE + i))
+            .collect();
         let optimum_costs = scenarios
             .iter()
             .map(|s| Ok(run_day(&mut Optimum::default(), s, &env.system)?.total_cost()))
             .collect::<Result<_>>()?;
-        Ok(Self { scenarios, optimum_costs })
+        Ok(Self {
+            scenarios,
+            optimum_costs,
+        })
     }
 
     /// Per-day figures of a controller on the validation days.
@@ -38,13 +45,25 @@ impl Validation {
         self.scenarios
             .iter()
             .zip(&self.optimum_costs)
-            .map(|(s, &best)| Ok(DayMetrics::from_trace(&run_day(policy, s, &env.system)?, s, &env.system, best, 0.0)))
+            .map(|(s, &best)| {
+                Ok(DayMetrics::from_trace(
+                    &run_day(policy, s, &env.system)?,
+                    s,
+                    &env.system,
+                    best,
+                    0.0,
+                ))
+            })
             .collect()
     }
 
     /// `(mean cost, mean gap %, share meeting the end target)` of the agent's deterministic policy.
     pub fn evaluate(&self, agent: &Sac) -> Result<(f64, f64, f64)> {
-        let mut policy = SacPolicy { name: "sac".into(), net: agent.policy_net()?, env: agent.env_config.clone() };
+        let mut policy = SacPolicy {
+            name: "sac".into(),
+            net: agent.policy_net()?,
+            env: agent.env_config.clone(),
+        };
         let days = self.score(&mut policy, &agent.env_config)?;
         let n = days.len().max(1) as f64;
         Ok((
@@ -69,8 +88,13 @@ pub fn git_commit() -> String {
     };
     match run(&["rev-parse", "HEAD"]) {
         Some(commit) => {
-            let dirty = run(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|s| !s.is_empty());
-            if dirty { format!("{commit}-dirty") } else { commit }
+            let dirty = run(&["status", "--porcelain", "--untracked-files=no"])
+                .is_some_and(|s| !s.is_empty());
+            if dirty {
+                format!("{commit}-dirty")
+            } else {
+                commit
+            }
         }
         None => "unknown".into(),
     }
@@ -99,9 +123,17 @@ pub struct TrainRequest<'a> {
     pub command: String,
 }
 
-pub fn train(request: TrainRequest<'_>, on_progress: &mut dyn FnMut(u64, &CurvePoint)) -> Result<TrainedPolicy> {
+pub fn train(
+    request: TrainRequest<'_>,
+    on_progress: &mut dyn FnMut(u64, &CurvePoint),
+) -> Result<TrainedPolicy> {
     let noise = NoiseModel::new(request.distribution, request.envelope)?;
-    let validation = Validation::new(&request.nominal, &noise, request.validation_days, &request.env)?;
+    let validation = Validation::new(
+        &request.nominal,
+        &noise,
+        request.validation_days,
+        &request.env,
+    )?;
     let start = std::time::Instant::now();
     let (agent, curve) = sac::train(
         request.sac.clone(),
@@ -144,7 +176,11 @@ pub fn train(request: TrainRequest<'_>, on_progress: &mut dyn FnMut(u64, &CurveP
             "held_out_seeds_from": evaluation::EVALUATION_SEED_BASE,
         }),
     };
-    Ok(TrainedPolicy { agent, curve, manifest })
+    Ok(TrainedPolicy {
+        agent,
+        curve,
+        manifest,
+    })
 }
 
 pub fn curve_csv(curve: &[CurvePoint]) -> String {
@@ -154,7 +190,16 @@ pub fn curve_csv(curve: &[CurvePoint]) -> String {
     for p in curve {
         out.push_str(&format!(
             "{},{},{},{},{},{},{},{},{},{}\n",
-            p.step, p.episodes, p.episodic_return, p.qf_loss, p.actor_loss, p.alpha, p.eval_cost, p.eval_gap_pct, p.eval_end_target_share, p.steps_per_second
+            p.step,
+            p.episodes,
+            p.episodic_return,
+            p.qf_loss,
+            p.actor_loss,
+            p.alpha,
+            p.eval_cost,
+            p.eval_gap_pct,
+            p.eval_end_target_share,
+            p.steps_per_second
         ));
     }
     out
@@ -168,28 +213,40 @@ pub fn write(trained: &TrainedPolicy, dir: &Path, stem: &str) -> Result<PathBuf>
         ("region".to_string(), m.region.clone()),
         ("distribution".to_string(), m.distribution.clone()),
         ("obs_mode".to_string(), format!("{:?}", m.env.obs_mode)),
-        ("action_mode".to_string(), format!("{:?}", m.env.action_mode)),
+        (
+            "action_mode".to_string(),
+            format!("{:?}", m.env.action_mode),
+        ),
         ("hidden".to_string(), format!("{:?}", m.network.hidden)),
     ]);
     let weights = dir.join(format!("{stem}.safetensors"));
-    std::fs::write(&weights, trained.agent.to_safetensors(metadata)?).with_context(|| format!("cannot write {}", weights.display()))?;
+    std::fs::write(&weights, trained.agent.to_safetensors(metadata)?)
+        .with_context(|| format!("cannot write {}", weights.display()))?;
     let manifest = dir.join(format!("{stem}.json"));
-    std::fs::write(&manifest, serde_json::to_string_pretty(m)? + "\n").with_context(|| format!("cannot write {}", manifest.display()))?;
+    std::fs::write(&manifest, serde_json::to_string_pretty(m)? + "\n")
+        .with_context(|| format!("cannot write {}", manifest.display()))?;
     let curve = dir.join(format!("{stem}.curve.csv"));
-    std::fs::write(&curve, curve_csv(&trained.curve)).with_context(|| format!("cannot write {}", curve.display()))?;
+    std::fs::write(&curve, curve_csv(&trained.curve))
+        .with_context(|| format!("cannot write {}", curve.display()))?;
     Ok(weights)
 }
 
 /// Load a shipped policy for evaluation; `None` when there is none for the pair.
-pub fn load_policy(dir: &Path, region: &str, distribution: Distribution) -> Result<Option<(SacPolicy, PolicyManifest)>> {
+pub fn load_policy(
+    dir: &Path,
+    region: &str,
+    distribution: Distribution,
+) -> Result<Option<(SacPolicy, PolicyManifest)>> {
     let stem = policy_stem(region, distribution);
     let manifest_path = dir.join(format!("{stem}.json"));
     if !manifest_path.exists() {
         return Ok(None);
     }
-    let manifest = std::fs::read_to_string(&manifest_path).with_context(|| format!("cannot read {}", manifest_path.display()))?;
+    let manifest = std::fs::read_to_string(&manifest_path)
+        .with_context(|| format!("cannot read {}", manifest_path.display()))?;
     let weights_path = dir.join(format!("{stem}.safetensors"));
-    let weights = std::fs::read(&weights_path).with_context(|| format!("cannot read {}", weights_path.display()))?;
+    let weights = std::fs::read(&weights_path)
+        .with_context(|| format!("cannot read {}", weights_path.display()))?;
     let file = dir.join(&stem).display().to_string();
     Ok(Some(SacPolicy::load(&manifest, &weights, &file)?))
 }

@@ -25,14 +25,30 @@ fn one_thread() {
 
 fn random_observations(n: usize, len: usize) -> Vec<Vec<f64>> {
     let mut rng = ChaCha8Rng::seed_from_u64(99);
-    (0..n).map(|_| (0..len).map(|_| rng.random_range(-3.0..3.0)).collect()).collect()
+    (0..n)
+        .map(|_| (0..len).map(|_| rng.random_range(-3.0..3.0)).collect())
+        .collect()
 }
 
 #[test]
 fn inference_forward_equals_candle_on_1000_observations() {
     one_thread();
-    for env in [EnvConfig::default(), EnvConfig { action_mode: ActionMode::Paper, obs_mode: bess_core::ObsMode::Entropy, ..EnvConfig::default() }] {
-        let agent = Sac::new(SacConfig { seed: 5, ..SacConfig::default() }, env.clone()).unwrap();
+    for env in [
+        EnvConfig::default(),
+        EnvConfig {
+            action_mode: ActionMode::Paper,
+            obs_mode: bess_core::ObsMode::Entropy,
+            ..EnvConfig::default()
+        },
+    ] {
+        let agent = Sac::new(
+            SacConfig {
+                seed: 5,
+                ..SacConfig::default()
+            },
+            env.clone(),
+        )
+        .unwrap();
         let net = agent.policy_net().unwrap();
         let obs = random_observations(1000, env.obs_mode.obs_len());
         let candle = agent.deterministic_actions(&obs).unwrap();
@@ -50,10 +66,25 @@ fn inference_forward_equals_candle_on_1000_observations() {
 fn saved_policy_reloads_bit_exact() {
     one_thread();
     let env = EnvConfig::default();
-    let a = Sac::new(SacConfig { seed: 1, ..SacConfig::default() }, env.clone()).unwrap();
-    let mut b = Sac::new(SacConfig { seed: 2, ..SacConfig::default() }, env).unwrap();
+    let a = Sac::new(
+        SacConfig {
+            seed: 1,
+            ..SacConfig::default()
+        },
+        env.clone(),
+    )
+    .unwrap();
+    let mut b = Sac::new(
+        SacConfig {
+            seed: 2,
+            ..SacConfig::default()
+        },
+        env,
+    )
+    .unwrap();
     assert!(!a.weights_equal(&b).unwrap());
-    b.load_safetensors(&a.to_safetensors(BTreeMap::new()).unwrap(), "a").unwrap();
+    b.load_safetensors(&a.to_safetensors(BTreeMap::new()).unwrap(), "a")
+        .unwrap();
     assert!(a.weights_equal(&b).unwrap());
 }
 
@@ -65,7 +96,11 @@ fn short_run(seed: u64, steps: u64) -> training::TrainedPolicy {
         envelope: 0.1,
         nominal: nsw(),
         env: EnvConfig::default(),
-        sac: SacConfig { total_timesteps: steps, seed, ..SacConfig::default() },
+        sac: SacConfig {
+            total_timesteps: steps,
+            seed,
+            ..SacConfig::default()
+        },
         eval_every: steps / 3,
         validation_days: 4,
         command: "test".into(),
@@ -91,8 +126,16 @@ impl Controller for RandomPolicy {
     }
     fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
         let a = self.0.random_range(-1.0..=1.0);
-        let (grid_kw, battery_kw) = map_action(ActionMode::Battery, ctx.system, ctx.scenario.realised.required_kw(ctx.t), &[a]);
-        SetPoint::GridAndBattery { grid_kw, battery_kw }
+        let (grid_kw, battery_kw) = map_action(
+            ActionMode::Battery,
+            ctx.system,
+            ctx.scenario.realised.required_kw(ctx.t),
+            &[a],
+        );
+        SetPoint::GridAndBattery {
+            grid_kw,
+            battery_kw,
+        }
     }
 }
 
@@ -101,19 +144,45 @@ fn a_short_training_run_learns() {
     let trained = short_run(1, 3000);
     let env = EnvConfig::default();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
-    let mut policy = SacPolicy { name: "sac".into(), net: trained.agent.policy_net().unwrap(), env: env.clone() };
+    let mut policy = SacPolicy {
+        name: "sac".into(),
+        net: trained.agent.policy_net().unwrap(),
+        env: env.clone(),
+    };
     let mut random = RandomPolicy(ChaCha8Rng::seed_from_u64(7));
     let (mut learned, mut baseline) = (0.0, 0.0);
     for seed in 1_000_000..1_000_010 {
         let s = Scenario::sample(&nsw(), &noise, seed);
-        let best = run_day(&mut Optimum::default(), &s, &env.system).unwrap().total_cost();
-        learned += DayMetrics::from_trace(&run_day(&mut policy, &s, &env.system).unwrap(), &s, &env.system, best, 0.0).adjusted_cost;
-        baseline += DayMetrics::from_trace(&run_day(&mut random, &s, &env.system).unwrap(), &s, &env.system, best, 0.0).adjusted_cost;
+        let best = run_day(&mut Optimum::default(), &s, &env.system)
+            .unwrap()
+            .total_cost();
+        learned += DayMetrics::from_trace(
+            &run_day(&mut policy, &s, &env.system).unwrap(),
+            &s,
+            &env.system,
+            best,
+            0.0,
+        )
+        .adjusted_cost;
+        baseline += DayMetrics::from_trace(
+            &run_day(&mut random, &s, &env.system).unwrap(),
+            &s,
+            &env.system,
+            best,
+            0.0,
+        )
+        .adjusted_cost;
     }
     // "Clearly below": at least 3 % cheaper than random actions on the same ten days.
-    assert!(learned < 0.97 * baseline, "learned {learned} vs random {baseline}");
+    assert!(
+        learned < 0.97 * baseline,
+        "learned {learned} vs random {baseline}"
+    );
     let curve = &trained.curve;
-    let (first, last) = (curve.first().unwrap().qf_loss, curve.last().unwrap().qf_loss);
+    let (first, last) = (
+        curve.first().unwrap().qf_loss,
+        curve.last().unwrap().qf_loss,
+    );
     assert!(last < first, "critic loss must fall: {first} -> {last}");
 }
 
@@ -129,16 +198,27 @@ fn wrong_shape_or_version_is_a_clear_error() {
     let mut m: PolicyManifest = trained.manifest.clone();
     m.env.obs_mode = bess_core::ObsMode::Entropy;
     m.network.obs_len = 11;
-    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p").err().unwrap();
+    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
+        .err()
+        .unwrap();
     assert!(matches!(err, PolicyError::Shape { .. }), "{err}");
     assert!(err.to_string().contains("actor.fc1.weight"), "{err}");
 
     let mut m = trained.manifest.clone();
     m.format_version = 99;
-    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p").err().unwrap();
+    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
+        .err()
+        .unwrap();
     assert!(matches!(err, PolicyError::Version { .. }), "{err}");
 
-    let err = PolicyNet::from_safetensors(b"not a file", &trained.manifest.network, "junk.safetensors").unwrap_err();
+    let err =
+        PolicyNet::from_safetensors(b"not a file", &trained.manifest.network, "junk.safetensors")
+            .unwrap_err();
     assert!(err.to_string().starts_with("junk.safetensors"), "{err}");
-    assert!(PolicyManifest::from_json("{}", "empty.json").unwrap_err().to_string().starts_with("empty.json"));
+    assert!(
+        PolicyManifest::from_json("{}", "empty.json")
+            .unwrap_err()
+            .to_string()
+            .starts_with("empty.json")
+    );
 }

@@ -550,7 +550,9 @@ impl Environment {
                     0.0
                 };
                 let baseline = match self.config.reward_mode {
-                    RewardMode::Savings => self.scenario.dt_h() * outcome.safety.required_kw * outcome.tariff,
+                    RewardMode::Savings => {
+                        self.scenario.dt_h() * outcome.safety.required_kw * outcome.tariff
+                    }
                     _ => 0.0,
                 };
                 (-(outcome.cost - baseline) / w.cost_scale, end)
@@ -655,15 +657,31 @@ mod tests {
     #[test]
     fn savings_reward_is_linear_less_an_action_independent_term() {
         let noise = NoiseModel::new(Distribution::Normal, 0.1).unwrap();
-        let make = |reward_mode| Environment::new(EnvConfig { reward_mode, ..EnvConfig::default() }, tiny_day(), noise).unwrap();
+        let make = |reward_mode| {
+            Environment::new(
+                EnvConfig {
+                    reward_mode,
+                    ..EnvConfig::default()
+                },
+                tiny_day(),
+                noise,
+            )
+            .unwrap()
+        };
         let (mut linear, mut savings) = (make(RewardMode::Linear), make(RewardMode::Savings));
         for action in [-1.0, -0.3, 0.0, 0.8] {
             linear.reset(Some(4));
             savings.reset(Some(4));
-            let (a, b) = (linear.step(&[action]).unwrap(), savings.step(&[action]).unwrap());
+            let (a, b) = (
+                linear.step(&[action]).unwrap(),
+                savings.step(&[action]).unwrap(),
+            );
             let day = &savings.scenario().realised;
             let offset = 0.5 * (day.demand_kw[0] - day.pv_kw[0]) * day.tariff[0] / 100.0;
-            assert!((b.reward - (a.reward + offset)).abs() < 1e-12, "action {action}");
+            assert!(
+                (b.reward - (a.reward + offset)).abs() < 1e-12,
+                "action {action}"
+            );
             assert_eq!(a.info.outcome, b.info.outcome);
         }
     }

@@ -54,16 +54,31 @@ pub struct PolicyManifest {
 pub enum PolicyError {
     #[error("{file}: not a policy manifest: {message}")]
     Manifest { file: String, message: String },
-    #[error("{file}: format `{format}` version {version}, this build reads `{POLICY_FORMAT}` version {POLICY_FORMAT_VERSION}")]
-    Version { file: String, format: String, version: u32 },
+    #[error(
+        "{file}: format `{format}` version {version}, this build reads `{POLICY_FORMAT}` version {POLICY_FORMAT_VERSION}"
+    )]
+    Version {
+        file: String,
+        format: String,
+        version: u32,
+    },
     #[error("{file}: not a safetensors file: {message}")]
     Safetensors { file: String, message: String },
     #[error("{file}: tensor `{name}` is missing")]
     MissingTensor { file: String, name: String },
     #[error("{file}: tensor `{name}` has shape {got:?}, expected {expected:?}")]
-    Shape { file: String, name: String, got: Vec<usize>, expected: Vec<usize> },
+    Shape {
+        file: String,
+        name: String,
+        got: Vec<usize>,
+        expected: Vec<usize>,
+    },
     #[error("{file}: tensor `{name}` is {dtype}, expected F32")]
-    Dtype { file: String, name: String, dtype: String },
+    Dtype {
+        file: String,
+        name: String,
+        dtype: String,
+    },
     #[error("{file}: tensor `{name}` holds a non-finite value")]
     NotFinite { file: String, name: String },
     #[error("{file}: {message}")]
@@ -73,14 +88,26 @@ pub enum PolicyError {
 impl PolicyManifest {
     pub fn from_json(text: &str, file: &str) -> Result<Self, PolicyError> {
         let manifest: PolicyManifest =
-            serde_json::from_str(text).map_err(|e| PolicyError::Manifest { file: file.into(), message: e.to_string() })?;
+            serde_json::from_str(text).map_err(|e| PolicyError::Manifest {
+                file: file.into(),
+                message: e.to_string(),
+            })?;
         if manifest.format != POLICY_FORMAT || manifest.format_version != POLICY_FORMAT_VERSION {
-            return Err(PolicyError::Version { file: file.into(), format: manifest.format, version: manifest.format_version });
+            return Err(PolicyError::Version {
+                file: file.into(),
+                format: manifest.format,
+                version: manifest.format_version,
+            });
         }
         let obs_len = manifest.env.obs_mode.obs_len();
         let action_len = manifest.env.action_mode.action_len();
         let n = &manifest.network;
-        if n.obs_len != obs_len || n.action_len != action_len || n.activation != "relu" || n.squash != "tanh" || n.hidden.is_empty() {
+        if n.obs_len != obs_len
+            || n.action_len != action_len
+            || n.activation != "relu"
+            || n.squash != "tanh"
+            || n.hidden.is_empty()
+        {
             return Err(PolicyError::Mismatch {
                 file: file.into(),
                 message: format!(
@@ -107,34 +134,73 @@ pub struct PolicyNet {
     mean: Dense,
 }
 
-fn dense(tensors: &SafeTensors<'_>, file: &str, name: &str, inputs: usize, outputs: usize) -> Result<Dense, PolicyError> {
+fn dense(
+    tensors: &SafeTensors<'_>,
+    file: &str,
+    name: &str,
+    inputs: usize,
+    outputs: usize,
+) -> Result<Dense, PolicyError> {
     let read = |suffix: &str, shape: Vec<usize>| -> Result<Vec<f32>, PolicyError> {
         let full = format!("{name}.{suffix}");
-        let view = tensors.tensor(&full).map_err(|_| PolicyError::MissingTensor { file: file.into(), name: full.clone() })?;
+        let view = tensors
+            .tensor(&full)
+            .map_err(|_| PolicyError::MissingTensor {
+                file: file.into(),
+                name: full.clone(),
+            })?;
         if view.dtype() != safetensors::Dtype::F32 {
-            return Err(PolicyError::Dtype { file: file.into(), name: full, dtype: format!("{:?}", view.dtype()) });
+            return Err(PolicyError::Dtype {
+                file: file.into(),
+                name: full,
+                dtype: format!("{:?}", view.dtype()),
+            });
         }
         if view.shape() != shape.as_slice() {
-            return Err(PolicyError::Shape { file: file.into(), name: full, got: view.shape().to_vec(), expected: shape });
+            return Err(PolicyError::Shape {
+                file: file.into(),
+                name: full,
+                got: view.shape().to_vec(),
+                expected: shape,
+            });
         }
-        let values: Vec<f32> = view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        let values: Vec<f32> = view
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
         if values.iter().any(|v| !v.is_finite()) {
-            return Err(PolicyError::NotFinite { file: file.into(), name: full });
+            return Err(PolicyError::NotFinite {
+                file: file.into(),
+                name: full,
+            });
         }
         Ok(values)
     };
     let weight = read("weight", vec![outputs, inputs])?;
     let bias = read("bias", vec![outputs])?;
-    Ok(Dense { weight: DMatrix::from_row_slice(outputs, inputs, &weight), bias: DVector::from_vec(bias) })
+    Ok(Dense {
+        weight: DMatrix::from_row_slice(outputs, inputs, &weight),
+        bias: DVector::from_vec(bias),
+    })
 }
 
 impl PolicyNet {
     /// Read the actor from safetensors bytes and check every tensor against `shape`.
-    pub fn from_safetensors(bytes: &[u8], shape: &NetworkShape, file: &str) -> Result<Self, PolicyError> {
-        let tensors =
-            SafeTensors::deserialize(bytes).map_err(|e| PolicyError::Safetensors { file: file.into(), message: e.to_string() })?;
+    pub fn from_safetensors(
+        bytes: &[u8],
+        shape: &NetworkShape,
+        file: &str,
+    ) -> Result<Self, PolicyError> {
+        let tensors = SafeTensors::deserialize(bytes).map_err(|e| PolicyError::Safetensors {
+            file: file.into(),
+            message: e.to_string(),
+        })?;
         if shape.hidden.len() != ACTOR_HIDDEN_LAYERS.len() {
-            return Err(PolicyError::Mismatch { file: file.into(), message: format!("expected {} hidden layers", ACTOR_HIDDEN_LAYERS.len()) });
+            return Err(PolicyError::Mismatch {
+                file: file.into(),
+                message: format!("expected {} hidden layers", ACTOR_HIDDEN_LAYERS.len()),
+            });
         }
         let mut inputs = shape.obs_len;
         let mut hidden = Vec::new();
@@ -174,10 +240,25 @@ pub struct SacPolicy {
 
 impl SacPolicy {
     /// Load from the two files' contents; `file` names them in errors.
-    pub fn load(manifest_json: &str, weights: &[u8], file: &str) -> Result<(Self, PolicyManifest), PolicyError> {
+    pub fn load(
+        manifest_json: &str,
+        weights: &[u8],
+        file: &str,
+    ) -> Result<(Self, PolicyManifest), PolicyError> {
         let manifest = PolicyManifest::from_json(manifest_json, &format!("{file}.json"))?;
-        let net = PolicyNet::from_safetensors(weights, &manifest.network, &format!("{file}.safetensors"))?;
-        Ok((Self { name: "sac".into(), net, env: manifest.env.clone() }, manifest))
+        let net = PolicyNet::from_safetensors(
+            weights,
+            &manifest.network,
+            &format!("{file}.safetensors"),
+        )?;
+        Ok((
+            Self {
+                name: "sac".into(),
+                net,
+                env: manifest.env.clone(),
+            },
+            manifest,
+        ))
     }
 }
 
@@ -189,20 +270,41 @@ impl Controller for SacPolicy {
     fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
         let obs = observe(self.env.obs_mode, ctx.scenario, ctx.t, ctx.soc);
         let action = self.net.act(obs.as_slice());
-        let (grid_kw, battery_kw) = map_action(self.env.action_mode, ctx.system, ctx.scenario.realised.required_kw(ctx.t), &action);
-        SetPoint::GridAndBattery { grid_kw, battery_kw }
+        let (grid_kw, battery_kw) = map_action(
+            self.env.action_mode,
+            ctx.system,
+            ctx.scenario.realised.required_kw(ctx.t),
+            &action,
+        );
+        SetPoint::GridAndBattery {
+            grid_kw,
+            battery_kw,
+        }
     }
 }
 
 /// Observation component names for the manifest (SPEC §3 scaling in brackets).
 pub fn observation_names(env: &EnvConfig) -> Vec<String> {
-    let mut names: Vec<String> =
-        ["pv [MW]", "demand [MW]", "tariff [$/kWh x 10]", "battery_cost [$/kWh x 10]"].iter().map(|s| s.to_string()).collect();
+    let mut names: Vec<String> = [
+        "pv [MW]",
+        "demand [MW]",
+        "tariff [$/kWh x 10]",
+        "battery_cost [$/kWh x 10]",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
     match env.obs_mode {
         crate::env::ObsMode::Unc => names.push("p_unc [MW]".into()),
-        crate::env::ObsMode::Entropy => {
-            names.extend(["entropy demand [bits]", "entropy pv [bits]", "entropy tariff [bits]", "entropy battery_cost [bits]"].map(String::from))
-        }
+        crate::env::ObsMode::Entropy => names.extend(
+            [
+                "entropy demand [bits]",
+                "entropy pv [bits]",
+                "entropy tariff [bits]",
+                "entropy battery_cost [bits]",
+            ]
+            .map(String::from),
+        ),
     }
     names.extend(["soc", "sin(2 pi t / T)", "cos(2 pi t / T)"].map(String::from));
     names
