@@ -11,6 +11,9 @@ wasm-bindgen --target web --no-typescript --out-dir web/pkg target/wasm32-unknow
 if [ ! -f web/node_modules/uplot/dist/uPlot.iife.min.js ]; then
   npm ci --prefix web --no-audit --no-fund --silent
 fi
+# The trained policies, fetched by the page for the chosen region and distribution.
+rm -rf web/policies && mkdir -p web/policies
+cp policies/*.json policies/*.safetensors web/policies/ 2>/dev/null || echo "[build-web] no policies in policies/: the page runs without SAC"
 mkdir -p web/vendor
 cp web/node_modules/uplot/dist/uPlot.iife.min.js web/node_modules/uplot/dist/uPlot.min.css web/node_modules/uplot/LICENSE web/vendor/
 echo "[build-web] web/ is ready: $(du -sh web/pkg | cut -f1) of wasm and glue in web/pkg"

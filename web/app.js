@@ -15,6 +15,7 @@ const $ = (id) => document.getElementById(id);
 const INTERVALS = 48;
 
 let sim;
+const policyState = new Map();   // "SA_beta" -> 'loading' | 'loaded' | 'missing'
 let last = null;          // the last successful RunResult
 let charts = [];          // uPlot instances
 let chartKey = '';        // which solvers the charts were built for
@@ -214,7 +215,37 @@ function renderTable(result) {
   if ([...select.options].some((o) => o.value === chosen)) select.value = chosen;
 }
 
+// Fetch the pair's trained SAC policy once; the run after it includes SAC.
+async function ensurePolicy(region, distribution) {
+  const stem = `${region}_${distribution}`;
+  if (policyState.has(stem)) return;
+  policyState.set(stem, 'loading');
+  try {
+    const [manifest, weights] = await Promise.all([
+      fetch(`policies/${stem}.json`).then((r) => (r.ok ? r.text() : Promise.reject(new Error(`HTTP ${r.status}`)))),
+      fetch(`policies/${stem}.safetensors`).then((r) => (r.ok ? r.arrayBuffer() : Promise.reject(new Error(`HTTP ${r.status}`)))),
+    ]);
+    sim.load_policy(manifest, new Uint8Array(weights), `policies/${stem}`);
+    policyState.set(stem, 'loaded');
+    scheduleRun();
+  } catch (e) {
+    policyState.set(stem, 'missing');
+    renderNote();
+  }
+}
+
+function renderNote() {
+  const stem = `${$('region').value}_${$('dist').value}`;
+  const state = policyState.get(stem);
+  const notes = [];
+  if (state === 'missing') notes.push(`No trained SAC policy is shipped for ${$('region').value} / ${$('dist').value}.`);
+  if (state === 'loading') notes.push('Loading the SAC policy…');
+  if (last?.sacOutsideTraining) notes.push('SAC was trained with the default battery and a 0.1 envelope; with these settings it acts outside its training.');
+  $('note').textContent = notes.join(' ');
+}
+
 function run() {
+  ensurePolicy($('region').value, $('dist').value);
   let options;
   try {
     options = readOptions();
@@ -229,6 +260,7 @@ function run() {
     return;
   }
   showMessage('');
+  renderNote();
   renderTable(last);
   buildCharts(last);
   writeUrl();
@@ -343,6 +375,7 @@ async function main() {
   window.addEventListener('resize', () => { chartKey = ''; if (last) buildCharts(last); });
   loadExercises();
   run();
+  // The first run has drawn every chart synchronously: this is "first plot" in BENCHMARKS.md.
   performance.mark('first-plot');
   document.body.dataset.ready = 'true';
 }

@@ -2,7 +2,7 @@
 //! check (`tests/wasm/parity.rs`): one region per distribution, fixed seeds.
 
 use bess_core::Distribution;
-use bess_wasm::{RunOptions, simulate};
+use bess_wasm::{Policies, RunOptions, simulate};
 
 pub const CASES: [(&str, Distribution, u64); 5] = [
     ("NSW", Distribution::Uniform, 1_000_001),
@@ -43,8 +43,21 @@ pub fn golden_json(region: &str, distribution: Distribution, seed: u64) -> Strin
                 .collect(),
         );
     }
-    let result = simulate(&options, &|| 0.0).expect("golden case runs");
+    let result = simulate(&options, &shipped_policy(), &|| 0.0).expect("golden case runs");
     serde_json::to_string_pretty(&result).expect("serialisable") + "\n"
+}
+
+/// The shipped NSW/uniform SAC policy, so the golden NSW run includes SAC's actions.
+pub fn shipped_policy() -> Policies {
+    let mut policies = Policies::default();
+    policies
+        .load(
+            include_str!("../../policies/NSW_uniform.json"),
+            include_bytes!("../../policies/NSW_uniform.safetensors"),
+            "policies/NSW_uniform",
+        )
+        .expect("shipped policy loads");
+    policies
 }
 
 /// Where two texts first differ, for a readable failure.

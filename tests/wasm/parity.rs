@@ -41,10 +41,14 @@ fn bad_settings_come_back_as_errors() {
         user_battery_kw: None,
     };
     options.system.capacity_kwh = 0.0;
-    let err = simulate(&options, &|| 0.0).unwrap_err().to_string();
+    let err = simulate(&options, &Default::default(), &|| 0.0)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("capacity_kwh"), "{err}");
     options.system.capacity_kwh = 20_000.0;
     options.tariff = Some(vec![0.1; 47]);
-    let err = simulate(&options, &|| 0.0).unwrap_err().to_string();
+    let err = simulate(&options, &Default::default(), &|| 0.0)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("expected 48"), "{err}");
 }

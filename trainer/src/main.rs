@@ -1,6 +1,6 @@
 //! `trainer`: imports AEMO data, exports realised days, evaluates solvers, benchmarks.
 
-use bess_trainer::{aemo, bench, evaluation, profiles, training};
+use bess_trainer::{adam, aemo, bench, evaluation, profiles, training};
 
 use anyhow::{Context, Result, bail};
 use bess_core::env::{ActionMode, EnvConfig, ObsMode, RewardMode};
@@ -34,6 +34,42 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Train SAC policies (one per region and distribution) and write them to policies/.
     TrainSac(TrainSacArgs),
+    /// Solve the paper's Adam reference on realised days and write the schedules.
+    Adam(AdamArgs),
+    /// Write policies/REPORT.md, report.json and plots: every solver on held-out days.
+    Report(ReportArgs),
+}
+
+#[derive(Args)]
+struct ReportArgs {
+    #[command(flatten)]
+    day: DayArgs,
+    /// Held-out days per region and distribution.
+    #[arg(long, default_value_t = 50)]
+    days: u64,
+    /// Of those, how many Adam also solves (uniform only; about a second each).
+    #[arg(long, default_value_t = 10)]
+    adam_days: u64,
+    #[arg(long, default_value_os_t = profiles::default_policies_dir())]
+    policies: PathBuf,
+}
+
+#[derive(Args)]
+struct AdamArgs {
+    #[command(flatten)]
+    day: DayArgs,
+    /// Region (NSW, QLD, SA, TAS, VIC) or all.
+    #[arg(long, default_value = "NSW")]
+    region: String,
+    /// Distribution name, or all (the paper's five).
+    #[arg(long, default_value = "uniform")]
+    dist: String,
+    /// Day seeds to solve, FIRST..LAST inclusive (the page's seed field).
+    #[arg(long, default_value = "1..5")]
+    seeds: String,
+    /// Output folder for <REGION>_<dist>.json.
+    #[arg(long, default_value_os_t = profiles::default_policies_dir().join("adam"))]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -203,6 +239,9 @@ struct EvaluateArgs {
     /// Folder of trained policies; SAC is scored where <REGION>_<dist>.json exists.
     #[arg(long, default_value_os_t = profiles::default_policies_dir())]
     policies: PathBuf,
+    /// Also run the paper's Adam reference (up to about a second per day).
+    #[arg(long)]
+    with_adam: bool,
 }
 
 /// Print to stdout; a closed pipe (`trainer evaluate | head`) ends the program quietly.
@@ -240,6 +279,25 @@ fn run(cli: Cli) -> Result<()> {
         Command::Evaluate(args) => evaluate(args),
         Command::Bench(args) => bench::run(args),
         Command::TrainSac(args) => train_sac(args),
+        Command::Adam(args) => adam_schedules(args),
+        Command::Report(args) => {
+            let command = format!(
+                "trainer {}",
+                std::env::args().skip(1).collect::<Vec<_>>().join(" ")
+            );
+            let settings = bess_trainer::report::ReportSettings {
+                days: args.days,
+                adam_days: args.adam_days,
+                envelope: args.day.envelope,
+            };
+            bess_trainer::report::write(
+                &args.day.data,
+                &args.day.date,
+                &args.policies,
+                &settings,
+                &command,
+            )
+        }
     }
 }
 
@@ -462,6 +520,9 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
                 }
                 solvers.push(Box::new(policy));
             }
+            if args.with_adam {
+                solvers.push(Box::new(adam::AdamReference::default()));
+            }
             let names = names_of(&solvers);
             let mut per_solver = vec![Vec::new(); solvers.len()];
             for &seed in &seeds {
@@ -578,6 +639,75 @@ fn train_sac(args: TrainSacArgs) -> Result<()> {
             100.0 * last.eval_end_target_share,
             path.display()
         ));
+    }
+    Ok(())
+}
+
+fn parse_seeds(text: &str) -> Result<std::ops::RangeInclusive<u64>> {
+    let parsed = text
+        .split_once("..")
+        .and_then(|(a, b)| Some((a.trim().parse().ok()?, b.trim().parse().ok()?)));
+    match parsed {
+        Some((first, last)) if first <= last => Ok(first..=last),
+        _ => bail!("--seeds `{text}`: expected FIRST..LAST, e.g. 1..5"),
+    }
+}
+
+fn adam_schedules(args: AdamArgs) -> Result<()> {
+    let system = system_config(&args.day.system)?;
+    let seeds = parse_seeds(&args.seeds)?;
+    let dists = distributions(&args.dist)?;
+    let command = std::env::args().skip(1).collect::<Vec<_>>().join(" ");
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let settings = adam::AdamSettings::default();
+    for region in regions(&args.region)? {
+        let profile = args.day.profile(region)?;
+        for &dist in &dists {
+            let noise = noise(dist, args.day.envelope)?;
+            let mut days = Vec::new();
+            for seed in seeds.clone() {
+                let scenario = Scenario::sample(&profile, &noise, seed);
+                let start = std::time::Instant::now();
+                let solution = adam::solve(&settings, &system, &scenario.realised)?;
+                let seconds = start.elapsed().as_secs_f64();
+                let mut replay = bess_core::solver::ScheduleReplay {
+                    name: "adam".into(),
+                    schedule: solution.schedule.clone(),
+                };
+                let trace = bess_core::run_day(&mut replay, &scenario, &system)?;
+                let optimum = bess_core::run_day(
+                    &mut bess_core::optimum::Optimum::default(),
+                    &scenario,
+                    &system,
+                )?
+                .total_cost();
+                let metrics = bess_core::metrics::DayMetrics::from_trace(
+                    &trace, &scenario, &system, optimum, seconds,
+                );
+                emit(&format!(
+                    "{region}/{} seed {seed}: {} after {} epochs in {:.2} s, cost {:.2} $ (gap {:.2} %), end SOC {:.3}",
+                    dist.name(),
+                    format!("{:?}", solution.schedule.report.status).to_lowercase(),
+                    solution.epochs,
+                    seconds,
+                    metrics.cost,
+                    metrics.gap_pct,
+                    metrics.soc_end
+                ));
+                days.push(serde_json::json!({ "seed": seed, "schedule": solution.schedule, "metrics": metrics, "epochs": solution.epochs }));
+            }
+            let doc = serde_json::json!({
+                "region": region, "distribution": dist.name(), "envelope": args.day.envelope, "system": system,
+                "settings": settings, "command": format!("trainer {command}"), "trainer_version": env!("CARGO_PKG_VERSION"),
+                "git_commit": training::git_commit(), "days": days,
+            });
+            let path = args
+                .out
+                .join(format!("{}.json", training::policy_stem(region, dist)));
+            std::fs::write(&path, serde_json::to_string(&doc)? + "\n")
+                .with_context(|| format!("cannot write {}", path.display()))?;
+        }
     }
     Ok(())
 }

@@ -96,6 +96,10 @@ pub struct RewardConfig {
     /// Linear mode: the day's-end shortfall is charged at this many times its buy-back value
     /// at the day's highest realised tariff (SPEC §3 asks for at least 2× the buy-back value).
     pub end_shortfall_multiple: f64,
+    /// Linear and savings modes: the end term counts the shortfall below `soc_end_target +
+    /// end_target_margin`. A learned policy lands near its target, not on it; without the
+    /// margin SAC ended at 0.494–0.499 on every day, just short of the SPEC's 0.5.
+    pub end_target_margin: f64,
 }
 
 impl Default for RewardConfig {
@@ -110,6 +114,7 @@ impl Default for RewardConfig {
             log_floor: 1e-3,
             cost_scale: 100.0,
             end_shortfall_multiple: 2.0,
+            end_target_margin: 0.01,
         }
     }
 }
@@ -545,7 +550,11 @@ impl Environment {
             RewardMode::Linear | RewardMode::Savings => {
                 let end = if terminated {
                     let price = self.tariff_max.max(0.0);
-                    w.end_shortfall_multiple * system.end_shortfall_kwh(soc) * price / w.cost_scale
+                    let shortfall_kwh = (system.soc_end_target + w.end_target_margin - soc)
+                        .max(0.0)
+                        * system.capacity_kwh
+                        / system.eta_charge;
+                    w.end_shortfall_multiple * shortfall_kwh * price / w.cost_scale
                 } else {
                     0.0
                 };

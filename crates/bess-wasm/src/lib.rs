@@ -7,6 +7,7 @@
 use bess_core::baselines::{DayAhead, GridOnly, PriceRule};
 use bess_core::metrics::DayMetrics;
 use bess_core::optimum::Optimum;
+use bess_core::policy::SacPolicy;
 use bess_core::scenario::ScenarioError;
 use bess_core::solver::{Controller, DayTrace, Schedule, ScheduleReplay, SetPoint, run_day};
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
@@ -74,6 +75,45 @@ pub enum RunError {
     },
     #[error("{0}")]
     Solver(#[from] bess_core::solver::SolverError),
+    #[error("policy: {0}")]
+    Policy(String),
+}
+
+/// Trained SAC policies the page has loaded, by `(region, distribution)`.
+#[derive(Default)]
+pub struct Policies {
+    loaded: Vec<(String, Distribution, SacPolicy)>,
+}
+
+impl Policies {
+    /// Load a policy from its manifest JSON and safetensors bytes (errors name `file`).
+    pub fn load(
+        &mut self,
+        manifest_json: &str,
+        weights: &[u8],
+        file: &str,
+    ) -> Result<(), RunError> {
+        let (policy, manifest) = SacPolicy::load(manifest_json, weights, file)
+            .map_err(|e| RunError::Policy(e.to_string()))?;
+        let distribution = Distribution::from_name(&manifest.distribution).ok_or_else(|| {
+            RunError::Policy(format!(
+                "{file}: unknown distribution `{}`",
+                manifest.distribution
+            ))
+        })?;
+        self.loaded
+            .retain(|(r, d, _)| !(r.eq_ignore_ascii_case(&manifest.region) && *d == distribution));
+        self.loaded
+            .push((manifest.region.to_ascii_uppercase(), distribution, policy));
+        Ok(())
+    }
+
+    fn get(&self, region: &str, distribution: Distribution) -> Option<&SacPolicy> {
+        self.loaded
+            .iter()
+            .find(|(r, d, _)| r.eq_ignore_ascii_case(region) && *d == distribution)
+            .map(|(_, _, p)| p)
+    }
 }
 
 /// One solver's day, columnar for plotting (uPlot takes `[x, y1, ...]` arrays).
@@ -105,6 +145,8 @@ pub struct RunResult {
     pub realised: Day,
     pub entropy_bits: [f64; 4],
     pub solvers: Vec<SolverRun>,
+    /// SAC ran with a battery or grid other than the one it was trained for.
+    pub sac_outside_training: bool,
 }
 
 pub fn profile(region: &str) -> Result<Day, RunError> {
@@ -190,7 +232,11 @@ fn solver_run(trace: &DayTrace, metrics: DayMetrics) -> SolverRun {
 
 /// Run every solver on the requested day. `clock` returns seconds (the page passes
 /// `performance.now()`, tests a constant so results are reproducible).
-pub fn simulate(options: &RunOptions, clock: &dyn Fn() -> f64) -> Result<RunResult, RunError> {
+pub fn simulate(
+    options: &RunOptions,
+    policies: &Policies,
+    clock: &dyn Fn() -> f64,
+) -> Result<RunResult, RunError> {
     options.system.validate()?;
     let noise = NoiseModel::new(options.distribution, options.envelope)?;
     let mut nominal = profile(&options.region)?;
@@ -205,6 +251,16 @@ pub fn simulate(options: &RunOptions, clock: &dyn Fn() -> f64) -> Result<RunResu
         Box::new(PriceRule::default()),
         Box::new(GridOnly),
     ];
+    let mut sac_outside_training = false;
+    if let Some(policy) = policies.get(&options.region, options.distribution) {
+        sac_outside_training = policy.env.system != options.system
+            || options.envelope != bess_core::uncertainty::DEFAULT_ENVELOPE;
+        solvers.push(Box::new(SacPolicy {
+            name: "sac".into(),
+            net: policy.net.clone(),
+            env: policy.env.clone(),
+        }));
+    }
     if let Some(user) = &options.user_battery_kw {
         check_series("userBatteryKw", user, nominal.len())?;
         let set_points = user
@@ -238,6 +294,7 @@ pub fn simulate(options: &RunOptions, clock: &dyn Fn() -> f64) -> Result<RunResu
         nominal: scenario.nominal,
         realised: scenario.realised,
         solvers: runs,
+        sac_outside_training,
     })
 }
 
@@ -264,14 +321,30 @@ fn now_seconds() -> f64 {
 
 /// The simulator as the page sees it.
 #[wasm_bindgen]
-pub struct Simulator;
+pub struct Simulator {
+    policies: Policies,
+}
 
 #[wasm_bindgen]
 impl Simulator {
     #[wasm_bindgen(constructor)]
     pub fn new() -> Simulator {
         console_error_panic_hook::set_once();
-        Simulator
+        Simulator {
+            policies: Policies::default(),
+        }
+    }
+
+    /// Load a trained SAC policy (`policies/<REGION>_<dist>.json` and `.safetensors`).
+    pub fn load_policy(
+        &mut self,
+        manifest_json: &str,
+        weights: &[u8],
+        file: &str,
+    ) -> Result<(), JsError> {
+        self.policies
+            .load(manifest_json, weights, file)
+            .map_err(|e| JsError::new(&e.to_string()))
     }
 
     /// Region names with a shipped profile.
@@ -297,7 +370,64 @@ impl Simulator {
     pub fn run(&self, options: JsValue) -> Result<JsValue, JsError> {
         let options: RunOptions = serde_wasm_bindgen::from_value(options)
             .map_err(|e| JsError::new(&format!("settings: {e}")))?;
-        let result = simulate(&options, &now_seconds).map_err(|e| JsError::new(&e.to_string()))?;
+        let result = simulate(&options, &self.policies, &now_seconds)
+            .map_err(|e| JsError::new(&e.to_string()))?;
+        Ok(serde_wasm_bindgen::to_value(&result)?)
+    }
+
+    /// Throughput and latency in this browser (figures for BENCHMARKS.md): environment steps/s
+    /// over `env_steps` steps, and the median of `repeats` optimum solves and SAC rollouts (ms).
+    pub fn bench(&self, region: &str, env_steps: u32, repeats: u32) -> Result<JsValue, JsError> {
+        use bess_core::env::{EnvConfig, Environment};
+        let err = |e: &dyn std::fmt::Display| JsError::new(&e.to_string());
+        let day = profile(region).map_err(|e| err(&e))?;
+        let noise = NoiseModel::default();
+        let mut env =
+            Environment::new(EnvConfig::default(), day.clone(), noise).map_err(|e| err(&e))?;
+        env.reset(Some(0));
+        let mut a = 0.37_f64;
+        let mut reward = 0.0;
+        let start = now_seconds();
+        for _ in 0..env_steps {
+            a = if a > 0.9 { a - 1.8 } else { a + 0.113 };
+            let step = env.step(&[a]).map_err(|e| err(&e))?;
+            reward += step.reward;
+            if step.terminated {
+                env.reset(None);
+            }
+        }
+        let env_seconds = now_seconds() - start;
+        let median_ms = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v.get(v.len() / 2).copied().unwrap_or(f64::NAN) * 1e3
+        };
+        let system = SystemConfig::default();
+        let mut optimum = Vec::new();
+        let mut sac = Vec::new();
+        let policy = self.policies.get(region, Distribution::Uniform);
+        for seed in 0..repeats.max(1) {
+            let scenario = Scenario::sample(&day, &noise, u64::from(seed));
+            let t0 = now_seconds();
+            run_day(&mut Optimum::default(), &scenario, &system).map_err(|e| err(&e))?;
+            optimum.push(now_seconds() - t0);
+            if let Some(p) = policy {
+                let mut controller = SacPolicy {
+                    name: "sac".into(),
+                    net: p.net.clone(),
+                    env: p.env.clone(),
+                };
+                let t0 = now_seconds();
+                run_day(&mut controller, &scenario, &system).map_err(|e| err(&e))?;
+                sac.push(now_seconds() - t0);
+            }
+        }
+        let result = serde_json::json!({
+            "env_steps_per_second": f64::from(env_steps) / env_seconds,
+            "env_reward_checksum": reward,
+            "optimum_median_ms": median_ms(optimum),
+            "sac_rollout_median_ms": if sac.is_empty() { serde_json::Value::Null } else { median_ms(sac).into() },
+            "repeats": repeats,
+        });
         Ok(serde_wasm_bindgen::to_value(&result)?)
     }
 

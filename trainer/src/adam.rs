@@ -1,0 +1,285 @@
+//! The paper's gradient-based reference (SPEC §4.2, the paper's Appendix, Algorithm 1): Adam on
+//! candle's autograd over per-interval `p_g, p_b, alpha_g, alpha_b`, minimising the paper's
+//! objective plus its penalties, with projection onto the bounds after every step. It sees the
+//! realised day (perfect foresight). Its schedule is then executed by the environment like any
+//! other solver's: what it costs is what the safety layer lets it do.
+
+use anyhow::{Result, bail};
+use bess_core::SystemConfig;
+use bess_core::scenario::{Day, Scenario};
+use bess_core::solver::{
+    Controller, DecisionContext, PlanReport, Schedule, SetPoint, SolverError, SolverStatus,
+};
+use candle_core::{Device, Tensor, Var};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use serde::{Deserialize, Serialize};
+
+/// Settings; `Default` holds SPEC §4.2. Units inside the loss: powers in MW, costs in $100.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AdamSettings {
+    /// Initial step size.
+    pub lr: f64,
+    /// The step size is multiplied by this every `decay_every` epochs (SPEC: exponential decay 0.95).
+    pub decay: f64,
+    pub decay_every: u64,
+    /// Stop when the loss changed by less than this between checks (absolute, loss units).
+    pub tol: f64,
+    pub check_every: u64,
+    /// An iteration limit is a status, not an error.
+    pub max_epochs: u64,
+    pub lambda_soc: f64,
+    pub lambda_balance: f64,
+    pub lambda_alpha_g: f64,
+    pub lambda_end_soc: f64,
+    /// Bounds of the alphas, and of `alpha'_g` (the tariff mapped linearly onto them).
+    pub alpha_min: f64,
+    pub alpha_max: f64,
+    pub power_scale_kw: f64,
+    pub cost_scale: f64,
+}
+
+impl Default for AdamSettings {
+    fn default() -> Self {
+        Self {
+            lr: 0.1,
+            decay: 0.95,
+            decay_every: 100,
+            tol: 1e-5,
+            check_every: 100,
+            max_epochs: 20_000,
+            lambda_soc: 10.0,
+            lambda_balance: 10_000.0,
+            lambda_alpha_g: 100.0,
+            lambda_end_soc: 1_000.0,
+            alpha_min: 1.0,
+            alpha_max: 1_000.0,
+            power_scale_kw: 1_000.0,
+            cost_scale: 100.0,
+        }
+    }
+}
+
+impl AdamSettings {
+    pub fn validate(&self) -> Result<()> {
+        let fields = [
+            ("lr", self.lr),
+            ("decay", self.decay),
+            ("tol", self.tol),
+            ("lambda_soc", self.lambda_soc),
+            ("lambda_balance", self.lambda_balance),
+            ("lambda_alpha_g", self.lambda_alpha_g),
+            ("lambda_end_soc", self.lambda_end_soc),
+            ("alpha_min", self.alpha_min),
+            ("power_scale_kw", self.power_scale_kw),
+            ("cost_scale", self.cost_scale),
+        ];
+        for (field, value) in fields {
+            if !(value.is_finite() && value >= 0.0) {
+                bail!("Adam setting {field} = {value} must be a non-negative number");
+            }
+        }
+        if !(self.alpha_max >= self.alpha_min
+            && self.decay <= 1.0
+            && self.check_every > 0
+            && self.decay_every > 0)
+        {
+            bail!(
+                "Adam settings: need alpha_min <= alpha_max, decay <= 1, check_every > 0, decay_every > 0"
+            );
+        }
+        Ok(())
+    }
+}
+
+/// The result: the schedule, its own loss history and whether every iterate stayed in bounds.
+#[derive(Clone, Debug)]
+pub struct AdamSolution {
+    pub schedule: Schedule,
+    /// Loss at each check (every `check_every` epochs).
+    pub loss_history: Vec<f64>,
+    pub epochs: u64,
+    /// Checked after every projection: all variables within their bounds.
+    pub always_in_bounds: bool,
+}
+
+fn vector(values: &[f64]) -> Result<Tensor> {
+    Ok(Tensor::from_vec(
+        values.iter().map(|&v| v as f32).collect::<Vec<_>>(),
+        values.len(),
+        &Device::Cpu,
+    )?)
+}
+
+fn project(var: &Var, lo: f64, hi: f64) -> Result<bool> {
+    var.set(&var.as_tensor().clamp(lo as f32, hi as f32)?)?;
+    let values: Vec<f32> = var.as_tensor().to_vec1()?;
+    Ok(values.iter().all(|&v| (lo as f32..=hi as f32).contains(&v)))
+}
+
+/// Run Algorithm 1 on a realised day.
+pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Result<AdamSolution> {
+    settings.validate()?;
+    system.validate()?;
+    day.validate("adam day")?;
+    let s = settings;
+    let n = day.len();
+    let dt = day.dt_h;
+    let scale = s.power_scale_kw;
+    let (p_g_max, p_b_max) = (system.grid_max_kw / scale, system.battery_power_kw / scale);
+    let required: Vec<f64> = (0..n).map(|t| day.required_kw(t) / scale).collect();
+    // alpha'_g: the tariff mapped linearly onto [alpha_min, alpha_max].
+    let (c_lo, c_hi) = day
+        .tariff
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &c| {
+            (lo.min(c), hi.max(c))
+        });
+    let alpha_g_target: Vec<f64> = day
+        .tariff
+        .iter()
+        .map(|&c| {
+            if c_hi > c_lo {
+                s.alpha_min + (c - c_lo) / (c_hi - c_lo) * (s.alpha_max - s.alpha_min)
+            } else {
+                s.alpha_min
+            }
+        })
+        .collect();
+
+    // Start from grid-only (battery idle), alphas at their targets.
+    let p_g = Var::from_tensor(&vector(
+        &required
+            .iter()
+            .map(|r| r.clamp(0.0, p_g_max))
+            .collect::<Vec<_>>(),
+    )?)?;
+    let p_b = Var::from_tensor(&vector(&vec![0.0; n])?)?;
+    let alpha_g = Var::from_tensor(&vector(&alpha_g_target)?)?;
+    let alpha_b = Var::from_tensor(&vector(&vec![s.alpha_min; n])?)?;
+    let tariff = vector(&day.tariff)?;
+    let battery_cost = vector(&day.battery_cost)?;
+    let required_t = vector(&required)?;
+    let alpha_g_target_t = vector(&alpha_g_target)?;
+    // SOC change per MW: charging stores eta_c, discharging draws 1 / eta_d.
+    let soc_per_mw = dt * scale / system.capacity_kwh;
+    let mut optimizer = AdamW::new(
+        vec![p_g.clone(), p_b.clone(), alpha_g.clone(), alpha_b.clone()],
+        ParamsAdamW {
+            lr: s.lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 0.0,
+        },
+    )?;
+
+    let loss_of = || -> Result<Tensor> {
+        let (g, b) = (p_g.as_tensor(), p_b.as_tensor());
+        // Objective (1) with |p_b| in the battery term (the signed form would pay for charging).
+        let cost = ((alpha_g.as_tensor() * g)? * &tariff)?
+            + ((alpha_b.as_tensor() * b.abs()?)? * &battery_cost)?;
+        let cost = (cost?.sum_all()? * (dt * scale / s.cost_scale))?;
+        let charge = b.neg()?.relu()?;
+        let discharge = b.relu()?;
+        let delta = ((charge * (system.eta_charge * soc_per_mw))?
+            - (discharge * (soc_per_mw / system.eta_discharge))?)?;
+        let soc = (delta.cumsum(0)? + system.soc_initial)?;
+        let below = soc.affine(-1.0, system.soc_soft_min)?.relu()?.sqr()?;
+        let above = soc.affine(1.0, -system.soc_soft_max)?.relu()?.sqr()?;
+        let soc_penalty = ((below + above)?.sum_all()? * s.lambda_soc)?;
+        let end = soc
+            .narrow(0, n - 1, 1)?
+            .affine(-1.0, system.soc_end_target)?
+            .relu()?
+            .sqr()?
+            .sum_all()?;
+        let balance = ((g + b)? - &required_t)?.sqr()?.sum_all()?;
+        let alpha = (alpha_g.as_tensor() - &alpha_g_target_t)?
+            .sqr()?
+            .sum_all()?;
+        Ok((((cost + soc_penalty)? + (end * s.lambda_end_soc)?)?
+            + ((balance * s.lambda_balance)? + (alpha * s.lambda_alpha_g)?)?)?)
+    };
+
+    let mut history = Vec::new();
+    let mut always_in_bounds = true;
+    let mut status = SolverStatus::IterationLimit;
+    let mut epochs = 0;
+    let mut last_check = f64::INFINITY;
+    while epochs < s.max_epochs {
+        let loss = loss_of()?;
+        optimizer.backward_step(&loss)?;
+        // Projection onto the bounds after each step.
+        always_in_bounds &= project(&p_g, 0.0, p_g_max)?;
+        always_in_bounds &= project(&p_b, -p_b_max, p_b_max)?;
+        always_in_bounds &= project(&alpha_g, s.alpha_min, s.alpha_max)?;
+        always_in_bounds &= project(&alpha_b, s.alpha_min, s.alpha_max)?;
+        epochs += 1;
+        if epochs % s.decay_every == 0 {
+            optimizer.set_learning_rate(s.lr * s.decay.powf((epochs / s.decay_every) as f64));
+        }
+        if epochs % s.check_every == 0 {
+            let value = f64::from(loss_of()?.to_scalar::<f32>()?);
+            history.push(value);
+            if (last_check - value).abs() < s.tol {
+                status = SolverStatus::Converged;
+                break;
+            }
+            last_check = value;
+        }
+    }
+    let g: Vec<f32> = p_g.as_tensor().to_vec1()?;
+    let b: Vec<f32> = p_b.as_tensor().to_vec1()?;
+    let set_points = g
+        .iter()
+        .zip(&b)
+        .map(|(&g, &b)| SetPoint::GridAndBattery {
+            grid_kw: f64::from(g) * scale,
+            battery_kw: f64::from(b) * scale,
+        })
+        .collect();
+    let report = PlanReport {
+        status,
+        objective: history.last().copied(),
+        iterations: epochs,
+        used_integer_variables: false,
+    };
+    Ok(AdamSolution {
+        schedule: Schedule { set_points, report },
+        loss_history: history,
+        epochs,
+        always_in_bounds,
+    })
+}
+
+/// Adam as a controller: solves the realised day in `begin_day`, replays both powers.
+#[derive(Default)]
+pub struct AdamReference {
+    pub settings: AdamSettings,
+    plan: Vec<SetPoint>,
+}
+
+impl Controller for AdamReference {
+    fn name(&self) -> &str {
+        "adam"
+    }
+
+    fn begin_day(
+        &mut self,
+        scenario: &Scenario,
+        system: &SystemConfig,
+    ) -> Result<PlanReport, SolverError> {
+        let solution =
+            solve(&self.settings, system, &scenario.realised).map_err(|e| SolverError::Failed {
+                solver: "adam".into(),
+                message: format!("{e:#}"),
+            })?;
+        self.plan = solution.schedule.set_points;
+        Ok(solution.schedule.report)
+    }
+
+    fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
+        self.plan[ctx.t]
+    }
+}

@@ -1,0 +1,552 @@
+//! `trainer report`: `policies/REPORT.md`, `policies/report.json` and SVG plots — the SPEC §5
+//! figures for every solver on held-out days, per region and distribution, beside the paper's.
+
+use crate::adam::AdamReference;
+use crate::evaluation::{self, EVALUATION_SEED_BASE, PairReport};
+use crate::{profiles, training};
+use anyhow::{Context, Result};
+use bess_core::metrics::DayMetrics;
+use bess_core::solver::{Controller, DayTrace};
+use bess_core::{Distribution, NoiseModel, Scenario, SystemConfig};
+use plotters::prelude::*;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// The paper's headline figures (SPEC §5): SAC and Adam cost per region, $.
+pub const PAPER_COSTS: [(&str, f64, f64); 5] = [
+    ("NSW", 367.93, 495.49),
+    ("QLD", 320.25, 498.27),
+    ("SA", 241.26, 216.21),
+    ("TAS", 120.54, 111.15),
+    ("VIC", 332.41, 397.99),
+];
+
+pub struct ReportSettings {
+    pub days: u64,
+    pub adam_days: u64,
+    pub envelope: f64,
+}
+
+/// One pair: every solver on `days` held-out days, Adam on the first `adam_days` of them.
+fn evaluate_pair(
+    region: &str,
+    dist: Distribution,
+    nominal: &bess_core::Day,
+    policies: &Path,
+    settings: &ReportSettings,
+    system: &SystemConfig,
+) -> Result<(PairReport, Option<PairReport>, Vec<DayTrace>)> {
+    let noise = NoiseModel::new(dist, settings.envelope)?;
+    let mut solvers = evaluation::standard_solvers();
+    if let Some((policy, _)) = training::load_policy(policies, region, dist)? {
+        solvers.push(Box::new(policy));
+    }
+    let names: Vec<String> = solvers.iter().map(|s| s.name().to_string()).collect();
+    let mut per_solver = vec![Vec::new(); solvers.len()];
+    let mut adam_rows: Vec<Vec<DayMetrics>> = vec![Vec::new(); 3];
+    let mut first_day = Vec::new();
+    let seeds: Vec<u64> = (0..settings.days)
+        .map(|i| EVALUATION_SEED_BASE + i)
+        .collect();
+    for (i, &seed) in seeds.iter().enumerate() {
+        let scenario = Scenario::sample(nominal, &noise, seed);
+        let results = evaluation::score_day(&mut solvers, &scenario, system)?;
+        if (i as u64) < settings.adam_days {
+            // Adam beside the optimum and SAC on the same days, so its figures compare like for like.
+            let optimum = results[0].0.total_cost();
+            let (trace, seconds) =
+                evaluation::timed_run(&mut AdamReference::default(), &scenario, system)?;
+            adam_rows[0].push(DayMetrics::from_trace(
+                &trace, &scenario, system, optimum, seconds,
+            ));
+            adam_rows[1].push(results[0].1.clone());
+            if let Some(sac) = names.iter().position(|n| n == "sac") {
+                adam_rows[2].push(results[sac].1.clone());
+            }
+            if i == 0 {
+                first_day.push(trace);
+            }
+        }
+        if i == 0 {
+            first_day.extend(results.iter().map(|(t, _)| t.clone()));
+        }
+        for (slot, (_, m)) in per_solver.iter_mut().zip(results) {
+            slot.push(m);
+        }
+    }
+    let report = PairReport {
+        region: region.into(),
+        distribution: dist.name().into(),
+        envelope: settings.envelope,
+        seeds: seeds.clone(),
+        solvers: evaluation::summarise(&names, &per_solver),
+    };
+    let adam = (settings.adam_days > 0).then(|| {
+        let adam_names: Vec<String> = ["adam", "optimum", "sac"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let rows: Vec<Vec<DayMetrics>> = adam_rows.into_iter().filter(|r| !r.is_empty()).collect();
+        PairReport {
+            region: region.into(),
+            distribution: dist.name().into(),
+            envelope: settings.envelope,
+            seeds: seeds[..settings.adam_days as usize].to_vec(),
+            solvers: evaluation::summarise(&adam_names[..rows.len()], &rows),
+        }
+    });
+    Ok((report, adam, first_day))
+}
+
+const COLORS: [RGBColor; 7] = [
+    RGBColor(27, 158, 119),
+    RGBColor(117, 112, 179),
+    RGBColor(217, 95, 2),
+    RGBColor(107, 107, 107),
+    RGBColor(31, 120, 180),
+    RGBColor(231, 41, 138),
+    RGBColor(166, 118, 29),
+];
+
+fn plot_day(path: &Path, title: &str, traces: &[DayTrace]) -> Result<()> {
+    let root = SVGBackend::new(path, (900, 900)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let panels = root.split_evenly((3, 1));
+    let hours = |n: usize| (0..=n).map(move |t| t as f64 * 24.0 / n as f64);
+    let series: [(&str, fn(&DayTrace) -> Vec<f64>, (f64, f64)); 3] = [
+        (
+            "grid power p_g (kW)",
+            |t| t.intervals.iter().map(|i| i.safety.grid_kw).collect(),
+            (0.0, 5200.0),
+        ),
+        (
+            "battery power p_b (kW, discharge > 0)",
+            |t| t.intervals.iter().map(|i| i.safety.battery_kw).collect(),
+            (-1100.0, 1100.0),
+        ),
+        (
+            "state of charge",
+            |t| t.soc_path()[1..].to_vec(),
+            (0.0, 1.0),
+        ),
+    ];
+    for (panel, (label, values, range)) in panels.iter().zip(series) {
+        let caption = if label.starts_with("grid") {
+            format!("{title}: {label}")
+        } else {
+            label.to_string()
+        };
+        let mut chart = ChartBuilder::on(panel)
+            .caption(caption, ("sans-serif", 16))
+            .margin(8)
+            .x_label_area_size(28)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0.0..24.0, range.0..range.1)?;
+        chart.configure_mesh().x_desc("hour (NEM time)").draw()?;
+        for (k, trace) in traces.iter().enumerate() {
+            let v = values(trace);
+            // Step lines: each value holds over its interval.
+            let points: Vec<(f64, f64)> = hours(v.len())
+                .zip(v.iter().chain(v.last()).copied())
+                .flat_map(|(x, y)| [(x, y)])
+                .collect();
+            let mut stepped = Vec::new();
+            for w in points.windows(2) {
+                stepped.push(w[0]);
+                stepped.push((w[1].0, w[0].1));
+            }
+            let color = COLORS[k % COLORS.len()];
+            chart
+                .draw_series(LineSeries::new(stepped, color.stroke_width(2)))?
+                .label(trace.solver.clone())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
+fn plot_learning(
+    path: &Path,
+    title: &str,
+    curves: &[(String, Vec<(f64, f64)>)],
+    y_label: &str,
+) -> Result<()> {
+    let root = SVGBackend::new(path, (900, 420)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let x_max = curves
+        .iter()
+        .flat_map(|(_, c)| c.iter().map(|p| p.0))
+        .fold(1.0, f64::max);
+    let (y_lo, y_hi) = curves
+        .iter()
+        .flat_map(|(_, c)| c.iter().map(|p| p.1))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
+            (a.min(y), b.max(y))
+        });
+    let pad = (y_hi - y_lo).abs().max(1e-6) * 0.05;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 16))
+        .margin(8)
+        .x_label_area_size(32)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..x_max, (y_lo - pad)..(y_hi + pad))?;
+    chart
+        .configure_mesh()
+        .x_desc("environment steps")
+        .y_desc(y_label)
+        .draw()?;
+    for (k, (name, points)) in curves.iter().enumerate() {
+        let color = COLORS[k % COLORS.len()];
+        chart
+            .draw_series(LineSeries::new(points.clone(), color.stroke_width(2)))?
+            .label(name.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+/// `(step, eval gap %, eval cost, episodic return)` rows of a learning-curve CSV.
+fn read_curve(path: &Path) -> Result<Vec<[f64; 4]>> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    text.lines()
+        .skip(1)
+        .map(|line| {
+            let f: Vec<f64> = line
+                .split(',')
+                .map(|x| x.parse().unwrap_or(f64::NAN))
+                .collect();
+            Ok([f[0], f[7], f[6], f[2]])
+        })
+        .collect()
+}
+
+fn row(out: &mut String, name: &str, s: &evaluation::SolverSummary) {
+    let (m, w) = (&s.summary.mean, &s.summary.worst);
+    let _ = writeln!(
+        out,
+        "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} | {:.0} | {:.2} | {:.3} | {:.3} | {:.0} % | {:.1} | {:.1} | {}/{}/{} | {:.2} |",
+        m.cost,
+        w.cost,
+        m.gap_pct,
+        w.gap_pct,
+        m.grid_kwh,
+        m.throughput_kwh,
+        s.mean_soc_violations,
+        w.soc_min,
+        m.soc_end,
+        100.0 * s.summary.share_meeting_end_target,
+        m.unserved_kwh,
+        m.curtailed_kwh,
+        m.clip_interventions,
+        m.rescale_interventions,
+        m.repair_interventions,
+        1e3 * m.wall_time_s
+    );
+}
+
+const HEADER: &str = "| solver | cost $ | worst $ | gap % | worst gap % | grid kWh | throughput kWh | SOC viol. | min SOC | end SOC | end ≥ 0.5 | unserved kWh | curtailed kWh | clip/resc/rep | ms |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+
+pub fn write(
+    data: &Path,
+    date: &str,
+    policies: &Path,
+    settings: &ReportSettings,
+    command: &str,
+) -> Result<()> {
+    let system = SystemConfig::default();
+    let plots = policies.join("plots");
+    std::fs::create_dir_all(&plots)
+        .with_context(|| format!("cannot create {}", plots.display()))?;
+    let mut reports = Vec::new();
+    let mut adam_reports = Vec::new();
+    for (region, _) in crate::aemo::REGIONS {
+        let nominal = profiles::load(data, date, region)?;
+        for dist in Distribution::PAPER_FIVE {
+            let adam_days = if dist == Distribution::Uniform {
+                settings.adam_days
+            } else {
+                0
+            };
+            let pair_settings = ReportSettings {
+                days: settings.days,
+                adam_days,
+                envelope: settings.envelope,
+            };
+            let (report, adam, first_day) =
+                evaluate_pair(region, dist, &nominal, policies, &pair_settings, &system)?;
+            if dist == Distribution::Uniform {
+                plot_day(
+                    &plots.join(format!("day_{region}.svg")),
+                    &format!("{region}, uniform, seed {EVALUATION_SEED_BASE}"),
+                    &first_day,
+                )?;
+            }
+            eprintln!("report: {region}/{} done", dist.name());
+            reports.push(report);
+            adam_reports.extend(adam);
+        }
+        // Learning curves of the shipped policies (savings reward), one line per distribution.
+        let mut gap = Vec::new();
+        let mut ret = Vec::new();
+        for dist in Distribution::PAPER_FIVE {
+            let path = policies.join(format!("{}.curve.csv", training::policy_stem(region, dist)));
+            if let Ok(curve) = read_curve(&path) {
+                gap.push((
+                    dist.name().to_string(),
+                    curve.iter().map(|r| (r[0], r[1])).collect(),
+                ));
+                ret.push((
+                    dist.name().to_string(),
+                    curve
+                        .iter()
+                        .filter(|r| r[3].is_finite())
+                        .map(|r| (r[0], r[3]))
+                        .collect(),
+                ));
+            }
+        }
+        if !gap.is_empty() {
+            plot_learning(
+                &plots.join(format!("learning_gap_{region}.svg")),
+                &format!("{region}: validation gap to the optimum (%)"),
+                &gap,
+                "gap %",
+            )?;
+            plot_learning(
+                &plots.join(format!("learning_return_{region}.svg")),
+                &format!("{region}: episodic return (savings reward)"),
+                &ret,
+                "return",
+            )?;
+        }
+    }
+    // Reward and action modes compared on NSW/uniform, from policies/ablation/.
+    let ablation_dir = policies.join("ablation");
+    let mut ablation = Vec::new();
+    let mut ablation_curves = (Vec::new(), Vec::new());
+    if ablation_dir.is_dir() {
+        let nominal = profiles::load(data, date, "NSW")?;
+        for entry in std::fs::read_dir(&ablation_dir)?.flatten() {
+            let path = entry.path();
+            if path.extension().is_some_and(|e| e == "json") {
+                let stem = path
+                    .file_stem()
+                    .unwrap_or_default()
+                    .to_string_lossy()
+                    .to_string();
+                let manifest = std::fs::read_to_string(&path)?;
+                let weights = std::fs::read(path.with_extension("safetensors"))?;
+                let (mut policy, m) =
+                    bess_core::policy::SacPolicy::load(&manifest, &weights, &stem)?;
+                policy.name =
+                    format!("{:?}/{:?}", m.env.reward_mode, m.env.action_mode).to_lowercase();
+                let noise = NoiseModel::new(Distribution::Uniform, settings.envelope)?;
+                let mut days = Vec::new();
+                for i in 0..settings.days {
+                    let scenario = Scenario::sample(&nominal, &noise, EVALUATION_SEED_BASE + i);
+                    let best = bess_core::run_day(
+                        &mut bess_core::optimum::Optimum::default(),
+                        &scenario,
+                        &system,
+                    )?
+                    .total_cost();
+                    days.push(DayMetrics::from_trace(
+                        &bess_core::run_day(&mut policy, &scenario, &system)?,
+                        &scenario,
+                        &system,
+                        best,
+                        0.0,
+                    ));
+                }
+                ablation.extend(evaluation::summarise(&[policy.name().to_string()], &[days]));
+                if let Ok(curve) = read_curve(&ablation_dir.join(format!("{stem}.curve.csv"))) {
+                    ablation_curves.0.push((
+                        policy.name().to_string(),
+                        curve.iter().map(|r| (r[0], r[1])).collect::<Vec<_>>(),
+                    ));
+                    ablation_curves.1.push((
+                        policy.name().to_string(),
+                        curve.iter().map(|r| (r[0], r[2])).collect::<Vec<_>>(),
+                    ));
+                }
+            }
+        }
+        ablation.sort_by(|a, b| a.solver.cmp(&b.solver));
+        if !ablation_curves.0.is_empty() {
+            plot_learning(
+                &plots.join("learning_gap_reward_modes.svg"),
+                "NSW/uniform: validation gap by reward and action mode (%)",
+                &ablation_curves.0,
+                "gap %",
+            )?;
+            plot_learning(
+                &plots.join("learning_cost_reward_modes.svg"),
+                "NSW/uniform: validation cost by reward and action mode ($)",
+                &ablation_curves.1,
+                "cost $",
+            )?;
+        }
+    }
+
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "# Evaluation report\n\nWritten by `{command}` (trainer {}, commit {}). Every figure below comes from that command on this checkout's `data/` and `policies/`; rerun it to reproduce.\n",
+        env!("CARGO_PKG_VERSION"),
+        training::git_commit()
+    );
+    let _ = writeln!(
+        md,
+        "Held-out days: seeds {EVALUATION_SEED_BASE}..{} ({} per pair), never used in training (SAC trains on days drawn from its own seed's stream and validates on seeds 900,000 on). Envelope {}. Costs are true dollars per day; `gap %` is against the optimum on the same day after buying back any end-SOC shortfall (SPEC §5).\n",
+        EVALUATION_SEED_BASE + settings.days - 1,
+        settings.days,
+        settings.envelope
+    );
+
+    // Summary: SAC against the price rule and the day-ahead schedule.
+    let _ = writeln!(
+        md,
+        "## SAC against the baselines (mean gap to the optimum, %)\n\n| region | distribution | SAC | day-ahead | price rule | SAC end ≥ 0.5 | SAC SOC viol. | SAC throughput kWh | optimum throughput kWh |\n|---|---|---|---|---|---|---|---|---|"
+    );
+    let (mut beats_rule, mut within_one, mut pairs_with_sac, mut meets_end) = (0, 0, 0, 0);
+    for r in &reports {
+        let get = |n: &str| r.solvers.iter().find(|s| s.solver == n);
+        let (Some(opt), Some(da), Some(rule)) =
+            (get("optimum"), get("day-ahead"), get("price-rule"))
+        else {
+            continue;
+        };
+        match get("sac") {
+            Some(sac) => {
+                pairs_with_sac += 1;
+                beats_rule += usize::from(sac.summary.mean.gap_pct < rule.summary.mean.gap_pct);
+                within_one +=
+                    usize::from(sac.summary.mean.gap_pct <= da.summary.mean.gap_pct + 1.0);
+                meets_end += usize::from(sac.summary.share_meeting_end_target >= 0.95);
+                let _ = writeln!(
+                    md,
+                    "| {} | {} | {:.2} | {:.2} | {:.2} | {:.0} % | {:.2} | {:.0} | {:.0} |",
+                    r.region,
+                    r.distribution,
+                    sac.summary.mean.gap_pct,
+                    da.summary.mean.gap_pct,
+                    rule.summary.mean.gap_pct,
+                    100.0 * sac.summary.share_meeting_end_target,
+                    sac.mean_soc_violations,
+                    sac.summary.mean.throughput_kwh,
+                    opt.summary.mean.throughput_kwh
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    md,
+                    "| {} | {} | (no policy) | {:.2} | {:.2} | | | | {:.0} |",
+                    r.region,
+                    r.distribution,
+                    da.summary.mean.gap_pct,
+                    rule.summary.mean.gap_pct,
+                    opt.summary.mean.throughput_kwh
+                );
+            }
+        }
+    }
+    let _ = writeln!(
+        md,
+        "\nSAC beats the price rule in {beats_rule} of {pairs_with_sac} pairs, is within 1 percentage point of the day-ahead schedule in {within_one}, and meets the end target on at least 95 % of days in {meets_end}.\n"
+    );
+
+    if !ablation.is_empty() {
+        let _ = writeln!(
+            md,
+            "## Which reward and action mode (NSW, uniform; same SAC settings and seed)\n\n{HEADER}"
+        );
+        for s in &ablation {
+            row(&mut md, &s.solver, s);
+        }
+        let _ = writeln!(
+            md,
+            "\n![gap by mode](plots/learning_gap_reward_modes.svg)\n![cost by mode](plots/learning_cost_reward_modes.svg)\n"
+        );
+    }
+
+    if !adam_reports.is_empty() {
+        let _ = writeln!(
+            md,
+            "## The paper's Adam reference beside SAC and the optimum (uniform, first {} held-out days)\n\n| region | Adam cost $ | Adam gap % | Adam end SOC | Adam s/day | SAC cost $ | SAC gap % | optimum cost $ | paper: SAC / Adam cost | ours: SAC / Adam cost |\n|---|---|---|---|---|---|---|---|---|---|",
+            settings.adam_days
+        );
+        for a in &adam_reports {
+            let get = |n: &str| {
+                a.solvers
+                    .iter()
+                    .find(|s| s.solver == n)
+                    .map(|s| &s.summary.mean)
+            };
+            let paper = PAPER_COSTS
+                .iter()
+                .find(|p| p.0 == a.region)
+                .map_or(f64::NAN, |p| p.1 / p.2);
+            if let (Some(adam), Some(opt)) = (get("adam"), get("optimum")) {
+                let (sac_cost, sac_gap) =
+                    get("sac").map_or((f64::NAN, f64::NAN), |s| (s.cost, s.gap_pct));
+                let _ = writeln!(
+                    md,
+                    "| {} | {:.2} | {:.2} | {:.3} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |",
+                    a.region,
+                    adam.cost,
+                    adam.gap_pct,
+                    adam.soc_end,
+                    adam.wall_time_s,
+                    sac_cost,
+                    sac_gap,
+                    opt.cost,
+                    paper,
+                    sac_cost / adam.cost
+                );
+            }
+        }
+        let _ = writeln!(
+            md,
+            "\nRaw costs hide the end state: a schedule that empties the battery looks cheap. The gap column buys the shortfall back (SPEC §5).\n"
+        );
+    }
+
+    let _ = writeln!(
+        md,
+        "## Every pair, every solver (mean and worst over the held-out days)\n"
+    );
+    for r in &reports {
+        let _ = writeln!(md, "### {} / {}\n\n{HEADER}", r.region, r.distribution);
+        for s in &r.solvers {
+            row(&mut md, &s.solver, s);
+        }
+        md.push('\n');
+    }
+    let _ = writeln!(md, "## Plots\n");
+    for (region, _) in crate::aemo::REGIONS {
+        let _ = writeln!(
+            md,
+            "- {region}: [one day, every solver](plots/day_{region}.svg), [learning curve, gap](plots/learning_gap_{region}.svg), [learning curve, return](plots/learning_return_{region}.svg)"
+        );
+    }
+    std::fs::write(policies.join("REPORT.md"), md)?;
+    let doc = serde_json::json!({ "command": command, "git_commit": training::git_commit(), "reports": reports, "adam": adam_reports, "reward_modes": ablation });
+    std::fs::write(
+        policies.join("report.json"),
+        serde_json::to_string_pretty(&doc)? + "\n",
+    )?;
+    Ok(())
+}
