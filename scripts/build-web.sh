@@ -14,6 +14,7 @@ fi
 # The trained policies, fetched by the page for the chosen region and distribution.
 rm -rf web/policies && mkdir -p web/policies
 cp policies/*.json policies/*.safetensors web/policies/ 2>/dev/null || echo "[build-web] no policies in policies/: the page runs without SAC"
+if [ -d policies/adam ]; then cp -r policies/adam web/policies/adam; fi
 mkdir -p web/vendor
 cp web/node_modules/uplot/dist/uPlot.iife.min.js web/node_modules/uplot/dist/uPlot.min.css web/node_modules/uplot/LICENSE web/vendor/
 echo "[build-web] web/ is ready: $(du -sh web/pkg | cut -f1) of wasm and glue in web/pkg"

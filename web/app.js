@@ -5,7 +5,7 @@ import init, { Simulator } from './pkg/bess_wasm.js';
 
 const COLORS = {
   optimum: '#1b9e77', 'day-ahead': '#7570b3', 'price-rule': '#d95f02', 'grid-only': '#6b6b6b',
-  'your schedule': '#e7298a', sac: '#1f78b4',
+  'your schedule': '#e7298a', sac: '#1f78b4', adam: '#a6761d',
 };
 const LABELS = {
   capacity_kwh: 'Capacity (kWh)', battery_power_kw: 'Power (kW)', soc_initial: 'Initial SOC',
@@ -16,6 +16,7 @@ const INTERVALS = 48;
 
 let sim;
 const policyState = new Map();   // "SA_beta" -> 'loading' | 'loaded' | 'missing'
+const adamDays = new Map();      // "SA_beta" -> { seed: [[p_g, p_b], ...] } | null
 let last = null;          // the last successful RunResult
 let charts = [];          // uPlot instances
 let chartKey = '';        // which solvers the charts were built for
@@ -71,6 +72,8 @@ function readOptions() {
     tariff: forecastTariff($('region').value),
   };
   if ($('user-on').checked) options.userBatteryKw = state.user ?? new Array(INTERVALS).fill(0);
+  const adam = adamFor(options);
+  if (adam) options.adamSetPoints = adam;
   return options;
 }
 
@@ -232,6 +235,29 @@ async function ensurePolicy(region, distribution) {
     policyState.set(stem, 'missing');
     renderNote();
   }
+}
+
+// The shipped Adam schedules exist for a few seeds of each pair, on the default battery and
+// the AEMO tariff: only on exactly those days is the replay meaningful.
+async function ensureAdam(stem) {
+  if (adamDays.has(stem)) return;
+  adamDays.set(stem, null);
+  try {
+    const doc = await fetch(`policies/adam/${stem}.json`).then((r) => (r.ok ? r.json() : Promise.reject()));
+    const bySeed = {};
+    for (const day of doc.days) bySeed[day.seed] = day.schedule.set_points.map((sp) => [sp.GridAndBattery.grid_kw, sp.GridAndBattery.battery_kw]);
+    adamDays.set(stem, bySeed);
+    scheduleRun();
+  } catch { /* no shipped schedules for this pair */ }
+}
+
+function adamFor(options) {
+  const stem = `${options.region}_${options.distribution}`;
+  ensureAdam(stem);
+  const s = options.system;
+  const defaults = s.soc_initial === 0.8 && s.capacity_kwh === 20000 && s.battery_power_kw === 1000 && s.eta_charge === 0.95;
+  const aemoTariff = $('preset').value === 'aemo' && state.tariffEdits.size === 0;
+  return defaults && aemoTariff && options.envelope === 0.1 ? adamDays.get(stem)?.[options.seed] : undefined;
 }
 
 function renderNote() {

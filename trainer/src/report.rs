@@ -257,7 +257,7 @@ fn row(out: &mut String, name: &str, s: &evaluation::SolverSummary) {
     );
 }
 
-const HEADER: &str = "| solver | cost $ | worst $ | gap % | worst gap % | grid kWh | throughput kWh | SOC viol. | min SOC | end SOC | end ≥ 0.5 | unserved kWh | curtailed kWh | clip/resc/rep | ms |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+const HEADER: &str = "| solver | cost $ | worst $ | gap % | worst gap % | grid kWh | throughput kWh | SOC viol. | min SOC | end SOC | end ≥ 0.5 | unserved kWh | curtailed kWh | clip/resc/rep | ms |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";
 
 pub fn write(
     data: &Path,
@@ -339,49 +339,57 @@ pub fn write(
     let mut ablation_curves = (Vec::new(), Vec::new());
     if ablation_dir.is_dir() {
         let nominal = profiles::load(data, date, "NSW")?;
-        for entry in std::fs::read_dir(&ablation_dir)?.flatten() {
-            let path = entry.path();
-            if path.extension().is_some_and(|e| e == "json") {
-                let stem = path
-                    .file_stem()
-                    .unwrap_or_default()
-                    .to_string_lossy()
-                    .to_string();
-                let manifest = std::fs::read_to_string(&path)?;
-                let weights = std::fs::read(path.with_extension("safetensors"))?;
-                let (mut policy, m) =
-                    bess_core::policy::SacPolicy::load(&manifest, &weights, &stem)?;
-                policy.name =
-                    format!("{:?}/{:?}", m.env.reward_mode, m.env.action_mode).to_lowercase();
-                let noise = NoiseModel::new(Distribution::Uniform, settings.envelope)?;
-                let mut days = Vec::new();
-                for i in 0..settings.days {
-                    let scenario = Scenario::sample(&nominal, &noise, EVALUATION_SEED_BASE + i);
-                    let best = bess_core::run_day(
-                        &mut bess_core::optimum::Optimum::default(),
-                        &scenario,
-                        &system,
-                    )?
-                    .total_cost();
-                    days.push(DayMetrics::from_trace(
-                        &bess_core::run_day(&mut policy, &scenario, &system)?,
-                        &scenario,
-                        &system,
-                        best,
-                        0.0,
-                    ));
+        // The shipped NSW/uniform policy (savings reward) and every run under ablation/.
+        let mut manifests = vec![policies.join("NSW_uniform.json")];
+        let mut folders = vec![ablation_dir.clone()];
+        while let Some(folder) = folders.pop() {
+            for entry in std::fs::read_dir(&folder)?.flatten() {
+                let path = entry.path();
+                if path.is_dir() {
+                    folders.push(path);
+                } else if path.extension().is_some_and(|e| e == "json") {
+                    manifests.push(path);
                 }
-                ablation.extend(evaluation::summarise(&[policy.name().to_string()], &[days]));
-                if let Ok(curve) = read_curve(&ablation_dir.join(format!("{stem}.curve.csv"))) {
-                    ablation_curves.0.push((
-                        policy.name().to_string(),
-                        curve.iter().map(|r| (r[0], r[1])).collect::<Vec<_>>(),
-                    ));
-                    ablation_curves.1.push((
-                        policy.name().to_string(),
-                        curve.iter().map(|r| (r[0], r[2])).collect::<Vec<_>>(),
-                    ));
-                }
+            }
+        }
+        for path in manifests.into_iter().filter(|p| p.exists()) {
+            let stem = path.with_extension("").display().to_string();
+            let manifest = std::fs::read_to_string(&path)?;
+            let weights = std::fs::read(path.with_extension("safetensors"))?;
+            let (mut policy, m) = bess_core::policy::SacPolicy::load(&manifest, &weights, &stem)?;
+            policy.name = format!(
+                "{:?} reward, {:?} action",
+                m.env.reward_mode, m.env.action_mode
+            )
+            .to_lowercase();
+            let noise = NoiseModel::new(Distribution::Uniform, settings.envelope)?;
+            let mut days = Vec::new();
+            for i in 0..settings.days {
+                let scenario = Scenario::sample(&nominal, &noise, EVALUATION_SEED_BASE + i);
+                let best = bess_core::run_day(
+                    &mut bess_core::optimum::Optimum::default(),
+                    &scenario,
+                    &system,
+                )?
+                .total_cost();
+                days.push(DayMetrics::from_trace(
+                    &bess_core::run_day(&mut policy, &scenario, &system)?,
+                    &scenario,
+                    &system,
+                    best,
+                    0.0,
+                ));
+            }
+            ablation.extend(evaluation::summarise(&[policy.name().to_string()], &[days]));
+            if let Ok(curve) = read_curve(&path.with_extension("curve.csv")) {
+                ablation_curves.0.push((
+                    policy.name().to_string(),
+                    curve.iter().map(|r| (r[0], r[1])).collect::<Vec<_>>(),
+                ));
+                ablation_curves.1.push((
+                    policy.name().to_string(),
+                    curve.iter().map(|r| (r[0], r[2])).collect::<Vec<_>>(),
+                ));
             }
         }
         ablation.sort_by(|a, b| a.solver.cmp(&b.solver));

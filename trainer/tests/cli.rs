@@ -74,7 +74,9 @@ fn exported_day_is_scored_like_the_sampled_one() {
 fn evaluate_writes_csv_for_several_pairs() {
     let dir = temp_dir("pairs");
     let csv = dir.join("eval.csv");
-    let out = trainer(&[
+    let no_policies = dir.join("no-policies");
+    std::fs::create_dir_all(&no_policies).unwrap();
+    let args = [
         "evaluate",
         "--region",
         "TAS,VIC",
@@ -84,16 +86,37 @@ fn evaluate_writes_csv_for_several_pairs() {
         "3",
         "--csv",
         csv.to_str().unwrap(),
-    ]);
+    ];
+    let out = trainer(&[&args[..], &["--policies", no_policies.to_str().unwrap()]].concat());
     assert!(out.status.success(), "{}", stderr(&out));
     let text = std::fs::read_to_string(&csv).unwrap();
-    // Header + 2 regions × 2 distributions × 4 solvers.
+    // Header + 2 regions × 2 distributions × 4 solvers (no policies: no SAC).
     assert_eq!(text.lines().count(), 1 + 16, "{text}");
     assert!(
         text.lines()
             .nth(1)
             .unwrap()
             .starts_with("TAS,normal,0.1,3,optimum,1,"),
+        "{text}"
+    );
+
+    // With the shipped policies, SAC is scored too, where a policy exists for the pair.
+    let out = trainer(&args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let shipped = ["TAS_normal", "TAS_lognormal", "VIC_normal", "VIC_lognormal"]
+        .iter()
+        .filter(|stem| {
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join(format!("../policies/{stem}.json"))
+                .exists()
+        })
+        .count();
+    assert_eq!(
+        text.lines()
+            .filter(|l| l.split(',').nth(4) == Some("sac"))
+            .count(),
+        shipped,
         "{text}"
     );
 }

@@ -141,7 +141,9 @@ impl Controller for RandomPolicy {
 
 #[test]
 fn a_short_training_run_learns() {
-    let trained = short_run(1, 3000);
+    // 6,000 steps: the critic loss first rises while the end-of-day term propagates back
+    // through the day, then falls (see any curve in policies/*.curve.csv).
+    let trained = short_run(1, 6000);
     let env = EnvConfig::default();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
     let mut policy = SacPolicy {

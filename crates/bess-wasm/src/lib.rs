@@ -45,6 +45,10 @@ pub struct RunOptions {
     /// The user's own battery set points (kW, discharge > 0), scored like every solver.
     #[serde(default)]
     pub user_battery_kw: Option<Vec<f64>>,
+    /// A shipped Adam reference schedule for exactly this day (`policies/adam/`), replayed
+    /// through the safety layer like the others: `[p_g, p_b]` per interval, kW.
+    #[serde(default)]
+    pub adam_set_points: Option<Vec<[f64; 2]>>,
 }
 
 fn default_envelope() -> f64 {
@@ -259,6 +263,24 @@ pub fn simulate(
             name: "sac".into(),
             net: policy.net.clone(),
             env: policy.env.clone(),
+        }));
+    }
+    if let Some(adam) = &options.adam_set_points {
+        let flat: Vec<f64> = adam.iter().flatten().copied().collect();
+        check_series("adamSetPoints", &flat, 2 * nominal.len())?;
+        let set_points = adam
+            .iter()
+            .map(|&[grid_kw, battery_kw]| SetPoint::GridAndBattery {
+                grid_kw,
+                battery_kw,
+            })
+            .collect();
+        solvers.push(Box::new(ScheduleReplay {
+            name: "adam".into(),
+            schedule: Schedule {
+                set_points,
+                report: Default::default(),
+            },
         }));
     }
     if let Some(user) = &options.user_battery_kw {
