@@ -32,7 +32,8 @@ try {
     const sim = new Simulator();
     const [m, w] = await Promise.all([fetch('policies/NSW_uniform.json').then((r) => r.text()), fetch('policies/NSW_uniform.safetensors').then((r) => r.arrayBuffer())]);
     sim.load_policy(m, new Uint8Array(w), 'NSW_uniform');
-    return sim.bench('NSW', 3_000_000, 50);
+    const result = sim.bench('NSW', 3_000_000, 50);
+    return result instanceof Map ? Object.fromEntries(result) : result;
   });
   loads.sort((a, b) => a - b);
   console.log(JSON.stringify({

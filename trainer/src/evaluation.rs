@@ -93,28 +93,52 @@ pub fn format_table(report: &PairReport) -> String {
         "solver", "cost $", "worst $", "gap %", "worst %", "grid kWh", "thru kWh", "viol", "minSOC", "endSOC", "end≥.5",
         "unserved", "curtailed", "clip/resc/rep", "ms"
     ));
+    const WIDTHS: [usize; 15] = [11, 10, 10, 8, 8, 9, 9, 6, 6, 6, 6, 9, 9, 14, 9];
     for s in &report.solvers {
-        let (m, w) = (&s.summary.mean, &s.summary.worst);
-        out.push_str(&format!(
-            "{:<11} {:>10.2} {:>10.2} {:>8.3} {:>8.3} {:>9.0} {:>9.0} {:>6.2} {:>6.3} {:>6.3} {:>5.0}% {:>9.1} {:>9.1} {:>14} {:>9.3}\n",
-            s.solver,
-            m.cost,
-            w.cost,
-            m.gap_pct,
-            w.gap_pct,
-            m.grid_kwh,
-            m.throughput_kwh,
-            s.mean_soc_violations,
-            w.soc_min,
-            m.soc_end,
-            100.0 * s.summary.share_meeting_end_target,
-            m.unserved_kwh,
-            m.curtailed_kwh,
-            format!("{}/{}/{}", m.clip_interventions, m.rescale_interventions, m.repair_interventions),
-            1e3 * m.wall_time_s,
-        ));
+        let cells = figure_cells(s);
+        let padded: Vec<String> = cells
+            .iter()
+            .zip(WIDTHS)
+            .enumerate()
+            .map(|(k, (c, w))| {
+                if k == 0 {
+                    format!("{c:<w$}")
+                } else {
+                    format!("{c:>w$}")
+                }
+            })
+            .collect();
+        out.push_str(&padded.join(" "));
+        out.push('\n');
     }
     out
+}
+
+/// The SPEC §5 figures of one solver as text cells, in the order of every table's columns:
+/// solver, cost, worst cost, gap, worst gap, grid, throughput, violations, worst min SOC,
+/// end SOC, share meeting the target, unserved, curtailed, interventions, wall time (ms).
+pub fn figure_cells(s: &SolverSummary) -> [String; 15] {
+    let (m, w) = (&s.summary.mean, &s.summary.worst);
+    [
+        s.solver.clone(),
+        format!("{:.2}", m.cost),
+        format!("{:.2}", w.cost),
+        format!("{:.3}", m.gap_pct),
+        format!("{:.3}", w.gap_pct),
+        format!("{:.0}", m.grid_kwh),
+        format!("{:.0}", m.throughput_kwh),
+        format!("{:.2}", s.mean_soc_violations),
+        format!("{:.3}", w.soc_min),
+        format!("{:.3}", m.soc_end),
+        format!("{:.0}%", 100.0 * s.summary.share_meeting_end_target),
+        format!("{:.1}", m.unserved_kwh),
+        format!("{:.1}", m.curtailed_kwh),
+        format!(
+            "{}/{}/{}",
+            m.clip_interventions, m.rescale_interventions, m.repair_interventions
+        ),
+        format!("{:.3}", 1e3 * m.wall_time_s),
+    ]
 }
 
 /// CSV: one row per pair and solver, mean and worst of every figure.

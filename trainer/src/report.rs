@@ -234,27 +234,9 @@ fn read_curve(path: &Path) -> Result<Vec<[f64; 4]>> {
 }
 
 fn row(out: &mut String, name: &str, s: &evaluation::SolverSummary) {
-    let (m, w) = (&s.summary.mean, &s.summary.worst);
-    let _ = writeln!(
-        out,
-        "| {name} | {:.2} | {:.2} | {:.2} | {:.2} | {:.0} | {:.0} | {:.2} | {:.3} | {:.3} | {:.0} % | {:.1} | {:.1} | {}/{}/{} | {:.2} |",
-        m.cost,
-        w.cost,
-        m.gap_pct,
-        w.gap_pct,
-        m.grid_kwh,
-        m.throughput_kwh,
-        s.mean_soc_violations,
-        w.soc_min,
-        m.soc_end,
-        100.0 * s.summary.share_meeting_end_target,
-        m.unserved_kwh,
-        m.curtailed_kwh,
-        m.clip_interventions,
-        m.rescale_interventions,
-        m.repair_interventions,
-        1e3 * m.wall_time_s
-    );
+    let mut cells = evaluation::figure_cells(s);
+    cells[0] = name.to_string();
+    let _ = writeln!(out, "| {} |", cells.join(" | "));
 }
 
 const HEADER: &str = "| solver | cost $ | worst $ | gap % | worst gap % | grid kWh | throughput kWh | SOC viol. | min SOC | end SOC | end ≥ 0.5 | unserved kWh | curtailed kWh | clip/resc/rep | ms |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";

@@ -74,30 +74,10 @@ impl Validation {
     }
 }
 
-/// The checkout's commit (with `-dirty` when the work tree differs), so a policy names the
-/// exact code that trained it; "unknown" outside a git checkout.
+/// The commit this trainer was built from (`-dirty` when the tree differed), recorded by
+/// `build.rs`; "unknown" outside a git checkout.
 pub fn git_commit() -> String {
-    let run = |args: &[&str]| {
-        std::process::Command::new("git")
-            .args(args)
-            .current_dir(env!("CARGO_MANIFEST_DIR"))
-            .output()
-            .ok()
-            .filter(|o| o.status.success())
-            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-    };
-    match run(&["rev-parse", "HEAD"]) {
-        Some(commit) => {
-            let dirty = run(&["status", "--porcelain", "--untracked-files=no"])
-                .is_some_and(|s| !s.is_empty());
-            if dirty {
-                format!("{commit}-dirty")
-            } else {
-                commit
-            }
-        }
-        None => "unknown".into(),
-    }
+    env!("BESS_GIT_COMMIT").to_string()
 }
 
 pub fn policy_stem(region: &str, distribution: Distribution) -> String {
