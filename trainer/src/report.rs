@@ -108,6 +108,29 @@ const COLORS: [RGBColor; 7] = [
     RGBColor(166, 118, 29),
 ];
 
+type Chart<'a, 'b> = ChartContext<
+    'a,
+    SVGBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// One coloured line per named curve, with a legend.
+fn draw_lines<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, curves: &[(String, Vec<(f64, f64)>)]) -> Result<()> {
+    for (k, (name, points)) in curves.iter().enumerate() {
+        let color = COLORS[k % COLORS.len()];
+        chart
+            .draw_series(LineSeries::new(points.clone(), color.stroke_width(2)))?
+            .label(name.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    Ok(())
+}
+
 fn plot_day(path: &Path, title: &str, traces: &[DayTrace]) -> Result<()> {
     let root = SVGBackend::new(path, (900, 900)).into_drawing_area();
     root.fill(&WHITE)?;
@@ -143,29 +166,22 @@ fn plot_day(path: &Path, title: &str, traces: &[DayTrace]) -> Result<()> {
             .y_label_area_size(56)
             .build_cartesian_2d(0.0..24.0, range.0..range.1)?;
         chart.configure_mesh().x_desc("hour (NEM time)").draw()?;
-        for (k, trace) in traces.iter().enumerate() {
-            let v = values(trace);
-            // Step lines: each value holds over its interval.
-            let points: Vec<(f64, f64)> = hours(v.len())
-                .zip(v.iter().chain(v.last()).copied())
-                .flat_map(|(x, y)| [(x, y)])
-                .collect();
-            let mut stepped = Vec::new();
-            for w in points.windows(2) {
-                stepped.push(w[0]);
-                stepped.push((w[1].0, w[0].1));
-            }
-            let color = COLORS[k % COLORS.len()];
-            chart
-                .draw_series(LineSeries::new(stepped, color.stroke_width(2)))?
-                .label(trace.solver.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
-        }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()?;
+        // Step lines: each value holds over its interval.
+        let curves: Vec<(String, Vec<(f64, f64)>)> = traces
+            .iter()
+            .map(|trace| {
+                let v = values(trace);
+                let points: Vec<(f64, f64)> = hours(v.len())
+                    .zip(v.iter().chain(v.last()).copied())
+                    .collect();
+                let stepped = points
+                    .windows(2)
+                    .flat_map(|w| [w[0], (w[1].0, w[0].1)])
+                    .collect();
+                (trace.solver.clone(), stepped)
+            })
+            .collect();
+        draw_lines(&mut chart, &curves)?;
     }
     root.present()?;
     Ok(())
@@ -201,18 +217,7 @@ fn plot_learning(
         .x_desc("environment steps")
         .y_desc(y_label)
         .draw()?;
-    for (k, (name, points)) in curves.iter().enumerate() {
-        let color = COLORS[k % COLORS.len()];
-        chart
-            .draw_series(LineSeries::new(points.clone(), color.stroke_width(2)))?
-            .label(name.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()?;
+    draw_lines(&mut chart, curves)?;
     root.present()?;
     Ok(())
 }
