@@ -115,7 +115,10 @@ type Chart<'a, 'b> = ChartContext<
 >;
 
 /// One coloured line per named curve, with a legend.
-fn draw_lines<'a, 'b: 'a>(chart: &mut Chart<'a, 'b>, curves: &[(String, Vec<(f64, f64)>)]) -> Result<()> {
+fn draw_lines<'a, 'b: 'a>(
+    chart: &mut Chart<'a, 'b>,
+    curves: &[(String, Vec<(f64, f64)>)],
+) -> Result<()> {
     for (k, (name, points)) in curves.iter().enumerate() {
         let color = COLORS[k % COLORS.len()];
         chart
