@@ -11,6 +11,13 @@ use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+// candle allocates a fresh tensor for every op, and on SAC's 64-wide layers and Adam's 48-element
+// vectors glibc's malloc/free was about a third of the run time (perf); mimalloc's thread-local
+// free lists cut that. Allocation never touches the numbers: the trained weights and schedules
+// are bit-identical either way.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser)]
 #[command(
     name = "trainer",
