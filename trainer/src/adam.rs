@@ -10,7 +10,7 @@ use bess_core::scenario::{Day, Scenario};
 use bess_core::solver::{
     Controller, DecisionContext, PlanReport, Schedule, SetPoint, SolverError, SolverStatus,
 };
-use candle_core::{Device, Tensor, Var};
+use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use serde::{Deserialize, Serialize};
 
@@ -111,10 +111,14 @@ fn vector(values: &[f64]) -> Result<Tensor> {
     )?)
 }
 
-fn project(var: &Var, lo: f64, hi: f64) -> Result<bool> {
-    var.set(&var.as_tensor().clamp(lo as f32, hi as f32)?)?;
+/// Clamp every variable onto its bounds, then read them back to check they are there.
+fn project(var: &Var, lo_t: &Tensor, hi_t: &Tensor, lo: &[f64], hi: &[f64]) -> Result<bool> {
+    var.set(&var.as_tensor().maximum(lo_t)?.minimum(hi_t)?)?;
     let values: Vec<f32> = var.as_tensor().to_vec1()?;
-    Ok(values.iter().all(|&v| (lo as f32..=hi as f32).contains(&v)))
+    Ok(values
+        .iter()
+        .zip(lo.iter().zip(hi))
+        .all(|(&v, (&lo, &hi))| (lo as f32..=hi as f32).contains(&v)))
 }
 
 /// Run Algorithm 1 on a realised day.
@@ -147,24 +151,38 @@ pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Resul
         })
         .collect();
 
-    // Start from grid-only (battery idle), alphas at their targets.
-    let p_g = Var::from_tensor(&vector(
-        &required
-            .iter()
-            .map(|r| r.clamp(0.0, p_g_max))
-            .collect::<Vec<_>>(),
-    )?)?;
-    let p_b = Var::from_tensor(&vector(&vec![0.0; n])?)?;
-    let alpha_g = Var::from_tensor(&vector(&alpha_g_target)?)?;
-    let alpha_b = Var::from_tensor(&vector(&vec![s.alpha_min; n])?)?;
+    // Start from grid-only (battery idle), alphas at their targets. The four per-interval
+    // variables live in one vector `[p_g | p_b | alpha_g | alpha_b]`: Adam is element-wise, so
+    // this is the same algorithm, but one optimizer update and one projection per epoch instead
+    // of four (candle's per-op overhead, not arithmetic, is what a 48-interval day costs).
+    let initial: Vec<f64> = required
+        .iter()
+        .map(|r| r.clamp(0.0, p_g_max))
+        .chain(std::iter::repeat_n(0.0, n))
+        .chain(alpha_g_target.iter().copied())
+        .chain(std::iter::repeat_n(s.alpha_min, n))
+        .collect();
+    let lower: Vec<f64> = std::iter::repeat_n(0.0, n)
+        .chain(std::iter::repeat_n(-p_b_max, n))
+        .chain(std::iter::repeat_n(s.alpha_min, 2 * n))
+        .collect();
+    let upper: Vec<f64> = std::iter::repeat_n(p_g_max, n)
+        .chain(std::iter::repeat_n(p_b_max, n))
+        .chain(std::iter::repeat_n(s.alpha_max, 2 * n))
+        .collect();
+    let variables = Var::from_tensor(&vector(&initial)?)?;
+    let (lower_t, upper_t) = (vector(&lower)?, vector(&upper)?);
     let tariff = vector(&day.tariff)?;
     let battery_cost = vector(&day.battery_cost)?;
     let required_t = vector(&required)?;
     let alpha_g_target_t = vector(&alpha_g_target)?;
     // SOC change per MW: charging stores eta_c, discharging draws 1 / eta_d.
     let soc_per_mw = dt * scale / system.capacity_kwh;
+    // The running sum as a product with an upper-triangular matrix of ones: what candle's own
+    // `cumsum` does, with the matrix built once rather than every epoch.
+    let running_sum = Tensor::triu2(n, DType::F32, &Device::Cpu)?;
     let mut optimizer = AdamW::new(
-        vec![p_g.clone(), p_b.clone(), alpha_g.clone(), alpha_b.clone()],
+        vec![variables.clone()],
         ParamsAdamW {
             lr: s.lr,
             beta1: 0.9,
@@ -175,16 +193,17 @@ pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Resul
     )?;
 
     let loss_of = || -> Result<Tensor> {
-        let (g, b) = (p_g.as_tensor(), p_b.as_tensor());
+        let x = variables.as_tensor();
+        let (g, b) = (x.narrow(0, 0, n)?, x.narrow(0, n, n)?);
+        let (alpha_g, alpha_b) = (x.narrow(0, 2 * n, n)?, x.narrow(0, 3 * n, n)?);
         // Objective (1) with |p_b| in the battery term (the signed form would pay for charging).
-        let cost = ((alpha_g.as_tensor() * g)? * &tariff)?
-            + ((alpha_b.as_tensor() * b.abs()?)? * &battery_cost)?;
+        let cost = ((&alpha_g * &g)? * &tariff)? + ((alpha_b * b.abs()?)? * &battery_cost)?;
         let cost = (cost?.sum_all()? * (dt * scale / s.cost_scale))?;
         let charge = b.neg()?.relu()?;
         let discharge = b.relu()?;
         let delta = ((charge * (system.eta_charge * soc_per_mw))?
             - (discharge * (soc_per_mw / system.eta_discharge))?)?;
-        let soc = (delta.cumsum(0)? + system.soc_initial)?;
+        let soc = (delta.unsqueeze(0)?.matmul(&running_sum)?.squeeze(0)? + system.soc_initial)?;
         let below = soc.affine(-1.0, system.soc_soft_min)?.relu()?.sqr()?;
         let above = soc.affine(1.0, -system.soc_soft_max)?.relu()?.sqr()?;
         let soc_penalty = ((below + above)?.sum_all()? * s.lambda_soc)?;
@@ -195,9 +214,7 @@ pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Resul
             .sqr()?
             .sum_all()?;
         let balance = ((g + b)? - &required_t)?.sqr()?.sum_all()?;
-        let alpha = (alpha_g.as_tensor() - &alpha_g_target_t)?
-            .sqr()?
-            .sum_all()?;
+        let alpha = (alpha_g - &alpha_g_target_t)?.sqr()?.sum_all()?;
         Ok((((cost + soc_penalty)? + (end * s.lambda_end_soc)?)?
             + ((balance * s.lambda_balance)? + (alpha * s.lambda_alpha_g)?)?)?)
     };
@@ -211,10 +228,7 @@ pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Resul
         let loss = loss_of()?;
         optimizer.backward_step(&loss)?;
         // Projection onto the bounds after each step.
-        always_in_bounds &= project(&p_g, 0.0, p_g_max)?;
-        always_in_bounds &= project(&p_b, -p_b_max, p_b_max)?;
-        always_in_bounds &= project(&alpha_g, s.alpha_min, s.alpha_max)?;
-        always_in_bounds &= project(&alpha_b, s.alpha_min, s.alpha_max)?;
+        always_in_bounds &= project(&variables, &lower_t, &upper_t, &lower, &upper)?;
         epochs += 1;
         if epochs % s.decay_every == 0 {
             optimizer.set_learning_rate(s.lr * s.decay.powf((epochs / s.decay_every) as f64));
@@ -229,11 +243,11 @@ pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Resul
             last_check = value;
         }
     }
-    let g: Vec<f32> = p_g.as_tensor().to_vec1()?;
-    let b: Vec<f32> = p_b.as_tensor().to_vec1()?;
+    let x: Vec<f32> = variables.as_tensor().to_vec1()?;
+    let (g, b) = (&x[..n], &x[n..2 * n]);
     let set_points = g
         .iter()
-        .zip(&b)
+        .zip(b)
         .map(|(&g, &b)| SetPoint::GridAndBattery {
             grid_kw: f64::from(g) * scale,
             battery_kw: f64::from(b) * scale,
@@ -258,6 +272,15 @@ pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Resul
 pub struct AdamReference {
     pub settings: AdamSettings,
     plan: Vec<SetPoint>,
+}
+
+impl AdamReference {
+    pub fn new(settings: AdamSettings) -> Self {
+        Self {
+            settings,
+            plan: Vec::new(),
+        }
+    }
 }
 
 impl Controller for AdamReference {
