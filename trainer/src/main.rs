@@ -114,6 +114,9 @@ struct TrainSacArgs {
     /// Linear and savings rewards: the end term counts the shortfall below 0.5 + this margin.
     #[arg(long, default_value_t = RewardConfig::default().end_target_margin)]
     end_target_margin: f64,
+    /// Linear and savings rewards: dollars per unit of reward.
+    #[arg(long, default_value_t = RewardConfig::default().cost_scale)]
+    cost_scale: f64,
     /// Anneal the learning rate linearly to zero over the run.
     #[arg(long)]
     linear_lr_decay: bool,
@@ -606,6 +609,7 @@ fn train_sac(args: TrainSacArgs) -> Result<()> {
         reward: RewardConfig {
             end_target_margin: args.end_target_margin,
             weight_soc_window: args.soc_window_weight,
+            cost_scale: args.cost_scale,
             ..RewardConfig::default()
         },
         ..EnvConfig::default()

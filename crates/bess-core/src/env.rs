@@ -119,6 +119,44 @@ impl Default for RewardConfig {
     }
 }
 
+impl RewardConfig {
+    /// Every weight must be a finite number >= 0, and the scales and the log floor > 0: a zero
+    /// `cost_scale` would make every reward infinite, a negative weight would pay for a violation.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let fields = [
+            ("reward.alpha_grid", self.alpha_grid, false),
+            ("reward.alpha_battery", self.alpha_battery, false),
+            ("reward.weight_soc_window", self.weight_soc_window, false),
+            ("reward.weight_end_soc", self.weight_end_soc, false),
+            ("reward.weight_imbalance", self.weight_imbalance, false),
+            ("reward.soc_penalty_slope", self.soc_penalty_slope, false),
+            ("reward.log_floor", self.log_floor, true),
+            ("reward.cost_scale", self.cost_scale, true),
+            (
+                "reward.end_shortfall_multiple",
+                self.end_shortfall_multiple,
+                false,
+            ),
+            ("reward.end_target_margin", self.end_target_margin, false),
+        ];
+        for (field, value, positive) in fields {
+            let ok = value.is_finite() && if positive { value > 0.0 } else { value >= 0.0 };
+            if !ok {
+                return Err(ConfigError {
+                    field,
+                    value,
+                    reason: if positive {
+                        "must be a finite number > 0"
+                    } else {
+                        "must be a finite number >= 0"
+                    },
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Everything that defines the MDP apart from the day itself.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -372,6 +410,7 @@ impl Environment {
     /// An environment drawing a new day from `nominal` and `noise` at each reset.
     pub fn new(config: EnvConfig, nominal: Day, noise: NoiseModel) -> Result<Self, EnvError> {
         config.system.validate()?;
+        config.reward.validate()?;
         nominal.validate("profile")?;
         let scenario = Scenario::sample(&nominal, &noise, 0);
         let rng = ChaCha8Rng::seed_from_u64(0);
@@ -389,6 +428,7 @@ impl Environment {
     /// An environment that replays `scenario` on every reset.
     pub fn with_scenario(config: EnvConfig, scenario: Scenario) -> Result<Self, EnvError> {
         config.system.validate()?;
+        config.reward.validate()?;
         scenario.realised.validate("scenario")?;
         Ok(Self::build(config, DaySource::Fixed, scenario))
     }
@@ -646,6 +686,44 @@ mod tests {
             })
         ));
         assert_eq!(env.t(), 0, "a rejected action must not advance time");
+    }
+
+    #[test]
+    fn out_of_range_reward_settings_are_rejected_by_name() {
+        for (reward, field) in [
+            (
+                RewardConfig {
+                    cost_scale: 0.0,
+                    ..Default::default()
+                },
+                "reward.cost_scale",
+            ),
+            (
+                RewardConfig {
+                    weight_soc_window: -1.5,
+                    ..Default::default()
+                },
+                "reward.weight_soc_window",
+            ),
+            (
+                RewardConfig {
+                    end_target_margin: f64::NAN,
+                    ..Default::default()
+                },
+                "reward.end_target_margin",
+            ),
+        ] {
+            let config = EnvConfig {
+                reward,
+                ..Default::default()
+            };
+            let err = Environment::new(config.clone(), tiny_day(), NoiseModel::default())
+                .err()
+                .unwrap();
+            assert!(err.to_string().contains(field), "{err}");
+            let scenario = Scenario::from_realised(tiny_day());
+            assert!(Environment::with_scenario(config, scenario).is_err());
+        }
     }
 
     #[test]
