@@ -1,6 +1,7 @@
 //! `trainer bench`: throughput and latency figures for BENCHMARKS.md. Ratios are only
 //! meaningful between figures of one run (these machines are noisy).
 
+use crate::adam::{self, AdamSettings};
 use crate::profiles;
 use crate::sac::{self, SacConfig};
 
@@ -31,6 +32,9 @@ pub struct BenchArgs {
     /// SAC training steps (SPEC §4.1 settings, warm-up included) for the throughput figure.
     #[arg(long, default_value_t = 10_000)]
     sac_steps: u64,
+    /// Adam reference days per region (uniform noise, seeds 1..=N), every region.
+    #[arg(long, default_value_t = 5)]
+    adam_days: u64,
 }
 
 fn percentile_ms(samples: &mut [f64], q: f64) -> f64 {
@@ -110,6 +114,30 @@ pub fn run(args: BenchArgs) -> Result<()> {
 
     let system = SystemConfig::default();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1)?;
+
+    // The Adam reference: the whole of Algorithm 1 on one realised day, each region's seeds 1..=N
+    // (the shipped Adam days are seeds 1..5).
+    let mut adam_times = Vec::new();
+    for (region, _) in crate::aemo::REGIONS {
+        let base = profiles::load(&args.data, &args.date, region)?;
+        for seed in 1..=args.adam_days {
+            let day = bess_core::Scenario::sample(&base, &noise, seed).realised;
+            let start = Instant::now();
+            let solution = adam::solve(&AdamSettings::default(), &system, &day)?;
+            adam_times.push(start.elapsed().as_secs_f64());
+            black_box(solution);
+        }
+    }
+    if !adam_times.is_empty() {
+        let over = adam_times.iter().filter(|&&s| s > 1.0).count();
+        let n = adam_times.len();
+        println!(
+            "Adam reference, one 48-interval day, {n} days (5 regions, uniform): median {:.2} s, max {:.2} s, {over} over 1 s",
+            percentile_ms(&mut adam_times, 0.5) / 1e3,
+            percentile_ms(&mut adam_times, 1.0) / 1e3,
+        );
+    }
+
     let mut times = Vec::new();
     for seed in 0..args.solves {
         let day = bess_core::Scenario::sample(&profile, &noise, seed).realised;
