@@ -54,7 +54,7 @@ struct ReportArgs {
     /// Held-out days per region and distribution.
     #[arg(long, default_value_t = 50)]
     days: u64,
-    /// Of those, how many Adam also solves (uniform only; about a second each).
+    /// Of those, how many Adam also solves (uniform only; under a second each).
     #[arg(long, default_value_t = 10)]
     adam_days: u64,
     #[arg(long, default_value_os_t = profiles::default_policies_dir())]
