@@ -405,6 +405,74 @@ fn paper_claims(
 
 const HEADER: &str = "| solver | cost $ | worst $ | gap % | worst gap % | grid kWh | throughput kWh | SOC viol. | min SOC | end SOC | end ≥ 0.5 | unserved kWh | curtailed kWh | clip/resc/rep | ms |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";
 
+/// One row of the seed check: a pair's policy trained from another seed, on the held-out days.
+struct SeedRow {
+    region: String,
+    distribution: String,
+    seed: u64,
+    summary: evaluation::SolverSummary,
+}
+
+/// Policies under `policies/seeds/<folder>/`, trained like the shipped ones but from other
+/// seeds, scored on the same held-out days as the shipped policy of their pair, so the report
+/// can say how much of a pair's gap is the seed's luck.
+fn seed_rows(
+    data: &Path,
+    date: &str,
+    policies: &Path,
+    settings: &ReportSettings,
+    system: &SystemConfig,
+) -> Result<Vec<SeedRow>> {
+    let dir = policies.join("seeds");
+    let mut folders: Vec<_> = match std::fs::read_dir(&dir) {
+        Ok(entries) => entries
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.is_dir())
+            .collect(),
+        Err(_) => return Ok(Vec::new()),
+    };
+    folders.sort();
+    let mut rows = Vec::new();
+    for folder in folders {
+        for (region, _) in crate::aemo::REGIONS {
+            for dist in Distribution::PAPER_FIVE {
+                let Some((mut policy, manifest)) = training::load_policy(&folder, region, dist)?
+                else {
+                    continue;
+                };
+                let seed = manifest.training["seed"]
+                    .as_u64()
+                    .with_context(|| format!("{}: training.seed is missing", folder.display()))?;
+                let nominal = profiles::load(data, date, region)?;
+                let noise = NoiseModel::new(dist, settings.envelope)?;
+                let mut days = Vec::new();
+                for i in 0..settings.days {
+                    let scenario = Scenario::sample(&nominal, &noise, EVALUATION_SEED_BASE + i);
+                    let optimum = bess_core::run_day(
+                        &mut bess_core::optimum::Optimum::default(),
+                        &scenario,
+                        system,
+                    )?
+                    .total_cost();
+                    let trace = bess_core::run_day(&mut policy, &scenario, system)?;
+                    days.push(DayMetrics::from_trace(
+                        &trace, &scenario, system, optimum, 0.0,
+                    ));
+                }
+                let summary = evaluation::summarise(&["sac".to_string()], &[days]).remove(0);
+                rows.push(SeedRow {
+                    region: region.to_string(),
+                    distribution: dist.name().to_string(),
+                    seed,
+                    summary,
+                });
+            }
+        }
+    }
+    Ok(rows)
+}
+
 pub fn write(
     data: &Path,
     date: &str,
@@ -650,6 +718,49 @@ pub fn write(
                 r.steps_per_second,
                 r.validation_gap_pct
             );
+        }
+        md.push('\n');
+    }
+
+    let seeds = seed_rows(data, date, policies, settings, &system)?;
+    if !seeds.is_empty() {
+        let _ = writeln!(
+            md,
+            "## Seeds: how much of a gap is the training seed's luck
+
+The same command with `--seed N --out policies/seeds/seedN`, on the same held-out days; seed 1 is the shipped policy.\n\n| region | distribution | seed | SAC gap % | worst gap % | price rule gap % | end ≥ 0.5 | SOC viol. |\n|---|---|---|---|---|---|---|---|"
+        );
+        let mut pairs: Vec<(&str, &str)> = Vec::new();
+        for r in &seeds {
+            let pair = (r.region.as_str(), r.distribution.as_str());
+            if !pairs.contains(&pair) {
+                pairs.push(pair);
+            }
+        }
+        for (region, distribution) in pairs {
+            let Some(pair) = reports
+                .iter()
+                .find(|r| r.region == region && r.distribution == distribution)
+            else {
+                continue;
+            };
+            let get = |n: &str| pair.solvers.iter().find(|s| s.solver == n);
+            let rule = get("price-rule").map_or(f64::NAN, |s| s.summary.mean.gap_pct);
+            let shipped = get("sac").map(|s| (1, s));
+            let others = seeds
+                .iter()
+                .filter(|r| r.region == region && r.distribution == distribution)
+                .map(|r| (r.seed, &r.summary));
+            for (seed, s) in shipped.into_iter().chain(others) {
+                let _ = writeln!(
+                    md,
+                    "| {region} | {distribution} | {seed} | {:.2} | {:.2} | {rule:.2} | {:.0} % | {:.2} |",
+                    s.summary.mean.gap_pct,
+                    s.summary.worst.gap_pct,
+                    100.0 * s.summary.share_meeting_end_target,
+                    s.mean_soc_violations
+                );
+            }
         }
         md.push('\n');
     }
