@@ -730,6 +730,7 @@ pub fn write(
 
 The same command with `--seed N --out policies/seeds/seedN`, on the same held-out days; seed 1 is the shipped policy.\n\n| region | distribution | seed | SAC gap % | worst gap % | price rule gap % | end ≥ 0.5 | SOC viol. |\n|---|---|---|---|---|---|---|---|"
         );
+        let mut spreads = Vec::new();
         let mut pairs: Vec<(&str, &str)> = Vec::new();
         for r in &seeds {
             let pair = (r.region.as_str(), r.distribution.as_str());
@@ -751,7 +752,18 @@ The same command with `--seed N --out policies/seeds/seedN`, on the same held-ou
                 .iter()
                 .filter(|r| r.region == region && r.distribution == distribution)
                 .map(|r| (r.seed, &r.summary));
-            for (seed, s) in shipped.into_iter().chain(others) {
+            let rows: Vec<(u64, &evaluation::SolverSummary)> =
+                shipped.into_iter().chain(others).collect();
+            let (lo, hi) = range(rows.iter().map(|(_, s)| s.summary.mean.gap_pct));
+            let beating = rows
+                .iter()
+                .filter(|(_, s)| s.summary.mean.gap_pct < rule)
+                .count();
+            spreads.push(format!(
+                "{region}/{distribution} {lo:.2}–{hi:.2} % over {} seeds ({beating} of them below the price rule's {rule:.2} %)",
+                rows.len()
+            ));
+            for &(seed, s) in &rows {
                 let _ = writeln!(
                     md,
                     "| {region} | {distribution} | {seed} | {:.2} | {:.2} | {rule:.2} | {:.0} % | {:.2} |",
@@ -762,7 +774,7 @@ The same command with `--seed N --out policies/seeds/seedN`, on the same held-ou
                 );
             }
         }
-        md.push('\n');
+        let _ = writeln!(md, "\nMean gap: {}.\n", spreads.join("; "));
     }
 
     if !ablation.is_empty() {
