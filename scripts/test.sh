@@ -9,6 +9,13 @@ bash scripts/setup.sh
 echo "[test] cargo fmt --check"
 cargo fmt --all --check
 
+if cargo clippy --version >/dev/null 2>&1; then
+  echo "[test] cargo clippy, warnings as errors"
+  cargo clippy --workspace --all-targets --quiet -- -D warnings
+else
+  echo "[test] cargo clippy is NOT installed: the lint check is SKIPPED"
+fi
+
 echo "[test] the core builds for wasm32-unknown-unknown"
 cargo build -p bess-core --target wasm32-unknown-unknown --quiet
 

@@ -35,7 +35,7 @@ pub fn golden_json(region: &str, distribution: Distribution, seed: u64) -> Strin
                 .map(|t| {
                     if t < 12 {
                         -800.0
-                    } else if t >= 34 && t < 44 {
+                    } else if (34..44).contains(&t) {
                         900.0
                     } else {
                         0.0

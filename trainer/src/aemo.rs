@@ -352,7 +352,7 @@ pub fn build_profile(
     }
     let underlying: Vec<f64> = demand_mw.iter().zip(&pv).map(|(d, p)| d + p).collect();
     let peak = underlying.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    if !(peak > 0.0) {
+    if peak.is_nan() || peak <= 0.0 {
         bail!(
             "{region_id} {date}: peak underlying demand is {peak} MW; cannot scale to {DISTRICT_PEAK_KW} kW"
         );

@@ -612,7 +612,6 @@ fn train_sac(args: TrainSacArgs) -> Result<()> {
             cost_scale: args.cost_scale,
             ..RewardConfig::default()
         },
-        ..EnvConfig::default()
     };
     let dists = distributions(&args.dist)?;
     let pairs: Vec<(&str, Distribution)> = regions(&args.region)?

@@ -185,12 +185,15 @@ fn draw_lines<'a, 'b: 'a>(
     Ok(())
 }
 
+/// One panel of the day plot: its title, the series it draws from a trace, its y range.
+type Panel = (&'static str, fn(&DayTrace) -> Vec<f64>, (f64, f64));
+
 fn plot_day(path: &Path, title: &str, traces: &[DayTrace]) -> Result<()> {
     let root = SVGBackend::new(path, (900, 900)).into_drawing_area();
     root.fill(&WHITE)?;
     let panels = root.split_evenly((3, 1));
     let hours = |n: usize| (0..=n).map(move |t| t as f64 * 24.0 / n as f64);
-    let series: [(&str, fn(&DayTrace) -> Vec<f64>, (f64, f64)); 3] = [
+    let series: [Panel; 3] = [
         (
             "grid power p_g (kW)",
             |t| t.intervals.iter().map(|i| i.safety.grid_kw).collect(),

@@ -383,6 +383,8 @@ pub struct ResetInfo {
     pub entropy_bits: [f64; 4],
 }
 
+// One per environment, never in a collection: boxing the large variant would buy nothing.
+#[allow(clippy::large_enum_variant)]
 enum DaySource {
     /// A fresh day per reset, drawn from the profile and noise model.
     Sampled {

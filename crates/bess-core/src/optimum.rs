@@ -95,7 +95,7 @@ fn build(system: &SystemConfig, day: &Day, exclusive: &[bool], strict_curtailmen
         let (lo, hi) = bounds[t];
         let e_next = problem.add_var(0.0, (lo * e_cap, hi * e_cap));
         problem.add_constraint(
-            &[(g, 1.0), (dis, 1.0), (ch, -1.0), (cur, -1.0), (uns, 1.0)],
+            [(g, 1.0), (dis, 1.0), (ch, -1.0), (cur, -1.0), (uns, 1.0)],
             ComparisonOp::Eq,
             required,
         );
@@ -116,20 +116,20 @@ fn build(system: &SystemConfig, day: &Day, exclusive: &[bool], strict_curtailmen
         if exclusive[t] && p_max > 0.0 {
             // z = 1: may charge; z = 0: may discharge.
             let z = problem.add_binary_var(0.0);
-            problem.add_constraint(&[(ch, 1.0), (z, -p_max)], ComparisonOp::Le, 0.0);
-            problem.add_constraint(&[(dis, 1.0), (z, p_max)], ComparisonOp::Le, p_max);
+            problem.add_constraint([(ch, 1.0), (z, -p_max)], ComparisonOp::Le, 0.0);
+            problem.add_constraint([(dis, 1.0), (z, p_max)], ComparisonOp::Le, p_max);
         }
         if surplus > 0.0 {
             // y = 1: curtailing, so the grid is off and the battery charges at full power.
             let y = problem.add_binary_var(0.0);
-            problem.add_constraint(&[(cur, 1.0), (y, -surplus)], ComparisonOp::Le, 0.0);
+            problem.add_constraint([(cur, 1.0), (y, -surplus)], ComparisonOp::Le, 0.0);
             problem.add_constraint(
-                &[(g, 1.0), (y, system.grid_max_kw)],
+                [(g, 1.0), (y, system.grid_max_kw)],
                 ComparisonOp::Le,
                 system.grid_max_kw,
             );
             if strict_curtailment {
-                problem.add_constraint(&[(ch, 1.0), (y, -p_max)], ComparisonOp::Ge, 0.0);
+                problem.add_constraint([(ch, 1.0), (y, -p_max)], ComparisonOp::Ge, 0.0);
             }
         }
         grid.push(g);
@@ -174,11 +174,11 @@ pub fn solve(system: &SystemConfig, day: &Day) -> Result<OptimumSolution, Solver
         match solve_model(&model) {
             Ok(solution) => {
                 let mut added = false;
-                for t in 0..day.len() {
+                for (t, exclusive) in exclusive.iter_mut().enumerate() {
                     let both = solution.var_value(model.charge[t]) > ACTIVE_KW
                         && solution.var_value(model.discharge[t]) > ACTIVE_KW;
-                    if both && !exclusive[t] {
-                        exclusive[t] = true;
+                    if both && !*exclusive {
+                        *exclusive = true;
                         added = true;
                     }
                 }

@@ -265,7 +265,8 @@ pub fn entropy_bits(samples: &[f64]) -> f64 {
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
             (lo.min(x), hi.max(x))
         });
-    if samples.is_empty() || !(max > min) {
+    // A constant series (or one holding NaN) has no spread to bin.
+    if samples.is_empty() || max.is_nan() || min.is_nan() || max <= min {
         return 0.0;
     }
     let width = (max - min) / ENTROPY_BINS as f64;
