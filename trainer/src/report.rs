@@ -6,6 +6,7 @@ use crate::evaluation::{self, EVALUATION_SEED_BASE, PairReport};
 use crate::{profiles, training};
 use anyhow::{Context, Result};
 use bess_core::metrics::DayMetrics;
+use bess_core::policy::SacPolicy;
 use bess_core::solver::{Controller, DayTrace};
 use bess_core::{Distribution, NoiseModel, Scenario, SystemConfig};
 use plotters::prelude::*;
@@ -408,6 +409,32 @@ fn paper_claims(
 
 const HEADER: &str = "| solver | cost $ | worst $ | gap % | worst gap % | grid kWh | throughput kWh | SOC viol. | min SOC | end SOC | end ≥ 0.5 | unserved kWh | curtailed kWh | clip/resc/rep | ms |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";
 
+/// One policy alone on the report's held-out days, each against that day's optimum.
+fn held_out_days(
+    policy: &mut SacPolicy,
+    nominal: &bess_core::Day,
+    dist: Distribution,
+    settings: &ReportSettings,
+    system: &SystemConfig,
+) -> Result<Vec<DayMetrics>> {
+    let noise = NoiseModel::new(dist, settings.envelope)?;
+    (0..settings.days)
+        .map(|i| {
+            let scenario = Scenario::sample(nominal, &noise, EVALUATION_SEED_BASE + i);
+            let optimum = bess_core::run_day(
+                &mut bess_core::optimum::Optimum::default(),
+                &scenario,
+                system,
+            )?
+            .total_cost();
+            let trace = bess_core::run_day(policy, &scenario, system)?;
+            Ok(DayMetrics::from_trace(
+                &trace, &scenario, system, optimum, 0.0,
+            ))
+        })
+        .collect()
+}
+
 /// One row of the seed check: a pair's policy trained from another seed, on the held-out days.
 struct SeedRow {
     region: String,
@@ -448,21 +475,7 @@ fn seed_rows(
                     .as_u64()
                     .with_context(|| format!("{}: training.seed is missing", folder.display()))?;
                 let nominal = profiles::load(data, date, region)?;
-                let noise = NoiseModel::new(dist, settings.envelope)?;
-                let mut days = Vec::new();
-                for i in 0..settings.days {
-                    let scenario = Scenario::sample(&nominal, &noise, EVALUATION_SEED_BASE + i);
-                    let optimum = bess_core::run_day(
-                        &mut bess_core::optimum::Optimum::default(),
-                        &scenario,
-                        system,
-                    )?
-                    .total_cost();
-                    let trace = bess_core::run_day(&mut policy, &scenario, system)?;
-                    days.push(DayMetrics::from_trace(
-                        &trace, &scenario, system, optimum, 0.0,
-                    ));
-                }
+                let days = held_out_days(&mut policy, &nominal, dist, settings, system)?;
                 let summary = evaluation::summarise(&["sac".to_string()], &[days]).remove(0);
                 rows.push(SeedRow {
                     region: region.to_string(),
@@ -579,24 +592,13 @@ pub fn write(
                 m.env.reward_mode, m.env.action_mode
             )
             .to_lowercase();
-            let noise = NoiseModel::new(Distribution::Uniform, settings.envelope)?;
-            let mut days = Vec::new();
-            for i in 0..settings.days {
-                let scenario = Scenario::sample(&nominal, &noise, EVALUATION_SEED_BASE + i);
-                let best = bess_core::run_day(
-                    &mut bess_core::optimum::Optimum::default(),
-                    &scenario,
-                    &system,
-                )?
-                .total_cost();
-                days.push(DayMetrics::from_trace(
-                    &bess_core::run_day(&mut policy, &scenario, &system)?,
-                    &scenario,
-                    &system,
-                    best,
-                    0.0,
-                ));
-            }
+            let days = held_out_days(
+                &mut policy,
+                &nominal,
+                Distribution::Uniform,
+                settings,
+                &system,
+            )?;
             ablation.extend(evaluation::summarise(&[policy.name().to_string()], &[days]));
             if let Ok(curve) = read_curve(&path.with_extension("curve.csv")) {
                 ablation_curves.0.push((
