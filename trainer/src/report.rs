@@ -733,7 +733,7 @@ pub fn write(
             md,
             "## Seeds: how much of a gap is the training seed's luck
 
-The same command with `--seed N --out policies/seeds/seedN`, on the same held-out days; seed 1 is the shipped policy.\n\n| region | distribution | seed | SAC gap % | worst gap % | price rule gap % | end ≥ 0.5 | SOC viol. |\n|---|---|---|---|---|---|---|---|"
+The same command with `--seed N --out policies/seeds/seedN`, on the same held-out days, beside the shipped policy of the pair.\n\n| region | distribution | seed | SAC gap % | worst gap % | price rule gap % | end ≥ 0.5 | SOC viol. |\n|---|---|---|---|---|---|---|---|"
         );
         let mut spreads = Vec::new();
         let mut pairs: Vec<(&str, &str)> = Vec::new();
@@ -752,7 +752,10 @@ The same command with `--seed N --out policies/seeds/seedN`, on the same held-ou
             };
             let get = |n: &str| pair.solvers.iter().find(|s| s.solver == n);
             let rule = get("price-rule").map_or(f64::NAN, |s| s.summary.mean.gap_pct);
-            let shipped = get("sac").map(|s| (1, s));
+            // The shipped policy's own seed, from its manifest (the trained-policies table).
+            let stem = format!("{region}_{distribution}");
+            let shipped = get("sac").zip(trained.iter().find(|r| r.stem == stem));
+            let shipped = shipped.map(|(s, row)| (row.seed, s));
             let others = seeds
                 .iter()
                 .filter(|r| r.region == region && r.distribution == distribution)
