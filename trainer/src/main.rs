@@ -114,6 +114,18 @@ struct TrainSacArgs {
     /// Linear and savings rewards: the end term counts the shortfall below 0.5 + this margin.
     #[arg(long, default_value_t = RewardConfig::default().end_target_margin)]
     end_target_margin: f64,
+    /// Battery action headroom: the agent's a in [-1, 1] maps to a × this × the power limit,
+    /// saturating at the limit (1 is SPEC §3's linear mapping; at most 2).
+    #[arg(long, default_value_t = EnvConfig::default().action_headroom)]
+    action_headroom: f64,
+    /// Linear and savings rewards: the end shortfall costs this many times its buy-back value
+    /// at the day's highest realised tariff (SPEC §3 asks for more than the energy is worth).
+    #[arg(long, default_value_t = RewardConfig::default().end_shortfall_multiple)]
+    end_shortfall_multiple: f64,
+    /// Linear and savings rewards: the soft-window penalty counts SOC outside [0.2 + this,
+    /// 0.8 - this].
+    #[arg(long, default_value_t = RewardConfig::default().soc_window_margin)]
+    soc_window_margin: f64,
     /// Linear and savings rewards: dollars per unit of reward.
     #[arg(long, default_value_t = RewardConfig::default().cost_scale)]
     cost_scale: f64,
@@ -608,10 +620,13 @@ fn train_sac(args: TrainSacArgs) -> Result<()> {
         },
         reward: RewardConfig {
             end_target_margin: args.end_target_margin,
+            end_shortfall_multiple: args.end_shortfall_multiple,
+            soc_window_margin: args.soc_window_margin,
             weight_soc_window: args.soc_window_weight,
             cost_scale: args.cost_scale,
             ..RewardConfig::default()
         },
+        action_headroom: args.action_headroom,
     };
     let dists = distributions(&args.dist)?;
     let pairs: Vec<(&str, Distribution)> = regions(&args.region)?

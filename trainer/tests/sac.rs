@@ -172,6 +172,7 @@ impl Controller for RandomPolicy {
             ctx.system,
             ctx.scenario.realised.required_kw(ctx.t),
             &[a],
+            1.0,
         );
         SetPoint::GridAndBattery {
             grid_kw,
@@ -253,6 +254,19 @@ fn wrong_shape_or_version_is_a_clear_error() {
         .err()
         .unwrap();
     assert!(matches!(err, PolicyError::Version { .. }), "{err}");
+
+    // A manifest whose action mapping is out of range: the file and the field are named.
+    let mut m = trained.manifest.clone();
+    m.env.action_headroom = 3.0;
+    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
+        .err()
+        .unwrap();
+    assert!(matches!(err, PolicyError::Manifest { .. }), "{err}");
+    let text = err.to_string();
+    assert!(
+        text.starts_with("p.json") && text.contains("action_headroom"),
+        "{err}"
+    );
 
     let err =
         PolicyNet::from_safetensors(b"not a file", &trained.manifest.network, "junk.safetensors")

@@ -100,6 +100,11 @@ pub struct RewardConfig {
     /// end_target_margin`. A learned policy lands near its target, not on it; without the
     /// margin SAC ended at 0.494–0.499 on every day, just short of the SPEC's 0.5.
     pub end_target_margin: f64,
+    /// Linear and savings modes: the soft-window penalty counts SOC outside `[soc_soft_min +
+    /// soc_window_margin, soc_soft_max - soc_window_margin]`. For the same reason as the end
+    /// margin: a policy aiming at the window's edge crosses it by a hair on some days (0.801
+    /// on VIC), and the SPEC counts every such interval as a violation.
+    pub soc_window_margin: f64,
 }
 
 impl Default for RewardConfig {
@@ -115,6 +120,7 @@ impl Default for RewardConfig {
             cost_scale: 100.0,
             end_shortfall_multiple: 2.0,
             end_target_margin: 0.01,
+            soc_window_margin: 0.0,
         }
     }
 }
@@ -138,6 +144,7 @@ impl RewardConfig {
                 false,
             ),
             ("reward.end_target_margin", self.end_target_margin, false),
+            ("reward.soc_window_margin", self.soc_window_margin, false),
         ];
         for (field, value, positive) in fields {
             let ok = value.is_finite() && if positive { value > 0.0 } else { value >= 0.0 };
@@ -158,7 +165,7 @@ impl RewardConfig {
 }
 
 /// Everything that defines the MDP apart from the day itself.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EnvConfig {
     pub system: SystemConfig,
@@ -166,6 +173,45 @@ pub struct EnvConfig {
     pub action_mode: ActionMode,
     pub reward_mode: RewardMode,
     pub reward: RewardConfig,
+    /// The agent's battery action `a` in `[-1, 1]` maps to `a × action_headroom ×
+    /// battery_power_kw`, saturating at the power limit. 1 is SPEC §3's linear mapping. Above 1,
+    /// full power is reached before the tanh squash saturates: SAC's entropy term charges a
+    /// saturated action for the tanh's vanishing Jacobian (about $3 an interval on VIC), which
+    /// otherwise keeps the policy at 92–99 % of full power where the optimum runs flat out.
+    pub action_headroom: f64,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            system: SystemConfig::default(),
+            obs_mode: ObsMode::default(),
+            action_mode: ActionMode::default(),
+            reward_mode: RewardMode::default(),
+            reward: RewardConfig::default(),
+            action_headroom: 1.0,
+        }
+    }
+}
+
+/// Largest `action_headroom` accepted: beyond it most of the agent's range would be clipped.
+pub const ACTION_HEADROOM_MAX: f64 = 2.0;
+
+impl EnvConfig {
+    /// The system, the reward and the action mapping, each error naming its field.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        self.system.validate()?;
+        self.reward.validate()?;
+        let h = self.action_headroom;
+        if !(h.is_finite() && (1.0..=ACTION_HEADROOM_MAX).contains(&h)) {
+            return Err(ConfigError {
+                field: "action_headroom",
+                value: h,
+                reason: "must be a finite number in [1, 2]",
+            });
+        }
+        Ok(())
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -326,21 +372,27 @@ pub fn observation_bounds(mode: ObsMode, system: &SystemConfig) -> (Vec<f64>, Ve
     (low, high)
 }
 
-/// The agent's action in `[-1, 1]^n` (clamped to it) as kW set points: `(p_g, p_b)`.
+/// The agent's action in `[-1, 1]^n` (clamped to it) as kW set points: `(p_g, p_b)`. The
+/// battery's is scaled by `headroom` (`EnvConfig::action_headroom`) and saturates at the power
+/// limit, so `|a| >= 1 / headroom` is full power and the battery mode's `p_g = R - p_b` still
+/// balances: the safety layer's counts keep meaning what the physics made it do.
 #[inline]
 pub fn map_action(
     mode: ActionMode,
     system: &SystemConfig,
     required_kw: f64,
     action: &[f64],
+    headroom: f64,
 ) -> (f64, f64) {
+    let battery_kw =
+        |a: f64| (a.clamp(-1.0, 1.0) * headroom).clamp(-1.0, 1.0) * system.battery_power_kw;
     match mode {
         ActionMode::Paper => {
             let grid = (action[0].clamp(-1.0, 1.0) + 1.0) / 2.0 * system.grid_max_kw;
-            (grid, action[1].clamp(-1.0, 1.0) * system.battery_power_kw)
+            (grid, battery_kw(action[1]))
         }
         ActionMode::Battery => {
-            let battery = action[0].clamp(-1.0, 1.0) * system.battery_power_kw;
+            let battery = battery_kw(action[0]);
             (required_kw - battery, battery)
         }
     }
@@ -411,8 +463,7 @@ pub struct Environment {
 impl Environment {
     /// An environment drawing a new day from `nominal` and `noise` at each reset.
     pub fn new(config: EnvConfig, nominal: Day, noise: NoiseModel) -> Result<Self, EnvError> {
-        config.system.validate()?;
-        config.reward.validate()?;
+        config.validate()?;
         nominal.validate("profile")?;
         let scenario = Scenario::sample(&nominal, &noise, 0);
         let rng = ChaCha8Rng::seed_from_u64(0);
@@ -429,8 +480,7 @@ impl Environment {
 
     /// An environment that replays `scenario` on every reset.
     pub fn with_scenario(config: EnvConfig, scenario: Scenario) -> Result<Self, EnvError> {
-        config.system.validate()?;
-        config.reward.validate()?;
+        config.validate()?;
         scenario.realised.validate("scenario")?;
         Ok(Self::build(config, DaySource::Fixed, scenario))
     }
@@ -543,7 +593,8 @@ impl Environment {
         }
         let system = &self.config.system;
         let required = self.scenario.realised.required_kw(self.t);
-        let (grid, battery) = map_action(mode, system, required, action);
+        let (grid, battery) =
+            map_action(mode, system, required, action, self.config.action_headroom);
         let outcome = simulate_interval(system, &self.scenario, self.t, self.soc, grid, battery);
         self.t += 1;
         self.soc = outcome.soc_after;
@@ -573,8 +624,13 @@ impl Environment {
         let w = &self.config.reward;
         let system = &self.config.system;
         let soc = outcome.soc_after;
+        let margin = match self.config.reward_mode {
+            RewardMode::Paper => 0.0,
+            RewardMode::Linear | RewardMode::Savings => w.soc_window_margin,
+        };
         let window = w.soc_penalty_slope
-            * ((system.soc_soft_min - soc).max(0.0) + (soc - system.soc_soft_max).max(0.0));
+            * ((system.soc_soft_min + margin - soc).max(0.0)
+                + (soc - (system.soc_soft_max - margin)).max(0.0));
         let imbalance_penalty = w.weight_imbalance * imbalance_mw;
         let (cost_term, end_soc_penalty) = match self.config.reward_mode {
             RewardMode::Paper => {
@@ -726,6 +782,95 @@ mod tests {
             let scenario = Scenario::from_realised(tiny_day());
             assert!(Environment::with_scenario(config, scenario).is_err());
         }
+    }
+
+    #[test]
+    fn headroom_reaches_full_power_early_and_saturates_there() {
+        let system = SystemConfig::default();
+        let required = 1800.0;
+        for (a, headroom, expected_kw) in [
+            (0.5, 1.0, 500.0),
+            (1.0, 1.0, 1000.0),
+            (0.5, 1.25, 625.0),
+            (0.8, 1.25, 1000.0),
+            (1.0, 1.25, 1000.0),
+            (-0.9, 1.25, -1000.0),
+            (-0.4, 1.25, -500.0),
+            (3.0, 1.25, 1000.0),
+        ] {
+            for mode in [ActionMode::Battery, ActionMode::Paper] {
+                let action = match mode {
+                    ActionMode::Battery => vec![a],
+                    ActionMode::Paper => vec![0.0, a],
+                };
+                let (grid, battery) = map_action(mode, &system, required, &action, headroom);
+                assert!(
+                    (battery - expected_kw).abs() < 1e-9,
+                    "{mode:?} a = {a}, headroom {headroom}: {battery} kW"
+                );
+                if mode == ActionMode::Battery {
+                    // The proposal still balances, so the safety layer has nothing to repair.
+                    assert!((grid + battery - required).abs() < 1e-9);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn headroom_runs_through_the_environment_without_safety_interventions() {
+        let config = EnvConfig {
+            action_headroom: 1.25,
+            ..EnvConfig::default()
+        };
+        let noise = NoiseModel::new(Distribution::None, 0.1).unwrap();
+        let mut env = Environment::new(config, tiny_day(), noise).unwrap();
+        env.reset(Some(1));
+        let step = env.step(&[0.9]).unwrap();
+        let safety = &step.info.outcome.safety;
+        assert_eq!(safety.battery_kw, 1000.0);
+        assert!(!safety.corrections.any(), "{safety:?}");
+    }
+
+    #[test]
+    fn out_of_range_headroom_is_rejected_by_name() {
+        for headroom in [0.9, 2.5, f64::NAN, f64::INFINITY] {
+            let config = EnvConfig {
+                action_headroom: headroom,
+                ..Default::default()
+            };
+            let err = Environment::new(config, tiny_day(), NoiseModel::default())
+                .err()
+                .unwrap();
+            assert!(err.to_string().contains("action_headroom"), "{err}");
+        }
+    }
+
+    #[test]
+    fn window_margin_moves_the_penalty_inside_the_window_for_linear_rewards_only() {
+        let soc_after = 0.797; // inside the SPEC window, inside its last 0.005
+        let penalty = |mode: RewardMode, margin: f64| {
+            let config = EnvConfig {
+                reward_mode: mode,
+                reward: RewardConfig {
+                    soc_window_margin: margin,
+                    ..Default::default()
+                },
+                ..EnvConfig::default()
+            };
+            let env =
+                Environment::with_scenario(config, Scenario::from_realised(tiny_day())).unwrap();
+            let outcome = IntervalOutcome {
+                soc_after,
+                ..Default::default()
+            };
+            env.reward(&outcome, 0.0, false).soc_window_penalty
+        };
+        assert_eq!(penalty(RewardMode::Savings, 0.0), 0.0);
+        let expected = 1.5 * 10.0 * (soc_after - 0.795);
+        for mode in [RewardMode::Savings, RewardMode::Linear] {
+            assert!((penalty(mode, 0.005) - expected).abs() < 1e-12);
+        }
+        assert_eq!(penalty(RewardMode::Paper, 0.005), 0.0);
     }
 
     #[test]

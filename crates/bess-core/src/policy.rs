@@ -99,6 +99,10 @@ impl PolicyManifest {
                 version: manifest.format_version,
             });
         }
+        manifest.env.validate().map_err(|e| PolicyError::Manifest {
+            file: file.into(),
+            message: format!("env: {e}"),
+        })?;
         let obs_len = manifest.env.obs_mode.obs_len();
         let action_len = manifest.env.action_mode.action_len();
         let n = &manifest.network;
@@ -275,6 +279,7 @@ impl Controller for SacPolicy {
             ctx.system,
             ctx.scenario.realised.required_kw(ctx.t),
             &action,
+            self.env.action_headroom,
         );
         SetPoint::GridAndBattery {
             grid_kw,
