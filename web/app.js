@@ -207,6 +207,8 @@ function renderTable(result) {
       } else {
         td.dataset.value = String(value);
         td.textContent = field === 'soc_end' && !m.meets_end_target ? `${fmt(value, digits)} (below 0.5)` : fmt(value, digits);
+        // A count alone cannot tell a hair past 0.8 from a deep excursion.
+        if (field === 'soc_violations' && value > 0) td.textContent += ` (${fmt(m.window_excursion_kwh, 0)} kWh past)`;
       }
       tr.append(td);
     }

@@ -89,11 +89,11 @@ pub fn format_table(report: &PairReport) -> String {
         if report.seeds.len() == 1 { "" } else { "s" }
     );
     out.push_str(&format!(
-        "{:<11} {:>10} {:>10} {:>8} {:>8} {:>9} {:>9} {:>6} {:>6} {:>6} {:>6} {:>9} {:>9} {:>14} {:>9}\n",
-        "solver", "cost $", "worst $", "gap %", "worst %", "grid kWh", "thru kWh", "viol", "minSOC", "endSOC", "end≥.5",
+        "{:<11} {:>10} {:>10} {:>8} {:>8} {:>9} {:>9} {:>6} {:>7} {:>6} {:>6} {:>6} {:>9} {:>9} {:>14} {:>9}\n",
+        "solver", "cost $", "worst $", "gap %", "worst %", "grid kWh", "thru kWh", "viol", "pastkWh", "minSOC", "endSOC", "end≥.5",
         "unserved", "curtailed", "clip/resc/rep", "ms"
     ));
-    const WIDTHS: [usize; 15] = [11, 10, 10, 8, 8, 9, 9, 6, 6, 6, 6, 9, 9, 14, 9];
+    const WIDTHS: [usize; 16] = [11, 10, 10, 8, 8, 9, 9, 6, 7, 6, 6, 6, 9, 9, 14, 9];
     for s in &report.solvers {
         let cells = figure_cells(s);
         let padded: Vec<String> = cells
@@ -115,9 +115,10 @@ pub fn format_table(report: &PairReport) -> String {
 }
 
 /// The SPEC §5 figures of one solver as text cells, in the order of every table's columns:
-/// solver, cost, worst cost, gap, worst gap, grid, throughput, violations, worst min SOC,
-/// end SOC, share meeting the target, unserved, curtailed, interventions, wall time (ms).
-pub fn figure_cells(s: &SolverSummary) -> [String; 15] {
+/// solver, cost, worst cost, gap, worst gap, grid, throughput, violations, worst excursion
+/// past the window (kWh), worst min SOC, end SOC, share meeting the target, unserved,
+/// curtailed, interventions, wall time (ms).
+pub fn figure_cells(s: &SolverSummary) -> [String; 16] {
     let (m, w) = (&s.summary.mean, &s.summary.worst);
     [
         s.solver.clone(),
@@ -128,6 +129,7 @@ pub fn figure_cells(s: &SolverSummary) -> [String; 15] {
         format!("{:.0}", m.grid_kwh),
         format!("{:.0}", m.throughput_kwh),
         format!("{:.2}", s.mean_soc_violations),
+        format!("{:.0}", w.window_excursion_kwh),
         format!("{:.3}", w.soc_min),
         format!("{:.3}", m.soc_end),
         format!("{:.0}%", 100.0 * s.summary.share_meeting_end_target),
@@ -150,6 +152,7 @@ pub fn csv_rows(reports: &[PairReport]) -> String {
         "grid_kwh",
         "throughput_kwh",
         "soc_violations",
+        "window_excursion_kwh",
         "soc_min",
         "soc_end",
         "unserved_kwh",
@@ -166,7 +169,7 @@ pub fn csv_rows(reports: &[PairReport]) -> String {
     out.push('\n');
     for r in reports {
         for s in &r.solvers {
-            let row = |m: &DayMetrics| -> [f64; 14] {
+            let row = |m: &DayMetrics| -> [f64; 15] {
                 [
                     m.cost,
                     m.adjusted_cost,
@@ -174,6 +177,7 @@ pub fn csv_rows(reports: &[PairReport]) -> String {
                     m.grid_kwh,
                     m.throughput_kwh,
                     m.soc_violations as f64,
+                    m.window_excursion_kwh,
                     m.soc_min,
                     m.soc_end,
                     m.unserved_kwh,

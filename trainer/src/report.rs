@@ -33,6 +33,7 @@ struct TrainingRow {
     stem: String,
     command: String,
     seed: u64,
+    action_headroom: f64,
     steps: u64,
     kept_step: u64,
     wall_time_s: f64,
@@ -54,6 +55,7 @@ fn training_rows(policies: &Path) -> Result<Vec<TrainingRow>> {
                 stem: training::policy_stem(region, dist),
                 command: t["command"].as_str().unwrap_or("?").to_string(),
                 seed: t["seed"].as_u64().unwrap_or(0),
+                action_headroom: manifest.env.action_headroom,
                 steps,
                 kept_step: e["step"].as_u64().unwrap_or(steps),
                 wall_time_s: number(&t["wall_time_s"]),
@@ -407,7 +409,7 @@ fn paper_claims(
     );
 }
 
-const HEADER: &str = "| solver | cost $ | worst $ | gap % | worst gap % | grid kWh | throughput kWh | SOC viol. | min SOC | end SOC | end ≥ 0.5 | unserved kWh | curtailed kWh | clip/resc/rep | ms |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";
+const HEADER: &str = "| solver | cost $ | worst $ | gap % | worst gap % | grid kWh | throughput kWh | SOC viol. | worst kWh past window | min SOC | end SOC | end ≥ 0.5 | unserved kWh | curtailed kWh | clip/resc/rep | ms |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|";
 
 /// One policy alone on the report's held-out days, each against that day's optimum.
 fn held_out_days(
@@ -435,25 +437,26 @@ fn held_out_days(
         .collect()
 }
 
-/// One row of the seed check: a pair's policy trained from another seed, on the held-out days.
-struct SeedRow {
+/// A pair's policy trained like the shipped one but with one setting changed (another seed,
+/// another action mapping), scored on the same held-out days as the shipped policy.
+struct VariantRow {
     region: String,
     distribution: String,
-    seed: u64,
+    manifest: bess_core::policy::PolicyManifest,
     summary: evaluation::SolverSummary,
 }
 
-/// Policies under `policies/seeds/<folder>/`, trained like the shipped ones but from other
-/// seeds, scored on the same held-out days as the shipped policy of their pair, so the report
-/// can say how much of a pair's gap is the seed's luck.
-fn seed_rows(
+/// Every policy under `policies/<group>/<folder>/`, so the report can say how much of a pair's
+/// gap one setting explains.
+fn variant_rows(
     data: &Path,
     date: &str,
     policies: &Path,
+    group: &str,
     settings: &ReportSettings,
     system: &SystemConfig,
-) -> Result<Vec<SeedRow>> {
-    let dir = policies.join("seeds");
+) -> Result<Vec<VariantRow>> {
+    let dir = policies.join(group);
     let mut folders: Vec<_> = match std::fs::read_dir(&dir) {
         Ok(entries) => entries
             .flatten()
@@ -471,22 +474,90 @@ fn seed_rows(
                 else {
                     continue;
                 };
-                let seed = manifest.training["seed"]
-                    .as_u64()
-                    .with_context(|| format!("{}: training.seed is missing", folder.display()))?;
                 let nominal = profiles::load(data, date, region)?;
                 let days = held_out_days(&mut policy, &nominal, dist, settings, system)?;
                 let summary = evaluation::summarise(&["sac".to_string()], &[days]).remove(0);
-                rows.push(SeedRow {
+                rows.push(VariantRow {
                     region: region.to_string(),
                     distribution: dist.name().to_string(),
-                    seed,
+                    manifest,
                     summary,
                 });
             }
         }
     }
     Ok(rows)
+}
+
+/// How a variants table names the setting that differs, for the shipped policy and the others.
+struct VariantLabel {
+    column: &'static str,
+    shipped: fn(&TrainingRow) -> String,
+    variant: fn(&bess_core::policy::PolicyManifest) -> String,
+}
+
+/// The table of one variants section: per pair, the shipped policy then its variants, each
+/// beside the price rule; returns one "NSW/uniform a–b % over n …" line per pair.
+fn variant_table(
+    md: &mut String,
+    variants: &[VariantRow],
+    reports: &[PairReport],
+    trained: &[TrainingRow],
+    label: &VariantLabel,
+) -> Vec<String> {
+    let _ = writeln!(
+        md,
+        "| region | distribution | {} | SAC gap % | worst gap % | price rule gap % | end ≥ 0.5 | SOC viol. | throughput kWh |\n|---|---|---|---|---|---|---|---|---|",
+        label.column
+    );
+    let mut pairs: Vec<(&str, &str)> = Vec::new();
+    for r in variants {
+        let pair = (r.region.as_str(), r.distribution.as_str());
+        if !pairs.contains(&pair) {
+            pairs.push(pair);
+        }
+    }
+    let mut spreads = Vec::new();
+    for (region, distribution) in pairs {
+        let Some(pair) = reports
+            .iter()
+            .find(|r| r.region == region && r.distribution == distribution)
+        else {
+            continue;
+        };
+        let get = |n: &str| pair.solvers.iter().find(|s| s.solver == n);
+        let rule = get("price-rule").map_or(f64::NAN, |s| s.summary.mean.gap_pct);
+        let stem = format!("{region}_{distribution}");
+        let shipped = get("sac").zip(trained.iter().find(|r| r.stem == stem));
+        let shipped = shipped.map(|(s, row)| (format!("{} (shipped)", (label.shipped)(row)), s));
+        let others = variants
+            .iter()
+            .filter(|r| r.region == region && r.distribution == distribution)
+            .map(|r| ((label.variant)(&r.manifest), &r.summary));
+        let rows: Vec<(String, &evaluation::SolverSummary)> =
+            shipped.into_iter().chain(others).collect();
+        let (lo, hi) = range(rows.iter().map(|(_, s)| s.summary.mean.gap_pct));
+        let beating = rows
+            .iter()
+            .filter(|(_, s)| s.summary.mean.gap_pct < rule)
+            .count();
+        spreads.push(format!(
+            "{region}/{distribution} {lo:.2}–{hi:.2} % over {} policies ({beating} of them below the price rule's {rule:.2} %)",
+            rows.len()
+        ));
+        for (name, s) in &rows {
+            let _ = writeln!(
+                md,
+                "| {region} | {distribution} | {name} | {:.2} | {:.2} | {rule:.2} | {:.0} % | {:.2} | {:.0} |",
+                s.summary.mean.gap_pct,
+                s.summary.worst.gap_pct,
+                100.0 * s.summary.share_meeting_end_target,
+                s.mean_soc_violations,
+                s.summary.mean.throughput_kwh
+            );
+        }
+    }
+    spreads
 }
 
 pub fn write(
@@ -700,9 +771,16 @@ pub fn write(
         let mut commands: Vec<&str> = trained.iter().map(|r| r.command.as_str()).collect();
         commands.sort_unstable();
         commands.dedup();
+        let mut headrooms: Vec<String> = trained
+            .iter()
+            .map(|r| format!("{}", r.action_headroom))
+            .collect();
+        headrooms.sort_unstable();
+        headrooms.dedup();
         let _ = writeln!(
             md,
-            "## How the shipped SAC policies were trained\n\nSavings reward, battery action mode, `unc` observation, the SPEC §4.1 settings; the checkpoint kept is the one with the lowest gap on 20 validation days (seeds 900,000 on) among those meeting the end target on ≥ 95 % of them. Commands (from the manifests):\n"
+            "## How the shipped SAC policies were trained\n\nSavings reward, battery action mode with action headroom {} (below), `unc` observation, the SPEC §4.1 settings; the checkpoint kept is the one with the lowest gap on 20 validation days (seeds 900,000 on) among those meeting the end target on ≥ 95 % of them. Commands (from the manifests):\n",
+            headrooms.join(", ")
         );
         for c in &commands {
             let _ = writeln!(md, "- `{c}`");
@@ -727,61 +805,47 @@ pub fn write(
         md.push('\n');
     }
 
-    let seeds = seed_rows(data, date, policies, settings, &system)?;
+    let seeds = variant_rows(data, date, policies, "seeds", settings, &system)?;
     if !seeds.is_empty() {
         let _ = writeln!(
             md,
-            "## Seeds: how much of a gap is the training seed's luck
-
-The same command with `--seed N --out policies/seeds/seedN`, on the same held-out days, beside the shipped policy of the pair.\n\n| region | distribution | seed | SAC gap % | worst gap % | price rule gap % | end ≥ 0.5 | SOC viol. |\n|---|---|---|---|---|---|---|---|"
+            "## Seeds: how much of a gap is the training seed's luck\n\nThe same command with `--seed N --out policies/seeds/seedN`, on the same held-out days, beside the shipped policy of the pair.\n"
         );
-        let mut spreads = Vec::new();
-        let mut pairs: Vec<(&str, &str)> = Vec::new();
-        for r in &seeds {
-            let pair = (r.region.as_str(), r.distribution.as_str());
-            if !pairs.contains(&pair) {
-                pairs.push(pair);
-            }
-        }
-        for (region, distribution) in pairs {
-            let Some(pair) = reports
-                .iter()
-                .find(|r| r.region == region && r.distribution == distribution)
-            else {
-                continue;
-            };
-            let get = |n: &str| pair.solvers.iter().find(|s| s.solver == n);
-            let rule = get("price-rule").map_or(f64::NAN, |s| s.summary.mean.gap_pct);
-            // The shipped policy's own seed, from its manifest (the trained-policies table).
-            let stem = format!("{region}_{distribution}");
-            let shipped = get("sac").zip(trained.iter().find(|r| r.stem == stem));
-            let shipped = shipped.map(|(s, row)| (row.seed, s));
-            let others = seeds
-                .iter()
-                .filter(|r| r.region == region && r.distribution == distribution)
-                .map(|r| (r.seed, &r.summary));
-            let rows: Vec<(u64, &evaluation::SolverSummary)> =
-                shipped.into_iter().chain(others).collect();
-            let (lo, hi) = range(rows.iter().map(|(_, s)| s.summary.mean.gap_pct));
-            let beating = rows
-                .iter()
-                .filter(|(_, s)| s.summary.mean.gap_pct < rule)
-                .count();
-            spreads.push(format!(
-                "{region}/{distribution} {lo:.2}–{hi:.2} % over {} seeds ({beating} of them below the price rule's {rule:.2} %)",
-                rows.len()
-            ));
-            for &(seed, s) in &rows {
-                let _ = writeln!(
-                    md,
-                    "| {region} | {distribution} | {seed} | {:.2} | {:.2} | {rule:.2} | {:.0} % | {:.2} |",
-                    s.summary.mean.gap_pct,
-                    s.summary.worst.gap_pct,
-                    100.0 * s.summary.share_meeting_end_target,
-                    s.mean_soc_violations
-                );
-            }
-        }
+        let spreads = variant_table(
+            &mut md,
+            &seeds,
+            &reports,
+            &trained,
+            &VariantLabel {
+                column: "seed",
+                shipped: |r| r.seed.to_string(),
+                variant: |m| {
+                    m.training["seed"]
+                        .as_u64()
+                        .map_or("?".into(), |s| s.to_string())
+                },
+            },
+        );
+        let _ = writeln!(md, "\nMean gap: {}.\n", spreads.join("; "));
+    }
+
+    let mappings = variant_rows(data, date, policies, "mapping", settings, &system)?;
+    if !mappings.is_empty() {
+        let _ = writeln!(
+            md,
+            "## Action mapping: SPEC §3's linear map against the shipped headroom\n\nThe shipped policies map the agent's action `a` in [-1, 1] to `a × headroom × 1,000 kW`, saturating at the power limit, so full power is reached at `|a| = 1 / headroom` instead of at the tanh squash's asymptote. SAC's entropy term charges a saturated tanh for its vanishing Jacobian; with SPEC §3's linear map (headroom 1) the learned temperature makes running flat out cost about as much as it earns, and the policy stays at 92–99 % of full power where the optimum runs at 100 %. The rows below are the shipped command with `--action-headroom 1 --out policies/mapping/spec`, on the same held-out days.\n"
+        );
+        let spreads = variant_table(
+            &mut md,
+            &mappings,
+            &reports,
+            &trained,
+            &VariantLabel {
+                column: "headroom",
+                shipped: |r| format!("{}", r.action_headroom),
+                variant: |m| format!("{}", m.env.action_headroom),
+            },
+        );
         let _ = writeln!(md, "\nMean gap: {}.\n", spreads.join("; "));
     }
 

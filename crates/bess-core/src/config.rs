@@ -181,6 +181,13 @@ impl SystemConfig {
         soc < self.soc_soft_min - SOC_TOLERANCE || soc > self.soc_soft_max + SOC_TOLERANCE
     }
 
+    /// How far `soc` lies outside the soft window (0 inside it), as a fraction of capacity.
+    pub fn window_excursion(&self, soc: f64) -> f64 {
+        (self.soc_soft_min - soc)
+            .max(soc - self.soc_soft_max)
+            .max(0.0)
+    }
+
     pub fn meets_end_target(&self, soc_end: f64) -> bool {
         soc_end >= self.soc_end_target - SOC_TOLERANCE
     }

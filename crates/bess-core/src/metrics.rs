@@ -18,6 +18,9 @@ pub struct DayMetrics {
     pub throughput_kwh: f64,
     /// Intervals ending outside the soft SOC window.
     pub soc_violations: u32,
+    /// The day's farthest SOC excursion past the soft window, as energy, kWh: how big the
+    /// violations were (a count alone cannot tell 0.801 from 0.9).
+    pub window_excursion_kwh: f64,
     pub soc_min: f64,
     pub soc_end: f64,
     pub meets_end_target: bool,
@@ -53,6 +56,9 @@ impl DayMetrics {
             m.unserved_kwh += dt * i.safety.unserved_kw;
             m.curtailed_kwh += dt * i.safety.curtailed_kw;
             m.soc_violations += u32::from(system.outside_soft_window(i.soc_after));
+            m.window_excursion_kwh = m
+                .window_excursion_kwh
+                .max(system.window_excursion(i.soc_after) * system.capacity_kwh);
             m.soc_min = m.soc_min.min(i.soc_after);
             let c = i.safety.corrections;
             m.clip_interventions += u32::from(c.clipped);
@@ -116,6 +122,7 @@ impl Summary {
             throughput_kwh: mean_f(|d| d.throughput_kwh),
             // Means of counts are rounded into the integer field; `mean_soc_violations` keeps the exact value.
             soc_violations: mean_f(|d| d.soc_violations as f64).round() as u32,
+            window_excursion_kwh: mean_f(|d| d.window_excursion_kwh),
             soc_min: mean_f(|d| d.soc_min),
             soc_end: mean_f(|d| d.soc_end),
             meets_end_target: share == 1.0,
@@ -133,6 +140,7 @@ impl Summary {
             grid_kwh: max_f(|d| d.grid_kwh),
             throughput_kwh: max_f(|d| d.throughput_kwh),
             soc_violations: max_u(|d| d.soc_violations),
+            window_excursion_kwh: max_f(|d| d.window_excursion_kwh),
             soc_min: min_f(|d| d.soc_min),
             soc_end: min_f(|d| d.soc_end),
             meets_end_target: share == 1.0,
@@ -190,5 +198,42 @@ mod tests {
         assert_eq!(s.worst.soc_min, 0.2);
         assert_eq!(s.worst.soc_violations, 2);
         assert_eq!(s.share_meeting_end_target, 0.5);
+    }
+
+    #[test]
+    fn violations_are_counted_and_sized_in_kwh() {
+        let day = crate::scenario::Day::new(
+            0.5,
+            vec![2000.0; 4],
+            vec![0.0; 4],
+            vec![0.1; 4],
+            vec![0.02; 4],
+            "four",
+        )
+        .unwrap();
+        let scenario = Scenario::from_realised(day);
+        let system = SystemConfig::default();
+        let intervals = [0.79, 0.801, 0.19, 0.5]
+            .iter()
+            .map(|&soc_after| crate::env::IntervalOutcome {
+                soc_after,
+                ..Default::default()
+            })
+            .collect();
+        let trace = DayTrace {
+            solver: "test".into(),
+            soc_initial: 0.8,
+            intervals,
+            plan: Default::default(),
+        };
+        let m = DayMetrics::from_trace(&trace, &scenario, &system, 1.0, 0.0);
+        assert_eq!(m.soc_violations, 2);
+        // The deeper of 0.001 above 0.8 and 0.01 below 0.2, of 20,000 kWh.
+        assert!(
+            (m.window_excursion_kwh - 200.0).abs() < 1e-6,
+            "{}",
+            m.window_excursion_kwh
+        );
+        assert_eq!(m.soc_min, 0.19);
     }
 }
