@@ -717,7 +717,7 @@ pub fn write(
     // Summary: SAC against the price rule and the day-ahead schedule.
     let _ = writeln!(
         md,
-        "## SAC against the baselines (mean gap to the optimum, %)\n\n| region | distribution | SAC | day-ahead | price rule | SAC end ≥ 0.5 | SAC SOC viol. | SAC throughput kWh | optimum throughput kWh |\n|---|---|---|---|---|---|---|---|---|"
+        "## SAC against the baselines (mean gap to the optimum, %)\n\n| region | distribution | SAC | day-ahead | price rule | SAC end ≥ 0.5 | SAC SOC viol. | SAC worst kWh past window | SAC throughput kWh | optimum throughput kWh |\n|---|---|---|---|---|---|---|---|---|---|"
     );
     let (mut beats_rule, mut within_one, mut pairs_with_sac, mut meets_end) = (0, 0, 0, 0);
     for r in &reports {
@@ -736,7 +736,7 @@ pub fn write(
                 meets_end += usize::from(sac.summary.share_meeting_end_target >= 0.95);
                 let _ = writeln!(
                     md,
-                    "| {} | {} | {:.2} | {:.2} | {:.2} | {:.0} % | {:.2} | {:.0} | {:.0} |",
+                    "| {} | {} | {:.2} | {:.2} | {:.2} | {:.0} % | {:.2} | {:.0} | {:.0} | {:.0} |",
                     r.region,
                     r.distribution,
                     sac.summary.mean.gap_pct,
@@ -744,6 +744,7 @@ pub fn write(
                     rule.summary.mean.gap_pct,
                     100.0 * sac.summary.share_meeting_end_target,
                     sac.mean_soc_violations,
+                    sac.summary.worst.window_excursion_kwh,
                     sac.summary.mean.throughput_kwh,
                     opt.summary.mean.throughput_kwh
                 );
@@ -751,7 +752,7 @@ pub fn write(
             None => {
                 let _ = writeln!(
                     md,
-                    "| {} | {} | (no policy) | {:.2} | {:.2} | | | | {:.0} |",
+                    "| {} | {} | (no policy) | {:.2} | {:.2} | | | | | {:.0} |",
                     r.region,
                     r.distribution,
                     da.summary.mean.gap_pct,
