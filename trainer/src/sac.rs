@@ -619,7 +619,7 @@ impl Sac {
         let mut info: std::collections::HashMap<String, String> = metadata.into_iter().collect();
         info.insert("format".into(), POLICY_FORMAT.into());
         info.insert("format_version".into(), POLICY_FORMAT_VERSION.to_string());
-        Ok(safetensors::tensor::serialize(views, Some(info))?)
+        sorted_header(safetensors::tensor::serialize(views, Some(info))?)
     }
 
     /// Load every tensor back (bit-exact) from `to_safetensors` output.
@@ -798,4 +798,28 @@ pub fn train(
         }
     }
     Ok((agent, curve))
+}
+
+/// The safetensors crate writes the header's metadata from a `HashMap`, so two identical
+/// trainings gave files whose header keys came in different orders. Rewrite the header with
+/// its keys sorted (serde_json's maps are ordered by key), space-padded to a multiple of 8 bytes
+/// as the crate pads it; tensor offsets count from the end of the header, so the data is
+/// untouched. The same weights are then the same bytes, which `sha256sum` can check.
+fn sorted_header(file: Vec<u8>) -> Result<Vec<u8>> {
+    let len_bytes: [u8; 8] = file
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .context("safetensors output shorter than its header length")?;
+    let len = usize::try_from(u64::from_le_bytes(len_bytes))?;
+    let header = file
+        .get(8..8 + len)
+        .context("safetensors output shorter than its header")?;
+    let header: serde_json::Value = serde_json::from_slice(header)?;
+    let mut text = serde_json::to_vec(&header)?;
+    text.resize(text.len().div_ceil(8) * 8, b' ');
+    let mut out = Vec::with_capacity(8 + text.len() + file.len() - 8 - len);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&file[8 + len..]);
+    Ok(out)
 }

@@ -156,6 +156,16 @@ fn same_seed_gives_bit_identical_weights() {
     let c = short_run(4, 900);
     assert!(a.agent.weights_equal(&b.agent).unwrap());
     assert!(!a.agent.weights_equal(&c.agent).unwrap());
+    // And the same file bytes, metadata included: the crate collects it in a `HashMap`, whose
+    // order differs from map to map, so with eight keys an unsorted header would differ.
+    let metadata: BTreeMap<String, String> =
+        (0..8).map(|k| (format!("key{k}"), k.to_string())).collect();
+    let file_a = a.agent.to_safetensors(metadata.clone()).unwrap();
+    let file_b = b.agent.to_safetensors(metadata).unwrap();
+    assert_eq!(file_a, file_b);
+    let mut reloaded = c.agent;
+    reloaded.load_safetensors(&file_a, "a").unwrap();
+    assert!(reloaded.weights_equal(&a.agent).unwrap());
 }
 
 /// Uniformly random battery actions, the reference a learner must clearly beat.
