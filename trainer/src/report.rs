@@ -496,15 +496,17 @@ struct VariantLabel {
     variant: fn(&bess_core::policy::PolicyManifest) -> String,
 }
 
-/// The table of one variants section: per pair, the shipped policy then its variants, each
-/// beside the price rule; returns one "NSW/uniform a–b % over n …" line per pair.
-fn variant_table(
+/// One variants section: `intro`, then per pair the shipped policy and its variants, each
+/// beside the price rule, then one "NSW/uniform a–b % over n …" line per pair.
+fn variant_section(
     md: &mut String,
+    intro: &str,
     variants: &[VariantRow],
     reports: &[PairReport],
     trained: &[TrainingRow],
     label: &VariantLabel,
-) -> Vec<String> {
+) {
+    let _ = writeln!(md, "{intro}\n");
     let _ = writeln!(
         md,
         "| region | distribution | {} | SAC gap % | worst gap % | price rule gap % | end ≥ 0.5 | SOC viol. | throughput kWh |\n|---|---|---|---|---|---|---|---|---|",
@@ -557,7 +559,7 @@ fn variant_table(
             );
         }
     }
-    spreads
+    let _ = writeln!(md, "\nMean gap: {}.\n", spreads.join("; "));
 }
 
 pub fn write(
@@ -808,12 +810,9 @@ pub fn write(
 
     let seeds = variant_rows(data, date, policies, "seeds", settings, &system)?;
     if !seeds.is_empty() {
-        let _ = writeln!(
-            md,
-            "## Seeds: how much of a gap is the training seed's luck\n\nThe same command with `--seed N --out policies/seeds/seedN`, on the same held-out days, beside the shipped policy of the pair.\n"
-        );
-        let spreads = variant_table(
+        variant_section(
             &mut md,
+            "## Seeds: how much of a gap is the training seed's luck\n\nThe same command with `--seed N --out policies/seeds/seedN`, on the same held-out days, beside the shipped policy of the pair.",
             &seeds,
             &reports,
             &trained,
@@ -827,17 +826,12 @@ pub fn write(
                 },
             },
         );
-        let _ = writeln!(md, "\nMean gap: {}.\n", spreads.join("; "));
     }
-
     let mappings = variant_rows(data, date, policies, "mapping", settings, &system)?;
     if !mappings.is_empty() {
-        let _ = writeln!(
-            md,
-            "## Action mapping: SPEC §3's linear map against the shipped headroom\n\nThe shipped policies map the agent's action `a` in [-1, 1] to `a × headroom × 1,000 kW`, saturating at the power limit, so full power is reached at `|a| = 1 / headroom` instead of at the tanh squash's asymptote. SAC's entropy term charges a saturated tanh for its vanishing Jacobian; with SPEC §3's linear map (headroom 1) the learned temperature makes running flat out cost about as much as it earns, and the policy stays at 92–99 % of full power where the optimum runs at 100 %. The rows below are the shipped command with `--action-headroom 1 --out policies/mapping/spec`, on the same held-out days.\n"
-        );
-        let spreads = variant_table(
+        variant_section(
             &mut md,
+            "## Action mapping: SPEC §3's linear map against the shipped headroom\n\nThe shipped policies map the agent's action `a` in [-1, 1] to `a × headroom × 1,000 kW`, saturating at the power limit, so full power is reached at `|a| = 1 / headroom` instead of at the tanh squash's asymptote. SAC's entropy term charges a saturated tanh for its vanishing Jacobian; with SPEC §3's linear map (headroom 1) the learned temperature makes running flat out cost about as much as it earns, and the policy stays at 92–99 % of full power where the optimum runs at 100 %. The rows below are the shipped command with `--action-headroom 1 --out policies/mapping/spec`, on the same held-out days.",
             &mappings,
             &reports,
             &trained,
@@ -847,7 +841,6 @@ pub fn write(
                 variant: |m| format!("{}", m.env.action_headroom),
             },
         );
-        let _ = writeln!(md, "\nMean gap: {}.\n", spreads.join("; "));
     }
 
     if !ablation.is_empty() {

@@ -746,6 +746,16 @@ mod tests {
         assert_eq!(env.t(), 0, "a rejected action must not advance time");
     }
 
+    /// Both constructors refuse `config`, and the error names `field`.
+    fn assert_rejected_by_name(config: EnvConfig, field: &str) {
+        let err = Environment::new(config.clone(), tiny_day(), NoiseModel::default())
+            .err()
+            .unwrap();
+        assert!(err.to_string().contains(field), "{err}");
+        let scenario = Scenario::from_realised(tiny_day());
+        assert!(Environment::with_scenario(config, scenario).is_err());
+    }
+
     #[test]
     fn out_of_range_reward_settings_are_rejected_by_name() {
         for (reward, field) in [
@@ -775,12 +785,7 @@ mod tests {
                 reward,
                 ..Default::default()
             };
-            let err = Environment::new(config.clone(), tiny_day(), NoiseModel::default())
-                .err()
-                .unwrap();
-            assert!(err.to_string().contains(field), "{err}");
-            let scenario = Scenario::from_realised(tiny_day());
-            assert!(Environment::with_scenario(config, scenario).is_err());
+            assert_rejected_by_name(config, field);
         }
     }
 
@@ -838,10 +843,7 @@ mod tests {
                 action_headroom: headroom,
                 ..Default::default()
             };
-            let err = Environment::new(config, tiny_day(), NoiseModel::default())
-                .err()
-                .unwrap();
-            assert!(err.to_string().contains("action_headroom"), "{err}");
+            assert_rejected_by_name(config, "action_headroom");
         }
     }
 
@@ -882,10 +884,7 @@ mod tests {
             },
             ..Default::default()
         };
-        let err = Environment::new(config, tiny_day(), NoiseModel::default())
-            .err()
-            .unwrap();
-        assert!(err.to_string().contains("capacity_kwh"), "{err}");
+        assert_rejected_by_name(config, "capacity_kwh");
     }
 
     #[test]
