@@ -102,8 +102,9 @@ pub struct RewardConfig {
     pub end_target_margin: f64,
     /// Linear and savings modes: the soft-window penalty counts SOC outside `[soc_soft_min +
     /// soc_window_margin, soc_soft_max - soc_window_margin]`. For the same reason as the end
-    /// margin: a policy aiming at the window's edge crosses it by a hair on some days (0.801
-    /// on VIC), and the SPEC counts every such interval as a violation.
+    /// margin: a policy aiming at the window's edge crosses it slightly on some days (0.801 on
+    /// a traced VIC day, 0.8077 at worst in SA), and the SPEC counts every such interval as a
+    /// violation. Off (0) in the shipped policies: ARCHITECTURE.md has the trade-off.
     pub soc_window_margin: f64,
 }
 
@@ -194,7 +195,8 @@ impl Default for EnvConfig {
     }
 }
 
-/// Largest `action_headroom` accepted: beyond it most of the agent's range would be clipped.
+/// Largest `action_headroom` accepted: beyond it more than half of the agent's range would be
+/// flat at full power, where the critic gives the actor no gradient.
 pub const ACTION_HEADROOM_MAX: f64 = 2.0;
 
 impl EnvConfig {
