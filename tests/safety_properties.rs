@@ -1,9 +1,12 @@
 //! Property tests of the safety layer (SPEC §3): whatever is proposed, the executed set point
 //! balances power exactly, respects every bound, never exports, and is the paper's rescale
-//! whenever that rescale is feasible.
+//! whenever that rescale is feasible. And the environment's SOC guard (`SocGuard`), which acts
+//! before the layer, keeps the soft window and the end target whatever the agent does.
 
-use bess_core::SystemConfig;
+use bess_core::env::{EnvConfig, Environment, SocGuard};
 use bess_core::safety::{BALANCE_TOLERANCE_KW, RESCALE_MIN_SUM_KW, SafetyLayer};
+use bess_core::{Distribution, NoiseModel, SystemConfig};
+use bess_tests::{REGIONS, profile};
 use proptest::prelude::*;
 
 fn system() -> impl Strategy<Value = SystemConfig> {
@@ -97,4 +100,80 @@ proptest! {
             }
         }
     }
+}
+
+/// One shipped region's day under `noise`, stepped through the environment with the SOC guard
+/// on, from random actions (biased to the extremes, where the guard has work to do). Returns
+/// the SOC after every interval and whether the safety layer corrected anything.
+fn guarded_day(
+    region: &str,
+    dist: Distribution,
+    day_seed: u64,
+    actions: &[f64],
+) -> (Vec<f64>, bool) {
+    let config = EnvConfig {
+        action_headroom: 1.2,
+        soc_guard: SocGuard::WindowAndTarget,
+        ..EnvConfig::default()
+    };
+    let noise = NoiseModel::new(dist, 0.1).unwrap();
+    let mut env = Environment::new(config, profile(region), noise).unwrap();
+    env.reset(Some(day_seed));
+    let (mut socs, mut corrected) = (Vec::new(), false);
+    for &a in actions {
+        let step = env.step(&[a]).unwrap();
+        socs.push(step.info.outcome.soc_after);
+        corrected |= step.info.outcome.safety.corrections.any();
+        if step.terminated {
+            break;
+        }
+    }
+    (socs, corrected)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+
+    /// The guard's promise: whatever the agent does, no interval leaves the soft window and the
+    /// day ends at the target, on the real days, with noise.
+    #[test]
+    fn soc_guard_keeps_the_window_and_the_end_target(
+        region in proptest::sample::select(REGIONS.to_vec()),
+        dist in proptest::sample::select(vec![Distribution::Uniform, Distribution::Normal, Distribution::Beta]),
+        day_seed in 0..1_000u64,
+        actions in proptest::collection::vec(prop_oneof![Just(-1.0), Just(1.0), -1.0..=1.0f64], 48),
+    ) {
+        let system = SystemConfig::default();
+        let (socs, _) = guarded_day(region, dist, day_seed, &actions);
+        prop_assert_eq!(socs.len(), 48);
+        for (t, &soc) in socs.iter().enumerate() {
+            prop_assert!(!system.outside_soft_window(soc), "{region} t = {t}: soc {soc}");
+        }
+        prop_assert!(system.meets_end_target(socs[47]), "{region}: ends at {}", socs[47]);
+    }
+}
+
+#[test]
+fn without_the_guard_the_same_actions_leave_the_window() {
+    // Discharging flat out all day: the guard stops at 0.2 and then at the target's reach.
+    let system = SystemConfig::default();
+    let (guarded, corrected) = guarded_day("NSW", Distribution::Uniform, 7, &[1.0; 48]);
+    assert!(
+        !corrected,
+        "the guard acts before the safety layer, which has nothing to do"
+    );
+    assert!(guarded.iter().all(|&s| !system.outside_soft_window(s)));
+    assert!((guarded[47] - 0.5).abs() < 1e-9, "ends at {}", guarded[47]);
+    let mut env = Environment::new(
+        EnvConfig::default(),
+        profile("NSW"),
+        NoiseModel::new(Distribution::Uniform, 0.1).unwrap(),
+    )
+    .unwrap();
+    env.reset(Some(7));
+    let unguarded: Vec<f64> = (0..48)
+        .map(|_| env.step(&[1.0]).unwrap().info.outcome.soc_after)
+        .collect();
+    assert!(unguarded.iter().any(|&s| system.outside_soft_window(s)));
+    assert!(!system.meets_end_target(unguarded[47]));
 }

@@ -3,7 +3,7 @@
 use bess_trainer::{adam, aemo, bench, evaluation, profiles, training};
 
 use anyhow::{Context, Result, bail};
-use bess_core::env::{ActionMode, EnvConfig, ObsMode, RewardConfig, RewardMode};
+use bess_core::env::{ActionMode, EnvConfig, ObsMode, RewardConfig, RewardMode, SocGuard};
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
 use bess_trainer::sac::SacConfig;
 use clap::{Args, Parser, Subcommand};
@@ -118,6 +118,10 @@ struct TrainSacArgs {
     /// saturating at the limit (1 is SPEC §3's linear mapping; at most 2).
     #[arg(long, default_value_t = EnvConfig::default().action_headroom)]
     action_headroom: f64,
+    /// Hold the battery set point inside the soft window and the end target's reach, in the
+    /// action mapping before the safety layer (`SocGuard::WindowAndTarget`; off is SPEC §3).
+    #[arg(long)]
+    soc_guard: bool,
     /// Linear and savings rewards: the end shortfall costs this many times its buy-back value
     /// at the day's highest realised tariff (SPEC §3 asks for more than the energy is worth).
     #[arg(long, default_value_t = RewardConfig::default().end_shortfall_multiple)]
@@ -627,6 +631,11 @@ fn train_sac(args: TrainSacArgs) -> Result<()> {
             ..RewardConfig::default()
         },
         action_headroom: args.action_headroom,
+        soc_guard: if args.soc_guard {
+            SocGuard::WindowAndTarget
+        } else {
+            SocGuard::Off
+        },
     };
     let dists = distributions(&args.dist)?;
     let pairs: Vec<(&str, Distribution)> = regions(&args.region)?

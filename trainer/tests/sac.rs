@@ -183,6 +183,7 @@ impl Controller for RandomPolicy {
             ctx.scenario.realised.required_kw(ctx.t),
             &[a],
             1.0,
+            (-ctx.system.battery_power_kw, ctx.system.battery_power_kw),
         );
         SetPoint::GridAndBattery {
             grid_kw,

@@ -158,6 +158,36 @@ impl SystemConfig {
         soc + dt_h * (self.eta_charge * p_ch - p_dis / self.eta_discharge) / self.capacity_kwh
     }
 
+    /// Battery power (kW, discharge > 0) that moves `soc` to `soc_target` in one interval: the
+    /// inverse of `next_soc`, before the power limit.
+    #[inline]
+    pub fn battery_kw_to_reach(&self, soc: f64, soc_target: f64, dt_h: f64) -> f64 {
+        if soc_target <= soc {
+            (soc - soc_target) * self.capacity_kwh * self.eta_discharge / dt_h
+        } else {
+            -(soc_target - soc) * self.capacity_kwh / (self.eta_charge * dt_h)
+        }
+    }
+
+    /// Battery set points `(lo, hi)` in kW that keep the SOC after this interval inside the
+    /// soft window and no lower than the day's-end target less what `intervals_after` more
+    /// intervals of charging at full power can add: from there the target is still reachable.
+    /// Within the power limit; where the two cannot both hold (SOC below the reach floor, say,
+    /// after a start outside the window) the end target wins, and the range forces a charge.
+    pub fn guarded_battery_range(&self, soc: f64, dt_h: f64, intervals_after: usize) -> (f64, f64) {
+        let charge_per_interval =
+            dt_h * self.eta_charge * self.battery_power_kw / self.capacity_kwh;
+        let floor = (self.soc_end_target - intervals_after as f64 * charge_per_interval)
+            .max(self.soc_soft_min);
+        let p = self.battery_power_kw;
+        let hi = self.battery_kw_to_reach(soc, floor, dt_h).clamp(-p, p);
+        let lo = self
+            .battery_kw_to_reach(soc, self.soc_soft_max, dt_h)
+            .clamp(-p, p)
+            .min(hi);
+        (lo, hi)
+    }
+
     /// Largest discharge (kW, >= 0) the hard SOC floor 0 allows this interval, within the power limit.
     #[inline]
     pub fn max_discharge_kw(&self, soc: f64, dt_h: f64) -> f64 {
@@ -182,10 +212,13 @@ impl SystemConfig {
     }
 
     /// How far `soc` lies outside the soft window (0 inside it), as a fraction of capacity.
+    /// Within `SOC_TOLERANCE` of the window counts as inside, as in `outside_soft_window`, so
+    /// the size and the count of violations agree.
     pub fn window_excursion(&self, soc: f64) -> f64 {
-        (self.soc_soft_min - soc)
-            .max(soc - self.soc_soft_max)
-            .max(0.0)
+        if !self.outside_soft_window(soc) {
+            return 0.0;
+        }
+        (self.soc_soft_min - soc).max(soc - self.soc_soft_max)
     }
 
     pub fn meets_end_target(&self, soc_end: f64) -> bool {
@@ -232,5 +265,48 @@ mod tests {
         // Charging stores only 95 % of what is drawn.
         let after = c.next_soc(0.5, -1000.0, 0.5);
         assert!((after - (0.5 + 0.95 * 500.0 / 20_000.0)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn battery_kw_to_reach_inverts_next_soc() {
+        let c = SystemConfig::default();
+        for (soc, target) in [(0.8, 0.79), (0.3, 0.31), (0.5, 0.5), (0.21, 0.2)] {
+            let p = c.battery_kw_to_reach(soc, target, 0.5);
+            assert!(
+                (c.next_soc(soc, p, 0.5) - target).abs() < 1e-15,
+                "{soc} -> {target}"
+            );
+        }
+    }
+
+    #[test]
+    fn guarded_range_ends_on_the_window_and_the_target_reach() {
+        let c = SystemConfig::default();
+        let dt = 0.5;
+        // One interval at full charge adds 0.95 × 500 / 20,000 = 0.02375.
+        let step = 0.02375;
+        // Mid-window, early in the day: the power limit binds both ways.
+        assert_eq!(c.guarded_battery_range(0.5, dt, 40), (-1000.0, 1000.0));
+        // Near the ceiling: charging stops at 0.8 exactly.
+        let (lo, hi) = c.guarded_battery_range(0.79, dt, 40);
+        assert!((c.next_soc(0.79, lo, dt) - 0.8).abs() < 1e-15);
+        assert_eq!(hi, 1000.0);
+        // Near the floor: discharging stops at 0.2.
+        let (_, hi) = c.guarded_battery_range(0.205, dt, 40);
+        assert!((c.next_soc(0.205, hi, dt) - 0.2).abs() < 1e-15);
+        // Three intervals before the end, the floor is 0.5 - 2 × 0.02375 after this one.
+        let (_, hi) = c.guarded_battery_range(0.47, dt, 2);
+        assert!(hi < 1000.0);
+        assert!((c.next_soc(0.47, hi, dt) - (0.5 - 2.0 * step)).abs() < 1e-12);
+        // At the floor itself, the last intervals must charge flat out.
+        let floor = 0.5 - 3.0 * step;
+        assert_eq!(c.guarded_battery_range(floor, dt, 2), (-1000.0, -1000.0));
+        // Last interval: no discharge below the target.
+        let (_, hi) = c.guarded_battery_range(0.52, dt, 0);
+        assert!((c.next_soc(0.52, hi, dt) - 0.5).abs() < 1e-15);
+        // Above the window (a user's start at 0.95): it must discharge, as fast as it can.
+        assert_eq!(c.guarded_battery_range(0.95, dt, 40), (1000.0, 1000.0));
+        // Below the reach floor, the target wins and the range forces full charge.
+        assert_eq!(c.guarded_battery_range(0.1, dt, 1), (-1000.0, -1000.0));
     }
 }

@@ -74,6 +74,24 @@ impl ActionMode {
     }
 }
 
+/// A limit on the agent's battery set point, applied in the action mapping, before the safety
+/// layer (a "shield" in the sense of Alshiekh et al., "Safe Reinforcement Learning via
+/// Shielding", AAAI 2018). The safety layer keeps SOC inside the hard limits whatever the
+/// action; the guard is for the soft window and the day's-end target, which the SPEC leaves to
+/// the solver.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SocGuard {
+    /// SPEC §3 as written: the agent's battery power is only held to the power limit.
+    #[default]
+    Off,
+    /// The battery set point is held to what keeps the SOC after the interval inside the soft
+    /// window and no lower than what still reaches the day's-end target by charging at full
+    /// power in every interval left (`SystemConfig::guarded_battery_range`). The same limits
+    /// the price rule keeps (`baselines::PriceRule`), and the optimum's constraints.
+    WindowAndTarget,
+}
+
 /// Reward weights; `Default` holds SPEC §3's values.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -180,6 +198,9 @@ pub struct EnvConfig {
     /// saturated action for the tanh's vanishing Jacobian (about $3 an interval on VIC), which
     /// otherwise keeps the policy at 92–99 % of full power where the optimum runs flat out.
     pub action_headroom: f64,
+    /// Whether the mapped battery set point is held inside the soft window and the end
+    /// target's reach (`SocGuard`). Off is SPEC §3 as written.
+    pub soc_guard: SocGuard,
 }
 
 impl Default for EnvConfig {
@@ -191,6 +212,7 @@ impl Default for EnvConfig {
             reward_mode: RewardMode::default(),
             reward: RewardConfig::default(),
             action_headroom: 1.0,
+            soc_guard: SocGuard::Off,
         }
     }
 }
@@ -213,6 +235,35 @@ impl EnvConfig {
             });
         }
         Ok(())
+    }
+
+    /// The agent's `action` at interval `t` of `scenario`, from `soc`, as kW set points
+    /// `(p_g, p_b)` for the safety layer: `map_action` with this config's headroom and guard.
+    /// The environment's `step` and `SacPolicy` both call it, so training and inference map
+    /// actions alike.
+    #[inline]
+    pub fn set_points(
+        &self,
+        scenario: &Scenario,
+        t: usize,
+        soc: f64,
+        action: &[f64],
+    ) -> (f64, f64) {
+        let system = &self.system;
+        let battery_range = match self.soc_guard {
+            SocGuard::Off => (-system.battery_power_kw, system.battery_power_kw),
+            SocGuard::WindowAndTarget => {
+                system.guarded_battery_range(soc, scenario.dt_h(), scenario.len() - t - 1)
+            }
+        };
+        map_action(
+            self.action_mode,
+            system,
+            scenario.realised.required_kw(t),
+            action,
+            self.action_headroom,
+            battery_range,
+        )
     }
 }
 
@@ -375,9 +426,11 @@ pub fn observation_bounds(mode: ObsMode, system: &SystemConfig) -> (Vec<f64>, Ve
 }
 
 /// The agent's action in `[-1, 1]^n` (clamped to it) as kW set points: `(p_g, p_b)`. The
-/// battery's is scaled by `headroom` (`EnvConfig::action_headroom`) and saturates at the power
-/// limit, so `|a| >= 1 / headroom` is full power and the battery mode's `p_g = R - p_b` still
-/// balances: the safety layer's counts keep meaning what the physics made it do.
+/// battery's is scaled by `headroom` (`EnvConfig::action_headroom`), saturates at the power
+/// limit, so `|a| >= 1 / headroom` is full power, and is then held to `battery_range` (kW,
+/// `lo <= hi`: the power limit, or the `SocGuard`'s range). All of this happens before the
+/// battery mode proposes `p_g = R - p_b`, so the pair still balances and the safety layer's
+/// counts keep meaning what the physics made it do.
 #[inline]
 pub fn map_action(
     mode: ActionMode,
@@ -385,9 +438,12 @@ pub fn map_action(
     required_kw: f64,
     action: &[f64],
     headroom: f64,
+    battery_range: (f64, f64),
 ) -> (f64, f64) {
-    let battery_kw =
-        |a: f64| (a.clamp(-1.0, 1.0) * headroom).clamp(-1.0, 1.0) * system.battery_power_kw;
+    let battery_kw = |a: f64| {
+        ((a.clamp(-1.0, 1.0) * headroom).clamp(-1.0, 1.0) * system.battery_power_kw)
+            .clamp(battery_range.0, battery_range.1)
+    };
     match mode {
         ActionMode::Paper => {
             let grid = (action[0].clamp(-1.0, 1.0) + 1.0) / 2.0 * system.grid_max_kw;
@@ -595,8 +651,9 @@ impl Environment {
         }
         let system = &self.config.system;
         let required = self.scenario.realised.required_kw(self.t);
-        let (grid, battery) =
-            map_action(mode, system, required, action, self.config.action_headroom);
+        let (grid, battery) = self
+            .config
+            .set_points(&self.scenario, self.t, self.soc, action);
         let outcome = simulate_interval(system, &self.scenario, self.t, self.soc, grid, battery);
         self.t += 1;
         self.soc = outcome.soc_after;
@@ -810,7 +867,9 @@ mod tests {
                     ActionMode::Battery => vec![a],
                     ActionMode::Paper => vec![0.0, a],
                 };
-                let (grid, battery) = map_action(mode, &system, required, &action, headroom);
+                let full_range = (-system.battery_power_kw, system.battery_power_kw);
+                let (grid, battery) =
+                    map_action(mode, &system, required, &action, headroom, full_range);
                 assert!(
                     (battery - expected_kw).abs() < 1e-9,
                     "{mode:?} a = {a}, headroom {headroom}: {battery} kW"

@@ -5,7 +5,7 @@
 //! (`PolicyManifest`: what the network expects and how it was made). This module reads them
 //! without candle, with nalgebra, so the browser can act with the same weights.
 
-use crate::env::{EnvConfig, map_action, observe};
+use crate::env::{EnvConfig, observe};
 use crate::solver::{Controller, DecisionContext, SetPoint};
 use nalgebra::{DMatrix, DVector};
 use safetensors::SafeTensors;
@@ -274,13 +274,12 @@ impl Controller for SacPolicy {
     fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
         let obs = observe(self.env.obs_mode, ctx.scenario, ctx.t, ctx.soc);
         let action = self.net.act(obs.as_slice());
-        let (grid_kw, battery_kw) = map_action(
-            self.env.action_mode,
-            ctx.system,
-            ctx.scenario.realised.required_kw(ctx.t),
-            &action,
-            self.env.action_headroom,
-        );
+        // The system is the day's (the page may change it); the mapping is the manifest's.
+        let mapping = EnvConfig {
+            system: ctx.system.clone(),
+            ..self.env.clone()
+        };
+        let (grid_kw, battery_kw) = mapping.set_points(ctx.scenario, ctx.t, ctx.soc, &action);
         SetPoint::GridAndBattery {
             grid_kw,
             battery_kw,
