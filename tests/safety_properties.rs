@@ -5,7 +5,7 @@
 
 use bess_core::env::{EnvConfig, Environment, SocGuard};
 use bess_core::safety::{BALANCE_TOLERANCE_KW, RESCALE_MIN_SUM_KW, SafetyLayer};
-use bess_core::{Distribution, NoiseModel, SystemConfig};
+use bess_core::{Distribution, NoiseModel, Scenario, SystemConfig};
 use bess_tests::{REGIONS, profile};
 use proptest::prelude::*;
 
@@ -102,23 +102,17 @@ proptest! {
     }
 }
 
-/// One shipped region's day under `noise`, stepped through the environment with the SOC guard
-/// on, from random actions (biased to the extremes, where the guard has work to do). Returns
-/// the SOC after every interval and whether the safety layer corrected anything.
-fn guarded_day(
-    region: &str,
-    dist: Distribution,
-    day_seed: u64,
-    actions: &[f64],
-) -> (Vec<f64>, bool) {
-    let config = EnvConfig {
+fn guarded_config() -> EnvConfig {
+    EnvConfig {
         action_headroom: 1.2,
         soc_guard: SocGuard::WindowAndTarget,
         ..EnvConfig::default()
-    };
-    let noise = NoiseModel::new(dist, 0.1).unwrap();
-    let mut env = Environment::new(config, profile(region), noise).unwrap();
-    env.reset(Some(day_seed));
+    }
+}
+
+/// Step `env` through its day from `actions`; returns the SOC after every interval and
+/// whether the safety layer corrected anything.
+fn run(env: &mut Environment, actions: &[f64]) -> (Vec<f64>, bool) {
     let (mut socs, mut corrected) = (Vec::new(), false);
     for &a in actions {
         let step = env.step(&[a]).unwrap();
@@ -131,25 +125,46 @@ fn guarded_day(
     (socs, corrected)
 }
 
-proptest! {
-    #![proptest_config(ProptestConfig::with_cases(300))]
+/// One shipped region's day under `dist`, with the SOC guard on.
+fn guarded_day(
+    region: &str,
+    dist: Distribution,
+    day_seed: u64,
+    actions: &[f64],
+) -> (Vec<f64>, bool) {
+    let noise = NoiseModel::new(dist, 0.1).unwrap();
+    let mut env = Environment::new(guarded_config(), profile(region), noise).unwrap();
+    env.reset(Some(day_seed));
+    run(&mut env, actions)
+}
 
-    /// The guard's promise: whatever the agent does, no interval leaves the soft window and the
-    /// day ends at the target, on the real days, with noise.
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(500))]
+
+    /// The guard's promise: whatever the agent does (random actions, biased to the extremes
+    /// where the guard has work to do), no interval leaves the soft window and the day ends at
+    /// the target, on the real days, with noise, as long as the safety layer did not have to
+    /// cut the battery's power (`guard_fails_only_where_the_grid_limit_cuts_the_charge`).
     #[test]
     fn soc_guard_keeps_the_window_and_the_end_target(
         region in proptest::sample::select(REGIONS.to_vec()),
-        dist in proptest::sample::select(vec![Distribution::Uniform, Distribution::Normal, Distribution::Beta]),
+        dist in proptest::sample::select(Distribution::PAPER_FIVE.to_vec()),
         day_seed in 0..1_000u64,
         actions in proptest::collection::vec(prop_oneof![Just(-1.0), Just(1.0), -1.0..=1.0f64], 48),
     ) {
         let system = SystemConfig::default();
-        let (socs, _) = guarded_day(region, dist, day_seed, &actions);
+        let (socs, corrected) = guarded_day(region, dist, day_seed, &actions);
         prop_assert_eq!(socs.len(), 48);
-        for (t, &soc) in socs.iter().enumerate() {
-            prop_assert!(!system.outside_soft_window(soc), "{region} t = {t}: soc {soc}");
+        // Bounded noise never takes the grid to its limit on the shipped days.
+        if matches!(dist, Distribution::Uniform | Distribution::Beta) {
+            prop_assert!(!corrected);
         }
-        prop_assert!(system.meets_end_target(socs[47]), "{region}: ends at {}", socs[47]);
+        if !corrected {
+            for (t, &soc) in socs.iter().enumerate() {
+                prop_assert!(!system.outside_soft_window(soc), "{region} t = {t}: soc {soc}");
+            }
+            prop_assert!(system.meets_end_target(socs[47]), "{region}: ends at {}", socs[47]);
+        }
     }
 }
 
@@ -171,9 +186,65 @@ fn without_the_guard_the_same_actions_leave_the_window() {
     )
     .unwrap();
     env.reset(Some(7));
-    let unguarded: Vec<f64> = (0..48)
-        .map(|_| env.step(&[1.0]).unwrap().info.outcome.soc_after)
-        .collect();
+    let (unguarded, _) = run(&mut env, &[1.0; 48]);
     assert!(unguarded.iter().any(|&s| system.outside_soft_window(s)));
     assert!(!system.meets_end_target(unguarded[47]));
+}
+
+#[test]
+fn guard_counts_the_grid_limit_of_the_forecast() {
+    // A grid of 3,500 kW leaves the battery 500 kW to charge with at the forecast's 3,000 kW
+    // peak: the floor rises to match, and a day of full discharge still ends at the target.
+    let system = SystemConfig {
+        grid_max_kw: 3_500.0,
+        ..SystemConfig::default()
+    };
+    let config = EnvConfig {
+        system: system.clone(),
+        ..guarded_config()
+    };
+    let day = profile("NSW");
+    let mut env = Environment::with_scenario(config, Scenario::from_realised(day)).unwrap();
+    env.reset(None);
+    let mut socs = Vec::new();
+    for _ in 0..48 {
+        let step = env.step(&[1.0]).unwrap();
+        let (info, safety) = (&step.info, &step.info.outcome.safety);
+        // The forced charge fills the grid to its limit; the layer's clip, where it counts
+        // one, is round-off.
+        assert!(
+            (safety.grid_kw - info.mapped_grid_kw).abs() < 1e-6,
+            "{info:?}"
+        );
+        assert!(
+            (safety.battery_kw - info.mapped_battery_kw).abs() < 1e-6,
+            "{info:?}"
+        );
+        socs.push(step.info.outcome.soc_after);
+    }
+    assert!(socs.iter().all(|&s| !system.outside_soft_window(s)));
+    assert!(system.meets_end_target(socs[47]), "ends at {}", socs[47]);
+}
+
+#[test]
+fn guard_fails_only_where_the_grid_limit_cuts_the_charge() {
+    // The realised evening is 50 % above the forecast: charging flat out at the end would need
+    // more than the grid's 5,000 kW, the safety layer cuts the charge (and says so), and the
+    // day ends short of the target. The guard knows only the forecast, like the agent.
+    let system = SystemConfig::default();
+    let forecast = profile("NSW");
+    let mut realised = forecast.clone();
+    for t in 36..48 {
+        realised.demand_kw[t] = 4_600.0 + realised.pv_kw[t];
+    }
+    let scenario = Scenario {
+        realised,
+        ..Scenario::from_realised(forecast)
+    };
+    let mut env = Environment::with_scenario(guarded_config(), scenario).unwrap();
+    env.reset(None);
+    let (socs, corrected) = run(&mut env, &[1.0; 48]);
+    assert!(corrected);
+    assert!(socs.iter().all(|&s| !system.outside_soft_window(s)));
+    assert!(!system.meets_end_target(socs[47]), "ends at {}", socs[47]);
 }

@@ -33,7 +33,8 @@ struct TrainingRow {
     stem: String,
     command: String,
     seed: u64,
-    action_headroom: f64,
+    /// The action mapping (`mapping_label`).
+    mapping: String,
     steps: u64,
     kept_step: u64,
     wall_time_s: f64,
@@ -55,7 +56,7 @@ fn training_rows(policies: &Path) -> Result<Vec<TrainingRow>> {
                 stem: training::policy_stem(region, dist),
                 command: t["command"].as_str().unwrap_or("?").to_string(),
                 seed: t["seed"].as_u64().unwrap_or(0),
-                action_headroom: manifest.env.action_headroom,
+                mapping: mapping_label(&manifest.env),
                 steps,
                 kept_step: e["step"].as_u64().unwrap_or(steps),
                 wall_time_s: number(&t["wall_time_s"]),
@@ -65,6 +66,15 @@ fn training_rows(policies: &Path) -> Result<Vec<TrainingRow>> {
         }
     }
     Ok(rows)
+}
+
+/// How a policy maps its action: the headroom and whether the SOC guard is on.
+fn mapping_label(env: &bess_core::env::EnvConfig) -> String {
+    let guard = match env.soc_guard {
+        bess_core::env::SocGuard::Off => "off",
+        bess_core::env::SocGuard::WindowAndTarget => "on",
+    };
+    format!("headroom {}, SOC guard {guard}", env.action_headroom)
 }
 
 fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
@@ -509,7 +519,7 @@ fn variant_section(
     let _ = writeln!(md, "{intro}\n");
     let _ = writeln!(
         md,
-        "| region | distribution | {} | SAC gap % | worst gap % | price rule gap % | end ≥ 0.5 | SOC viol. | throughput kWh |\n|---|---|---|---|---|---|---|---|---|",
+        "| region | distribution | {} | SAC gap % | worst gap % | price rule gap % | end ≥ 0.5 | mean end SOC | SOC viol. | worst kWh past window | throughput kWh |\n|---|---|---|---|---|---|---|---|---|---|---|",
         label.column
     );
     let mut pairs: Vec<(&str, &str)> = Vec::new();
@@ -550,11 +560,13 @@ fn variant_section(
         for (name, s) in &rows {
             let _ = writeln!(
                 md,
-                "| {region} | {distribution} | {name} | {:.2} | {:.2} | {rule:.2} | {:.0} % | {:.2} | {:.0} |",
+                "| {region} | {distribution} | {name} | {:.2} | {:.2} | {rule:.2} | {:.0} % | {:.3} | {:.2} | {:.0} | {:.0} |",
                 s.summary.mean.gap_pct,
                 s.summary.worst.gap_pct,
                 100.0 * s.summary.share_meeting_end_target,
+                s.summary.mean.soc_end,
                 s.mean_soc_violations,
+                s.summary.worst.window_excursion_kwh,
                 s.summary.mean.throughput_kwh
             );
         }
@@ -774,16 +786,13 @@ pub fn write(
         let mut commands: Vec<&str> = trained.iter().map(|r| r.command.as_str()).collect();
         commands.sort_unstable();
         commands.dedup();
-        let mut headrooms: Vec<String> = trained
-            .iter()
-            .map(|r| format!("{}", r.action_headroom))
-            .collect();
-        headrooms.sort_unstable();
-        headrooms.dedup();
+        let mut mappings: Vec<&str> = trained.iter().map(|r| r.mapping.as_str()).collect();
+        mappings.sort_unstable();
+        mappings.dedup();
         let _ = writeln!(
             md,
-            "## How the shipped SAC policies were trained\n\nSavings reward, battery action mode with action headroom {} (below), `unc` observation, the SPEC §4.1 settings; the checkpoint kept is the one with the lowest gap on 20 validation days (seeds 900,000 on) among those meeting the end target on ≥ 95 % of them. Commands (from the manifests):\n",
-            headrooms.join(", ")
+            "## How the shipped SAC policies were trained\n\nSavings reward, battery action mode ({}: see \"Action mapping\" below), `unc` observation, the SPEC §4.1 settings; the checkpoint kept is the one with the lowest gap on 20 validation days (seeds 900,000 on) among those meeting the end target on ≥ 95 % of them. Commands (from the manifests):\n",
+            mappings.join("; ")
         );
         for c in &commands {
             let _ = writeln!(md, "- `{c}`");
@@ -831,14 +840,14 @@ pub fn write(
     if !mappings.is_empty() {
         variant_section(
             &mut md,
-            "## Action mapping: SPEC §3's linear map against the shipped headroom\n\nThe shipped policies map the agent's action `a` in [-1, 1] to `a × headroom × 1,000 kW`, saturating at the power limit, so full power is reached at `|a| = 1 / headroom` instead of at the tanh squash's asymptote. SAC's entropy term charges a saturated tanh for its vanishing Jacobian; with SPEC §3's linear map (headroom 1) the learned temperature makes running flat out cost about as much as it earns, and the policy stays at 92–99 % of full power where the optimum runs at 100 %. The rows below are the shipped command with `--action-headroom 1 --out policies/mapping/spec`, on the same held-out days.",
+            "## Action mapping: SPEC §3's linear map, the headroom and the SOC guard\n\nThe shipped policies map the agent's action `a` in [-1, 1] to `a × headroom × 1,000 kW`, saturating at the power limit, so full power is reached at `|a| = 1 / headroom` instead of at the tanh squash's asymptote. SAC's entropy term charges a saturated tanh for its vanishing Jacobian; with SPEC §3's linear map (headroom 1) the learned temperature makes running flat out cost about as much as it earns, and the policy stays at 92–99 % of full power where the optimum runs at 100 %.\n\nThe SOC guard then holds the battery set point to what keeps the SOC inside the soft window and high enough to reach the 0.5 end target by charging flat out in the intervals left: the limits the price rule keeps, and constraints of the optimum and the day-ahead schedule. It acts before the safety layer (which still guards the hard limits and the power balance), so the agent can push to the window's edge or to the end target's reach and land on it exactly. Without it a policy must keep a margin it learns only roughly: it crosses 0.8 on some days and ends at 0.51–0.53, buying back in the day's last intervals energy the optimum never stored. With the guard the end-target margin of the reward is 0 (`--end-target-margin 0`), because the target can no longer be missed.\n\nThe rows below are the shipped command without `--soc-guard --end-target-margin 0` (`policies/mapping/headroom`) and, in addition, with `--action-headroom 1` (`policies/mapping/spec`), on the same held-out days.",
             &mappings,
             &reports,
             &trained,
             &VariantLabel {
-                column: "headroom",
-                shipped: |r| format!("{}", r.action_headroom),
-                variant: |m| format!("{}", m.env.action_headroom),
+                column: "mapping",
+                shipped: |r| r.mapping.clone(),
+                variant: |m| mapping_label(&m.env),
             },
         );
     }

@@ -279,6 +279,24 @@ fn wrong_shape_or_version_is_a_clear_error() {
         "{err}"
     );
 
+    // An unknown guard is refused by name; a manifest from before the guard existed (no
+    // `soc_guard` field) loads with it off, as it was trained.
+    let mut value = serde_json::to_value(&trained.manifest).unwrap();
+    value["env"]["soc_guard"] = "sometimes".into();
+    let err = SacPolicy::load(&value.to_string(), &weights, "p")
+        .err()
+        .unwrap();
+    let text = err.to_string();
+    assert!(
+        text.starts_with("p.json")
+            && text.contains("sometimes")
+            && text.contains("window-and-target"),
+        "{err}"
+    );
+    value["env"].as_object_mut().unwrap().remove("soc_guard");
+    let (old, _) = SacPolicy::load(&value.to_string(), &weights, "old").unwrap();
+    assert_eq!(old.env.soc_guard, bess_core::env::SocGuard::Off);
+
     let err =
         PolicyNet::from_safetensors(b"not a file", &trained.manifest.network, "junk.safetensors")
             .unwrap_err();

@@ -169,16 +169,23 @@ impl SystemConfig {
         }
     }
 
+    /// SOC that one interval of charging at full power adds when the district needs
+    /// `required_kw` from the grid: the battery's power limit, or less where the grid limit
+    /// leaves less room (`grid_max_kw - required_kw`).
+    #[inline]
+    pub fn charge_reach(&self, dt_h: f64, required_kw: f64) -> f64 {
+        let room = (self.grid_max_kw - required_kw).clamp(0.0, self.battery_power_kw);
+        dt_h * self.eta_charge * room / self.capacity_kwh
+    }
+
     /// Battery set points `(lo, hi)` in kW that keep the SOC after this interval inside the
-    /// soft window and no lower than the day's-end target less what `intervals_after` more
-    /// intervals of charging at full power can add: from there the target is still reachable.
-    /// Within the power limit; where the two cannot both hold (SOC below the reach floor, say,
-    /// after a start outside the window) the end target wins, and the range forces a charge.
-    pub fn guarded_battery_range(&self, soc: f64, dt_h: f64, intervals_after: usize) -> (f64, f64) {
-        let charge_per_interval =
-            dt_h * self.eta_charge * self.battery_power_kw / self.capacity_kwh;
-        let floor = (self.soc_end_target - intervals_after as f64 * charge_per_interval)
-            .max(self.soc_soft_min);
+    /// soft window and no lower than the day's-end target less `reach_after`, the SOC that
+    /// charging at full power in the intervals after this one can add (`charge_reach`): from
+    /// there the target is still reachable. Within the power limit; where the two cannot both
+    /// hold (SOC below the reach floor, say, after a start outside the window) the end target
+    /// wins, and the range forces a charge.
+    pub fn guarded_battery_range(&self, soc: f64, dt_h: f64, reach_after: f64) -> (f64, f64) {
+        let floor = (self.soc_end_target - reach_after).max(self.soc_soft_min);
         let p = self.battery_power_kw;
         let hi = self.battery_kw_to_reach(soc, floor, dt_h).clamp(-p, p);
         let lo = self
@@ -283,30 +290,44 @@ mod tests {
     fn guarded_range_ends_on_the_window_and_the_target_reach() {
         let c = SystemConfig::default();
         let dt = 0.5;
-        // One interval at full charge adds 0.95 × 500 / 20,000 = 0.02375.
+        // One interval at full charge adds 0.95 × 500 / 20,000 = 0.02375, unless the grid
+        // limit (5,000 kW) leaves less room than the battery's 1,000 kW.
         let step = 0.02375;
+        assert!((c.charge_reach(dt, 3_000.0) - step).abs() < 1e-15);
+        assert!((c.charge_reach(dt, 4_500.0) - step / 2.0).abs() < 1e-15);
+        assert_eq!(c.charge_reach(dt, 6_000.0), 0.0);
+        assert!((c.charge_reach(dt, -500.0) - step).abs() < 1e-15);
         // Mid-window, early in the day: the power limit binds both ways.
-        assert_eq!(c.guarded_battery_range(0.5, dt, 40), (-1000.0, 1000.0));
+        assert_eq!(
+            c.guarded_battery_range(0.5, dt, 40.0 * step),
+            (-1000.0, 1000.0)
+        );
         // Near the ceiling: charging stops at 0.8 exactly.
-        let (lo, hi) = c.guarded_battery_range(0.79, dt, 40);
+        let (lo, hi) = c.guarded_battery_range(0.79, dt, 40.0 * step);
         assert!((c.next_soc(0.79, lo, dt) - 0.8).abs() < 1e-15);
         assert_eq!(hi, 1000.0);
         // Near the floor: discharging stops at 0.2.
-        let (_, hi) = c.guarded_battery_range(0.205, dt, 40);
+        let (_, hi) = c.guarded_battery_range(0.205, dt, 40.0 * step);
         assert!((c.next_soc(0.205, hi, dt) - 0.2).abs() < 1e-15);
         // Three intervals before the end, the floor is 0.5 - 2 × 0.02375 after this one.
-        let (_, hi) = c.guarded_battery_range(0.47, dt, 2);
+        let (_, hi) = c.guarded_battery_range(0.47, dt, 2.0 * step);
         assert!(hi < 1000.0);
         assert!((c.next_soc(0.47, hi, dt) - (0.5 - 2.0 * step)).abs() < 1e-12);
         // At the floor itself, the last intervals must charge flat out.
         let floor = 0.5 - 3.0 * step;
-        assert_eq!(c.guarded_battery_range(floor, dt, 2), (-1000.0, -1000.0));
+        assert_eq!(
+            c.guarded_battery_range(floor, dt, 2.0 * step),
+            (-1000.0, -1000.0)
+        );
         // Last interval: no discharge below the target.
-        let (_, hi) = c.guarded_battery_range(0.52, dt, 0);
+        let (_, hi) = c.guarded_battery_range(0.52, dt, 0.0);
         assert!((c.next_soc(0.52, hi, dt) - 0.5).abs() < 1e-15);
         // Above the window (a user's start at 0.95): it must discharge, as fast as it can.
-        assert_eq!(c.guarded_battery_range(0.95, dt, 40), (1000.0, 1000.0));
+        assert_eq!(
+            c.guarded_battery_range(0.95, dt, 40.0 * step),
+            (1000.0, 1000.0)
+        );
         // Below the reach floor, the target wins and the range forces full charge.
-        assert_eq!(c.guarded_battery_range(0.1, dt, 1), (-1000.0, -1000.0));
+        assert_eq!(c.guarded_battery_range(0.1, dt, step), (-1000.0, -1000.0));
     }
 }

@@ -87,8 +87,10 @@ pub enum SocGuard {
     Off,
     /// The battery set point is held to what keeps the SOC after the interval inside the soft
     /// window and no lower than what still reaches the day's-end target by charging at full
-    /// power in every interval left (`SystemConfig::guarded_battery_range`). The same limits
-    /// the price rule keeps (`baselines::PriceRule`), and the optimum's constraints.
+    /// power in every interval left, within the grid limit at the forecast demand
+    /// (`SystemConfig::guarded_battery_range`). The same limits the price rule keeps
+    /// (`baselines::PriceRule`), and the optimum's constraints. Like the agent, it knows only
+    /// the forecast ahead: realised demand far above it can still leave a day short.
     WindowAndTarget,
 }
 
@@ -253,7 +255,14 @@ impl EnvConfig {
         let battery_range = match self.soc_guard {
             SocGuard::Off => (-system.battery_power_kw, system.battery_power_kw),
             SocGuard::WindowAndTarget => {
-                system.guarded_battery_range(soc, scenario.dt_h(), scenario.len() - t - 1)
+                // What the intervals left can recharge, as far as the forecast tells: an
+                // online controller does not know the realised demand ahead.
+                let dt = scenario.dt_h();
+                let forecast = &scenario.nominal;
+                let reach_after: f64 = (t + 1..scenario.len())
+                    .map(|i| system.charge_reach(dt, forecast.required_kw(i)))
+                    .sum();
+                system.guarded_battery_range(soc, dt, reach_after)
             }
         };
         map_action(
