@@ -33,8 +33,8 @@ struct TrainingRow {
     stem: String,
     command: String,
     seed: u64,
-    /// The action mapping (`mapping_label`).
-    mapping: String,
+    /// The action mapping and the discount (`recipe_label`).
+    recipe: String,
     steps: u64,
     kept_step: u64,
     wall_time_s: f64,
@@ -56,7 +56,7 @@ fn training_rows(policies: &Path) -> Result<Vec<TrainingRow>> {
                 stem: training::policy_stem(region, dist),
                 command: t["command"].as_str().unwrap_or("?").to_string(),
                 seed: t["seed"].as_u64().unwrap_or(0),
-                mapping: mapping_label(&manifest.env),
+                recipe: recipe_label(&manifest),
                 steps,
                 kept_step: e["step"].as_u64().unwrap_or(steps),
                 wall_time_s: number(&t["wall_time_s"]),
@@ -68,13 +68,21 @@ fn training_rows(policies: &Path) -> Result<Vec<TrainingRow>> {
     Ok(rows)
 }
 
-/// How a policy maps its action: the headroom and whether the SOC guard is on.
-fn mapping_label(env: &bess_core::env::EnvConfig) -> String {
+/// What sets a policy's recipe apart: the action headroom, the SOC guard, the discount and
+/// the reward's end-target margin.
+fn recipe_label(manifest: &bess_core::policy::PolicyManifest) -> String {
+    let env = &manifest.env;
     let guard = match env.soc_guard {
         bess_core::env::SocGuard::Off => "off",
         bess_core::env::SocGuard::WindowAndTarget => "on",
     };
-    format!("headroom {}, SOC guard {guard}", env.action_headroom)
+    let gamma = manifest.training["sac"]["gamma"]
+        .as_f64()
+        .map_or("?".into(), |g| g.to_string());
+    format!(
+        "headroom {}, guard {guard}, γ {gamma}, end margin {}",
+        env.action_headroom, env.reward.end_target_margin
+    )
 }
 
 fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
@@ -786,13 +794,13 @@ pub fn write(
         let mut commands: Vec<&str> = trained.iter().map(|r| r.command.as_str()).collect();
         commands.sort_unstable();
         commands.dedup();
-        let mut mappings: Vec<&str> = trained.iter().map(|r| r.mapping.as_str()).collect();
-        mappings.sort_unstable();
-        mappings.dedup();
+        let mut recipes: Vec<&str> = trained.iter().map(|r| r.recipe.as_str()).collect();
+        recipes.sort_unstable();
+        recipes.dedup();
         let _ = writeln!(
             md,
-            "## How the shipped SAC policies were trained\n\nSavings reward, battery action mode ({}: see \"Action mapping\" below), `unc` observation, the SPEC §4.1 settings; the checkpoint kept is the one with the lowest gap on 20 validation days (seeds 900,000 on) among those meeting the end target on ≥ 95 % of them. Commands (from the manifests):\n",
-            mappings.join("; ")
+            "## How the shipped SAC policies were trained\n\nSavings reward, battery action mode ({}: see \"Recipe\" below), `unc` observation, the SPEC §4.1 settings; the checkpoint kept is the one with the lowest gap on 20 validation days (seeds 900,000 on) among those meeting the end target on ≥ 95 % of them. Commands (from the manifests):\n",
+            recipes.join("; ")
         );
         for c in &commands {
             let _ = writeln!(md, "- `{c}`");
@@ -840,14 +848,14 @@ pub fn write(
     if !mappings.is_empty() {
         variant_section(
             &mut md,
-            "## Action mapping: SPEC §3's linear map, the headroom and the SOC guard\n\nThe shipped policies map the agent's action `a` in [-1, 1] to `a × headroom × 1,000 kW`, saturating at the power limit, so full power is reached at `|a| = 1 / headroom` instead of at the tanh squash's asymptote. SAC's entropy term charges a saturated tanh for its vanishing Jacobian; with SPEC §3's linear map (headroom 1) the learned temperature makes running flat out cost about as much as it earns, and the policy stays at 92–99 % of full power where the optimum runs at 100 %.\n\nThe SOC guard then holds the battery set point to what keeps the SOC inside the soft window and high enough to reach the 0.5 end target by charging flat out in the intervals left: the limits the price rule keeps, and constraints of the optimum and the day-ahead schedule. It acts before the safety layer (which still guards the hard limits and the power balance), so the agent can push to the window's edge or to the end target's reach and land on it exactly. Without it a policy must keep a margin it learns only roughly: it crosses 0.8 on some days and ends at 0.51–0.53, buying back in the day's last intervals energy the optimum never stored. With the guard the end-target margin of the reward is 0 (`--end-target-margin 0`), because the target can no longer be missed.\n\nThe rows below are the shipped command without `--soc-guard --end-target-margin 0` (`policies/mapping/headroom`) and, in addition, with `--action-headroom 1` (`policies/mapping/spec`), on the same held-out days.",
+            "## Recipe: the action headroom, the SOC guard and the discount\n\nThree choices separate the shipped recipe from SPEC §4.1's SAC in the SPEC §3 environment; the rows below take them away one at a time, on the same held-out days.\n\n- **Action headroom 1.2.** The agent's action `a` in [-1, 1] maps to `a × 1.2 × 1,000 kW`, saturating at the power limit, so full power is reached at `|a| = 0.83` instead of at the tanh squash's asymptote. SAC's entropy term charges a saturated tanh for its vanishing Jacobian; with SPEC §3's linear map the learned temperature makes running flat out cost about as much as it earns, and the policy stays at 92–99 % of full power where the optimum runs at 100 %.\n- **The SOC guard** (`--soc-guard`) holds the battery set point to what keeps the SOC inside the soft window and high enough to reach the 0.5 end target by charging flat out in the intervals left (within the grid limit, at the forecast): the limits the price rule keeps, and constraints of the optimum and the day-ahead schedule. It acts before the safety layer, which still guards the hard limits and the power balance, so the agent can push to the window's edge or the end target's reach and land on it exactly. Without it a policy keeps a margin it learns only roughly: it crosses 0.8 on some days and ends above 0.5. With it the reward's end-target margin is 0 (`--end-target-margin 0`): the guard already keeps the target.\n- **No discount** (`--gamma 1.0`, SAC's usual 0.99 otherwise). The objective is the day's undiscounted cost. With the guard, a discharge at the evening peak is paid back by a charge the guard forces in the last intervals; at 0.99 that charge is discounted by up to a tenth, about the battery's round-trip loss, so the agent sees a spread that is not there and cycles too much.\n\nThe variants, each the shipped command with the flags named changed, are under `policies/mapping/`: `spec/` (`--action-headroom 1`, without the guard, γ 0.99, end margin 0.01: the recipe before all three), `headroom/` (the headroom alone), `guard/` (headroom and guard, γ 0.99) and `gamma1/` (headroom and γ 1, without the guard); the recipe column says which is which.",
             &mappings,
             &reports,
             &trained,
             &VariantLabel {
-                column: "mapping",
-                shipped: |r| r.mapping.clone(),
-                variant: |m| mapping_label(&m.env),
+                column: "recipe",
+                shipped: |r| r.recipe.clone(),
+                variant: recipe_label,
             },
         );
     }
