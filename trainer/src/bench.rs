@@ -6,7 +6,7 @@ use crate::profiles;
 use crate::sac::{self, SacConfig};
 
 use anyhow::Result;
-use bess_core::env::{ActionMode, EnvConfig, Environment, ObsMode, RewardMode};
+use bess_core::env::{ActionMode, EnvConfig, Environment, ObsMode, RewardMode, SocGuard};
 use bess_core::optimum;
 use bess_core::{Day, Distribution, NoiseModel, SystemConfig};
 use clap::Args;
@@ -45,14 +45,23 @@ fn percentile_ms(samples: &mut [f64], q: f64) -> f64 {
 pub fn run(args: BenchArgs) -> Result<()> {
     let profile = profiles::load(&args.data, &args.date, &args.region)?;
     println!("bench: region {} {}, one thread", args.region, args.date);
-    for (action_mode, reward_mode) in [
-        (ActionMode::Battery, RewardMode::Linear),
-        (ActionMode::Paper, RewardMode::Paper),
+    // The SPEC's two pairings of modes, and the shipped policies' environment (savings reward,
+    // headroom, SOC guard), whose guard sums the forecast's charge reach at every step.
+    for (action_mode, reward_mode, shipped) in [
+        (ActionMode::Battery, RewardMode::Linear, false),
+        (ActionMode::Paper, RewardMode::Paper, false),
+        (ActionMode::Battery, RewardMode::Savings, true),
     ] {
         let config = EnvConfig {
             action_mode,
             reward_mode,
             obs_mode: ObsMode::Unc,
+            action_headroom: if shipped { 1.2 } else { 1.0 },
+            soc_guard: if shipped {
+                SocGuard::WindowAndTarget
+            } else {
+                SocGuard::Off
+            },
             ..EnvConfig::default()
         };
         let mut env = Environment::new(
@@ -77,9 +86,14 @@ pub fn run(args: BenchArgs) -> Result<()> {
         let seconds = start.elapsed().as_secs_f64();
         black_box(reward_sum);
         println!(
-            "env {:?}/{:?}: {:.2} M steps/s ({} steps incl. a reset every 48, {:.2} s)",
+            "env {:?}/{:?}{}: {:.2} M steps/s ({} steps incl. a reset every 48, {:.2} s)",
             action_mode,
             reward_mode,
+            if shipped {
+                ", headroom 1.2, SOC guard"
+            } else {
+                ""
+            },
             args.env_steps as f64 / seconds / 1e6,
             args.env_steps,
             seconds
