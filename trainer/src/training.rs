@@ -59,11 +59,7 @@ impl Validation {
 
     /// `(mean cost, mean gap %, share meeting the end target)` of the agent's deterministic policy.
     pub fn evaluate(&self, agent: &Sac) -> Result<(f64, f64, f64)> {
-        let mut policy = SacPolicy {
-            name: "sac".into(),
-            net: agent.policy_net()?,
-            env: agent.env_config.clone(),
-        };
+        let mut policy = SacPolicy::new("sac", agent.policy_net()?, agent.env_config.clone());
         let days = self.score(&mut policy, &agent.env_config)?;
         let n = days.len().max(1) as f64;
         Ok((

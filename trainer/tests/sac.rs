@@ -199,11 +199,7 @@ fn a_short_training_run_learns() {
     let trained = short_run(1, 6000);
     let env = EnvConfig::default();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
-    let mut policy = SacPolicy {
-        name: "sac".into(),
-        net: trained.agent.policy_net().unwrap(),
-        env: env.clone(),
-    };
+    let mut policy = SacPolicy::new("sac", trained.agent.policy_net().unwrap(), env.clone());
     let mut random = RandomPolicy(ChaCha8Rng::seed_from_u64(7));
     let (mut learned, mut baseline) = (0.0, 0.0);
     for seed in 1_000_000..1_000_010 {

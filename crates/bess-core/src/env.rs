@@ -241,12 +241,14 @@ impl EnvConfig {
 
     /// The agent's `action` at interval `t` of `scenario`, from `soc`, as kW set points
     /// `(p_g, p_b)` for the safety layer: `map_action` with this config's headroom and guard.
-    /// The environment's `step` and `SacPolicy` both call it, so training and inference map
+    /// `reach` is `ChargeReach::new(&self.system, &scenario.nominal)`, built once a day. The
+    /// environment's `step` and `SacPolicy` both call this, so training and inference map
     /// actions alike.
     #[inline]
     pub fn set_points(
         &self,
         scenario: &Scenario,
+        reach: &ChargeReach,
         t: usize,
         soc: f64,
         action: &[f64],
@@ -255,14 +257,7 @@ impl EnvConfig {
         let battery_range = match self.soc_guard {
             SocGuard::Off => (-system.battery_power_kw, system.battery_power_kw),
             SocGuard::WindowAndTarget => {
-                // What the intervals left can recharge, as far as the forecast tells: an
-                // online controller does not know the realised demand ahead.
-                let dt = scenario.dt_h();
-                let forecast = &scenario.nominal;
-                let reach_after: f64 = (t + 1..scenario.len())
-                    .map(|i| system.charge_reach(dt, forecast.required_kw(i)))
-                    .sum();
-                system.guarded_battery_range(soc, dt, reach_after)
+                system.guarded_battery_range(soc, scenario.dt_h(), reach.after(t))
             }
         };
         map_action(
@@ -273,6 +268,33 @@ impl EnvConfig {
             self.action_headroom,
             battery_range,
         )
+    }
+}
+
+/// What the SOC guard needs to know of a day, worked out once: for every interval, the SOC
+/// that charging at full power in the intervals after it can add, within the grid limit at the
+/// forecast demand (`SystemConfig::charge_reach`). The forecast, because an online controller
+/// does not know the realised demand ahead.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ChargeReach {
+    after: Vec<f64>,
+}
+
+impl ChargeReach {
+    pub fn new(system: &SystemConfig, forecast: &Day) -> Self {
+        let len = forecast.len();
+        let mut after = vec![0.0; len];
+        for t in (0..len.saturating_sub(1)).rev() {
+            after[t] =
+                system.charge_reach(forecast.dt_h, forecast.required_kw(t + 1)) + after[t + 1];
+        }
+        Self { after }
+    }
+
+    /// The SOC that full-power charging in the intervals after `t` can add.
+    #[inline]
+    pub fn after(&self, t: usize) -> f64 {
+        self.after[t]
     }
 }
 
@@ -519,6 +541,8 @@ pub struct Environment {
     config: EnvConfig,
     source: DaySource,
     scenario: Scenario,
+    /// Of the forecast, which is the same on every reset (a sampled day keeps its profile).
+    reach: ChargeReach,
     time: Vec<(f64, f64)>,
     /// Highest realised tariff of the day, for the linear reward's end term.
     tariff_max: f64,
@@ -556,10 +580,12 @@ impl Environment {
         let len = scenario.len();
         let time = (0..=len).map(|t| time_features(t, len)).collect();
         let soc = config.system.soc_initial;
+        let reach = ChargeReach::new(&config.system, &scenario.nominal);
         let mut env = Self {
             config,
             source,
             scenario,
+            reach,
             time,
             tariff_max: 0.0,
             t: 0,
@@ -660,9 +686,9 @@ impl Environment {
         }
         let system = &self.config.system;
         let required = self.scenario.realised.required_kw(self.t);
-        let (grid, battery) = self
-            .config
-            .set_points(&self.scenario, self.t, self.soc, action);
+        let (grid, battery) =
+            self.config
+                .set_points(&self.scenario, &self.reach, self.t, self.soc, action);
         let outcome = simulate_interval(system, &self.scenario, self.t, self.soc, grid, battery);
         self.t += 1;
         self.soc = outcome.soc_after;

@@ -5,8 +5,10 @@
 //! (`PolicyManifest`: what the network expects and how it was made). This module reads them
 //! without candle, with nalgebra, so the browser can act with the same weights.
 
-use crate::env::{EnvConfig, observe};
-use crate::solver::{Controller, DecisionContext, SetPoint};
+use crate::config::SystemConfig;
+use crate::env::{ChargeReach, EnvConfig, observe};
+use crate::scenario::Scenario;
+use crate::solver::{Controller, DecisionContext, PlanReport, SetPoint, SolverError};
 use nalgebra::{DMatrix, DVector};
 use safetensors::SafeTensors;
 use serde::{Deserialize, Serialize};
@@ -240,9 +242,21 @@ pub struct SacPolicy {
     pub name: String,
     pub net: PolicyNet,
     pub env: EnvConfig,
+    /// The manifest's mapping on the day's system (the page may change it) and the day's
+    /// `ChargeReach`, set by `begin_day`.
+    day: (EnvConfig, ChargeReach),
 }
 
 impl SacPolicy {
+    pub fn new(name: impl Into<String>, net: PolicyNet, env: EnvConfig) -> Self {
+        Self {
+            name: name.into(),
+            net,
+            day: (env.clone(), ChargeReach::default()),
+            env,
+        }
+    }
+
     /// Load from the two files' contents; `file` names them in errors.
     pub fn load(
         manifest_json: &str,
@@ -255,14 +269,7 @@ impl SacPolicy {
             &manifest.network,
             &format!("{file}.safetensors"),
         )?;
-        Ok((
-            Self {
-                name: "sac".into(),
-                net,
-                env: manifest.env.clone(),
-            },
-            manifest,
-        ))
+        Ok((Self::new("sac", net, manifest.env.clone()), manifest))
     }
 }
 
@@ -271,15 +278,26 @@ impl Controller for SacPolicy {
         &self.name
     }
 
+    fn begin_day(
+        &mut self,
+        scenario: &Scenario,
+        system: &SystemConfig,
+    ) -> Result<PlanReport, SolverError> {
+        let mapping = EnvConfig {
+            system: system.clone(),
+            ..self.env.clone()
+        };
+        let reach = ChargeReach::new(system, &scenario.nominal);
+        self.day = (mapping, reach);
+        Ok(PlanReport::default())
+    }
+
     fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
         let obs = observe(self.env.obs_mode, ctx.scenario, ctx.t, ctx.soc);
         let action = self.net.act(obs.as_slice());
-        // The system is the day's (the page may change it); the mapping is the manifest's.
-        let mapping = EnvConfig {
-            system: ctx.system.clone(),
-            ..self.env.clone()
-        };
-        let (grid_kw, battery_kw) = mapping.set_points(ctx.scenario, ctx.t, ctx.soc, &action);
+        let (mapping, reach) = &self.day;
+        let (grid_kw, battery_kw) =
+            mapping.set_points(ctx.scenario, reach, ctx.t, ctx.soc, &action);
         SetPoint::GridAndBattery {
             grid_kw,
             battery_kw,

@@ -259,11 +259,11 @@ pub fn simulate(
     if let Some(policy) = policies.get(&options.region, options.distribution) {
         sac_outside_training = policy.env.system != options.system
             || options.envelope != bess_core::uncertainty::DEFAULT_ENVELOPE;
-        solvers.push(Box::new(SacPolicy {
-            name: "sac".into(),
-            net: policy.net.clone(),
-            env: policy.env.clone(),
-        }));
+        solvers.push(Box::new(SacPolicy::new(
+            "sac",
+            policy.net.clone(),
+            policy.env.clone(),
+        )));
     }
     if let Some(adam) = &options.adam_set_points {
         let flat: Vec<f64> = adam.iter().flatten().copied().collect();
@@ -433,11 +433,7 @@ impl Simulator {
             run_day(&mut Optimum::default(), &scenario, &system).map_err(|e| err(&e))?;
             optimum.push(now_seconds() - t0);
             if let Some(p) = policy {
-                let mut controller = SacPolicy {
-                    name: "sac".into(),
-                    net: p.net.clone(),
-                    env: p.env.clone(),
-                };
+                let mut controller = SacPolicy::new("sac", p.net.clone(), p.env.clone());
                 let t0 = now_seconds();
                 run_day(&mut controller, &scenario, &system).map_err(|e| err(&e))?;
                 sac.push(now_seconds() - t0);
