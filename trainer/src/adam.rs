@@ -4,6 +4,7 @@
 //! realised day (perfect foresight). Its schedule is then executed by the environment like any
 //! other solver's: what it costs is what the safety layer lets it do.
 
+use crate::optim::Adam;
 use anyhow::{Result, bail};
 use bess_core::SystemConfig;
 use bess_core::scenario::{Day, Scenario};
@@ -11,7 +12,7 @@ use bess_core::solver::{
     Controller, DecisionContext, PlanReport, Schedule, SetPoint, SolverError, SolverStatus,
 };
 use candle_core::{DType, Device, Tensor, Var};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use candle_nn::{Optimizer, ParamsAdamW};
 use serde::{Deserialize, Serialize};
 
 /// Settings; `Default` holds SPEC §4.2. Units inside the loss: powers in MW, costs in $100.
@@ -181,7 +182,7 @@ pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Resul
     // The running sum as a product with an upper-triangular matrix of ones: what candle's own
     // `cumsum` does, with the matrix built once rather than every epoch.
     let running_sum = Tensor::triu2(n, DType::F32, &Device::Cpu)?;
-    let mut optimizer = AdamW::new(
+    let mut optimizer = Adam::new(
         vec![variables.clone()],
         ParamsAdamW {
             lr: s.lr,

@@ -46,7 +46,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let profile = profiles::load(&args.data, &args.date, &args.region)?;
     println!("bench: region {} {}, one thread", args.region, args.date);
     // The SPEC's two pairings of modes, and the shipped policies' environment (savings reward,
-    // headroom, SOC guard), whose guard sums the forecast's charge reach at every step.
+    // headroom, SOC guard), whose guard works out the forecast's charge reach once a day.
     for (action_mode, reward_mode, shipped) in [
         (ActionMode::Battery, RewardMode::Linear, false),
         (ActionMode::Paper, RewardMode::Paper, false),

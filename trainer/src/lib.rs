@@ -6,6 +6,7 @@ pub mod aemo;
 pub mod bench;
 pub mod evaluation;
 pub mod kernels;
+pub mod optim;
 pub mod profiles;
 pub mod report;
 pub mod sac;

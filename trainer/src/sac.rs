@@ -7,6 +7,7 @@
 //! thread, so the same seed gives bit-identical weights on the same machine.
 
 use crate::kernels;
+use crate::optim::{self, Adam};
 use anyhow::{Context, Result, bail};
 use bess_core::env::{EnvConfig, Environment};
 use bess_core::policy::{
@@ -15,7 +16,7 @@ use bess_core::policy::{
 };
 use bess_core::{Day, NoiseModel};
 use candle_core::{Device, Tensor, Var};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use candle_nn::{Optimizer, ParamsAdamW};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution as _, StandardNormal};
@@ -390,16 +391,17 @@ pub struct Sac {
     qf2_target: SoftQ,
     log_alpha: Var,
     target_entropy: f64,
-    q_optimizer: AdamW,
-    actor_optimizer: AdamW,
-    alpha_optimizer: AdamW,
+    q_optimizer: Adam,
+    actor_optimizer: Adam,
+    alpha_optimizer: Adam,
+    /// `(target, critic)` variable pairs for the Polyak average.
+    polyak_pairs: Vec<(Var, Var)>,
     buffer: ReplayBuffer,
     rng: ChaCha8Rng,
 }
 
-fn adam(vars: Vec<Var>, lr: f64) -> Result<AdamW> {
-    // AdamW with no weight decay is Adam.
-    Ok(AdamW::new(
+fn adam(vars: Vec<Var>, lr: f64) -> Result<Adam> {
+    Ok(Adam::new(
         vars,
         ParamsAdamW {
             lr,
@@ -427,16 +429,22 @@ impl Sac {
         // Targets start as copies of the critics.
         let qf1_target = SoftQ::new(&mut params, "qf1_target", obs_len + action_len, h, &mut rng)?;
         let qf2_target = SoftQ::new(&mut params, "qf2_target", obs_len + action_len, h, &mut rng)?;
-        for net in ["qf1", "qf2"] {
-            for (name, var) in params
-                .vars
-                .clone()
-                .iter()
-                .filter(|(k, _)| k.starts_with(&format!("{net}.")))
-            {
-                params.vars[&name.replacen(net, &format!("{net}_target"), 1)]
-                    .set(var.as_tensor())?;
-            }
+        let polyak_pairs: Vec<(Var, Var)> = ["qf1", "qf2"]
+            .iter()
+            .flat_map(|net| {
+                let params = &params;
+                params
+                    .vars
+                    .iter()
+                    .filter(move |(k, _)| k.starts_with(&format!("{net}.")))
+                    .map(move |(name, source)| {
+                        let target = &params.vars[&name.replacen(net, &format!("{net}_target"), 1)];
+                        (target.clone(), source.clone())
+                    })
+            })
+            .collect();
+        for (target, source) in &polyak_pairs {
+            target.set(source.as_tensor())?;
         }
         let log_alpha = Var::from_tensor(&Tensor::new(&[config.alpha.ln() as f32], &Device::Cpu)?)?;
         params.vars.insert("log_alpha".into(), log_alpha.clone());
@@ -462,6 +470,7 @@ impl Sac {
             q_optimizer,
             actor_optimizer,
             alpha_optimizer,
+            polyak_pairs,
             buffer,
             rng,
         })
@@ -565,17 +574,8 @@ impl Sac {
 
         // Polyak averaging of the target critics.
         let tau = self.config.tau;
-        for net in ["qf1", "qf2"] {
-            for (name, source) in self
-                .params
-                .vars
-                .iter()
-                .filter(|(k, _)| k.starts_with(&format!("{net}.")))
-            {
-                let target = &self.params.vars[&name.replacen(net, &format!("{net}_target"), 1)];
-                target
-                    .set(&((source.as_tensor() * tau)? + (target.as_tensor() * (1.0 - tau))?)?)?;
-            }
+        for (target, source) in &self.polyak_pairs {
+            optim::polyak_update(target, source, tau)?;
         }
         Ok(UpdateStats {
             qf1_loss: qf1_loss.to_scalar()?,

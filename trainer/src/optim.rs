@@ -1,0 +1,287 @@
+//! Adam and the Polyak average as in-place candle ops.
+//!
+//! candle-nn's `AdamW::step` is fifteen tensor ops and three copies per variable, each
+//! allocating a fresh tensor; SAC updates 21 small variables every step, so that was about a
+//! third of a step (`perf record`, BENCHMARKS.md). [`Adam`] does the same arithmetic, in the
+//! same order and rounding, as three passes that write into the moments and the variable: its
+//! steps are bit-identical to `AdamW`'s (the test below checks it), so trained weights do not
+//! change. [`polyak_update`] does the same for the target critics' `tau θ + (1 − tau) θ_targ`.
+
+use candle_core::backprop::GradStore;
+use candle_core::{CpuStorage, InplaceOp2, InplaceOp3, Layout, Result, Tensor, Var};
+use candle_nn::{Optimizer, ParamsAdamW};
+
+/// Adam (with AdamW's decoupled weight decay, 0 for plain Adam), updating in place.
+pub struct Adam {
+    /// Each variable with its first and second moments.
+    vars: Vec<(Var, Tensor, Tensor)>,
+    step_t: usize,
+    params: ParamsAdamW,
+}
+
+impl Optimizer for Adam {
+    type Config = ParamsAdamW;
+
+    fn new(vars: Vec<Var>, params: ParamsAdamW) -> Result<Self> {
+        let vars = vars
+            .into_iter()
+            .filter(|var| var.dtype().is_float())
+            .map(|var| {
+                let m = Tensor::zeros(var.shape(), var.dtype(), var.device())?;
+                let v = Tensor::zeros(var.shape(), var.dtype(), var.device())?;
+                Ok((var, m, v))
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self {
+            vars,
+            step_t: 0,
+            params,
+        })
+    }
+
+    fn step(&mut self, grads: &GradStore) -> Result<()> {
+        self.step_t += 1;
+        let p = &self.params;
+        let update = Update {
+            scale_m: 1.0 / (1.0 - p.beta1.powi(self.step_t as i32)),
+            scale_v: 1.0 / (1.0 - p.beta2.powi(self.step_t as i32)),
+            decay: 1.0 - p.lr * p.weight_decay,
+            lr: p.lr,
+            eps: p.eps,
+        };
+        for (theta, m, v) in &self.vars {
+            if let Some(g) = grads.get(theta) {
+                let g = g.contiguous()?;
+                m.inplace_op2(
+                    &g,
+                    &Moment {
+                        beta: p.beta1,
+                        square: false,
+                    },
+                )?;
+                v.inplace_op2(
+                    &g,
+                    &Moment {
+                        beta: p.beta2,
+                        square: true,
+                    },
+                )?;
+                theta.as_tensor().inplace_op3(m, v, &update)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn learning_rate(&self) -> f64 {
+        self.params.lr
+    }
+
+    fn set_learning_rate(&mut self, lr: f64) {
+        self.params.lr = lr
+    }
+}
+
+/// `target ← tau source + (1 − tau) target`, as candle computes `source * tau + target * (1 − tau)`.
+pub fn polyak_update(target: &Var, source: &Var, tau: f64) -> Result<()> {
+    target
+        .as_tensor()
+        .inplace_op2(&source.as_tensor().contiguous()?, &Polyak { tau })
+}
+
+fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(values) = storage else {
+        candle_core::bail!("{op}: only f32 tensors are supported")
+    };
+    match layout.contiguous_offsets() {
+        Some((start, end)) => Ok(&values[start..end]),
+        None => candle_core::bail!("{op}: the tensor must be contiguous"),
+    }
+}
+
+fn f32_slice_mut<'a>(
+    storage: &'a mut CpuStorage,
+    layout: &Layout,
+    op: &str,
+) -> Result<&'a mut [f32]> {
+    let CpuStorage::F32(values) = storage else {
+        candle_core::bail!("{op}: only f32 tensors are supported")
+    };
+    match layout.contiguous_offsets() {
+        Some((start, end)) => Ok(&mut values[start..end]),
+        None => candle_core::bail!("{op}: the tensor must be contiguous"),
+    }
+}
+
+fn same_len(op: &str, a: usize, b: usize) -> Result<()> {
+    if a != b {
+        candle_core::bail!("{op}: {a} elements against {b}");
+    }
+    Ok(())
+}
+
+// Every `x * c + 0.0` below is candle's `Tensor * f64` (an affine op with add 0), kept so the
+// rounding, and the sign of a zero, is the same as `AdamW`'s.
+
+/// `m ← beta m + (1 − beta) g`, or the same of `g²` for the second moment.
+struct Moment {
+    beta: f64,
+    square: bool,
+}
+
+impl InplaceOp2 for Moment {
+    fn name(&self) -> &'static str {
+        "adam-moment"
+    }
+
+    fn cpu_fwd(&self, m: &mut CpuStorage, ml: &Layout, g: &CpuStorage, gl: &Layout) -> Result<()> {
+        let m = f32_slice_mut(m, ml, self.name())?;
+        let g = f32_slice(g, gl, self.name())?;
+        same_len(self.name(), m.len(), g.len())?;
+        let (beta, rest) = (self.beta as f32, (1.0 - self.beta) as f32);
+        for (m, &g) in m.iter_mut().zip(g) {
+            let g = if self.square { g * g } else { g };
+            *m = (*m * beta + 0.0) + (g * rest + 0.0);
+        }
+        Ok(())
+    }
+}
+
+/// `θ ← θ (1 − lr λ) − lr m̂ / (√v̂ + eps)` with the bias-corrected moments.
+struct Update {
+    scale_m: f64,
+    scale_v: f64,
+    decay: f64,
+    lr: f64,
+    eps: f64,
+}
+
+impl InplaceOp3 for Update {
+    fn name(&self) -> &'static str {
+        "adam-update"
+    }
+
+    fn cpu_fwd(
+        &self,
+        theta: &mut CpuStorage,
+        tl: &Layout,
+        m: &CpuStorage,
+        ml: &Layout,
+        v: &CpuStorage,
+        vl: &Layout,
+    ) -> Result<()> {
+        let theta = f32_slice_mut(theta, tl, self.name())?;
+        let m = f32_slice(m, ml, self.name())?;
+        let v = f32_slice(v, vl, self.name())?;
+        same_len(self.name(), theta.len(), m.len())?;
+        same_len(self.name(), theta.len(), v.len())?;
+        let (scale_m, scale_v) = (self.scale_m as f32, self.scale_v as f32);
+        let (decay, lr, eps) = (self.decay as f32, self.lr as f32, self.eps as f32);
+        for ((theta, &m), &v) in theta.iter_mut().zip(m).zip(v) {
+            let m_hat = m * scale_m + 0.0;
+            let v_hat = v * scale_v + 0.0;
+            let step = (m_hat / (v_hat.sqrt() * 1.0 + eps)) * lr + 0.0;
+            *theta = (*theta * decay + 0.0) - step;
+        }
+        Ok(())
+    }
+}
+
+struct Polyak {
+    tau: f64,
+}
+
+impl InplaceOp2 for Polyak {
+    fn name(&self) -> &'static str {
+        "polyak"
+    }
+
+    fn cpu_fwd(&self, t: &mut CpuStorage, tl: &Layout, s: &CpuStorage, sl: &Layout) -> Result<()> {
+        let t = f32_slice_mut(t, tl, self.name())?;
+        let s = f32_slice(s, sl, self.name())?;
+        same_len(self.name(), t.len(), s.len())?;
+        let (tau, keep) = (self.tau as f32, (1.0 - self.tau) as f32);
+        for (t, &s) in t.iter_mut().zip(s) {
+            *t = (s * tau + 0.0) + (*t * keep + 0.0);
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+    use candle_nn::AdamW;
+
+    fn bits(var: &Var) -> Vec<u32> {
+        let values: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        values.iter().map(|v| v.to_bits()).collect()
+    }
+
+    fn var(seed: f32, shape: (usize, usize)) -> Var {
+        let n = shape.0 * shape.1;
+        let values = (0..n)
+            .map(|i| ((i as f32 + seed) * 0.37).sin() * 2.0)
+            .collect();
+        Var::from_vec(values, shape, &Device::Cpu).unwrap()
+    }
+
+    /// A loss whose gradients change sign, vanish and grow over the steps.
+    fn loss(w: &Var, b: &Var, step: usize) -> Tensor {
+        let k = (step as f64 * 0.9).cos();
+        let wl = (w.as_tensor().sqr().unwrap() * k)
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        let bl = (b.as_tensor().tanh().unwrap() * (step as f64 - 3.0))
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        (wl + bl).unwrap()
+    }
+
+    #[test]
+    fn adam_steps_are_bit_identical_to_candles_adamw() -> Result<()> {
+        for weight_decay in [0.0, 0.01] {
+            let params = ParamsAdamW {
+                lr: 3e-3,
+                beta1: 0.9,
+                beta2: 0.999,
+                eps: 1e-8,
+                weight_decay,
+            };
+            let (w1, b1) = (var(0.0, (7, 5)), var(1.0, (1, 5)));
+            let (w2, b2) = (var(0.0, (7, 5)), var(1.0, (1, 5)));
+            let mut theirs = AdamW::new(vec![w1.clone(), b1.clone()], params.clone())?;
+            let mut ours = Adam::new(vec![w2.clone(), b2.clone()], params)?;
+            for step in 0..40 {
+                if step == 20 {
+                    theirs.set_learning_rate(1e-3);
+                    ours.set_learning_rate(1e-3);
+                }
+                theirs.backward_step(&loss(&w1, &b1, step))?;
+                ours.backward_step(&loss(&w2, &b2, step))?;
+                assert_eq!(bits(&w1), bits(&w2), "weights after step {step}");
+                assert_eq!(bits(&b1), bits(&b2), "bias after step {step}");
+            }
+            // The test would pass on no-ops if nothing moved.
+            assert_ne!(bits(&w2), bits(&var(0.0, (7, 5))));
+        }
+        Ok(())
+    }
+
+    #[test]
+    fn polyak_update_matches_candles_tensor_arithmetic() -> Result<()> {
+        let (source, target) = (var(0.0, (6, 4)), var(5.0, (6, 4)));
+        let expected = ((source.as_tensor() * 0.005)? + (target.as_tensor() * (1.0 - 0.005))?)?;
+        polyak_update(&target, &source, 0.005)?;
+        let expected: Vec<u32> = expected
+            .flatten_all()?
+            .to_vec1::<f32>()?
+            .iter()
+            .map(|v| v.to_bits())
+            .collect();
+        assert_eq!(bits(&target), expected);
+        Ok(())
+    }
+}
