@@ -15,12 +15,15 @@ fn all_configs() -> Vec<EnvConfig> {
     for obs_mode in [ObsMode::Unc, ObsMode::Entropy] {
         for action_mode in [ActionMode::Paper, ActionMode::Battery] {
             for reward_mode in [RewardMode::Paper, RewardMode::Linear, RewardMode::Savings] {
-                configs.push(EnvConfig {
-                    obs_mode,
-                    action_mode,
-                    reward_mode,
-                    ..EnvConfig::default()
-                });
+                for time_left in [false, true] {
+                    configs.push(EnvConfig {
+                        obs_mode,
+                        action_mode,
+                        reward_mode,
+                        time_left,
+                        ..EnvConfig::default()
+                    });
+                }
             }
         }
     }
@@ -60,8 +63,8 @@ fn every_mode_is_deterministic_bounded_and_terminates() {
                 let noise = NoiseModel::new(dist, 0.1).unwrap();
                 let mut env = Environment::new(config.clone(), profile(region), noise).unwrap();
                 let label = format!(
-                    "{region}/{dist:?}/{:?}/{:?}/{:?}",
-                    config.obs_mode, config.action_mode, config.reward_mode
+                    "{region}/{dist:?}/{:?}/{:?}/{:?}/time left {}",
+                    config.obs_mode, config.action_mode, config.reward_mode, config.time_left
                 );
 
                 // Same seed, same actions: identical observations, rewards and info.
@@ -89,9 +92,9 @@ fn every_mode_is_deterministic_bounded_and_terminates() {
                     "{label}: reset(None)"
                 );
 
-                let (low, high) = observation_bounds(config.obs_mode, &config.system);
+                let (low, high) = observation_bounds(&config);
                 for (obs, reward, _) in &a {
-                    assert_eq!(obs.len(), config.obs_mode.obs_len(), "{label}");
+                    assert_eq!(obs.len(), config.obs_len(), "{label}");
                     for (k, x) in obs.iter().enumerate() {
                         assert!(
                             x.is_finite() && *x >= low[k] && *x <= high[k],

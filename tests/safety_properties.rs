@@ -210,16 +210,14 @@ fn guard_counts_the_grid_limit_of_the_forecast() {
     for _ in 0..48 {
         let step = env.step(&[1.0]).unwrap();
         let (info, safety) = (&step.info, &step.info.outcome.safety);
-        // The forced charge fills the grid to its limit; the layer's clip, where it counts
-        // one, is round-off.
+        // The forced charge fills the grid to its limit, and the layer has nothing to correct
+        // (what it clips there is round-off, which it does not count).
+        assert!(!safety.corrections.any(), "{info:?}");
         assert!(
-            (safety.grid_kw - info.mapped_grid_kw).abs() < 1e-6,
+            (safety.grid_kw - info.mapped_grid_kw).abs() < 1e-9,
             "{info:?}"
         );
-        assert!(
-            (safety.battery_kw - info.mapped_battery_kw).abs() < 1e-6,
-            "{info:?}"
-        );
+        assert_eq!(safety.battery_kw, info.mapped_battery_kw, "{info:?}");
         socs.push(step.info.outcome.soc_after);
     }
     assert!(socs.iter().all(|&s| !system.outside_soft_window(s)));

@@ -122,6 +122,10 @@ struct TrainSacArgs {
     /// action mapping before the safety layer (`SocGuard::WindowAndTarget`; off is SPEC §3).
     #[arg(long)]
     soc_guard: bool,
+    /// Append the share of the day still to come, (T - t) / T, to the observation: SPEC §3's
+    /// cyclic sin/cos put the day's first and last intervals side by side (off is SPEC §3).
+    #[arg(long)]
+    time_left: bool,
     /// Linear and savings rewards: the end shortfall costs this many times its buy-back value
     /// at the day's highest realised tariff (SPEC §3 asks for more than the energy is worth).
     #[arg(long, default_value_t = RewardConfig::default().end_shortfall_multiple)]
@@ -636,6 +640,7 @@ fn train_sac(args: TrainSacArgs) -> Result<()> {
         } else {
             SocGuard::Off
         },
+        time_left: args.time_left,
     };
     let dists = distributions(&args.dist)?;
     let pairs: Vec<(&str, Distribution)> = regions(&args.region)?

@@ -7,6 +7,7 @@
 //! steps are bit-identical to `AdamW`'s (the test below checks it), so trained weights do not
 //! change. [`polyak_update`] does the same for the target critics' `tau θ + (1 − tau) θ_targ`.
 
+use crate::kernels::{contiguous_f32, contiguous_f32_mut};
 use candle_core::backprop::GradStore;
 use candle_core::{CpuStorage, InplaceOp2, InplaceOp3, Layout, Result, Tensor, Var};
 use candle_nn::{Optimizer, ParamsAdamW};
@@ -88,30 +89,6 @@ pub fn polyak_update(target: &Var, source: &Var, tau: f64) -> Result<()> {
         .inplace_op2(&source.as_tensor().contiguous()?, &Polyak { tau })
 }
 
-fn f32_slice<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
-    let CpuStorage::F32(values) = storage else {
-        candle_core::bail!("{op}: only f32 tensors are supported")
-    };
-    match layout.contiguous_offsets() {
-        Some((start, end)) => Ok(&values[start..end]),
-        None => candle_core::bail!("{op}: the tensor must be contiguous"),
-    }
-}
-
-fn f32_slice_mut<'a>(
-    storage: &'a mut CpuStorage,
-    layout: &Layout,
-    op: &str,
-) -> Result<&'a mut [f32]> {
-    let CpuStorage::F32(values) = storage else {
-        candle_core::bail!("{op}: only f32 tensors are supported")
-    };
-    match layout.contiguous_offsets() {
-        Some((start, end)) => Ok(&mut values[start..end]),
-        None => candle_core::bail!("{op}: the tensor must be contiguous"),
-    }
-}
-
 fn same_len(op: &str, a: usize, b: usize) -> Result<()> {
     if a != b {
         candle_core::bail!("{op}: {a} elements against {b}");
@@ -134,8 +111,8 @@ impl InplaceOp2 for Moment {
     }
 
     fn cpu_fwd(&self, m: &mut CpuStorage, ml: &Layout, g: &CpuStorage, gl: &Layout) -> Result<()> {
-        let m = f32_slice_mut(m, ml, self.name())?;
-        let g = f32_slice(g, gl, self.name())?;
+        let m = contiguous_f32_mut(m, ml, self.name())?;
+        let g = contiguous_f32(g, gl, self.name())?;
         same_len(self.name(), m.len(), g.len())?;
         let (beta, rest) = (self.beta as f32, (1.0 - self.beta) as f32);
         for (m, &g) in m.iter_mut().zip(g) {
@@ -169,9 +146,9 @@ impl InplaceOp3 for Update {
         v: &CpuStorage,
         vl: &Layout,
     ) -> Result<()> {
-        let theta = f32_slice_mut(theta, tl, self.name())?;
-        let m = f32_slice(m, ml, self.name())?;
-        let v = f32_slice(v, vl, self.name())?;
+        let theta = contiguous_f32_mut(theta, tl, self.name())?;
+        let m = contiguous_f32(m, ml, self.name())?;
+        let v = contiguous_f32(v, vl, self.name())?;
         same_len(self.name(), theta.len(), m.len())?;
         same_len(self.name(), theta.len(), v.len())?;
         let (scale_m, scale_v) = (self.scale_m as f32, self.scale_v as f32);
@@ -196,8 +173,8 @@ impl InplaceOp2 for Polyak {
     }
 
     fn cpu_fwd(&self, t: &mut CpuStorage, tl: &Layout, s: &CpuStorage, sl: &Layout) -> Result<()> {
-        let t = f32_slice_mut(t, tl, self.name())?;
-        let s = f32_slice(s, sl, self.name())?;
+        let t = contiguous_f32_mut(t, tl, self.name())?;
+        let s = contiguous_f32(s, sl, self.name())?;
         same_len(self.name(), t.len(), s.len())?;
         let (tau, keep) = (self.tau as f32, (1.0 - self.tau) as f32);
         for (t, &s) in t.iter_mut().zip(s) {

@@ -10,6 +10,7 @@ use bess_core::policy::SacPolicy;
 use bess_core::solver::{Controller, DayTrace};
 use bess_core::{Distribution, NoiseModel, Scenario, SystemConfig};
 use plotters::prelude::*;
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -68,8 +69,8 @@ fn training_rows(policies: &Path) -> Result<Vec<TrainingRow>> {
     Ok(rows)
 }
 
-/// What sets a policy's recipe apart: the action headroom, the SOC guard, the discount and
-/// the reward's end-target margin.
+/// What sets a policy's recipe apart: the action headroom, the SOC guard, the discount, the
+/// reward's end-target margin and the time-left feature.
 fn recipe_label(manifest: &bess_core::policy::PolicyManifest) -> String {
     let env = &manifest.env;
     let guard = match env.soc_guard {
@@ -80,8 +81,10 @@ fn recipe_label(manifest: &bess_core::policy::PolicyManifest) -> String {
         .as_f64()
         .map_or("?".into(), |g| g.to_string());
     format!(
-        "headroom {}, guard {guard}, γ {gamma}, end margin {}",
-        env.action_headroom, env.reward.end_target_margin
+        "headroom {}, guard {guard}, γ {gamma}, end margin {}{}",
+        env.action_headroom,
+        env.reward.end_target_margin,
+        if env.time_left { ", time left" } else { "" }
     )
 }
 
@@ -739,9 +742,12 @@ pub fn write(
     // Summary: SAC against the price rule and the day-ahead schedule.
     let _ = writeln!(
         md,
-        "## SAC against the baselines (mean gap to the optimum, %)\n\n| region | distribution | SAC | day-ahead | price rule | SAC end ≥ 0.5 | SAC SOC viol. | SAC worst kWh past window | SAC throughput kWh | optimum throughput kWh |\n|---|---|---|---|---|---|---|---|---|---|"
+        "## SAC against the baselines (mean gap to the optimum, %)\n\n| region | distribution | SAC | day-ahead | price rule | optimum $/day | SAC − day-ahead $/day | SAC end ≥ 0.5 | SAC SOC viol. | SAC worst kWh past window | SAC throughput kWh | optimum throughput kWh |\n|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     let (mut beats_rule, mut within_one, mut pairs_with_sac, mut meets_end) = (0, 0, 0, 0);
+    // SAC's shortfall behind the day-ahead schedule in dollars, by region: a percentage of a
+    // cheap day (SA's) reads larger than the same dollars on a dear one.
+    let mut behind: BTreeMap<&str, [f64; 4]> = BTreeMap::new();
     for r in &reports {
         let get = |n: &str| r.solvers.iter().find(|s| s.solver == n);
         let (Some(opt), Some(da), Some(rule)) =
@@ -756,14 +762,23 @@ pub fn write(
                 within_one +=
                     usize::from(sac.summary.mean.gap_pct <= da.summary.mean.gap_pct + 1.0);
                 meets_end += usize::from(sac.summary.share_meeting_end_target >= 0.95);
+                let dollars = sac.summary.mean.adjusted_cost - da.summary.mean.adjusted_cost;
+                let day = opt.summary.mean.cost;
+                let [lo, hi, day_lo, day_hi] = behind
+                    .entry(r.region.as_str())
+                    .or_insert([dollars, dollars, day, day]);
+                (*lo, *hi) = (lo.min(dollars), hi.max(dollars));
+                (*day_lo, *day_hi) = (day_lo.min(day), day_hi.max(day));
                 let _ = writeln!(
                     md,
-                    "| {} | {} | {:.2} | {:.2} | {:.2} | {:.0} % | {:.2} | {:.0} | {:.0} | {:.0} |",
+                    "| {} | {} | {:.2} | {:.2} | {:.2} | {:.0} | {:.1} | {:.0} % | {:.2} | {:.0} | {:.0} | {:.0} |",
                     r.region,
                     r.distribution,
                     sac.summary.mean.gap_pct,
                     da.summary.mean.gap_pct,
                     rule.summary.mean.gap_pct,
+                    opt.summary.mean.cost,
+                    dollars,
                     100.0 * sac.summary.share_meeting_end_target,
                     sac.mean_soc_violations,
                     sac.summary.worst.window_excursion_kwh,
@@ -774,11 +789,12 @@ pub fn write(
             None => {
                 let _ = writeln!(
                     md,
-                    "| {} | {} | (no policy) | {:.2} | {:.2} | | | | | {:.0} |",
+                    "| {} | {} | (no policy) | {:.2} | {:.2} | {:.0} | | | | | | {:.0} |",
                     r.region,
                     r.distribution,
                     da.summary.mean.gap_pct,
                     rule.summary.mean.gap_pct,
+                    opt.summary.mean.cost,
                     opt.summary.mean.throughput_kwh
                 );
             }
@@ -788,6 +804,19 @@ pub fn write(
         md,
         "\nSAC beats the price rule in {beats_rule} of {pairs_with_sac} pairs, is within 1 percentage point of the day-ahead schedule in {within_one}, and meets the end target on at least 95 % of days in {meets_end}.\n"
     );
+    if !behind.is_empty() {
+        let by_region: Vec<String> = behind
+            .iter()
+            .map(|(region, [lo, hi, day_lo, day_hi])| {
+                format!("{region} ${lo:.0}–{hi:.0} (the optimum's day: ${day_lo:.0}–{day_hi:.0})")
+            })
+            .collect();
+        let _ = writeln!(
+            md,
+            "In dollars (adjusted cost, mean per day), SAC is behind the day-ahead schedule by {}. One percentage point is a different sum in each region: it is a share of the optimum's day, which costs least in SA.\n",
+            by_region.join(", ")
+        );
+    }
 
     let trained = training_rows(policies)?;
     if !trained.is_empty() {

@@ -416,7 +416,7 @@ fn adam(vars: Vec<Var>, lr: f64) -> Result<Adam> {
 impl Sac {
     pub fn new(config: SacConfig, env_config: EnvConfig) -> Result<Self> {
         config.validate()?;
-        let obs_len = env_config.obs_mode.obs_len();
+        let obs_len = env_config.obs_len();
         let action_len = env_config.action_mode.action_len();
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
         let mut params = Params {

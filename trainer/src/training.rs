@@ -168,7 +168,8 @@ pub fn train(
             "training_steps": request.sac.total_timesteps,
             "wall_time_s": wall_time_s,
             "steps_per_second": request.sac.total_timesteps as f64 / wall_time_s,
-            "threads": 1,
+            // What candle's kernels ran on: 1 unless RAYON_NUM_THREADS said otherwise.
+            "threads": candle_core::utils::get_num_threads(),
             "training_days": "drawn from ChaCha8 seeded with `seed`, one per episode",
             "validation_seeds": format!("{}..{}", VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + request.validation_days),
             "selected_step": selected_step,

@@ -3,7 +3,7 @@
 use bess_core::env::{ActionMode, EnvConfig, map_action};
 use bess_core::metrics::DayMetrics;
 use bess_core::optimum::Optimum;
-use bess_core::policy::{PolicyError, PolicyManifest, PolicyNet, SacPolicy};
+use bess_core::policy::{PolicyError, PolicyManifest, PolicyNet, SacPolicy, observation_names};
 use bess_core::solver::{Controller, DecisionContext, SetPoint, run_day};
 use bess_core::{Day, Distribution, NoiseModel, Scenario};
 use bess_trainer::sac::{Sac, SacConfig};
@@ -50,7 +50,7 @@ fn inference_forward_equals_candle_on_1000_observations() {
         )
         .unwrap();
         let net = agent.policy_net().unwrap();
-        let obs = random_observations(1000, env.obs_mode.obs_len());
+        let obs = random_observations(1000, env.obs_len());
         let candle = agent.deterministic_actions(&obs).unwrap();
         for (o, c) in obs.iter().zip(&candle) {
             let ours = net.act(o);
@@ -249,6 +249,7 @@ fn wrong_shape_or_version_is_a_clear_error() {
     let mut m: PolicyManifest = trained.manifest.clone();
     m.env.obs_mode = bess_core::ObsMode::Entropy;
     m.network.obs_len = 11;
+    m.observation = observation_names(&m.env);
     let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
         .err()
         .unwrap();
@@ -292,6 +293,27 @@ fn wrong_shape_or_version_is_a_clear_error() {
     value["env"].as_object_mut().unwrap().remove("soc_guard");
     let (old, _) = SacPolicy::load(&value.to_string(), &weights, "old").unwrap();
     assert_eq!(old.env.soc_guard, bess_core::env::SocGuard::Off);
+
+    // The time-left feature is a ninth input: a manifest that claims it for these 8-input
+    // weights is refused, and so is one whose written-out layout is not its env's. One from
+    // before the feature existed loads with it off.
+    let mut m = trained.manifest.clone();
+    m.env.time_left = true;
+    m.observation = observation_names(&m.env);
+    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
+        .err()
+        .unwrap();
+    assert!(matches!(err, PolicyError::Mismatch { .. }), "{err}");
+    assert!(err.to_string().contains("time left"), "{err}");
+    let mut m = trained.manifest.clone();
+    m.observation.swap(6, 7);
+    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("not the layout"), "{err}");
+    value["env"].as_object_mut().unwrap().remove("time_left");
+    let (old, _) = SacPolicy::load(&value.to_string(), &weights, "old").unwrap();
+    assert!(!old.env.time_left);
 
     let err =
         PolicyNet::from_safetensors(b"not a file", &trained.manifest.network, "junk.safetensors")

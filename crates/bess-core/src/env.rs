@@ -19,7 +19,8 @@ pub const PRICE_SCALE: f64 = 10.0;
 /// Observation length per mode: 8 with `P_unc`, 11 with the four entropies.
 pub const OBS_LEN_UNC: usize = 8;
 pub const OBS_LEN_ENTROPY: usize = 11;
-pub const OBS_MAX: usize = OBS_LEN_ENTROPY;
+/// The longest observation: the entropy mode's with the time-left feature.
+pub const OBS_MAX: usize = OBS_LEN_ENTROPY + 1;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -203,6 +204,13 @@ pub struct EnvConfig {
     /// Whether the mapped battery set point is held inside the soft window and the end
     /// target's reach (`SocGuard`). Off is SPEC §3 as written.
     pub soc_guard: SocGuard,
+    /// Append the share of the day still to come, `(T - t) / T`, to the observation. SPEC §3's
+    /// time features are the cyclic `sin`/`cos` of the time of day, which put the day's first
+    /// and last intervals side by side, although the episode ends at midnight: a policy
+    /// cannot tell "the whole day ahead" from "the day is over" except by SOC and the prices.
+    /// Pardo et al. (ICML 2018, "Time limits in reinforcement learning") add the remaining
+    /// time for this. Off is SPEC §3 as written.
+    pub time_left: bool,
 }
 
 impl Default for EnvConfig {
@@ -215,6 +223,7 @@ impl Default for EnvConfig {
             reward: RewardConfig::default(),
             action_headroom: 1.0,
             soc_guard: SocGuard::Off,
+            time_left: false,
         }
     }
 }
@@ -224,6 +233,11 @@ impl Default for EnvConfig {
 pub const ACTION_HEADROOM_MAX: f64 = 2.0;
 
 impl EnvConfig {
+    /// Numbers in the observation: the mode's, and one more with `time_left`.
+    pub fn obs_len(&self) -> usize {
+        self.obs_mode.obs_len() + usize::from(self.time_left)
+    }
+
     /// The system, the reward and the action mapping, each error naming its field.
     pub fn validate(&self) -> Result<(), ConfigError> {
         self.system.validate()?;
@@ -390,16 +404,17 @@ pub fn time_features(t: usize, len: usize) -> (f64, f64) {
     (libm::sin(angle), libm::cos(angle))
 }
 
-/// The observation at interval `t` (SPEC §3). At `t = len` (after the last step) the
-/// exogenous part repeats the last interval's values; only SOC and time move on.
-pub fn observe(mode: ObsMode, scenario: &Scenario, t: usize, soc: f64) -> Observation {
+/// The observation at interval `t` (SPEC §3, with `EnvConfig::time_left` one number more).
+/// At `t = len` (after the last step) the exogenous part repeats the last interval's values;
+/// only SOC and time move on.
+pub fn observe(config: &EnvConfig, scenario: &Scenario, t: usize, soc: f64) -> Observation {
     let (sin, cos) = time_features(t, scenario.len());
-    observe_with_time(mode, scenario, t, soc, sin, cos)
+    observe_with_time(config, scenario, t, soc, sin, cos)
 }
 
 #[inline]
 fn observe_with_time(
-    mode: ObsMode,
+    config: &EnvConfig,
     scenario: &Scenario,
     t: usize,
     soc: f64,
@@ -413,7 +428,7 @@ fn observe_with_time(
     values[1] = day.demand_kw[i] / POWER_SCALE_KW;
     values[2] = day.tariff[i] * PRICE_SCALE;
     values[3] = day.battery_cost[i] * PRICE_SCALE;
-    let len = match mode {
+    let mut len = match config.obs_mode {
         ObsMode::Unc => {
             values[4] = scenario.p_unc_kw(i) / POWER_SCALE_KW;
             values[5] = soc;
@@ -429,18 +444,21 @@ fn observe_with_time(
             OBS_LEN_ENTROPY
         }
     };
+    if config.time_left {
+        values[len] = (scenario.len() - t.min(scenario.len())) as f64 / scenario.len() as f64;
+        len += 1;
+    }
     Observation { values, len }
 }
 
 /// Finite bounds of the observation box, per component. Prices span AEMO's floor
 /// (-1,000 $/MWh) to its cap (17,500 $/MWh in 2024-25) with room for 100 % noise.
-pub fn observation_bounds(mode: ObsMode, system: &SystemConfig) -> (Vec<f64>, Vec<f64>) {
+pub fn observation_bounds(config: &EnvConfig) -> (Vec<f64>, Vec<f64>) {
     let power_max = 100.0; // 100 MW: thirty times the district's peak.
     let (price_lo, price_hi) = (-2.0 * PRICE_SCALE, 35.0 * PRICE_SCALE);
-    let _ = system;
     let mut low = vec![0.0, 0.0, price_lo, 0.0];
     let mut high = vec![power_max, power_max, price_hi, 10.0];
-    match mode {
+    match config.obs_mode {
         ObsMode::Unc => {
             low.push(-2.0 * power_max);
             high.push(2.0 * power_max);
@@ -453,6 +471,10 @@ pub fn observation_bounds(mode: ObsMode, system: &SystemConfig) -> (Vec<f64>, Ve
     }
     low.extend([0.0, -1.0, -1.0]);
     high.extend([1.0, 1.0, 1.0]);
+    if config.time_left {
+        low.push(0.0);
+        high.push(1.0);
+    }
     (low, high)
 }
 
@@ -622,7 +644,7 @@ impl Environment {
     }
 
     pub fn obs_len(&self) -> usize {
-        self.config.obs_mode.obs_len()
+        self.config.obs_len()
     }
 
     pub fn action_len(&self) -> usize {
@@ -656,14 +678,7 @@ impl Environment {
 
     fn current_observation(&self) -> Observation {
         let (sin, cos) = self.time[self.t];
-        observe_with_time(
-            self.config.obs_mode,
-            &self.scenario,
-            self.t,
-            self.soc,
-            sin,
-            cos,
-        )
+        observe_with_time(&self.config, &self.scenario, self.t, self.soc, sin, cos)
     }
 
     pub fn step(&mut self, action: &[f64]) -> Result<Step, EnvError> {
@@ -817,6 +832,47 @@ mod tests {
         assert!((total - (72.5 + 55.0 + 85.0 + 155.0)).abs() < 1e-9);
         assert!((soc - 0.8).abs() < 1e-12);
         assert_eq!(env.step(&[0.0]).unwrap_err(), EnvError::EpisodeOver);
+    }
+
+    #[test]
+    fn time_left_counts_the_day_down_and_the_rest_of_the_observation_is_spec() {
+        let noise = NoiseModel::new(Distribution::None, 0.1).unwrap();
+        let spec = EnvConfig::default();
+        let timed = EnvConfig {
+            time_left: true,
+            ..EnvConfig::default()
+        };
+        assert_eq!(
+            (spec.obs_len(), timed.obs_len()),
+            (OBS_LEN_UNC, OBS_LEN_UNC + 1)
+        );
+        let mut a = Environment::new(spec, tiny_day(), noise).unwrap();
+        let mut b = Environment::new(timed, tiny_day(), noise).unwrap();
+        let (oa, _) = a.reset(Some(3));
+        let (ob, _) = b.reset(Some(3));
+        assert_eq!(ob.as_slice(), [oa.as_slice(), &[1.0]].concat());
+        // The cyclic features at t = 0 and at the terminal t = T are the same; time left is not.
+        let mut last = (oa, ob);
+        for t in 1..=4 {
+            let (sa, sb) = (a.step(&[0.3]).unwrap(), b.step(&[0.3]).unwrap());
+            assert_eq!(sb.obs.as_slice()[..OBS_LEN_UNC], *sa.obs.as_slice());
+            assert_eq!(sb.obs.as_slice()[OBS_LEN_UNC], (4 - t) as f64 / 4.0);
+            last = (sa.obs, sb.obs);
+        }
+        for k in 6..8 {
+            assert!((last.0.as_slice()[k] - oa.as_slice()[k]).abs() < 1e-12);
+        }
+        assert_eq!(last.1.as_slice()[OBS_LEN_UNC], 0.0);
+        let entropy = EnvConfig {
+            obs_mode: ObsMode::Entropy,
+            time_left: true,
+            ..EnvConfig::default()
+        };
+        let (low, high) = observation_bounds(&entropy);
+        assert_eq!(
+            (low.len(), high.len(), entropy.obs_len()),
+            (OBS_MAX, OBS_MAX, OBS_MAX)
+        );
     }
 
     #[test]

@@ -105,7 +105,7 @@ impl PolicyManifest {
             file: file.into(),
             message: format!("env: {e}"),
         })?;
-        let obs_len = manifest.env.obs_mode.obs_len();
+        let obs_len = manifest.env.obs_len();
         let action_len = manifest.env.action_mode.action_len();
         let n = &manifest.network;
         if n.obs_len != obs_len
@@ -117,8 +117,25 @@ impl PolicyManifest {
             return Err(PolicyError::Mismatch {
                 file: file.into(),
                 message: format!(
-                    "network {n:?} does not fit the {:?} observation ({obs_len}) and {:?} action ({action_len}) modes",
-                    manifest.env.obs_mode, manifest.env.action_mode
+                    "network {n:?} does not fit the {:?} observation ({obs_len}{}) and {:?} action ({action_len}) modes",
+                    manifest.env.obs_mode,
+                    if manifest.env.time_left {
+                        ", time left included"
+                    } else {
+                        ""
+                    },
+                    manifest.env.action_mode
+                ),
+            });
+        }
+        // The layout is written out for the reader; it must be the one the env config builds.
+        let layout = observation_names(&manifest.env);
+        if manifest.observation != layout {
+            return Err(PolicyError::Mismatch {
+                file: file.into(),
+                message: format!(
+                    "observation {:?} is not the layout of the manifest's env, {layout:?}",
+                    manifest.observation
                 ),
             });
         }
@@ -293,7 +310,7 @@ impl Controller for SacPolicy {
     }
 
     fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
-        let obs = observe(self.env.obs_mode, ctx.scenario, ctx.t, ctx.soc);
+        let obs = observe(&self.env, ctx.scenario, ctx.t, ctx.soc);
         let action = self.net.act(obs.as_slice());
         let (mapping, reach) = &self.day;
         let (grid_kw, battery_kw) =
@@ -329,5 +346,8 @@ pub fn observation_names(env: &EnvConfig) -> Vec<String> {
         ),
     }
     names.extend(["soc", "sin(2 pi t / T)", "cos(2 pi t / T)"].map(String::from));
+    if env.time_left {
+        names.push("time left (T - t) / T".into());
+    }
     names
 }

@@ -10,7 +10,9 @@ use serde::{Deserialize, Serialize};
 
 /// Below this |p_g + p_b| (kW) the paper's rescale `R / (p_g + p_b)` is not attempted.
 pub const RESCALE_MIN_SUM_KW: f64 = 1e-6;
-/// An imbalance this small (kW) is round-off of a balanced set point, not a correction.
+/// An imbalance this small (kW) is round-off of a balanced set point, not a correction; so is
+/// a clip that moves a set point this little (a grid filled to its limit as `R - p_b` can land
+/// 1e-12 kW above it).
 pub const BALANCE_TOLERANCE_KW: f64 = 1e-9;
 
 /// Which rule of the layer changed the set point (each may fire at most once per interval).
@@ -82,8 +84,11 @@ impl<'a> SafetyLayer<'a> {
         // Step 1: clip to the power bounds and to what the hard SOC limits allow.
         let g1 = grid_kw.clamp(0.0, c.grid_max_kw);
         let b1 = battery_kw.clamp(-charge_max, discharge_max);
+        // The clipped values are always executed; only a clip of more than round-off is one
+        // the layer reports.
         let mut corrections = Corrections {
-            clipped: g1 != grid_kw || b1 != battery_kw,
+            clipped: (g1 - grid_kw).abs() > BALANCE_TOLERANCE_KW
+                || (b1 - battery_kw).abs() > BALANCE_TOLERANCE_KW,
             ..Corrections::default()
         };
         let mut report = SafetyReport {
@@ -175,6 +180,21 @@ mod tests {
         assert_eq!(r.clipped_battery_kw, 0.0);
         assert_eq!(r.grid_kw, 3000.0);
         assert_eq!(r.unserved_kw, 0.0);
+    }
+
+    #[test]
+    fn a_round_off_clip_is_executed_but_not_reported() {
+        // R - p_b lands a hair above the grid limit: the limit is what runs, and it is no
+        // correction. A real excess over the limit still is one.
+        let hair = layer_apply(0.5, 6000.0, 0.0, 5000.0 + 1e-12, 1000.0);
+        assert!(!hair.corrections.any(), "{hair:?}");
+        assert_eq!(hair.grid_kw, 5000.0);
+        let real = layer_apply(0.5, 6000.0, 0.0, 5000.0 + 1e-6, 1000.0);
+        assert!(real.corrections.clipped);
+        assert_eq!(real.grid_kw, 5000.0);
+        let below = layer_apply(0.5, 6000.0, 0.0, 5000.0, 1000.0 + 1e-12);
+        assert!(!below.corrections.any(), "{below:?}");
+        assert_eq!(below.battery_kw, 1000.0);
     }
 
     #[test]
