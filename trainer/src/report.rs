@@ -823,12 +823,17 @@ pub fn write(
         let mut commands: Vec<&str> = trained.iter().map(|r| r.command.as_str()).collect();
         commands.sort_unstable();
         commands.dedup();
-        let mut recipes: Vec<&str> = trained.iter().map(|r| r.recipe.as_str()).collect();
-        recipes.sort_unstable();
-        recipes.dedup();
+        let mut recipes: BTreeMap<&str, usize> = BTreeMap::new();
+        for r in &trained {
+            *recipes.entry(r.recipe.as_str()).or_default() += 1;
+        }
+        let recipes: Vec<String> = recipes
+            .iter()
+            .map(|(recipe, n)| format!("{recipe} for {n} of them"))
+            .collect();
         let _ = writeln!(
             md,
-            "## How the shipped SAC policies were trained\n\nSavings reward, battery action mode ({}: see \"Recipe\" below), `unc` observation, the SPEC §4.1 settings; the checkpoint kept is the one with the lowest gap on 20 validation days (seeds 900,000 on) among those meeting the end target on ≥ 95 % of them. Commands (from the manifests):\n",
+            "## How the shipped SAC policies were trained\n\nSavings reward, battery action mode (recipe: {}; see \"Recipe\" below), `unc` observation, the SPEC §4.1 settings; the checkpoint kept is the one with the lowest gap on 20 validation days (seeds 900,000 on) among those meeting the end target on ≥ 95 % of them. Commands (from the manifests):\n",
             recipes.join("; ")
         );
         for c in &commands {
