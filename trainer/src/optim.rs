@@ -1,8 +1,8 @@
 //! Adam and the Polyak average as in-place candle ops.
 //!
 //! candle-nn's `AdamW::step` is fifteen tensor ops and three copies per variable, each
-//! allocating a fresh tensor; SAC updates 21 small variables every step, so that was about a
-//! third of a step (`perf record`, BENCHMARKS.md). [`Adam`] does the same arithmetic, in the
+//! allocating a fresh tensor, and SAC updates 21 small variables every step: doing it in place
+//! takes 15 % off a step's time (`perf record`, BENCHMARKS.md). [`Adam`] does the same arithmetic, in the
 //! same order and rounding, as three passes that write into the moments and the variable: its
 //! steps are bit-identical to `AdamW`'s (the test below checks it), so trained weights do not
 //! change. [`polyak_update`] does the same for the target critics' `tau θ + (1 − tau) θ_targ`.
