@@ -400,6 +400,8 @@ pub struct Sac {
     rng: ChaCha8Rng,
 }
 
+/// Adam with SAC's usual settings: candle-nn's `AdamW` arithmetic without weight decay, in
+/// place (`optim.rs`).
 fn adam(vars: Vec<Var>, lr: f64) -> Result<Adam> {
     Ok(Adam::new(
         vars,
@@ -429,22 +431,17 @@ impl Sac {
         // Targets start as copies of the critics.
         let qf1_target = SoftQ::new(&mut params, "qf1_target", obs_len + action_len, h, &mut rng)?;
         let qf2_target = SoftQ::new(&mut params, "qf2_target", obs_len + action_len, h, &mut rng)?;
-        let polyak_pairs: Vec<(Var, Var)> = ["qf1", "qf2"]
-            .iter()
-            .flat_map(|net| {
-                let params = &params;
-                params
-                    .vars
-                    .iter()
-                    .filter(move |(k, _)| k.starts_with(&format!("{net}.")))
-                    .map(move |(name, source)| {
-                        let target = &params.vars[&name.replacen(net, &format!("{net}_target"), 1)];
-                        (target.clone(), source.clone())
-                    })
-            })
-            .collect();
-        for (target, source) in &polyak_pairs {
-            target.set(source.as_tensor())?;
+        let mut polyak_pairs = Vec::new();
+        for net in ["qf1", "qf2"] {
+            for (name, source) in params
+                .vars
+                .iter()
+                .filter(|(k, _)| k.starts_with(&format!("{net}.")))
+            {
+                let target = &params.vars[&name.replacen(net, &format!("{net}_target"), 1)];
+                target.set(source.as_tensor())?;
+                polyak_pairs.push((target.clone(), source.clone()));
+            }
         }
         let log_alpha = Var::from_tensor(&Tensor::new(&[config.alpha.ln() as f32], &Device::Cpu)?)?;
         params.vars.insert("log_alpha".into(), log_alpha.clone());
