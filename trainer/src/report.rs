@@ -34,7 +34,7 @@ struct TrainingRow {
     stem: String,
     command: String,
     seed: u64,
-    /// The action mapping and the discount (`recipe_label`).
+    /// What sets the policy's recipe apart (`recipe_label`).
     recipe: String,
     steps: u64,
     kept_step: u64,
@@ -747,7 +747,7 @@ pub fn write(
     let (mut beats_rule, mut within_one, mut pairs_with_sac, mut meets_end) = (0, 0, 0, 0);
     // SAC's shortfall behind the day-ahead schedule in dollars, by region: a percentage of a
     // cheap day (SA's) reads larger than the same dollars on a dear one.
-    let mut behind: BTreeMap<&str, [f64; 4]> = BTreeMap::new();
+    let mut behind: BTreeMap<&str, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
     for r in &reports {
         let get = |n: &str| r.solvers.iter().find(|s| s.solver == n);
         let (Some(opt), Some(da), Some(rule)) =
@@ -763,12 +763,9 @@ pub fn write(
                     usize::from(sac.summary.mean.gap_pct <= da.summary.mean.gap_pct + 1.0);
                 meets_end += usize::from(sac.summary.share_meeting_end_target >= 0.95);
                 let dollars = sac.summary.mean.adjusted_cost - da.summary.mean.adjusted_cost;
-                let day = opt.summary.mean.cost;
-                let [lo, hi, day_lo, day_hi] = behind
-                    .entry(r.region.as_str())
-                    .or_insert([dollars, dollars, day, day]);
-                (*lo, *hi) = (lo.min(dollars), hi.max(dollars));
-                (*day_lo, *day_hi) = (day_lo.min(day), day_hi.max(day));
+                let (shortfalls, days) = behind.entry(r.region.as_str()).or_default();
+                shortfalls.push(dollars);
+                days.push(opt.summary.mean.cost);
                 let _ = writeln!(
                     md,
                     "| {} | {} | {:.2} | {:.2} | {:.2} | {:.0} | {:.1} | {:.0} % | {:.2} | {:.0} | {:.0} | {:.0} |",
@@ -807,7 +804,9 @@ pub fn write(
     if !behind.is_empty() {
         let by_region: Vec<String> = behind
             .iter()
-            .map(|(region, [lo, hi, day_lo, day_hi])| {
+            .map(|(region, (shortfalls, days))| {
+                let (lo, hi) = range(shortfalls.iter().copied());
+                let (day_lo, day_hi) = range(days.iter().copied());
                 format!("{region} ${lo:.0}–{hi:.0} (the optimum's day: ${day_lo:.0}–{day_hi:.0})")
             })
             .collect();
