@@ -6,12 +6,16 @@
 //! Invariants: no I/O, no threads, no clocks (callers time things), no platform RNG; every
 //! transcendental function goes through `libm` so native and wasm runs agree bit for bit.
 
+pub mod action;
 pub mod baselines;
 pub mod config;
 pub mod env;
 pub mod metrics;
+pub mod observation;
 pub mod optimum;
+pub mod physics;
 pub mod policy;
+pub mod reward;
 pub mod safety;
 pub mod scenario;
 pub mod solver;

@@ -215,7 +215,7 @@ mod tests {
         let system = SystemConfig::default();
         let intervals = [0.79, 0.801, 0.19, 0.5]
             .iter()
-            .map(|&soc_after| crate::env::IntervalOutcome {
+            .map(|&soc_after| crate::physics::IntervalOutcome {
                 soc_after,
                 ..Default::default()
             })

@@ -6,7 +6,9 @@
 //! without candle, with nalgebra, so the browser can act with the same weights.
 
 use crate::config::SystemConfig;
-use crate::env::{ChargeReach, EnvConfig, observe};
+use crate::action::ChargeReach;
+use crate::env::EnvConfig;
+use crate::observation::{ObsMode, observe};
 use crate::scenario::Scenario;
 use crate::solver::{Controller, DecisionContext, PlanReport, SetPoint, SolverError};
 use nalgebra::{DMatrix, DVector};
@@ -334,8 +336,8 @@ pub fn observation_names(env: &EnvConfig) -> Vec<String> {
     .map(|s| s.to_string())
     .collect();
     match env.obs_mode {
-        crate::env::ObsMode::Unc => names.push("p_unc [MW]".into()),
-        crate::env::ObsMode::Entropy => names.extend(
+        ObsMode::Unc => names.push("p_unc [MW]".into()),
+        ObsMode::Entropy => names.extend(
             [
                 "entropy demand [bits]",
                 "entropy pv [bits]",

@@ -5,7 +5,7 @@
 //! and replay it; online controllers (SAC, the price rule) decide from the current state.
 
 use crate::config::SystemConfig;
-use crate::env::{IntervalOutcome, simulate_interval};
+use crate::physics::{IntervalOutcome, simulate_interval};
 use crate::scenario::Scenario;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;

@@ -1,0 +1,128 @@
+//! The observation of SPEC §3: the forecast of the current interval, the uncertainty feature
+//! (`P_unc` or the day's entropies), SOC and the time of day; optionally the share of the day left.
+
+use crate::env::EnvConfig;
+use crate::scenario::Scenario;
+use serde::{Deserialize, Serialize};
+
+/// Powers enter the observation in MW (kW / 1000), prices in $/kWh × 10 (SPEC §3).
+pub const POWER_SCALE_KW: f64 = 1000.0;
+pub const PRICE_SCALE: f64 = 10.0;
+/// Observation length per mode: 8 with `P_unc`, 11 with the four entropies.
+pub const OBS_LEN_UNC: usize = 8;
+pub const OBS_LEN_ENTROPY: usize = 11;
+/// The longest observation: the entropy mode's with the time-left feature.
+pub const OBS_MAX: usize = OBS_LEN_ENTROPY + 1;
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ObsMode {
+    /// `u = P_unc / 1000` (paper eq. (16)).
+    #[default]
+    Unc,
+    /// `u` = the day's four entropies (paper eq. (17)).
+    Entropy,
+}
+
+impl ObsMode {
+    pub fn obs_len(self) -> usize {
+        match self {
+            ObsMode::Unc => OBS_LEN_UNC,
+            ObsMode::Entropy => OBS_LEN_ENTROPY,
+        }
+    }
+}
+
+/// A fixed-capacity observation vector (no allocation per step).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Observation {
+    values: [f64; OBS_MAX],
+    len: usize,
+}
+
+impl Observation {
+    pub fn as_slice(&self) -> &[f64] {
+        &self.values[..self.len]
+    }
+}
+
+/// `(sin, cos)` of the time of day at interval `t` of `len`, through libm for portability.
+#[inline]
+pub fn time_features(t: usize, len: usize) -> (f64, f64) {
+    let angle = 2.0 * core::f64::consts::PI * t as f64 / len as f64;
+    (libm::sin(angle), libm::cos(angle))
+}
+
+/// The observation at interval `t` (SPEC §3, with `EnvConfig::time_left` one number more).
+/// At `t = len` (after the last step) the exogenous part repeats the last interval's values;
+/// only SOC and time move on.
+pub fn observe(config: &EnvConfig, scenario: &Scenario, t: usize, soc: f64) -> Observation {
+    let (sin, cos) = time_features(t, scenario.len());
+    observe_with_time(config, scenario, t, soc, sin, cos)
+}
+
+#[inline]
+pub(crate) fn observe_with_time(
+    config: &EnvConfig,
+    scenario: &Scenario,
+    t: usize,
+    soc: f64,
+    sin: f64,
+    cos: f64,
+) -> Observation {
+    let i = t.min(scenario.len() - 1);
+    let day = &scenario.nominal;
+    let mut values = [0.0; OBS_MAX];
+    values[0] = day.pv_kw[i] / POWER_SCALE_KW;
+    values[1] = day.demand_kw[i] / POWER_SCALE_KW;
+    values[2] = day.tariff[i] * PRICE_SCALE;
+    values[3] = day.battery_cost[i] * PRICE_SCALE;
+    let mut len = match config.obs_mode {
+        ObsMode::Unc => {
+            values[4] = scenario.p_unc_kw(i) / POWER_SCALE_KW;
+            values[5] = soc;
+            values[6] = sin;
+            values[7] = cos;
+            OBS_LEN_UNC
+        }
+        ObsMode::Entropy => {
+            values[4..8].copy_from_slice(&scenario.entropy_bits);
+            values[8] = soc;
+            values[9] = sin;
+            values[10] = cos;
+            OBS_LEN_ENTROPY
+        }
+    };
+    if config.time_left {
+        values[len] = (scenario.len() - t.min(scenario.len())) as f64 / scenario.len() as f64;
+        len += 1;
+    }
+    Observation { values, len }
+}
+
+/// Finite bounds of the observation box, per component. Prices span AEMO's floor
+/// (-1,000 $/MWh) to its cap (17,500 $/MWh in 2024-25) with room for 100 % noise.
+pub fn observation_bounds(config: &EnvConfig) -> (Vec<f64>, Vec<f64>) {
+    let power_max = 100.0; // 100 MW: thirty times the district's peak.
+    let (price_lo, price_hi) = (-2.0 * PRICE_SCALE, 35.0 * PRICE_SCALE);
+    let mut low = vec![0.0, 0.0, price_lo, 0.0];
+    let mut high = vec![power_max, power_max, price_hi, 10.0];
+    match config.obs_mode {
+        ObsMode::Unc => {
+            low.push(-2.0 * power_max);
+            high.push(2.0 * power_max);
+        }
+        ObsMode::Entropy => {
+            let h_max = libm::log2(crate::uncertainty::ENTROPY_BINS as f64);
+            low.extend([0.0; 4]);
+            high.extend([h_max; 4]);
+        }
+    }
+    low.extend([0.0, -1.0, -1.0]);
+    high.extend([1.0, 1.0, 1.0]);
+    if config.time_left {
+        low.push(0.0);
+        high.push(1.0);
+    }
+    (low, high)
+}
