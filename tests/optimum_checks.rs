@@ -198,7 +198,7 @@ fn optimum_is_never_dearer_than_any_baseline_on_100_days_of_every_region() {
                 assert!(
                     metrics.adjusted_cost >= best - 1e-6,
                     "{region} seed {seed}: {} {} < optimum {best}",
-                    baseline.name(),
+                    baseline.solver(),
                     metrics.adjusted_cost
                 );
                 assert!(metrics.gap_pct >= -1e-6);

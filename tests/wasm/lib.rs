@@ -26,7 +26,6 @@ pub fn golden_json(region: &str, distribution: Distribution, seed: u64) -> Strin
         system: Default::default(),
         tariff: None,
         user_battery_kw: None,
-        adam_set_points: None,
     };
     // One case also scores a user schedule, so that path is checked on both sides.
     if region == "SA" {

@@ -5,15 +5,19 @@
 //! other solver's: what it costs is what the safety layer lets it do.
 
 use crate::optim::Adam;
-use anyhow::{Result, bail};
-use bess_core::SystemConfig;
+use anyhow::{Context, Result, bail};
+use bess_core::evaluation::{Evaluation, score_against};
 use bess_core::scenario::{Day, Scenario};
+use bess_core::schedules::{AdamDay, AdamScheduleFile};
 use bess_core::solver::{
-    Controller, DecisionContext, PlanReport, Schedule, SetPoint, SolverError, SolverStatus,
+    Controller, DecisionContext, PlanReport, Schedule, ScheduleReplay, SetPoint, Solver,
+    SolverError, SolverStatus,
 };
+use bess_core::{Distribution, NoiseModel, SystemConfig};
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{Optimizer, ParamsAdamW};
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 
 /// Settings; `Default` holds SPEC §4.2. Units inside the loss: powers in MW, costs in $100.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -285,8 +289,8 @@ impl AdamReference {
 }
 
 impl Controller for AdamReference {
-    fn name(&self) -> &str {
-        "adam"
+    fn solver(&self) -> Solver {
+        Solver::Adam
     }
 
     fn begin_day(
@@ -296,7 +300,7 @@ impl Controller for AdamReference {
     ) -> Result<PlanReport, SolverError> {
         let solution =
             solve(&self.settings, system, &scenario.realised).map_err(|e| SolverError::Failed {
-                solver: "adam".into(),
+                solver: Solver::Adam,
                 message: format!("{e:#}"),
             })?;
         self.plan = solution.schedule.set_points;
@@ -306,4 +310,79 @@ impl Controller for AdamReference {
     fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
         self.plan[ctx.t]
     }
+}
+
+/// `trainer adam`: the reference on days `seeds` of each pair, scored against the optimum
+/// through the core's `Evaluation`, one `AdamScheduleFile` per pair in `out`. `on_day` gets a
+/// line per day for the terminal.
+pub fn write_schedules(
+    pairs: &[(&str, Distribution, Day)],
+    envelope: f64,
+    seeds: std::ops::RangeInclusive<u64>,
+    system: &SystemConfig,
+    out: &Path,
+    command: &str,
+    on_day: &mut dyn FnMut(String),
+) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let settings = AdamSettings::default();
+    for (region, dist, profile) in pairs {
+        let noise = NoiseModel::new(*dist, envelope)?;
+        let mut days = Vec::new();
+        for seed in seeds.clone() {
+            let scenario = Scenario::sample(profile, &noise, seed);
+            let clock = crate::evaluation::clock();
+            let start = clock();
+            let solution = solve(&settings, system, &scenario.realised)?;
+            let seconds = clock() - start;
+            let mut replay = ScheduleReplay {
+                solver: Solver::Adam,
+                schedule: solution.schedule.clone(),
+            };
+            let optimum = Evaluation::default().score(&scenario, system, &|| 0.0)?;
+            let mut run = score_against(
+                &mut replay,
+                &scenario,
+                system,
+                optimum.optimum_cost,
+                &|| 0.0,
+            )?;
+            // The time to solve, not to replay the solved schedule.
+            run.metrics.wall_time_s = seconds;
+            on_day(format!(
+                "{region}/{} seed {seed}: {} after {} epochs in {seconds:.2} s, cost {:.2} $ (gap {:.2} %), end SOC {:.3}",
+                dist.name(),
+                format!("{:?}", solution.schedule.report.status).to_lowercase(),
+                solution.epochs,
+                run.metrics.cost,
+                run.metrics.gap_pct,
+                run.metrics.soc_end
+            ));
+            days.push(AdamDay {
+                epochs: solution.epochs,
+                metrics: run.metrics,
+                schedule: solution.schedule,
+                seed,
+            });
+        }
+        let file = AdamScheduleFile {
+            command: command.to_string(),
+            days,
+            distribution: dist.name().into(),
+            envelope,
+            git_commit: crate::training::git_commit(),
+            region: region.to_string(),
+            settings: settings.clone(),
+            system: system.clone(),
+            trainer_version: env!("CARGO_PKG_VERSION").into(),
+        };
+        let path = out.join(format!(
+            "{}.json",
+            crate::training::policy_stem(region, *dist)
+        ));
+        // Through a JSON value, whose map sorts keys: the files have always been written so.
+        let text = serde_json::to_string(&serde_json::to_value(&file)?)? + "\n";
+        std::fs::write(&path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
 }

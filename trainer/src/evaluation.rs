@@ -1,63 +1,27 @@
-//! Scoring every solver on the same realised days (SPEC §5).
+//! `trainer evaluate`: every solver on held-out days of each region and distribution, scored by
+//! the core's `Evaluation` (SPEC §5), and the table, JSON and CSV it is written as.
 
-use anyhow::Result;
-use bess_core::baselines::{DayAhead, GridOnly, PriceRule};
-use bess_core::metrics::{DayMetrics, Summary};
-use bess_core::optimum::Optimum;
-use bess_core::solver::{Controller, DayTrace, run_day};
-use bess_core::{Scenario, SystemConfig};
-use serde::Serialize;
+use crate::{profiles, training};
+use anyhow::{Context, Result, bail};
+use bess_core::evaluation::{Evaluation, ScoredDay, SolverSummary, Tally};
+use bess_core::metrics::DayMetrics;
+use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Held-out evaluation days use seeds from here on; training (SAC) draws seeds below it.
+/// Held-out evaluation days use seeds from here on; SAC trains on days from its own seed's
+/// stream and validates on `training::VALIDATION_SEED_BASE` on, both below this.
 pub const EVALUATION_SEED_BASE: u64 = 1_000_000;
 
-/// The solvers every evaluation runs, optimum first (the others' gaps are taken against it).
-pub fn standard_solvers() -> Vec<Box<dyn Controller>> {
-    vec![
-        Box::new(Optimum::default()),
-        Box::new(DayAhead::default()),
-        Box::new(PriceRule::default()),
-        Box::new(GridOnly),
-    ]
-}
-
-/// One solver's day: its trace, and the time it took to plan and roll out.
-pub fn timed_run(
-    solver: &mut dyn Controller,
-    scenario: &Scenario,
-    system: &SystemConfig,
-) -> Result<(DayTrace, f64)> {
+/// Seconds since the call, for the core's `clock` parameters (the core reads no clock).
+pub fn clock() -> impl Fn() -> f64 {
     let start = Instant::now();
-    let trace = run_day(solver, scenario, system)?;
-    Ok((trace, start.elapsed().as_secs_f64()))
+    move || start.elapsed().as_secs_f64()
 }
 
-/// Run every solver on `scenario`; the first must be the optimum.
-pub fn score_day(
-    solvers: &mut [Box<dyn Controller>],
-    scenario: &Scenario,
-    system: &SystemConfig,
-) -> Result<Vec<(DayTrace, DayMetrics)>> {
-    let mut results = Vec::with_capacity(solvers.len());
-    let mut optimum_cost = None;
-    for solver in solvers.iter_mut() {
-        let (trace, seconds) = timed_run(solver.as_mut(), scenario, system)?;
-        let reference = *optimum_cost.get_or_insert(trace.total_cost());
-        let metrics = DayMetrics::from_trace(&trace, scenario, system, reference, seconds);
-        results.push((trace, metrics));
-    }
-    Ok(results)
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct SolverSummary {
-    pub solver: String,
-    pub summary: Summary,
-    pub mean_soc_violations: f64,
-}
-
-#[derive(Debug, Clone, Serialize)]
+/// One region and distribution over its days.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PairReport {
     pub region: String,
     pub distribution: String,
@@ -66,16 +30,110 @@ pub struct PairReport {
     pub solvers: Vec<SolverSummary>,
 }
 
-pub fn summarise(names: &[String], per_solver: &[Vec<DayMetrics>]) -> Vec<SolverSummary> {
-    names
-        .iter()
-        .zip(per_solver)
-        .map(|(name, days)| SolverSummary {
-            solver: name.clone(),
-            summary: Summary::over(days),
-            mean_soc_violations: Summary::mean_soc_violations(days),
-        })
-        .collect()
+impl PairReport {
+    pub fn get(&self, solver: bess_core::Solver) -> Option<&SolverSummary> {
+        self.solvers.iter().find(|s| s.solver == solver)
+    }
+}
+
+/// What `evaluate --json` writes.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvaluationFile {
+    pub system: SystemConfig,
+    pub reports: Vec<PairReport>,
+}
+
+/// Score `evaluation` on the days `seeds` draw from `nominal` and `noise`. `on_day` sees each
+/// day as it is scored (the report keeps some traces; the CLI moves its progress bar).
+pub fn score_pair(
+    evaluation: &mut Evaluation,
+    (region, distribution): (&str, Distribution),
+    nominal: &Day,
+    noise: &NoiseModel,
+    seeds: &[u64],
+    system: &SystemConfig,
+    on_day: &mut dyn FnMut(usize, &Scenario, &ScoredDay) -> Result<()>,
+) -> Result<PairReport> {
+    let mut tally = Tally::default();
+    let clock = clock();
+    for (i, &seed) in seeds.iter().enumerate() {
+        let scenario = Scenario::sample(nominal, noise, seed);
+        let scored = evaluation
+            .score(&scenario, system, &clock)
+            .with_context(|| format!("{region}/{} seed {seed}", distribution.name()))?;
+        on_day(i, &scenario, &scored)?;
+        tally.add(&scored);
+    }
+    Ok(PairReport {
+        region: region.to_string(),
+        distribution: distribution.name().to_string(),
+        envelope: noise.envelope(),
+        seeds: seeds.to_vec(),
+        solvers: tally.summaries(),
+    })
+}
+
+/// The standard solvers, the pair's shipped SAC policy where `policies` has one (refused when
+/// it was trained for another battery or grid), and Adam when asked for.
+pub fn pair_evaluation(
+    policies: &Path,
+    (region, distribution): (&str, Distribution),
+    system: &SystemConfig,
+    with_adam: bool,
+) -> Result<Evaluation> {
+    let mut evaluation = Evaluation::standard();
+    if let Some((policy, manifest)) = training::load_policy(policies, region, distribution)? {
+        if manifest.env.system != *system {
+            bail!(
+                "{region}/{}: the shipped policy was trained for another battery/grid configuration",
+                distribution.name()
+            );
+        }
+        evaluation.push(Box::new(policy));
+    }
+    if with_adam {
+        evaluation.push(Box::new(crate::adam::AdamReference::default()));
+    }
+    Ok(evaluation)
+}
+
+/// `evaluate --day FILE`: the standard solvers on a realised day given as CSV (its forecast
+/// is the day itself).
+pub fn evaluate_day_file(path: &Path, system: &SystemConfig) -> Result<PairReport> {
+    let day = profiles::load_day_csv(path)?;
+    let scenario = Scenario::from_realised(day);
+    let scored = Evaluation::standard().score(&scenario, system, &clock())?;
+    let mut tally = Tally::default();
+    tally.add(&scored);
+    Ok(PairReport {
+        region: path.display().to_string(),
+        distribution: "given".into(),
+        envelope: 0.0,
+        seeds: vec![],
+        solvers: tally.summaries(),
+    })
+}
+
+/// Write `--json` and `--csv` outputs, where asked for.
+pub fn write_outputs(
+    reports: &[PairReport],
+    system: &SystemConfig,
+    json: Option<&PathBuf>,
+    csv: Option<&PathBuf>,
+) -> Result<()> {
+    if let Some(path) = json {
+        let file = EvaluationFile {
+            system: system.clone(),
+            reports: reports.to_vec(),
+        };
+        std::fs::write(path, serde_json::to_string_pretty(&file)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if let Some(path) = csv {
+        std::fs::write(path, csv_rows(reports))
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
 }
 
 /// The SPEC §5 table for one pair, as plain text.
@@ -121,7 +179,7 @@ pub fn format_table(report: &PairReport) -> String {
 pub fn figure_cells(s: &SolverSummary) -> [String; 16] {
     let (m, w) = (&s.summary.mean, &s.summary.worst);
     [
-        s.solver.clone(),
+        s.solver.to_string(),
         format!("{:.2}", m.cost),
         format!("{:.2}", w.cost),
         format!("{:.3}", m.gap_pct),

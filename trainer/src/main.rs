@@ -396,104 +396,15 @@ fn system_config(path: &Option<PathBuf>) -> Result<SystemConfig> {
 }
 
 fn import_aemo(args: ImportArgs) -> Result<()> {
-    let date = aemo::parse_date(&args.date)?;
-    let mut texts = Vec::new();
-    for path in &args.price_demand {
-        texts.push((
-            path.display().to_string(),
-            std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read {}", path.display()))?,
-        ));
-    }
-    let pv_name = args.rooftop_pv.display().to_string();
-    let pv_text = std::fs::read_to_string(&args.rooftop_pv)
-        .with_context(|| format!("cannot read {pv_name}"))?;
-    let mut errors = Vec::new();
-    let mut built = Vec::new();
-    for region in regions(&args.region)? {
-        let id = aemo::region_id(region).expect("validated");
-        let mut price_demand = aemo::PriceDemand::default();
-        for (name, text) in &texts {
-            aemo::read_price_and_demand(text, name, id, date, &mut price_demand, &mut errors);
-        }
-        let pv = aemo::read_rooftop_pv(&pv_text, &pv_name, id, date, &mut errors);
-        if errors.is_empty() {
-            built.push((region, aemo::build_profile(id, date, &price_demand, &pv)?));
-        }
-    }
-    if !errors.is_empty() {
-        for e in errors.iter().take(20) {
-            eprintln!("{e}");
-        }
-        bail!(
-            "{} bad row{} in the AEMO files; nothing was written",
-            errors.len(),
-            if errors.len() == 1 { "" } else { "s" }
-        );
-    }
-    let folder = args.out.join(&args.date);
-    std::fs::create_dir_all(&folder)
-        .with_context(|| format!("cannot create {}", folder.display()))?;
-    let mut manifest_regions = Vec::new();
-    for (region, profile) in &built {
-        let path = profiles::profile_path(&args.out, &args.date, region);
-        std::fs::write(&path, profile.day.to_csv_string())
-            .with_context(|| format!("cannot write {}", path.display()))?;
-        let tariff = &profile.day.tariff;
-        manifest_regions.push(profiles::RegionManifest {
-            region: region.to_string(),
-            region_id: profile.region_id.to_string(),
-            file: format!("{region}.csv"),
-            scale_kw_per_mw: profile.scale_kw_per_mw,
-            peak_underlying_mw: profile.peak_underlying_mw,
-            peak_underlying_kw: profile
-                .day
-                .demand_kw
-                .iter()
-                .copied()
-                .fold(f64::NEG_INFINITY, f64::max),
-            tariff_min: tariff.iter().copied().fold(f64::INFINITY, f64::min),
-            tariff_max: tariff.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-        });
-        println!(
-            "{region}: scale {:.6} kW/MW (regional peak {:.1} MW) -> {}",
-            profile.scale_kw_per_mw,
-            profile.peak_underlying_mw,
-            path.display()
-        );
-    }
-    let file_name = |p: &PathBuf| {
-        p.file_name().map_or_else(
-            || p.display().to_string(),
-            |n| n.to_string_lossy().into_owned(),
-        )
+    let request = aemo::ImportRequest {
+        price_demand: args.price_demand,
+        rooftop_pv: args.rooftop_pv,
+        date: args.date,
+        regions: regions(&args.region)?,
+        region_arg: args.region,
+        out: args.out,
     };
-    let manifest = profiles::Manifest {
-        date: args.date.clone(),
-        source: "Source: AEMO (aggregated price and demand data; MMSDM ROOFTOP_PV_ACTUAL)".into(),
-        generated_by: format!(
-            "trainer import-aemo --date {} --region {}",
-            args.date, args.region
-        ),
-        trainer_version: env!("CARGO_PKG_VERSION").into(),
-        interval_minutes: 30,
-        time_convention:
-            "row i covers the half-hour ending at 00:30 + 30 i minutes, NEM time (UTC+10)".into(),
-        inputs: args
-            .price_demand
-            .iter()
-            .map(file_name)
-            .chain([file_name(&args.rooftop_pv)])
-            .collect(),
-        regions: manifest_regions,
-    };
-    let manifest_path = folder.join("profiles.json");
-    std::fs::write(
-        &manifest_path,
-        serde_json::to_string_pretty(&manifest)? + "\n",
-    )
-    .with_context(|| format!("cannot write {}", manifest_path.display()))?;
-    Ok(())
+    aemo::import(&request, &mut |line| emit(&line))
 }
 
 fn noise(dist: Distribution, envelope: f64) -> Result<NoiseModel> {
@@ -518,167 +429,136 @@ fn scenario(args: ScenarioArgs) -> Result<()> {
     Ok(())
 }
 
-fn names_of(solvers: &[Box<dyn bess_core::Controller>]) -> Vec<String> {
-    solvers.iter().map(|s| s.name().to_string()).collect()
-}
-
 fn evaluate(args: EvaluateArgs) -> Result<()> {
     let system = system_config(&args.day_args.system)?;
     let mut reports = Vec::new();
     if let Some(path) = &args.day {
-        let day: Day = profiles::load_day_csv(path)?;
-        let scenario = Scenario::from_realised(day);
-        let mut solvers = evaluation::standard_solvers();
-        let names = names_of(&solvers);
-        let results = evaluation::score_day(&mut solvers, &scenario, &system)?;
-        let per_solver: Vec<Vec<_>> = results.into_iter().map(|(_, m)| vec![m]).collect();
-        reports.push(evaluation::PairReport {
-            region: path.display().to_string(),
-            distribution: "given".into(),
-            envelope: 0.0,
-            seeds: vec![],
-            solvers: evaluation::summarise(&names, &per_solver),
-        });
+        let report = evaluation::evaluate_day_file(path, &system)?;
+        emit(&evaluation::format_table(&report));
+        reports.push(report);
     } else {
-        let dists = distributions(&args.dist)?;
-        let pairs: Vec<(&str, Distribution)> = regions(&args.region)?
-            .into_iter()
-            .flat_map(|r| dists.iter().map(move |&d| (r, d)))
-            .collect();
-        let bar = ProgressBar::new(pairs.len() as u64 * args.days);
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{prefix:>12} [{bar:30}] {pos}/{len} days, {per_sec}, eta {eta}",
-            )
-            .expect("valid template")
-            .progress_chars("=> "),
+        let pairs = pairs(&args.region, &args.dist)?;
+        let bar = progress_bar(
+            pairs.len() as u64 * args.days,
+            "{prefix:>12} [{bar:30}] {pos}/{len} days, {per_sec}, eta {eta}",
         );
         let seeds: Vec<u64> = (0..args.days).map(|i| args.seed_base + i).collect();
         for (region, dist) in pairs {
             bar.set_prefix(format!("{region}/{}", dist.name()));
-            let profile = args.day_args.profile(region)?;
-            let noise = noise(dist, args.day_args.envelope)?;
-            let mut solvers = evaluation::standard_solvers();
-            if let Some((policy, manifest)) = training::load_policy(&args.policies, region, dist)? {
-                if manifest.env.system != system {
-                    bail!(
-                        "{region}/{}: the shipped policy was trained for another battery/grid configuration",
-                        dist.name()
-                    );
-                }
-                solvers.push(Box::new(policy));
-            }
-            if args.with_adam {
-                solvers.push(Box::new(adam::AdamReference::default()));
-            }
-            let names = names_of(&solvers);
-            let mut per_solver = vec![Vec::new(); solvers.len()];
-            for &seed in &seeds {
-                let scenario = Scenario::sample(&profile, &noise, seed);
-                let results = evaluation::score_day(&mut solvers, &scenario, &system)
-                    .with_context(|| format!("{region}/{} seed {seed}", dist.name()))?;
-                for (slot, (_, metrics)) in per_solver.iter_mut().zip(results) {
-                    slot.push(metrics);
-                }
-                bar.inc(1);
-            }
-            let report = evaluation::PairReport {
-                region: region.to_string(),
-                distribution: dist.name().to_string(),
-                envelope: args.day_args.envelope,
-                seeds: seeds.clone(),
-                solvers: evaluation::summarise(&names, &per_solver),
-            };
+            let mut evaluation = evaluation::pair_evaluation(
+                &args.policies,
+                (region, dist),
+                &system,
+                args.with_adam,
+            )?;
+            let report = evaluation::score_pair(
+                &mut evaluation,
+                (region, dist),
+                &args.day_args.profile(region)?,
+                &noise(dist, args.day_args.envelope)?,
+                &seeds,
+                &system,
+                &mut |_, _, _| {
+                    bar.inc(1);
+                    Ok(())
+                },
+            )?;
             bar.suspend(|| emit(&evaluation::format_table(&report)));
             reports.push(report);
         }
         bar.finish_and_clear();
     }
-    if args.day.is_some() {
-        emit(&evaluation::format_table(&reports[0]));
+    evaluation::write_outputs(&reports, &system, args.json.as_ref(), args.csv.as_ref())
+}
+
+/// Every (region, distribution) pair of two `--region` and `--dist` arguments.
+fn pairs(region: &str, dist: &str) -> Result<Vec<(&'static str, Distribution)>> {
+    let dists = distributions(dist)?;
+    Ok(regions(region)?
+        .into_iter()
+        .flat_map(|r| dists.iter().map(move |&d| (r, d)))
+        .collect())
+}
+
+fn progress_bar(len: u64, template: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template(template)
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    bar
+}
+
+impl TrainSacArgs {
+    /// The environment the flags describe.
+    fn env_config(&self) -> Result<EnvConfig> {
+        Ok(EnvConfig {
+            system: system_config(&self.day.system)?,
+            obs_mode: match self.obs_mode {
+                ObsArg::Unc => ObsMode::Unc,
+                ObsArg::Entropy => ObsMode::Entropy,
+            },
+            action_mode: match self.action_mode {
+                ActionArg::Battery => ActionMode::Battery,
+                ActionArg::Paper => ActionMode::Paper,
+            },
+            reward_mode: match self.reward_mode {
+                RewardArg::Savings => RewardMode::Savings,
+                RewardArg::Linear => RewardMode::Linear,
+                RewardArg::Paper => RewardMode::Paper,
+            },
+            reward: RewardConfig {
+                end_target_margin: self.end_target_margin,
+                end_shortfall_multiple: self.end_shortfall_multiple,
+                soc_window_margin: self.soc_window_margin,
+                weight_soc_window: self.soc_window_weight,
+                cost_scale: self.cost_scale,
+                ..RewardConfig::default()
+            },
+            action_headroom: self.action_headroom,
+            soc_guard: if self.soc_guard {
+                SocGuard::WindowAndTarget
+            } else {
+                SocGuard::Off
+            },
+            time_left: self.time_left,
+        })
     }
-    if let Some(path) = &args.json {
-        let doc = serde_json::json!({ "system": system, "reports": reports });
-        std::fs::write(path, serde_json::to_string_pretty(&doc)? + "\n")
-            .with_context(|| format!("cannot write {}", path.display()))?;
+
+    fn sac_config(&self) -> SacConfig {
+        SacConfig {
+            total_timesteps: self.steps,
+            seed: self.seed,
+            gamma: self.gamma,
+            tau: self.tau,
+            alpha: self.alpha,
+            linear_lr_decay: self.linear_lr_decay,
+            ..SacConfig::default()
+        }
     }
-    if let Some(path) = &args.csv {
-        std::fs::write(path, evaluation::csv_rows(&reports))
-            .with_context(|| format!("cannot write {}", path.display()))?;
-    }
-    Ok(())
 }
 
 fn train_sac(args: TrainSacArgs) -> Result<()> {
-    let system = system_config(&args.day.system)?;
-    let env = EnvConfig {
-        system,
-        obs_mode: match args.obs_mode {
-            ObsArg::Unc => ObsMode::Unc,
-            ObsArg::Entropy => ObsMode::Entropy,
-        },
-        action_mode: match args.action_mode {
-            ActionArg::Battery => ActionMode::Battery,
-            ActionArg::Paper => ActionMode::Paper,
-        },
-        reward_mode: match args.reward_mode {
-            RewardArg::Savings => RewardMode::Savings,
-            RewardArg::Linear => RewardMode::Linear,
-            RewardArg::Paper => RewardMode::Paper,
-        },
-        reward: RewardConfig {
-            end_target_margin: args.end_target_margin,
-            end_shortfall_multiple: args.end_shortfall_multiple,
-            soc_window_margin: args.soc_window_margin,
-            weight_soc_window: args.soc_window_weight,
-            cost_scale: args.cost_scale,
-            ..RewardConfig::default()
-        },
-        action_headroom: args.action_headroom,
-        soc_guard: if args.soc_guard {
-            SocGuard::WindowAndTarget
-        } else {
-            SocGuard::Off
-        },
-        time_left: args.time_left,
-    };
-    let dists = distributions(&args.dist)?;
-    let pairs: Vec<(&str, Distribution)> = regions(&args.region)?
-        .into_iter()
-        .flat_map(|r| dists.iter().map(move |&d| (r, d)))
-        .collect();
-    let command = std::env::args().skip(1).collect::<Vec<_>>().join(" ");
-    for (region, dist) in pairs {
-        let nominal = args.day.profile(region)?;
-        let sac = SacConfig {
-            total_timesteps: args.steps,
-            seed: args.seed,
-            gamma: args.gamma,
-            tau: args.tau,
-            alpha: args.alpha,
-            linear_lr_decay: args.linear_lr_decay,
-            ..SacConfig::default()
-        };
-        let bar = ProgressBar::new(args.steps);
-        bar.set_style(
-            ProgressStyle::with_template(
-                "{prefix:>16} [{bar:30}] {pos}/{len} steps, {per_sec}, eta {eta} {msg}",
-            )
-            .expect("valid template")
-            .progress_chars("=> "),
+    let env = args.env_config()?;
+    let command = format!("trainer {}", command_line());
+    for (region, dist) in pairs(&args.region, &args.dist)? {
+        let bar = progress_bar(
+            args.steps,
+            "{prefix:>16} [{bar:30}] {pos}/{len} steps, {per_sec}, eta {eta} {msg}",
         );
         bar.set_prefix(format!("{region}/{}", dist.name()));
         let request = training::TrainRequest {
             region,
             distribution: dist,
             envelope: args.day.envelope,
-            nominal,
+            nominal: args.day.profile(region)?,
             env: env.clone(),
-            sac,
+            sac: args.sac_config(),
             eval_every: args.eval_every,
             validation_days: args.validation_days,
             select_best_checkpoint: !args.keep_last,
-            command: format!("trainer {command}"),
+            command: command.clone(),
         };
         let trained = training::train(request, &mut |step, point| {
             bar.set_position(step);
@@ -692,20 +572,10 @@ fn train_sac(args: TrainSacArgs) -> Result<()> {
         })?;
         bar.finish_and_clear();
         let path = training::write(&trained, &args.out, &training::policy_stem(region, dist))?;
-        let last = trained.curve.last().cloned().unwrap_or_default();
-        let evaluation = &trained.manifest.evaluation;
-        let figure = |key: &str| evaluation[key].as_f64().unwrap_or(f64::NAN);
         emit(&format!(
-            "{region}/{}: {} steps in {:.1} s ({:.0} steps/s); step {} kept: validation gap {:.2} %, end target met on {:.0} % -> {}",
+            "{region}/{}: {} -> {}",
             dist.name(),
-            args.steps,
-            trained.manifest.training["wall_time_s"]
-                .as_f64()
-                .unwrap_or(f64::NAN),
-            last.steps_per_second,
-            evaluation["step"].as_u64().unwrap_or(last.step),
-            figure("mean_gap_pct"),
-            100.0 * figure("share_meeting_end_target"),
+            trained.summary(),
             path.display()
         ));
     }
@@ -724,59 +594,22 @@ fn parse_seeds(text: &str) -> Result<std::ops::RangeInclusive<u64>> {
 
 fn adam_schedules(args: AdamArgs) -> Result<()> {
     let system = system_config(&args.day.system)?;
-    let seeds = parse_seeds(&args.seeds)?;
-    let dists = distributions(&args.dist)?;
-    let command = std::env::args().skip(1).collect::<Vec<_>>().join(" ");
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let settings = adam::AdamSettings::default();
-    for region in regions(&args.region)? {
-        let profile = args.day.profile(region)?;
-        for &dist in &dists {
-            let noise = noise(dist, args.day.envelope)?;
-            let mut days = Vec::new();
-            for seed in seeds.clone() {
-                let scenario = Scenario::sample(&profile, &noise, seed);
-                let start = std::time::Instant::now();
-                let solution = adam::solve(&settings, &system, &scenario.realised)?;
-                let seconds = start.elapsed().as_secs_f64();
-                let mut replay = bess_core::solver::ScheduleReplay {
-                    name: "adam".into(),
-                    schedule: solution.schedule.clone(),
-                };
-                let trace = bess_core::run_day(&mut replay, &scenario, &system)?;
-                let optimum = bess_core::run_day(
-                    &mut bess_core::optimum::Optimum::default(),
-                    &scenario,
-                    &system,
-                )?
-                .total_cost();
-                let metrics = bess_core::metrics::DayMetrics::from_trace(
-                    &trace, &scenario, &system, optimum, seconds,
-                );
-                emit(&format!(
-                    "{region}/{} seed {seed}: {} after {} epochs in {:.2} s, cost {:.2} $ (gap {:.2} %), end SOC {:.3}",
-                    dist.name(),
-                    format!("{:?}", solution.schedule.report.status).to_lowercase(),
-                    solution.epochs,
-                    seconds,
-                    metrics.cost,
-                    metrics.gap_pct,
-                    metrics.soc_end
-                ));
-                days.push(serde_json::json!({ "seed": seed, "schedule": solution.schedule, "metrics": metrics, "epochs": solution.epochs }));
-            }
-            let doc = serde_json::json!({
-                "region": region, "distribution": dist.name(), "envelope": args.day.envelope, "system": system,
-                "settings": settings, "command": format!("trainer {command}"), "trainer_version": env!("CARGO_PKG_VERSION"),
-                "git_commit": training::git_commit(), "days": days,
-            });
-            let path = args
-                .out
-                .join(format!("{}.json", training::policy_stem(region, dist)));
-            std::fs::write(&path, serde_json::to_string(&doc)? + "\n")
-                .with_context(|| format!("cannot write {}", path.display()))?;
-        }
-    }
-    Ok(())
+    let pairs = pairs(&args.region, &args.dist)?
+        .into_iter()
+        .map(|(region, dist)| Ok((region, dist, args.day.profile(region)?)))
+        .collect::<Result<Vec<_>>>()?;
+    adam::write_schedules(
+        &pairs,
+        args.day.envelope,
+        parse_seeds(&args.seeds)?,
+        &system,
+        &args.out,
+        &format!("trainer {}", command_line()),
+        &mut |line| emit(&line),
+    )
+}
+
+/// The arguments this run was started with, for the files it writes.
+fn command_line() -> String {
+    std::env::args().skip(1).collect::<Vec<_>>().join(" ")
 }

@@ -28,89 +28,41 @@ const LOG_STD_MIN: f64 = -5.0;
 const LOG_STD_MAX: f64 = 2.0;
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
-/// SAC hyperparameters; `Default` holds SPEC §4.1 (paper Table III) and the usual SAC defaults.
-/// Names follow CleanRL / SB3.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SacConfig {
-    /// Environment steps in total (warm-up included).
-    pub total_timesteps: u64,
-    /// Adam step size of actor, critics and temperature (paper: 5e-4).
-    pub learning_rate: f64,
-    /// Anneal the step size linearly from `learning_rate` to zero over the run (SB3's linear
-    /// schedule); false keeps it constant, as the SAC paper does.
-    #[serde(default)]
-    pub linear_lr_decay: bool,
-    /// Replay buffer capacity (paper: 10,000).
-    pub buffer_size: usize,
-    /// Uniform-random steps before learning starts (paper: 500).
-    pub learning_starts: u64,
-    pub batch_size: usize,
-    pub gamma: f64,
-    /// Polyak factor of the target critics.
-    pub tau: f64,
-    /// Learn the entropy temperature (target entropy -dim(action)).
-    pub autotune: bool,
-    /// Initial (or fixed, without autotune) temperature.
-    pub alpha: f64,
-    /// Hidden layer widths (paper: 2 x 64).
-    pub hidden: Vec<usize>,
-    pub seed: u64,
-}
+pub use bess_core::policy::SacConfig;
 
-impl Default for SacConfig {
-    fn default() -> Self {
-        Self {
-            total_timesteps: 40_000,
-            learning_rate: 5e-4,
-            linear_lr_decay: false,
-            buffer_size: 10_000,
-            learning_starts: 500,
-            batch_size: 256,
-            gamma: 0.99,
-            tau: 0.005,
-            autotune: true,
-            alpha: 1.0,
-            hidden: vec![64, 64],
-            seed: 1,
+/// Refuse SAC settings the trainer cannot run, naming the setting.
+fn validate(config: &SacConfig) -> Result<()> {
+    let positive = [
+        ("learning_rate", config.learning_rate),
+        ("tau", config.tau),
+        ("alpha", config.alpha),
+    ];
+    for (field, value) in positive {
+        if !(value.is_finite() && value > 0.0) {
+            bail!("SAC setting {field} = {value} must be a positive number");
         }
     }
-}
-
-impl SacConfig {
-    pub fn validate(&self) -> Result<()> {
-        let positive = [
-            ("learning_rate", self.learning_rate),
-            ("tau", self.tau),
-            ("alpha", self.alpha),
-        ];
-        for (field, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                bail!("SAC setting {field} = {value} must be a positive number");
-            }
-        }
-        if !(0.0..=1.0).contains(&self.gamma) || self.tau > 1.0 {
-            bail!(
-                "SAC settings gamma = {} and tau = {} must lie in [0, 1]",
-                self.gamma,
-                self.tau
-            );
-        }
-        if self.batch_size == 0 || self.buffer_size < self.batch_size {
-            bail!(
-                "SAC settings: batch_size {} must be in 1..=buffer_size {}",
-                self.batch_size,
-                self.buffer_size
-            );
-        }
-        if self.hidden.len() != ACTOR_HIDDEN_LAYERS.len() || self.hidden.contains(&0) {
-            bail!(
-                "SAC setting hidden = {:?}: the policy format has exactly two hidden layers",
-                self.hidden
-            );
-        }
-        Ok(())
+    if !(0.0..=1.0).contains(&config.gamma) || config.tau > 1.0 {
+        bail!(
+            "SAC settings gamma = {} and tau = {} must lie in [0, 1]",
+            config.gamma,
+            config.tau
+        );
     }
+    if config.batch_size == 0 || config.buffer_size < config.batch_size {
+        bail!(
+            "SAC settings: batch_size {} must be in 1..=buffer_size {}",
+            config.batch_size,
+            config.buffer_size
+        );
+    }
+    if config.hidden.len() != ACTOR_HIDDEN_LAYERS.len() || config.hidden.contains(&0) {
+        bail!(
+            "SAC setting hidden = {:?}: the policy format has exactly two hidden layers",
+            config.hidden
+        );
+    }
+    Ok(())
 }
 
 /// All trainable and target tensors by name: the file format (`<net>.<layer>.weight|bias`).
@@ -417,7 +369,7 @@ fn adam(vars: Vec<Var>, lr: f64) -> Result<Adam> {
 
 impl Sac {
     pub fn new(config: SacConfig, env_config: EnvConfig) -> Result<Self> {
-        config.validate()?;
+        validate(&config)?;
         let obs_len = env_config.obs_len();
         let action_len = env_config.action_mode.action_len();
         let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
@@ -684,20 +636,29 @@ impl Sac {
     }
 }
 
-/// What the training loop reports at each evaluation and at the end.
-#[derive(Clone, Debug, Default, Serialize)]
+/// What the training loop reports at each evaluation and at the end: one row of the
+/// learning-curve file (`<stem>.curve.csv`), whose column names are CleanRL's metric names.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct CurvePoint {
     pub step: u64,
     pub episodes: u64,
-    /// Mean undiscounted return of the episodes since the last point (`charts/episodic_return`).
+    /// Mean undiscounted return of the episodes since the last point.
+    #[serde(rename = "charts/episodic_return")]
     pub episodic_return: f64,
+    #[serde(rename = "losses/qf_loss")]
     pub qf_loss: f64,
+    #[serde(rename = "losses/actor_loss")]
     pub actor_loss: f64,
+    #[serde(rename = "losses/alpha")]
     pub alpha: f64,
     /// Deterministic policy on the validation days: mean true cost, mean gap (%), share meeting the end target.
+    #[serde(rename = "eval/cost")]
     pub eval_cost: f64,
+    #[serde(rename = "eval/gap_pct")]
     pub eval_gap_pct: f64,
+    #[serde(rename = "eval/end_target_share")]
     pub eval_end_target_share: f64,
+    #[serde(rename = "charts/SPS")]
     pub steps_per_second: f64,
 }
 

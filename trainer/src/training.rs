@@ -5,12 +5,12 @@ use crate::evaluation;
 use crate::sac::{self, CurvePoint, Sac, SacConfig};
 use anyhow::{Context, Result};
 use bess_core::env::EnvConfig;
+use bess_core::evaluation::{Evaluation, score_against};
 use bess_core::metrics::DayMetrics;
-use bess_core::optimum::Optimum;
 use bess_core::policy::{
-    POLICY_FORMAT, POLICY_FORMAT_VERSION, PolicyManifest, SacPolicy, observation_names,
+    POLICY_FORMAT, POLICY_FORMAT_VERSION, PolicyManifest, SacPolicy, TrainingRecord,
+    ValidationRecord, observation_names,
 };
-use bess_core::solver::run_day;
 use bess_core::{Day, Distribution, NoiseModel, Scenario};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -30,9 +30,11 @@ impl Validation {
         let scenarios: Vec<Scenario> = (0..days)
             .map(|i| Scenario::sample(nominal, noise, VALIDATION_SEED_BASE + i))
             .collect();
+        // Each day's optimum once; every checkpoint is then scored against it.
+        let mut optimum = Evaluation::default();
         let optimum_costs = scenarios
             .iter()
-            .map(|s| Ok(run_day(&mut Optimum::default(), s, &env.system)?.total_cost()))
+            .map(|s| Ok(optimum.score(s, &env.system, &|| 0.0)?.optimum_cost))
             .collect::<Result<_>>()?;
         Ok(Self {
             scenarios,
@@ -45,21 +47,13 @@ impl Validation {
         self.scenarios
             .iter()
             .zip(&self.optimum_costs)
-            .map(|(s, &best)| {
-                Ok(DayMetrics::from_trace(
-                    &run_day(policy, s, &env.system)?,
-                    s,
-                    &env.system,
-                    best,
-                    0.0,
-                ))
-            })
+            .map(|(s, &best)| Ok(score_against(policy, s, &env.system, best, &|| 0.0)?.metrics))
             .collect()
     }
 
     /// `(mean cost, mean gap %, share meeting the end target)` of the agent's deterministic policy.
     pub fn evaluate(&self, agent: &Sac) -> Result<(f64, f64, f64)> {
-        let mut policy = SacPolicy::new("sac", agent.policy_net()?, agent.env_config.clone());
+        let mut policy = SacPolicy::new(agent.policy_net()?, agent.env_config.clone());
         let days = self.score(&mut policy, &agent.env_config)?;
         let n = days.len().max(1) as f64;
         Ok((
@@ -159,34 +153,38 @@ pub fn train(
         env: request.env.clone(),
         network: agent.network_shape(),
         observation: observation_names(&request.env),
-        training: serde_json::json!({
-            "command": request.command,
-            "trainer_version": env!("CARGO_PKG_VERSION"),
-            "git_commit": git_commit(),
-            "seed": request.sac.seed,
-            "sac": request.sac,
-            "training_steps": request.sac.total_timesteps,
-            "wall_time_s": wall_time_s,
-            "steps_per_second": request.sac.total_timesteps as f64 / wall_time_s,
-            // What candle's kernels ran on: 1 unless RAYON_NUM_THREADS said otherwise.
-            "threads": candle_core::utils::get_num_threads(),
-            "training_days": "drawn from ChaCha8 seeded with `seed`, one per episode",
-            "validation_seeds": format!("{}..{}", VALIDATION_SEED_BASE, VALIDATION_SEED_BASE + request.validation_days),
-            "selected_step": selected_step,
-            "selection": if request.select_best_checkpoint {
+        training: TrainingRecord {
+            command: request.command,
+            git_commit: git_commit(),
+            sac: request.sac.clone(),
+            seed: request.sac.seed,
+            selected_step,
+            selection: if request.select_best_checkpoint {
                 "the checkpoint with the lowest mean validation gap among those meeting the end target on at least 95 % of validation days (the last one if none does)"
             } else {
                 "the last checkpoint"
-            },
-        }),
-        evaluation: serde_json::json!({
-            "validation_days": request.validation_days,
-            "step": selected_step,
-            "mean_cost": selected.eval_cost,
-            "mean_gap_pct": selected.eval_gap_pct,
-            "share_meeting_end_target": selected.eval_end_target_share,
-            "held_out_seeds_from": evaluation::EVALUATION_SEED_BASE,
-        }),
+            }
+            .into(),
+            steps_per_second: request.sac.total_timesteps as f64 / wall_time_s,
+            threads: candle_core::utils::get_num_threads(),
+            trainer_version: env!("CARGO_PKG_VERSION").into(),
+            training_days: "drawn from ChaCha8 seeded with `seed`, one per episode".into(),
+            training_steps: request.sac.total_timesteps,
+            validation_seeds: format!(
+                "{}..{}",
+                VALIDATION_SEED_BASE,
+                VALIDATION_SEED_BASE + request.validation_days
+            ),
+            wall_time_s,
+        },
+        evaluation: ValidationRecord {
+            held_out_seeds_from: evaluation::EVALUATION_SEED_BASE,
+            mean_cost: selected.eval_cost,
+            mean_gap_pct: selected.eval_gap_pct,
+            share_meeting_end_target: selected.eval_end_target_share,
+            step: selected_step,
+            validation_days: request.validation_days,
+        },
     };
     Ok(TrainedPolicy {
         agent,
@@ -195,26 +193,24 @@ pub fn train(
     })
 }
 
-pub fn curve_csv(curve: &[CurvePoint]) -> String {
-    let mut out = String::from(
-        "step,episodes,charts/episodic_return,losses/qf_loss,losses/actor_loss,losses/alpha,eval/cost,eval/gap_pct,eval/end_target_share,charts/SPS\n",
-    );
-    for p in curve {
-        out.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{},{}\n",
-            p.step,
-            p.episodes,
-            p.episodic_return,
-            p.qf_loss,
-            p.actor_loss,
-            p.alpha,
-            p.eval_cost,
-            p.eval_gap_pct,
-            p.eval_end_target_share,
-            p.steps_per_second
-        ));
+/// The learning curve as CSV, one `CurvePoint` a row.
+pub fn curve_csv(curve: &[CurvePoint]) -> Result<String> {
+    let mut writer = csv::Writer::from_writer(Vec::new());
+    for point in curve {
+        writer.serialize(point)?;
     }
-    out
+    Ok(String::from_utf8(writer.into_inner()?)?)
+}
+
+/// Read a learning-curve file back.
+pub fn read_curve(path: &Path) -> Result<Vec<CurvePoint>> {
+    let mut reader =
+        csv::Reader::from_path(path).with_context(|| format!("cannot read {}", path.display()))?;
+    reader
+        .deserialize()
+        .enumerate()
+        .map(|(i, row)| row.with_context(|| format!("{}: row {}", path.display(), i + 2)))
+        .collect()
 }
 
 /// Write `<stem>.safetensors`, `<stem>.json` and `<stem>.curve.csv` into `dir`.
@@ -238,9 +234,25 @@ pub fn write(trained: &TrainedPolicy, dir: &Path, stem: &str) -> Result<PathBuf>
     std::fs::write(&manifest, serde_json::to_string_pretty(m)? + "\n")
         .with_context(|| format!("cannot write {}", manifest.display()))?;
     let curve = dir.join(format!("{stem}.curve.csv"));
-    std::fs::write(&curve, curve_csv(&trained.curve))
+    std::fs::write(&curve, curve_csv(&trained.curve)?)
         .with_context(|| format!("cannot write {}", curve.display()))?;
     Ok(weights)
+}
+
+impl TrainedPolicy {
+    /// One line for the terminal: steps, time, and the kept checkpoint's validation figures.
+    pub fn summary(&self) -> String {
+        let (t, e) = (&self.manifest.training, &self.manifest.evaluation);
+        format!(
+            "{} steps in {:.1} s ({:.0} steps/s); step {} kept: validation gap {:.2} %, end target met on {:.0} %",
+            t.training_steps,
+            t.wall_time_s,
+            t.steps_per_second,
+            e.step,
+            e.mean_gap_pct,
+            100.0 * e.share_meeting_end_target
+        )
+    }
 }
 
 /// Load a shipped policy for evaluation; `None` when there is none for the pair.

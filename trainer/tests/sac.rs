@@ -4,7 +4,7 @@ use bess_core::env::{ActionMode, EnvConfig, map_action};
 use bess_core::metrics::DayMetrics;
 use bess_core::optimum::Optimum;
 use bess_core::policy::{PolicyError, PolicyManifest, PolicyNet, SacPolicy, observation_names};
-use bess_core::solver::{Controller, DecisionContext, SetPoint, run_day};
+use bess_core::solver::{Controller, DecisionContext, SetPoint, Solver, run_day};
 use bess_core::{Day, Distribution, NoiseModel, Scenario};
 use bess_trainer::sac::{Sac, SacConfig};
 use bess_trainer::training::{self, TrainRequest, Validation};
@@ -133,8 +133,8 @@ fn kept_checkpoint_is_the_best_validated_one() {
         .min_by(|a, b| a.eval_gap_pct.total_cmp(&b.eval_gap_pct))
         .unwrap();
     let evaluation = &trained.manifest.evaluation;
-    assert_eq!(evaluation["step"].as_u64(), Some(best.step));
-    assert_eq!(evaluation["mean_gap_pct"].as_f64(), Some(best.eval_gap_pct));
+    assert_eq!(evaluation.step, best.step);
+    assert_eq!(evaluation.mean_gap_pct, best.eval_gap_pct);
     // The weights handed back are that checkpoint's: re-scoring them gives its figures exactly.
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
     let validation = Validation::new(&nsw(), &noise, 4, &EnvConfig::default()).unwrap();
@@ -172,8 +172,9 @@ fn same_seed_gives_bit_identical_weights() {
 struct RandomPolicy(ChaCha8Rng);
 
 impl Controller for RandomPolicy {
-    fn name(&self) -> &str {
-        "random"
+    // Not a solver of the comparison: scored as a user's schedule would be.
+    fn solver(&self) -> Solver {
+        Solver::User
     }
     fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
         let a = self.0.random_range(-1.0..=1.0);
@@ -199,7 +200,7 @@ fn a_short_training_run_learns() {
     let trained = short_run(1, 6000);
     let env = EnvConfig::default();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
-    let mut policy = SacPolicy::new("sac", trained.agent.policy_net().unwrap(), env.clone());
+    let mut policy = SacPolicy::new(trained.agent.policy_net().unwrap(), env.clone());
     let mut random = RandomPolicy(ChaCha8Rng::seed_from_u64(7));
     let (mut learned, mut baseline) = (0.0, 0.0);
     for seed in 1_000_000..1_000_010 {

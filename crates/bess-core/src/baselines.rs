@@ -4,14 +4,16 @@
 use crate::config::SystemConfig;
 use crate::optimum;
 use crate::scenario::Scenario;
-use crate::solver::{Controller, DecisionContext, PlanReport, SetPoint, SolverError, SolverStatus};
+use crate::solver::{
+    Controller, DecisionContext, PlanReport, SetPoint, Solver, SolverError, SolverStatus,
+};
 
 /// Battery idle; the grid carries the district.
 pub struct GridOnly;
 
 impl Controller for GridOnly {
-    fn name(&self) -> &str {
-        "grid-only"
+    fn solver(&self) -> Solver {
+        Solver::GridOnly
     }
 
     fn act(&mut self, _ctx: &DecisionContext<'_>) -> SetPoint {
@@ -48,8 +50,8 @@ pub fn percentile(values: &[f64], q: f64) -> f64 {
 }
 
 impl Controller for PriceRule {
-    fn name(&self) -> &str {
-        "price-rule"
+    fn solver(&self) -> Solver {
+        Solver::PriceRule
     }
 
     fn begin_day(
@@ -103,8 +105,8 @@ pub struct DayAhead {
 }
 
 impl Controller for DayAhead {
-    fn name(&self) -> &str {
-        "day-ahead"
+    fn solver(&self) -> Solver {
+        Solver::DayAhead
     }
 
     fn begin_day(
@@ -114,7 +116,7 @@ impl Controller for DayAhead {
     ) -> Result<PlanReport, SolverError> {
         let solution =
             optimum::solve(system, &scenario.nominal).map_err(|e| SolverError::Failed {
-                solver: "day-ahead".into(),
+                solver: Solver::DayAhead,
                 message: e.to_string(),
             })?;
         self.battery_kw = solution

@@ -70,6 +70,126 @@ pub struct ConfigError {
     pub reason: &'static str,
 }
 
+/// The range one `SystemConfig` field must lie in: what `validate` checks, and what the page
+/// shows beside each input (it gets this table from the wasm crate, never its own copy).
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct FieldLimit {
+    pub field: &'static str,
+    pub min: f64,
+    /// `None`: no upper bound.
+    pub max: Option<f64>,
+    /// The minimum itself is not allowed (a capacity or efficiency of 0).
+    pub min_exclusive: bool,
+    pub reason: &'static str,
+    #[serde(skip)]
+    get: fn(&SystemConfig) -> f64,
+}
+
+impl FieldLimit {
+    const fn new(
+        field: &'static str,
+        min: f64,
+        max: Option<f64>,
+        min_exclusive: bool,
+        reason: &'static str,
+        get: fn(&SystemConfig) -> f64,
+    ) -> Self {
+        Self {
+            field,
+            min,
+            max,
+            min_exclusive,
+            reason,
+            get,
+        }
+    }
+
+    fn check(&self, system: &SystemConfig) -> Result<(), ConfigError> {
+        let value = (self.get)(system);
+        let above = if self.min_exclusive {
+            value > self.min
+        } else {
+            value >= self.min
+        };
+        let below = self.max.is_none_or(|max| value <= max);
+        if value.is_finite() && above && below {
+            Ok(())
+        } else {
+            Err(ConfigError {
+                field: self.field,
+                value,
+                reason: self.reason,
+            })
+        }
+    }
+}
+
+/// Every field's range; `soc_soft_max` must also be at least `soc_soft_min`.
+pub const SYSTEM_LIMITS: [FieldLimit; 9] = [
+    FieldLimit::new(
+        "capacity_kwh",
+        0.0,
+        None,
+        true,
+        "must be a positive energy",
+        |s| s.capacity_kwh,
+    ),
+    FieldLimit::new("battery_power_kw", 0.0, None, false, "must be >= 0", |s| {
+        s.battery_power_kw
+    }),
+    FieldLimit::new("grid_max_kw", 0.0, None, false, "must be >= 0", |s| {
+        s.grid_max_kw
+    }),
+    FieldLimit::new(
+        "soc_initial",
+        0.0,
+        Some(1.0),
+        false,
+        "must be in [0, 1]",
+        |s| s.soc_initial,
+    ),
+    FieldLimit::new(
+        "eta_charge",
+        0.0,
+        Some(1.0),
+        true,
+        "must be in (0, 1]",
+        |s| s.eta_charge,
+    ),
+    FieldLimit::new(
+        "eta_discharge",
+        0.0,
+        Some(1.0),
+        true,
+        "must be in (0, 1]",
+        |s| s.eta_discharge,
+    ),
+    FieldLimit::new(
+        "soc_soft_min",
+        0.0,
+        Some(1.0),
+        false,
+        "must be in [0, 1]",
+        |s| s.soc_soft_min,
+    ),
+    FieldLimit::new(
+        "soc_soft_max",
+        0.0,
+        Some(1.0),
+        false,
+        "must be in [soc_soft_min, 1]",
+        |s| s.soc_soft_max,
+    ),
+    FieldLimit::new(
+        "soc_end_target",
+        0.0,
+        Some(1.0),
+        false,
+        "must be in [0, 1]",
+        |s| s.soc_end_target,
+    ),
+];
+
 impl SystemConfig {
     /// The paper's lossless model (efficiencies 1.0).
     pub fn lossless() -> Self {
@@ -81,71 +201,16 @@ impl SystemConfig {
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let check = |field, value: f64, ok: bool, reason| {
-            if value.is_finite() && ok {
-                Ok(())
-            } else {
-                Err(ConfigError {
-                    field,
-                    value,
-                    reason,
-                })
-            }
-        };
-        check(
-            "capacity_kwh",
-            self.capacity_kwh,
-            self.capacity_kwh > 0.0,
-            "must be a positive energy",
-        )?;
-        check(
-            "battery_power_kw",
-            self.battery_power_kw,
-            self.battery_power_kw >= 0.0,
-            "must be >= 0",
-        )?;
-        check(
-            "grid_max_kw",
-            self.grid_max_kw,
-            self.grid_max_kw >= 0.0,
-            "must be >= 0",
-        )?;
-        check(
-            "soc_initial",
-            self.soc_initial,
-            (0.0..=1.0).contains(&self.soc_initial),
-            "must be in [0, 1]",
-        )?;
-        check(
-            "eta_charge",
-            self.eta_charge,
-            self.eta_charge > 0.0 && self.eta_charge <= 1.0,
-            "must be in (0, 1]",
-        )?;
-        check(
-            "eta_discharge",
-            self.eta_discharge,
-            self.eta_discharge > 0.0 && self.eta_discharge <= 1.0,
-            "must be in (0, 1]",
-        )?;
-        check(
-            "soc_soft_min",
-            self.soc_soft_min,
-            (0.0..=1.0).contains(&self.soc_soft_min),
-            "must be in [0, 1]",
-        )?;
-        check(
-            "soc_soft_max",
-            self.soc_soft_max,
-            (self.soc_soft_min..=1.0).contains(&self.soc_soft_max),
-            "must be in [soc_soft_min, 1]",
-        )?;
-        check(
-            "soc_end_target",
-            self.soc_end_target,
-            (0.0..=1.0).contains(&self.soc_end_target),
-            "must be in [0, 1]",
-        )?;
+        for limit in &SYSTEM_LIMITS {
+            limit.check(self)?;
+        }
+        if self.soc_soft_max < self.soc_soft_min {
+            return Err(ConfigError {
+                field: "soc_soft_max",
+                value: self.soc_soft_max,
+                reason: "must be in [soc_soft_min, 1]",
+            });
+        }
         Ok(())
     }
 

@@ -221,7 +221,7 @@ mod tests {
             })
             .collect();
         let trace = DayTrace {
-            solver: "test".into(),
+            solver: crate::solver::Solver::User,
             soc_initial: 0.8,
             intervals,
             plan: Default::default(),

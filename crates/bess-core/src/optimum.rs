@@ -19,7 +19,7 @@
 use crate::config::SystemConfig;
 use crate::scenario::{Day, Scenario};
 use crate::solver::{
-    Controller, DecisionContext, PlanReport, Schedule, SetPoint, SolverError, SolverStatus,
+    Controller, DecisionContext, PlanReport, Schedule, SetPoint, Solver, SolverError, SolverStatus,
 };
 use microlp::{ComparisonOp, OptimizationDirection, Problem, Variable};
 
@@ -158,7 +158,7 @@ fn solve_model(model: &Model) -> Result<microlp::Solution, String> {
 /// Solve the optimum for `day` (the realised day: perfect foresight).
 pub fn solve(system: &SystemConfig, day: &Day) -> Result<OptimumSolution, SolverError> {
     let fail = |message: String| SolverError::Failed {
-        solver: "optimum".into(),
+        solver: Solver::Optimum,
         message,
     };
     system.validate().map_err(|e| fail(e.to_string()))?;
@@ -238,8 +238,8 @@ pub struct Optimum {
 }
 
 impl Controller for Optimum {
-    fn name(&self) -> &str {
-        "optimum"
+    fn solver(&self) -> Solver {
+        Solver::Optimum
     }
 
     fn begin_day(

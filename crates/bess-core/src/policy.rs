@@ -5,12 +5,12 @@
 //! (`PolicyManifest`: what the network expects and how it was made). This module reads them
 //! without candle, with nalgebra, so the browser can act with the same weights.
 
-use crate::config::SystemConfig;
 use crate::action::ChargeReach;
+use crate::config::SystemConfig;
 use crate::env::EnvConfig;
 use crate::observation::{ObsMode, observe};
 use crate::scenario::Scenario;
-use crate::solver::{Controller, DecisionContext, PlanReport, SetPoint, SolverError};
+use crate::solver::{Controller, DecisionContext, PlanReport, SetPoint, Solver, SolverError};
 use nalgebra::{DMatrix, DVector};
 use safetensors::SafeTensors;
 use serde::{Deserialize, Serialize};
@@ -49,9 +49,103 @@ pub struct PolicyManifest {
     pub network: NetworkShape,
     /// Observation component names, in order (SPEC §3), with their scaling.
     pub observation: Vec<String>,
-    pub training: serde_json::Value,
+    pub training: TrainingRecord,
+    pub evaluation: ValidationRecord,
+}
+
+/// SAC hyperparameters; `Default` holds SPEC §4.1 (paper Table III) and the usual SAC defaults.
+/// Names follow CleanRL / SB3.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SacConfig {
+    /// Environment steps in total (warm-up included).
+    pub total_timesteps: u64,
+    /// Adam step size of actor, critics and temperature (paper: 5e-4).
+    pub learning_rate: f64,
+    /// Anneal the step size linearly from `learning_rate` to zero over the run (SB3's linear
+    /// schedule); false keeps it constant, as the SAC paper does.
     #[serde(default)]
-    pub evaluation: serde_json::Value,
+    pub linear_lr_decay: bool,
+    /// Replay buffer capacity (paper: 10,000).
+    pub buffer_size: usize,
+    /// Uniform-random steps before learning starts (paper: 500).
+    pub learning_starts: u64,
+    pub batch_size: usize,
+    pub gamma: f64,
+    /// Polyak factor of the target critics.
+    pub tau: f64,
+    /// Learn the entropy temperature (target entropy -dim(action)).
+    pub autotune: bool,
+    /// Initial (or fixed, without autotune) temperature.
+    pub alpha: f64,
+    /// Hidden layer widths (paper: 2 x 64).
+    pub hidden: Vec<usize>,
+    pub seed: u64,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            total_timesteps: 40_000,
+            learning_rate: 5e-4,
+            linear_lr_decay: false,
+            buffer_size: 10_000,
+            learning_starts: 500,
+            batch_size: 256,
+            gamma: 0.99,
+            tau: 0.005,
+            autotune: true,
+            alpha: 1.0,
+            hidden: vec![64, 64],
+            seed: 1,
+        }
+    }
+}
+
+/// How a policy was trained: the command, seed and commit that made it, and what it cost.
+/// Fields in alphabetical order, as the files have always had them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingRecord {
+    pub command: String,
+    pub git_commit: String,
+    #[serde(serialize_with = "sorted_keys")]
+    pub sac: SacConfig,
+    pub seed: u64,
+    pub selected_step: u64,
+    /// How the shipped checkpoint was chosen.
+    pub selection: String,
+    pub steps_per_second: f64,
+    /// What candle's kernels ran on (1 unless `RAYON_NUM_THREADS` said otherwise).
+    pub threads: usize,
+    pub trainer_version: String,
+    /// Where the training days came from.
+    pub training_days: String,
+    pub training_steps: u64,
+    /// `FIRST..END` (end excluded) of the validation days' seeds.
+    pub validation_seeds: String,
+    pub wall_time_s: f64,
+}
+
+/// The kept checkpoint on the validation days. Fields in alphabetical order, as in the files.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValidationRecord {
+    pub held_out_seeds_from: u64,
+    pub mean_cost: f64,
+    pub mean_gap_pct: f64,
+    pub share_meeting_end_target: f64,
+    /// The environment step of the kept checkpoint.
+    pub step: u64,
+    pub validation_days: u64,
+}
+
+/// Serialise through a JSON value, whose map sorts keys: the manifests have always held the
+/// SAC settings in alphabetical order, and re-training must write the same bytes.
+fn sorted_keys<T: Serialize, S: serde::Serializer>(value: &T, s: S) -> Result<S::Ok, S::Error> {
+    serde_json::to_value(value)
+        .map_err(serde::ser::Error::custom)?
+        .serialize(s)
 }
 
 #[derive(Debug, Clone, PartialEq, Error)]
@@ -258,7 +352,6 @@ impl PolicyNet {
 
 /// A trained policy acting online: it sees only the observation of SPEC §3.
 pub struct SacPolicy {
-    pub name: String,
     pub net: PolicyNet,
     pub env: EnvConfig,
     /// The manifest's mapping on the day's system (the page may change it) and the day's
@@ -267,9 +360,8 @@ pub struct SacPolicy {
 }
 
 impl SacPolicy {
-    pub fn new(name: impl Into<String>, net: PolicyNet, env: EnvConfig) -> Self {
+    pub fn new(net: PolicyNet, env: EnvConfig) -> Self {
         Self {
-            name: name.into(),
             net,
             day: (env.clone(), ChargeReach::default()),
             env,
@@ -288,13 +380,13 @@ impl SacPolicy {
             &manifest.network,
             &format!("{file}.safetensors"),
         )?;
-        Ok((Self::new("sac", net, manifest.env.clone()), manifest))
+        Ok((Self::new(net, manifest.env.clone()), manifest))
     }
 }
 
 impl Controller for SacPolicy {
-    fn name(&self) -> &str {
-        &self.name
+    fn solver(&self) -> Solver {
+        Solver::Sac
     }
 
     fn begin_day(

@@ -26,9 +26,34 @@ pub struct Corrections {
     pub repaired: bool,
 }
 
+/// The last rule of the safety layer that changed an interval's set points, by name (what the
+/// page and the CSV exports show per interval).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Correction {
+    #[default]
+    None,
+    Clip,
+    Rescale,
+    Repair,
+}
+
 impl Corrections {
     pub fn any(&self) -> bool {
         self.clipped || self.rescale_kappa.is_some() || self.repaired
+    }
+
+    /// The last rule that fired: repair after rescale after clip (SPEC §3's order).
+    pub fn last(&self) -> Correction {
+        if self.repaired {
+            Correction::Repair
+        } else if self.rescale_kappa.is_some() {
+            Correction::Rescale
+        } else if self.clipped {
+            Correction::Clip
+        } else {
+            Correction::None
+        }
     }
 }
 

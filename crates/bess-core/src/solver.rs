@@ -10,6 +10,86 @@ use crate::scenario::Scenario;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+/// Every solver the project compares (SPEC §4), named once. Serialised as the stable
+/// kebab-case name that tables, files and the page use (`optimum`, `day-ahead`, ...).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Solver {
+    /// The exact perfect-foresight minimum (SPEC §4.3): the reference every gap is taken against.
+    Optimum,
+    /// The optimum on the forecast, replayed on the realised day (SPEC §4.4).
+    DayAhead,
+    /// Percentile thresholds of the forecast tariff (SPEC §4.4).
+    PriceRule,
+    /// Battery idle.
+    GridOnly,
+    /// A trained Soft Actor-Critic policy acting online (SPEC §4.1).
+    Sac,
+    /// The paper's gradient-based reference on the realised day (SPEC §4.2).
+    Adam,
+    /// A user's own battery set points (the page's drawn schedule).
+    User,
+}
+
+impl Solver {
+    pub const ALL: [Solver; 7] = [
+        Solver::Optimum,
+        Solver::DayAhead,
+        Solver::PriceRule,
+        Solver::GridOnly,
+        Solver::Sac,
+        Solver::Adam,
+        Solver::User,
+    ];
+
+    /// The stable name (the serialised form).
+    pub fn name(self) -> &'static str {
+        match self {
+            Solver::Optimum => "optimum",
+            Solver::DayAhead => "day-ahead",
+            Solver::PriceRule => "price-rule",
+            Solver::GridOnly => "grid-only",
+            Solver::Sac => "sac",
+            Solver::Adam => "adam",
+            Solver::User => "user",
+        }
+    }
+
+    /// What a person reads in a legend or a table.
+    pub fn label(self) -> &'static str {
+        match self {
+            Solver::Optimum => "optimum",
+            Solver::DayAhead => "day-ahead schedule",
+            Solver::PriceRule => "price rule",
+            Solver::GridOnly => "grid only",
+            Solver::Sac => "SAC",
+            Solver::Adam => "Adam (paper)",
+            Solver::User => "your schedule",
+        }
+    }
+
+    /// What the solver sees when it decides (SPEC §4): the information it is allowed.
+    pub fn sees(self) -> &'static str {
+        match self {
+            Solver::Optimum | Solver::Adam => "the realised day (perfect foresight)",
+            Solver::DayAhead | Solver::PriceRule => "the forecast day",
+            Solver::GridOnly => "nothing",
+            Solver::Sac => "the observation of SPEC §3, one interval at a time",
+            Solver::User => "what the user drew",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.name() == name)
+    }
+}
+
+impl core::fmt::Display for Solver {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// A set point for one interval, kW.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum SetPoint {
@@ -68,17 +148,17 @@ pub struct Schedule {
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum SolverError {
     #[error("{solver}: {message}")]
-    Failed { solver: String, message: String },
+    Failed { solver: Solver, message: String },
     #[error("{solver}: set point for interval {t} is not finite ({grid_kw}, {battery_kw})")]
     NotFinite {
-        solver: String,
+        solver: Solver,
         t: usize,
         grid_kw: f64,
         battery_kw: f64,
     },
     #[error("{solver}: schedule has {got} intervals, the day has {expected}")]
     WrongLength {
-        solver: String,
+        solver: Solver,
         got: usize,
         expected: usize,
     },
@@ -94,8 +174,8 @@ pub struct DecisionContext<'a> {
 }
 
 pub trait Controller {
-    /// Short, stable name used in tables and files (`optimum`, `price-rule`, `sac`, ...).
-    fn name(&self) -> &str;
+    /// Which solver this is (its name in tables, files and the page).
+    fn solver(&self) -> Solver;
 
     /// Prepare for a day (planners solve here). Online controllers keep the default.
     fn begin_day(
@@ -113,7 +193,7 @@ pub trait Controller {
 /// A day as executed: every interval's outcome, plus the plan report.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DayTrace {
-    pub solver: String,
+    pub solver: Solver,
     pub soc_initial: f64,
     pub intervals: Vec<IntervalOutcome>,
     pub plan: PlanReport,
@@ -157,7 +237,7 @@ pub fn run_day(
         let (grid_kw, battery_kw) = set_point.proposal(scenario.realised.required_kw(t));
         if !(grid_kw.is_finite() && battery_kw.is_finite()) {
             return Err(SolverError::NotFinite {
-                solver: controller.name().to_string(),
+                solver: controller.solver(),
                 t,
                 grid_kw,
                 battery_kw,
@@ -168,7 +248,7 @@ pub fn run_day(
         intervals.push(outcome);
     }
     Ok(DayTrace {
-        solver: controller.name().to_string(),
+        solver: controller.solver(),
         soc_initial: system.soc_initial,
         intervals,
         plan,
@@ -177,13 +257,14 @@ pub fn run_day(
 
 /// Replays a fixed schedule (an Adam result, a user's set points, a shipped reference).
 pub struct ScheduleReplay {
-    pub name: String,
+    /// Whose schedule it is (`Adam`, `User`, ...).
+    pub solver: Solver,
     pub schedule: Schedule,
 }
 
 impl Controller for ScheduleReplay {
-    fn name(&self) -> &str {
-        &self.name
+    fn solver(&self) -> Solver {
+        self.solver
     }
 
     fn begin_day(
@@ -193,7 +274,7 @@ impl Controller for ScheduleReplay {
     ) -> Result<PlanReport, SolverError> {
         if self.schedule.set_points.len() != scenario.len() {
             return Err(SolverError::WrongLength {
-                solver: self.name.clone(),
+                solver: self.solver,
                 got: self.schedule.set_points.len(),
                 expected: scenario.len(),
             });

@@ -4,12 +4,14 @@
 //! `simulate` is plain Rust (tested natively and in the browser against the same golden
 //! files); the `#[wasm_bindgen]` exports only convert to and from JS values.
 
-use bess_core::baselines::{DayAhead, GridOnly, PriceRule};
+use bess_core::config::{FieldLimit, SYSTEM_LIMITS};
+use bess_core::evaluation::{Evaluation, ScoredDay, SolverDay};
 use bess_core::metrics::DayMetrics;
-use bess_core::optimum::Optimum;
 use bess_core::policy::SacPolicy;
+use bess_core::safety::Correction;
 use bess_core::scenario::ScenarioError;
-use bess_core::solver::{Controller, DayTrace, Schedule, ScheduleReplay, SetPoint, run_day};
+use bess_core::schedules::AdamScheduleFile;
+use bess_core::solver::{Schedule, ScheduleReplay, SetPoint, Solver};
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -25,9 +27,10 @@ pub const PROFILES: [(&str, &str); 5] = [
 ];
 pub const PROFILE_DATE: &str = "2023-06-13";
 
-/// What the page asks for. Field names are the JS object's keys.
+/// What the page asks for. The whole JS↔wasm contract is snake_case, like every file format
+/// of the project; an unknown key (a typo, a camelCase name) is refused, never ignored.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, rename_all = "camelCase")]
+#[serde(deny_unknown_fields)]
 pub struct RunOptions {
     pub region: String,
     #[serde(default)]
@@ -45,18 +48,26 @@ pub struct RunOptions {
     /// The user's own battery set points (kW, discharge > 0), scored like every solver.
     #[serde(default)]
     pub user_battery_kw: Option<Vec<f64>>,
-    /// A shipped Adam reference schedule for exactly this day (`policies/adam/`), replayed
-    /// through the safety layer like the others: `[p_g, p_b]` per interval, kW.
-    #[serde(default)]
-    pub adam_set_points: Option<Vec<[f64; 2]>>,
 }
 
 fn default_envelope() -> f64 {
     bess_core::uncertainty::DEFAULT_ENVELOPE
 }
 
+impl RunOptions {
+    /// The AEMO tariff, the default battery and the SPEC envelope: the settings the shipped
+    /// Adam schedules were solved for, so only then are they replayed.
+    fn is_shipped_setting(&self) -> bool {
+        self.tariff.is_none()
+            && self.system == SystemConfig::default()
+            && self.envelope == default_envelope()
+    }
+}
+
 #[derive(Debug, Error)]
 pub enum RunError {
+    #[error("settings: {0}")]
+    Settings(String),
     #[error("unknown region `{0}` (choose NSW, QLD, SA, TAS or VIC)")]
     UnknownRegion(String),
     #[error("battery/grid setting: {0}")]
@@ -83,10 +94,42 @@ pub enum RunError {
     Policy(String),
 }
 
-/// Trained SAC policies the page has loaded, by `(region, distribution)`.
+impl RunError {
+    /// The `RunOptions` field at fault (`system.capacity_kwh`, `tariff`, ...), for the page to
+    /// put its message beside the right input; `None` when no one field is.
+    pub fn field(&self) -> Option<String> {
+        match self {
+            RunError::UnknownRegion(_) => Some("region".into()),
+            RunError::Config(e) => Some(format!("system.{}", e.field)),
+            RunError::Noise(_) => Some("envelope".into()),
+            RunError::Length { field, .. } | RunError::NotFinite { field, .. } => {
+                Some((*field).into())
+            }
+            RunError::Settings(_)
+            | RunError::Day(_)
+            | RunError::Solver(_)
+            | RunError::Policy(_) => None,
+        }
+    }
+}
+
+/// Read `RunOptions` from JSON. serde-wasm-bindgen looks up only the fields a struct declares,
+/// so it cannot see an unknown key: the options go through JSON, where `deny_unknown_fields`
+/// holds and the error names the key.
+pub fn parse_options(json: &str) -> Result<RunOptions, RunError> {
+    serde_json::from_str(json).map_err(|e| RunError::Settings(e.to_string()))
+}
+
+/// Trained SAC policies and shipped Adam schedules the page has loaded, by pair.
 #[derive(Default)]
 pub struct Policies {
     loaded: Vec<(String, Distribution, SacPolicy)>,
+    adam: Vec<(String, Distribution, AdamScheduleFile<serde_json::Value>)>,
+}
+
+fn pair_distribution(name: &str, file: &str) -> Result<Distribution, RunError> {
+    Distribution::from_name(name)
+        .ok_or_else(|| RunError::Policy(format!("{file}: unknown distribution `{name}`")))
 }
 
 impl Policies {
@@ -99,16 +142,23 @@ impl Policies {
     ) -> Result<(), RunError> {
         let (policy, manifest) = SacPolicy::load(manifest_json, weights, file)
             .map_err(|e| RunError::Policy(e.to_string()))?;
-        let distribution = Distribution::from_name(&manifest.distribution).ok_or_else(|| {
-            RunError::Policy(format!(
-                "{file}: unknown distribution `{}`",
-                manifest.distribution
-            ))
-        })?;
+        let distribution = pair_distribution(&manifest.distribution, file)?;
         self.loaded
             .retain(|(r, d, _)| !(r.eq_ignore_ascii_case(&manifest.region) && *d == distribution));
         self.loaded
             .push((manifest.region.to_ascii_uppercase(), distribution, policy));
+        Ok(())
+    }
+
+    /// Load a pair's Adam schedules (`policies/adam/<REGION>_<dist>.json`).
+    pub fn load_adam(&mut self, json: &str, file: &str) -> Result<(), RunError> {
+        let schedules: AdamScheduleFile<serde_json::Value> =
+            serde_json::from_str(json).map_err(|e| RunError::Policy(format!("{file}: {e}")))?;
+        let distribution = pair_distribution(&schedules.distribution, file)?;
+        let region = schedules.region.to_ascii_uppercase();
+        self.adam
+            .retain(|(r, d, _)| !(*r == region && *d == distribution));
+        self.adam.push((region, distribution, schedules));
         Ok(())
     }
 
@@ -118,13 +168,25 @@ impl Policies {
             .find(|(r, d, _)| r.eq_ignore_ascii_case(region) && *d == distribution)
             .map(|(_, _, p)| p)
     }
+
+    /// The shipped Adam schedule for exactly the day `options` describes, if there is one.
+    fn adam_schedule(&self, options: &RunOptions) -> Option<&Schedule> {
+        if !options.is_shipped_setting() {
+            return None;
+        }
+        let (_, _, file) = self.adam.iter().find(|(r, d, _)| {
+            r.eq_ignore_ascii_case(&options.region) && *d == options.distribution
+        })?;
+        (file.envelope == options.envelope && file.system == options.system)
+            .then(|| file.day(options.seed).map(|d| &d.schedule))
+            .flatten()
+    }
 }
 
 /// One solver's day, columnar for plotting (uPlot takes `[x, y1, ...]` arrays).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "camelCase")]
 pub struct SolverRun {
-    pub name: String,
+    pub solver: Solver,
     pub metrics: DayMetrics,
     pub grid_kw: Vec<f64>,
     pub battery_kw: Vec<f64>,
@@ -135,12 +197,11 @@ pub struct SolverRun {
     pub cumulative_cost: Vec<f64>,
     pub curtailed_kw: Vec<f64>,
     pub unserved_kw: Vec<f64>,
-    /// Per interval: 0 untouched, 1 clipped, 2 rescaled, 3 repaired (the last rule that fired).
-    pub correction: Vec<u8>,
+    /// Per interval: the last safety-layer rule that changed the set points.
+    pub correction: Vec<Correction>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "camelCase")]
 pub struct RunResult {
     pub region: String,
     pub date: String,
@@ -182,56 +243,52 @@ fn check_series(field: &'static str, values: &[f64], expected: usize) -> Result<
     }
 }
 
-fn solver_run(trace: &DayTrace, metrics: DayMetrics) -> SolverRun {
+fn solver_run(run: &SolverDay) -> SolverRun {
+    let intervals = &run.trace.intervals;
+    let series =
+        |f: fn(&bess_core::physics::IntervalOutcome) -> f64| intervals.iter().map(f).collect();
     let mut cumulative = 0.0;
     SolverRun {
-        name: trace.solver.clone(),
-        metrics,
-        grid_kw: trace.intervals.iter().map(|i| i.safety.grid_kw).collect(),
-        battery_kw: trace
-            .intervals
-            .iter()
-            .map(|i| i.safety.battery_kw)
-            .collect(),
-        proposed_battery_kw: trace
-            .intervals
-            .iter()
-            .map(|i| i.safety.proposed_battery_kw)
-            .collect(),
-        soc: trace.soc_path(),
-        cumulative_cost: trace
-            .intervals
+        solver: run.solver(),
+        metrics: run.metrics.clone(),
+        grid_kw: series(|i| i.safety.grid_kw),
+        battery_kw: series(|i| i.safety.battery_kw),
+        proposed_battery_kw: series(|i| i.safety.proposed_battery_kw),
+        soc: run.trace.soc_path(),
+        cumulative_cost: intervals
             .iter()
             .map(|i| {
                 cumulative += i.cost;
                 cumulative
             })
             .collect(),
-        curtailed_kw: trace
-            .intervals
+        curtailed_kw: series(|i| i.safety.curtailed_kw),
+        unserved_kw: series(|i| i.safety.unserved_kw),
+        correction: intervals
             .iter()
-            .map(|i| i.safety.curtailed_kw)
-            .collect(),
-        unserved_kw: trace
-            .intervals
-            .iter()
-            .map(|i| i.safety.unserved_kw)
-            .collect(),
-        correction: trace
-            .intervals
-            .iter()
-            .map(|i| {
-                let c = i.safety.corrections;
-                if c.repaired {
-                    3
-                } else if c.rescale_kappa.is_some() {
-                    2
-                } else {
-                    u8::from(c.clipped)
-                }
-            })
+            .map(|i| i.safety.corrections.last())
             .collect(),
     }
+}
+
+/// The forecast day `options` describe: the region's profile with the page's tariff.
+fn nominal_day(options: &RunOptions) -> Result<Day, RunError> {
+    let mut nominal = profile(&options.region)?;
+    if let Some(tariff) = &options.tariff {
+        check_series("tariff", tariff, nominal.len())?;
+        nominal.tariff.clone_from(tariff);
+    }
+    Ok(nominal)
+}
+
+fn replay(solver: Solver, set_points: Vec<SetPoint>) -> Box<ScheduleReplay> {
+    Box::new(ScheduleReplay {
+        solver,
+        schedule: Schedule {
+            set_points,
+            report: Default::default(),
+        },
+    })
 }
 
 /// Run every solver on the requested day. `clock` returns seconds (the page passes
@@ -243,71 +300,30 @@ pub fn simulate(
 ) -> Result<RunResult, RunError> {
     options.system.validate()?;
     let noise = NoiseModel::new(options.distribution, options.envelope)?;
-    let mut nominal = profile(&options.region)?;
-    if let Some(tariff) = &options.tariff {
-        check_series("tariff", tariff, nominal.len())?;
-        nominal.tariff.clone_from(tariff);
-    }
+    let nominal = nominal_day(options)?;
     let scenario = Scenario::sample(&nominal, &noise, options.seed);
-    let mut solvers: Vec<Box<dyn Controller>> = vec![
-        Box::new(Optimum::default()),
-        Box::new(DayAhead::default()),
-        Box::new(PriceRule::default()),
-        Box::new(GridOnly),
-    ];
+    let mut evaluation = Evaluation::standard();
     let mut sac_outside_training = false;
     if let Some(policy) = policies.get(&options.region, options.distribution) {
-        sac_outside_training = policy.env.system != options.system
-            || options.envelope != bess_core::uncertainty::DEFAULT_ENVELOPE;
-        solvers.push(Box::new(SacPolicy::new(
-            "sac",
+        sac_outside_training =
+            policy.env.system != options.system || options.envelope != default_envelope();
+        evaluation.push(Box::new(SacPolicy::new(
             policy.net.clone(),
             policy.env.clone(),
         )));
     }
-    if let Some(adam) = &options.adam_set_points {
-        let flat: Vec<f64> = adam.iter().flatten().copied().collect();
-        check_series("adamSetPoints", &flat, 2 * nominal.len())?;
-        let set_points = adam
-            .iter()
-            .map(|&[grid_kw, battery_kw]| SetPoint::GridAndBattery {
-                grid_kw,
-                battery_kw,
-            })
-            .collect();
-        solvers.push(Box::new(ScheduleReplay {
-            name: "adam".into(),
-            schedule: Schedule {
-                set_points,
-                report: Default::default(),
-            },
-        }));
+    if let Some(adam) = policies.adam_schedule(options) {
+        evaluation.push(replay(Solver::Adam, adam.set_points.clone()));
     }
     if let Some(user) = &options.user_battery_kw {
-        check_series("userBatteryKw", user, nominal.len())?;
+        check_series("user_battery_kw", user, nominal.len())?;
         let set_points = user
             .iter()
             .map(|&battery_kw| SetPoint::Battery { battery_kw })
             .collect();
-        solvers.push(Box::new(ScheduleReplay {
-            name: "your schedule".into(),
-            schedule: Schedule {
-                set_points,
-                report: Default::default(),
-            },
-        }));
+        evaluation.push(replay(Solver::User, set_points));
     }
-    let mut runs = Vec::with_capacity(solvers.len());
-    let mut optimum_cost = None;
-    for solver in solvers.iter_mut() {
-        let start = clock();
-        let trace = run_day(solver.as_mut(), &scenario, &options.system)?;
-        let seconds = clock() - start;
-        let reference = *optimum_cost.get_or_insert(trace.total_cost());
-        let metrics =
-            DayMetrics::from_trace(&trace, &scenario, &options.system, reference, seconds);
-        runs.push(solver_run(&trace, metrics));
-    }
+    let scored: ScoredDay = evaluation.score(&scenario, &options.system, clock)?;
     Ok(RunResult {
         region: options.region.to_ascii_uppercase(),
         date: PROFILE_DATE.into(),
@@ -315,9 +331,80 @@ pub fn simulate(
         entropy_bits: scenario.entropy_bits,
         nominal: scenario.nominal,
         realised: scenario.realised,
-        solvers: runs,
+        solvers: scored.runs.iter().map(solver_run).collect(),
         sac_outside_training,
     })
+}
+
+/// One solver as the page lists it.
+#[derive(Clone, Debug, Serialize)]
+pub struct SolverInfo {
+    pub solver: Solver,
+    pub label: &'static str,
+    pub sees: &'static str,
+}
+
+/// What the page needs to know of the model, so `app.js` repeats none of Rust's numbers.
+#[derive(Clone, Debug, Serialize)]
+pub struct Catalog {
+    pub solvers: Vec<SolverInfo>,
+    pub regions: Vec<&'static str>,
+    pub distributions: Vec<&'static str>,
+    pub date: &'static str,
+    /// Intervals of the shipped days.
+    pub intervals: usize,
+    pub dt_h: f64,
+    pub default_envelope: f64,
+    /// The SPEC's battery and grid.
+    pub system: SystemConfig,
+    /// The range of each `system` field.
+    pub limits: Vec<FieldLimit>,
+}
+
+pub fn catalog() -> Result<Catalog, RunError> {
+    let day = profile(PROFILES[0].0)?;
+    Ok(Catalog {
+        solvers: Solver::ALL
+            .into_iter()
+            .map(|solver| SolverInfo {
+                solver,
+                label: solver.label(),
+                sees: solver.sees(),
+            })
+            .collect(),
+        regions: PROFILES.iter().map(|(name, _)| *name).collect(),
+        distributions: Distribution::ALL.iter().map(|d| d.name()).collect(),
+        date: PROFILE_DATE,
+        intervals: day.len(),
+        dt_h: day.dt_h,
+        default_envelope: default_envelope(),
+        system: SystemConfig::default(),
+        limits: SYSTEM_LIMITS.to_vec(),
+    })
+}
+
+/// The error the page gets: an `Error` whose `message` is the whole story and whose `field`
+/// names the settings field at fault (absent when none is).
+fn js_error(err: RunError) -> JsValue {
+    let error = js_sys::Error::new(&err.to_string());
+    if let Some(field) = err.field() {
+        let _ = js_sys::Reflect::set(&error, &"field".into(), &field.into());
+    }
+    error.into()
+}
+
+fn to_js<T: Serialize>(value: &T) -> Result<JsValue, JsValue> {
+    // Plain objects (not Maps) for the page; `null` for `None`.
+    value
+        .serialize(&serde_wasm_bindgen::Serializer::json_compatible())
+        .map_err(|e| js_error(RunError::Settings(e.to_string())))
+}
+
+/// `RunOptions` from a JS object (see `parse_options`).
+fn options_from_js(options: &JsValue) -> Result<RunOptions, JsValue> {
+    let json = js_sys::JSON::stringify(options)
+        .map_err(|_| js_error(RunError::Settings("options are not a plain object".into())))?;
+    parse_options(&String::from(json)).map_err(js_error)
 }
 
 fn now_seconds() -> f64 {
@@ -363,46 +450,44 @@ impl Simulator {
         manifest_json: &str,
         weights: &[u8],
         file: &str,
-    ) -> Result<(), JsError> {
+    ) -> Result<(), JsValue> {
         self.policies
             .load(manifest_json, weights, file)
-            .map_err(|e| JsError::new(&e.to_string()))
+            .map_err(js_error)
     }
 
-    /// Region names with a shipped profile.
-    pub fn regions(&self) -> Vec<String> {
-        PROFILES.iter().map(|(name, _)| name.to_string()).collect()
+    /// Load a pair's shipped Adam schedules (`policies/adam/<REGION>_<dist>.json`); `run` then
+    /// replays the one for its seed when the settings are the ones it was solved for.
+    pub fn load_adam(&mut self, json: &str, file: &str) -> Result<(), JsValue> {
+        self.policies.load_adam(json, file).map_err(js_error)
     }
 
-    /// Distribution names the page may pass.
-    pub fn distributions(&self) -> Vec<String> {
-        Distribution::ALL
-            .iter()
-            .map(|d| d.name().to_string())
-            .collect()
+    /// The solvers with their labels, regions, distributions, the day's length, the SPEC's
+    /// battery and grid and each field's limits (`Catalog`).
+    pub fn catalog(&self) -> Result<JsValue, JsValue> {
+        to_js(&catalog().map_err(js_error)?)
     }
 
     /// The nominal (forecast) day of a region.
-    pub fn profile(&self, region: &str) -> Result<JsValue, JsError> {
-        let day = profile(region).map_err(|e| JsError::new(&e.to_string()))?;
-        Ok(serde_wasm_bindgen::to_value(&day)?)
+    pub fn profile(&self, region: &str) -> Result<JsValue, JsValue> {
+        to_js(&profile(region).map_err(js_error)?)
     }
 
     /// Run every solver (and the user's schedule, if given) on the day `options` describes.
-    pub fn run(&self, options: JsValue) -> Result<JsValue, JsError> {
-        let options: RunOptions = serde_wasm_bindgen::from_value(options)
-            .map_err(|e| JsError::new(&format!("settings: {e}")))?;
-        let result = simulate(&options, &self.policies, &now_seconds)
-            .map_err(|e| JsError::new(&e.to_string()))?;
-        Ok(serde_wasm_bindgen::to_value(&result)?)
+    /// Errors are `Error`s with a `field` naming the setting at fault.
+    pub fn run(&self, options: JsValue) -> Result<JsValue, JsValue> {
+        let options = options_from_js(&options)?;
+        let result = simulate(&options, &self.policies, &now_seconds).map_err(js_error)?;
+        to_js(&result)
     }
 
     /// Throughput and latency in this browser (figures for BENCHMARKS.md): environment steps/s
-    /// over `env_steps` steps, and the median of `repeats` optimum solves and SAC rollouts (ms).
-    pub fn bench(&self, region: &str, env_steps: u32, repeats: u32) -> Result<JsValue, JsError> {
+    /// over `env_steps` steps, and the median of `repeats` scored days (every solver, through
+    /// `Evaluation`) and SAC rollouts (ms).
+    pub fn bench(&self, region: &str, env_steps: u32, repeats: u32) -> Result<JsValue, JsValue> {
         use bess_core::env::{EnvConfig, Environment};
-        let err = |e: &dyn std::fmt::Display| JsError::new(&e.to_string());
-        let day = profile(region).map_err(|e| err(&e))?;
+        let err = |e: &dyn std::fmt::Display| js_error(RunError::Settings(e.to_string()));
+        let day = profile(region).map_err(js_error)?;
         let noise = NoiseModel::default();
         let mut env =
             Environment::new(EnvConfig::default(), day.clone(), noise).map_err(|e| err(&e))?;
@@ -424,20 +509,18 @@ impl Simulator {
             v.get(v.len() / 2).copied().unwrap_or(f64::NAN) * 1e3
         };
         let system = SystemConfig::default();
-        let mut optimum = Vec::new();
-        let mut sac = Vec::new();
-        let policy = self.policies.get(region, Distribution::Uniform);
+        let (mut optimum, mut sac) = (Vec::new(), Vec::new());
+        let mut evaluation = Evaluation::default();
+        if let Some(p) = self.policies.get(region, Distribution::Uniform) {
+            evaluation.push(Box::new(SacPolicy::new(p.net.clone(), p.env.clone())));
+        }
         for seed in 0..repeats.max(1) {
             let scenario = Scenario::sample(&day, &noise, u64::from(seed));
-            let t0 = now_seconds();
-            run_day(&mut Optimum::default(), &scenario, &system).map_err(|e| err(&e))?;
-            optimum.push(now_seconds() - t0);
-            if let Some(p) = policy {
-                let mut controller = SacPolicy::new("sac", p.net.clone(), p.env.clone());
-                let t0 = now_seconds();
-                run_day(&mut controller, &scenario, &system).map_err(|e| err(&e))?;
-                sac.push(now_seconds() - t0);
-            }
+            let scored = evaluation
+                .score(&scenario, &system, &now_seconds)
+                .map_err(|e| err(&e))?;
+            optimum.push(scored.optimum().metrics.wall_time_s);
+            sac.extend(scored.get(Solver::Sac).map(|r| r.metrics.wall_time_s));
         }
         let result = serde_json::json!({
             "env_steps_per_second": f64::from(env_steps) / env_seconds,
@@ -446,21 +529,15 @@ impl Simulator {
             "sac_rollout_median_ms": if sac.is_empty() { serde_json::Value::Null } else { median_ms(sac).into() },
             "repeats": repeats,
         });
-        Ok(serde_wasm_bindgen::to_value(&result)?)
+        to_js(&result)
     }
 
     /// The realised day as CSV (`interval,demand_kw,pv_kw,tariff,battery_cost`), for `trainer evaluate --day`.
-    pub fn realised_csv(&self, options: JsValue) -> Result<String, JsError> {
-        let options: RunOptions = serde_wasm_bindgen::from_value(options)
-            .map_err(|e| JsError::new(&format!("settings: {e}")))?;
+    pub fn realised_csv(&self, options: JsValue) -> Result<String, JsValue> {
+        let options = options_from_js(&options)?;
         let noise = NoiseModel::new(options.distribution, options.envelope)
-            .map_err(|e| JsError::new(&e.to_string()))?;
-        let mut nominal = profile(&options.region).map_err(|e| JsError::new(&e.to_string()))?;
-        if let Some(tariff) = &options.tariff {
-            check_series("tariff", tariff, nominal.len())
-                .map_err(|e| JsError::new(&e.to_string()))?;
-            nominal.tariff.clone_from(tariff);
-        }
+            .map_err(|e| js_error(e.into()))?;
+        let nominal = nominal_day(&options).map_err(js_error)?;
         Ok(Scenario::sample(&nominal, &noise, options.seed)
             .realised
             .to_csv_string())
