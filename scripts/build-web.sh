@@ -1,12 +1,11 @@
 #!/usr/bin/env bash
-# Build the static page: the wasm module (cargo + wasm-bindgen, no wasm-pack needed) into
-# web/pkg/ and uPlot (pinned in web/package-lock.json) into web/vendor/. The result, web/,
-# is plain static files for any web server.
+# Build the static page: the wasm module (wasm-pack, `--target web`) into web/pkg/ and uPlot
+# (pinned in web/package-lock.json) into web/vendor/. The result, web/, is plain static files
+# for any web server. wasm-opt is off (crates/bess-wasm/Cargo.toml says why).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-cargo build -p bess-wasm --release --target wasm32-unknown-unknown --quiet
-wasm-bindgen --target web --no-typescript --out-dir web/pkg target/wasm32-unknown-unknown/release/bess_wasm.wasm
+wasm-pack --quiet build crates/bess-wasm --target web --release --no-typescript --no-pack --out-dir ../../web/pkg
 
 if [ ! -f web/node_modules/uplot/dist/uPlot.iife.min.js ]; then
   npm ci --prefix web --no-audit --no-fund --silent

@@ -25,6 +25,14 @@ if [ -n "$wb_version" ]; then
   fi
 fi
 
+# wasm-pack builds the page and runs the browser tests (it finds the wasm-bindgen-cli above).
+if command -v wasm-pack >/dev/null; then
+  say "wasm-pack: present ($(wasm-pack --version))"
+else
+  say "installing wasm-pack (about 4 minutes on 2 cores)"
+  cargo install wasm-pack --locked
+fi
+
 if [ "${SKIP_BROWSER:-0}" != 1 ]; then
   if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then
     say "chromium and chromedriver: present"

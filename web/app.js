@@ -3,20 +3,27 @@
 // this file only gathers settings, draws, and keeps the settings in the URL.
 import init, { Simulator } from './pkg/bess_wasm.js';
 
+// Colours are the page's own; which solvers exist, their labels, the day's length, the SPEC's
+// battery and every field's limits come from the wasm crate (`sim.catalog()`), never from here.
 const COLORS = {
   optimum: '#1b9e77', 'day-ahead': '#7570b3', 'price-rule': '#d95f02', 'grid-only': '#6b6b6b',
-  'your schedule': '#e7298a', sac: '#1f78b4', adam: '#a6761d',
+  user: '#e7298a', sac: '#1f78b4', adam: '#a6761d',
 };
-const LABELS = {
-  capacity_kwh: 'Capacity (kWh)', battery_power_kw: 'Power (kW)', soc_initial: 'Initial SOC',
-  eta_charge: 'Efficiency', eta_discharge: 'Efficiency', envelope: 'Envelope',
+// The page's label of each settings field that Rust errors name (`RunError::field`).
+const FIELD_INPUTS = {
+  'system.capacity_kwh': 'capacity', 'system.battery_power_kw': 'power', 'system.soc_initial': 'soc0',
+  'system.eta_charge': 'efficiency', 'system.eta_discharge': 'efficiency', envelope: 'envelope',
+  region: 'region', tariff: 'tariff-value', user_battery_kw: 'user-on',
 };
 const $ = (id) => document.getElementById(id);
-const INTERVALS = 48;
 
 let sim;
+let catalog;              // sim.catalog(): solvers, intervals, system defaults and limits
+let INTERVALS;
+const label = (solver) => catalog.solvers.find((s) => s.solver === solver)?.label ?? solver;
+const color = (solver) => COLORS[solver] ?? '#333';
 const policyState = new Map();   // "SA_beta" -> 'loading' | 'loaded' | 'missing'
-const adamDays = new Map();      // "SA_beta" -> { seed: [[p_g, p_b], ...] } | null
+const adamFiles = new Set();     // "SA_beta": Adam schedules asked for
 let last = null;          // the last successful RunResult
 let charts = [];          // uPlot instances
 let chartKey = '';        // which solvers the charts were built for
@@ -24,7 +31,13 @@ const state = { tariffEdits: new Map(), user: null };
 
 class SettingsError extends Error {}
 
-function numberField(id, label, { min = -Infinity, max = Infinity, integer = false } = {}) {
+// The limits Rust validates `system.<field>` against, for the input that sets it.
+function limitsOf(field) {
+  const limit = catalog.limits.find((l) => l.field === field);
+  return limit ? { min: limit.min, max: limit.max ?? Infinity, minExclusive: limit.min_exclusive } : {};
+}
+
+function numberField(id, label, { min = -Infinity, max = Infinity, minExclusive = false, integer = false } = {}) {
   const el = $(id);
   const text = el.value.trim();
   const value = Number(text);
@@ -33,7 +46,9 @@ function numberField(id, label, { min = -Infinity, max = Infinity, integer = fal
   if (text === '') throw new SettingsError(`${label}: enter a number.`);
   if (!Number.isFinite(value)) throw new SettingsError(`${label}: “${text}” is not a number.`);
   if (integer && !Number.isInteger(value)) throw new SettingsError(`${label}: use a whole number.`);
-  if (value < min || value > max) throw new SettingsError(`${label}: ${value} is outside ${min} to ${max}.`);
+  if (value < min || value > max || (minExclusive && value === min)) {
+    throw new SettingsError(`${label}: ${value} is not allowed (${minExclusive ? 'above' : 'from'} ${min}${Number.isFinite(max) ? ` to ${max}` : ''}).`);
+  }
   return value;
 }
 
@@ -56,31 +71,33 @@ function forecastTariff(region) {
 }
 
 function readOptions() {
-  const efficiency = numberField('efficiency', 'Efficiency');
+  const efficiency = numberField('efficiency', 'Efficiency', limitsOf('eta_charge'));
   const options = {
     region: $('region').value,
     distribution: $('dist').value,
     envelope: numberField('envelope', 'Envelope'),
     seed: numberField('seed', 'Seed', { min: 0, max: Number.MAX_SAFE_INTEGER, integer: true }),
     system: {
-      soc_initial: numberField('soc0', 'Initial SOC'),
-      capacity_kwh: numberField('capacity', 'Capacity (kWh)'),
-      battery_power_kw: numberField('power', 'Power (kW)'),
+      soc_initial: numberField('soc0', 'Initial SOC', limitsOf('soc_initial')),
+      capacity_kwh: numberField('capacity', 'Capacity (kWh)', limitsOf('capacity_kwh')),
+      battery_power_kw: numberField('power', 'Power (kW)', limitsOf('battery_power_kw')),
       eta_charge: efficiency,
       eta_discharge: efficiency,
     },
-    tariff: forecastTariff($('region').value),
   };
-  if ($('user-on').checked) options.userBatteryKw = state.user ?? new Array(INTERVALS).fill(0);
-  const adam = adamFor(options);
-  if (adam) options.adamSetPoints = adam;
+  // The AEMO tariff is sent only when edited: Rust replays the shipped Adam schedules on
+  // exactly the days they were solved for.
+  if ($('preset').value !== 'aemo' || state.tariffEdits.size > 0) options.tariff = forecastTariff($('region').value);
+  if ($('user-on').checked) options.user_battery_kw = state.user ?? new Array(INTERVALS).fill(0);
   return options;
 }
 
-// Rust's messages name the field (`invalid capacity_kwh = 0: ...`); say it with the page's label.
-function friendly(message) {
-  return message.replace(/invalid (\w+) = ([^:]+): (.*)/, (all, field, value, why) =>
-    LABELS[field] ? `${LABELS[field]}: ${value} is not allowed (${why}).` : all);
+// Rust's errors carry `field`, the setting at fault: say the message beside that input's label.
+function friendly(error) {
+  const input = FIELD_INPUTS[error.field];
+  const labelText = input && $(input)?.closest('label')?.childNodes[0]?.textContent;
+  const message = String(error.message ?? error);
+  return labelText ? `${labelText.trim()}: ${message}` : message;
 }
 
 function showMessage(text) { $('message').textContent = text; }
@@ -89,17 +106,18 @@ function hours(n, dt) { return Array.from({ length: n + 1 }, (_, i) => i * dt); 
 function padded(series) { return [...series, series[series.length - 1]]; }
 
 function chartSpec(result) {
-  const dt = result.dtH;
+  const dt = result.dt_h;
   const x = hours(result.nominal.tariff.length, dt);
   const stepped = uPlot.paths.stepped({ align: 1 });
   const line = (label, stroke, values, extra = {}) => ({ series: { label, stroke, width: 1.5, paths: stepped, ...extra }, values });
   const solvers = result.solvers;
-  const perSolver = (key, transform = padded) => solvers.map((s) => line(s.name, COLORS[s.name] ?? '#333', transform(s[key])));
-  const soc = solvers.map((s) => ({ series: { label: s.name, stroke: COLORS[s.name] ?? '#333', width: 1.5 }, values: s.soc }));
+  const perSolver = (key, transform = padded) => solvers.map((s) => line(label(s.solver), color(s.solver), transform(s[key])));
+  const soc = solvers.map((s) => ({ series: { label: label(s.solver), stroke: color(s.solver), width: 1.5 }, values: s.soc }));
   const constant = (v) => x.map(() => v);
-  const corrections = solvers.filter((s) => s.correction.some((c) => c > 0)).map((s) => ({
-    series: { label: `${s.name}: proposed, corrected`, stroke: COLORS[s.name] ?? '#333', paths: () => null, points: { show: true, size: 7, fill: '#fff' } },
-    values: padded(s.proposedBatteryKw.map((p, t) => (s.correction[t] > 0 ? p : null))),
+  const corrected = (c) => c !== 'none';
+  const corrections = solvers.filter((s) => s.correction.some(corrected)).map((s) => ({
+    series: { label: `${label(s.solver)}: proposed, corrected`, stroke: color(s.solver), paths: () => null, points: { show: true, size: 7, fill: '#fff' } },
+    values: padded(s.proposed_battery_kw.map((p, t) => (corrected(s.correction[t]) ? p : null))),
   }));
   const specs = [
     { id: 'tariff', title: 'Tariff ($/kWh) — drag to edit the forecast', editable: 'tariff', lines: [
@@ -110,18 +128,18 @@ function chartSpec(result) {
       line('demand realised', '#9aa8b5', padded(result.realised.demand_kw)),
       line('PV forecast', '#e6a100', padded(result.nominal.pv_kw)),
       line('PV realised', '#f3d27a', padded(result.realised.pv_kw)) ] },
-    { id: 'grid', title: 'Grid power (kW, import)', lines: perSolver('gridKw') },
-    { id: 'battery', title: 'Battery power (kW, discharge > 0); circles: set points the safety layer corrected', lines: [...perSolver('batteryKw'), ...corrections] },
+    { id: 'grid', title: 'Grid power (kW, import)', lines: perSolver('grid_kw') },
+    { id: 'battery', title: 'Battery power (kW, discharge > 0); circles: set points the safety layer corrected', lines: [...perSolver('battery_kw'), ...corrections] },
     { id: 'soc', title: 'State of charge (window 0.2–0.8, end target 0.5)', lines: [...soc,
       { series: { label: 'soft window', stroke: '#c44', dash: [4, 4], width: 1, points: { show: false } }, values: constant(0.2) },
       { series: { label: 'soft window (top)', stroke: '#c44', dash: [4, 4], width: 1, points: { show: false } }, values: constant(0.8) },
       { series: { label: 'end target', stroke: '#555', dash: [2, 6], width: 1, points: { show: false } }, values: constant(0.5) } ] },
-    { id: 'cost', title: 'Cumulative cost ($)', lines: solvers.map((s) => ({ series: { label: s.name, stroke: COLORS[s.name] ?? '#333', width: 1.5 }, values: [0, ...s.cumulativeCost] })) },
+    { id: 'cost', title: 'Cumulative cost ($)', lines: solvers.map((s) => ({ series: { label: label(s.solver), stroke: color(s.solver), width: 1.5 }, values: [0, ...s.cumulative_cost] })) },
   ];
   if ($('user-on').checked) {
-    const power = Number($('power').value) || 1000;
+    const power = Number($('power').value) || catalog.system.battery_power_kw;
     specs.push({ id: 'user', title: 'Your schedule (kW, discharge > 0) — drag to draw', editable: 'user', yRange: [-power, power],
-      lines: [line('your set points', COLORS['your schedule'], padded(state.user ?? new Array(INTERVALS).fill(0)), { width: 2 })] });
+      lines: [line('your set points', color('user'), padded(state.user ?? new Array(INTERVALS).fill(0)), { width: 2 })] });
   }
   return { x, specs };
 }
@@ -154,7 +172,7 @@ function buildCharts(result) {
         series: [{ label: 'hour' }, ...spec.lines.map((l) => l.series)],
       };
       const chart = new uPlot(opts, [x, ...spec.lines.map((l) => l.values)], box);
-      if (spec.editable) attachEditing(chart, spec.editable, result.dtH);
+      if (spec.editable) attachEditing(chart, spec.editable, result.dt_h);
       return chart;
     });
     chartKey = key;
@@ -173,7 +191,7 @@ function attachEditing(chart, target, dt) {
     if (target === 'tariff') state.tariffEdits.set(t, Math.round(value * 1000) / 1000);
     else {
       state.user ??= new Array(INTERVALS).fill(0);
-      const limit = Number($('power').value) || 1000;
+      const limit = Number($('power').value) || catalog.system.battery_power_kw;
       state.user[t] = Math.round(Math.max(-limit, Math.min(limit, value)));
     }
   };
@@ -189,15 +207,16 @@ function renderTable(result) {
   body.replaceChildren(...result.solvers.map((s) => {
     const m = s.metrics;
     const tr = document.createElement('tr');
-    tr.dataset.solver = s.name;
+    tr.dataset.solver = s.solver;
     const cells = [
       ['cost', m.cost, 2], ['gap_pct', m.gap_pct, 2], ['soc_violations', m.soc_violations, 0], ['soc_end', m.soc_end, 3],
       ['interventions', null, 0], ['unserved_kwh', m.unserved_kwh, 1], ['curtailed_kwh', m.curtailed_kwh, 1], ['wall_time_ms', m.wall_time_s * 1e3, 2],
     ];
     const name = document.createElement('th');
     name.scope = 'row';
-    name.innerHTML = `<span class="swatch" style="background:${COLORS[s.name] ?? '#333'}"></span>`;
-    name.append(s.name);
+    name.innerHTML = `<span class="swatch" style="background:${color(s.solver)}"></span>`;
+    name.append(label(s.solver));
+    name.title = `sees ${catalog.solvers.find((c) => c.solver === s.solver)?.sees ?? ''}`;
     tr.append(name);
     for (const [field, value, digits] of cells) {
       const td = document.createElement('td');
@@ -216,7 +235,7 @@ function renderTable(result) {
   }));
   const select = $('export-solver');
   const chosen = select.value;
-  select.replaceChildren(...[...result.solvers.map((s) => s.name), 'realised day'].map((n) => new Option(n, n)));
+  select.replaceChildren(...result.solvers.map((s) => new Option(label(s.solver), s.solver)), new Option('realised day', 'realised day'));
   if ([...select.options].some((o) => o.value === chosen)) select.value = chosen;
 }
 
@@ -239,27 +258,17 @@ async function ensurePolicy(region, distribution) {
   }
 }
 
-// The shipped Adam schedules exist for a few seeds of each pair, on the default battery and
-// the AEMO tariff: only on exactly those days is the replay meaningful.
-async function ensureAdam(stem) {
-  if (adamDays.has(stem)) return;
-  adamDays.set(stem, null);
+// The shipped Adam schedules exist for a few seeds of each pair; Rust replays one only on
+// exactly the day it was solved for (default battery, AEMO tariff, the SPEC envelope).
+async function ensureAdam(region, distribution) {
+  const stem = `${region}_${distribution}`;
+  if (adamFiles.has(stem)) return;
+  adamFiles.add(stem);
   try {
-    const doc = await fetch(`policies/adam/${stem}.json`).then((r) => (r.ok ? r.json() : Promise.reject()));
-    const bySeed = {};
-    for (const day of doc.days) bySeed[day.seed] = day.schedule.set_points.map((sp) => [sp.GridAndBattery.grid_kw, sp.GridAndBattery.battery_kw]);
-    adamDays.set(stem, bySeed);
+    const text = await fetch(`policies/adam/${stem}.json`).then((r) => (r.ok ? r.text() : Promise.reject()));
+    sim.load_adam(text, `policies/adam/${stem}.json`);
     scheduleRun();
   } catch { /* no shipped schedules for this pair */ }
-}
-
-function adamFor(options) {
-  const stem = `${options.region}_${options.distribution}`;
-  ensureAdam(stem);
-  const s = options.system;
-  const defaults = s.soc_initial === 0.8 && s.capacity_kwh === 20000 && s.battery_power_kw === 1000 && s.eta_charge === 0.95;
-  const aemoTariff = $('preset').value === 'aemo' && state.tariffEdits.size === 0;
-  return defaults && aemoTariff && options.envelope === 0.1 ? adamDays.get(stem)?.[options.seed] : undefined;
 }
 
 function renderNote() {
@@ -268,12 +277,13 @@ function renderNote() {
   const notes = [];
   if (state === 'missing') notes.push(`No trained SAC policy is shipped for ${$('region').value} / ${$('dist').value}.`);
   if (state === 'loading') notes.push('Loading the SAC policy…');
-  if (last?.sacOutsideTraining) notes.push('SAC was trained with the default battery and a 0.1 envelope; with these settings it acts outside its training.');
+  if (last?.sac_outside_training) notes.push('SAC was trained with the default battery and a 0.1 envelope; with these settings it acts outside its training.');
   $('note').textContent = notes.join(' ');
 }
 
 function run() {
   ensurePolicy($('region').value, $('dist').value);
+  ensureAdam($('region').value, $('dist').value);
   let options;
   try {
     options = readOptions();
@@ -284,7 +294,7 @@ function run() {
   try {
     last = sim.run(options);
   } catch (e) {
-    showMessage(friendly(String(e.message ?? e)));
+    showMessage(friendly(e));
     return;
   }
   showMessage('');
@@ -349,12 +359,12 @@ function exportCsv() {
     download(`${last.region}_realised_seed${$('seed').value}.csv`, sim.realised_csv(readOptions()));
     return;
   }
-  const s = last.solvers.find((x) => x.name === which);
+  const s = last.solvers.find((x) => x.solver === which);
   const rows = ['interval,start_h,tariff,demand_kw,pv_kw,grid_kw,battery_kw,proposed_battery_kw,soc_end,cumulative_cost,curtailed_kw,unserved_kw,correction'];
-  s.gridKw.forEach((g, t) => rows.push([t, t * last.dtH, last.realised.tariff[t], last.realised.demand_kw[t], last.realised.pv_kw[t], g,
-    s.batteryKw[t], s.proposedBatteryKw[t], s.soc[t + 1], s.cumulativeCost[t], s.curtailedKw[t], s.unservedKw[t],
-    ['none', 'clip', 'rescale', 'repair'][s.correction[t]]].join(',')));
-  download(`${last.region}_${which.replace(/\s+/g, '-')}.csv`, `${rows.join('\n')}\n`);
+  s.grid_kw.forEach((g, t) => rows.push([t, t * last.dt_h, last.realised.tariff[t], last.realised.demand_kw[t], last.realised.pv_kw[t], g,
+    s.battery_kw[t], s.proposed_battery_kw[t], s.soc[t + 1], s.cumulative_cost[t], s.curtailed_kw[t], s.unserved_kw[t],
+    s.correction[t]].join(',')));
+  download(`${last.region}_${which}.csv`, `${rows.join('\n')}\n`);
 }
 
 async function loadExercises() {
@@ -372,11 +382,29 @@ async function loadExercises() {
   }
 }
 
+// The inputs' defaults and ranges from Rust's SystemConfig and its limits (index.html's
+// values are only placeholders until the module has loaded).
+function applyCatalog() {
+  const inputs = { soc0: 'soc_initial', capacity: 'capacity_kwh', power: 'battery_power_kw', efficiency: 'eta_charge' };
+  for (const [id, field] of Object.entries(inputs)) {
+    const el = $(id);
+    el.value = String(catalog.system[field]);
+    const { min, max } = limitsOf(field);
+    if (min !== undefined) el.min = String(min);
+    if (Number.isFinite(max)) el.max = String(max);
+  }
+  $('envelope').value = String(catalog.default_envelope);
+  $('tariff-interval').max = String(INTERVALS - 1);
+}
+
 async function main() {
   await init();
   sim = new Simulator();
-  for (const r of sim.regions()) $('region').append(new Option(r, r));
-  for (const d of sim.distributions()) $('dist').append(new Option(d, d));
+  catalog = sim.catalog();
+  INTERVALS = catalog.intervals;
+  for (const r of catalog.regions) $('region').append(new Option(r, r));
+  for (const d of catalog.distributions) $('dist').append(new Option(d, d));
+  applyCatalog();
   $('dist').value = 'uniform';
   applySettings(new URLSearchParams(location.hash.slice(1)));
   document.querySelectorAll('#settings select, #settings input').forEach((el) => {

@@ -549,3 +549,87 @@ impl Default for Simulator {
         Self::new()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_keys_are_refused_by_name_not_ignored() {
+        for (json, key) in [
+            (r#"{"region": "NSW", "system": {"eta_c": 0}}"#, "eta_c"),
+            (
+                r#"{"region": "NSW", "userBatteryKw": [0]}"#,
+                "userBatteryKw",
+            ),
+            (r#"{"region": "NSW", "sed": 3}"#, "sed"),
+        ] {
+            let err = parse_options(json).unwrap_err().to_string();
+            assert!(err.contains(&format!("unknown field `{key}`")), "{err}");
+        }
+        let options = parse_options(r#"{"region": "SA", "system": {"eta_charge": 0.9}}"#).unwrap();
+        assert_eq!(options.system.eta_charge, 0.9);
+        assert_eq!(
+            options.system.eta_discharge,
+            SystemConfig::default().eta_discharge
+        );
+    }
+
+    #[test]
+    fn errors_name_the_settings_field_at_fault() {
+        let mut options = parse_options(r#"{"region": "SA"}"#).unwrap();
+        options.system.capacity_kwh = 0.0;
+        let err = simulate(&options, &Policies::default(), &|| 0.0).unwrap_err();
+        assert_eq!(err.field().as_deref(), Some("system.capacity_kwh"));
+        options.system = SystemConfig::default();
+        options.user_battery_kw = Some(vec![0.0; 47]);
+        let err = simulate(&options, &Policies::default(), &|| 0.0).unwrap_err();
+        assert_eq!(err.field().as_deref(), Some("user_battery_kw"));
+        options.region = "WA".into();
+        let err = simulate(&options, &Policies::default(), &|| 0.0).unwrap_err();
+        assert_eq!(err.field().as_deref(), Some("region"));
+    }
+
+    #[test]
+    fn the_catalog_lists_every_solver_and_the_spec_system() {
+        let catalog = catalog().unwrap();
+        assert_eq!(catalog.solvers.len(), Solver::ALL.len());
+        assert_eq!(catalog.intervals, 48);
+        assert_eq!(catalog.system, SystemConfig::default());
+        let capacity = catalog
+            .limits
+            .iter()
+            .find(|l| l.field == "capacity_kwh")
+            .unwrap();
+        assert!(capacity.min_exclusive && capacity.min == 0.0);
+        let json = serde_json::to_value(&catalog).unwrap();
+        assert_eq!(json["solvers"][1]["solver"], "day-ahead");
+    }
+
+    #[test]
+    fn shipped_adam_schedules_replay_only_on_their_own_day() {
+        let mut policies = Policies::default();
+        policies
+            .load_adam(
+                include_str!("../../../policies/adam/NSW_uniform.json"),
+                "adam/NSW_uniform.json",
+            )
+            .unwrap();
+        let mut options =
+            parse_options(r#"{"region": "NSW", "distribution": "uniform", "seed": 2}"#).unwrap();
+        let solvers = |o: &RunOptions| -> Vec<Solver> {
+            simulate(o, &policies, &|| 0.0)
+                .unwrap()
+                .solvers
+                .iter()
+                .map(|s| s.solver)
+                .collect()
+        };
+        assert!(solvers(&options).contains(&Solver::Adam));
+        options.seed = 77;
+        assert!(!solvers(&options).contains(&Solver::Adam));
+        options.seed = 2;
+        options.system.capacity_kwh = 10_000.0;
+        assert!(!solvers(&options).contains(&Solver::Adam));
+    }
+}
