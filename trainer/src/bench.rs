@@ -2,11 +2,11 @@
 //! meaningful between figures of one run (these machines are noisy).
 
 use crate::adam::{self, AdamSettings};
-use crate::profiles;
 use crate::sac::{self, SacConfig};
+use crate::{profiles, training};
 
 use anyhow::Result;
-use bess_core::env::{ActionMode, EnvConfig, Environment, ObsMode, RewardMode, SocGuard};
+use bess_core::env::{ActionMode, EnvConfig, Environment, ObsMode, RewardMode};
 use bess_core::optimum;
 use bess_core::{Day, Distribution, NoiseModel, SystemConfig};
 use clap::Args;
@@ -20,6 +20,10 @@ pub struct BenchArgs {
     data: PathBuf,
     #[arg(long, default_value = profiles::DEFAULT_DATE)]
     date: String,
+    /// Folder of the shipped policies, whose NSW/uniform manifest gives the shipped recipe's
+    /// environment.
+    #[arg(long, default_value_os_t = profiles::default_policies_dir())]
+    policies: PathBuf,
     /// Region whose profile is used.
     #[arg(long, default_value = "NSW")]
     region: String,
@@ -45,25 +49,28 @@ fn percentile_ms(samples: &mut [f64], q: f64) -> f64 {
 pub fn run(args: BenchArgs) -> Result<()> {
     let profile = profiles::load(&args.data, &args.date, &args.region)?;
     println!("bench: region {} {}, one thread", args.region, args.date);
-    // The SPEC's two pairings of modes, and the shipped policies' environment (savings reward,
-    // headroom, SOC guard), whose guard works out the forecast's charge reach once a day.
-    for (action_mode, reward_mode, shipped) in [
-        (ActionMode::Battery, RewardMode::Linear, false),
-        (ActionMode::Paper, RewardMode::Paper, false),
-        (ActionMode::Battery, RewardMode::Savings, true),
-    ] {
-        let config = EnvConfig {
-            action_mode,
-            reward_mode,
-            obs_mode: ObsMode::Unc,
-            action_headroom: if shipped { 1.2 } else { 1.0 },
-            soc_guard: if shipped {
-                SocGuard::WindowAndTarget
-            } else {
-                SocGuard::Off
-            },
-            ..EnvConfig::default()
-        };
+    // The SPEC's two pairings of modes, and the environment the shipped NSW/uniform policy was
+    // trained in, as its manifest records it (savings reward, headroom, SOC guard; its guard
+    // works out the forecast's charge reach once a day).
+    let spec_modes = |action_mode, reward_mode| EnvConfig {
+        action_mode,
+        reward_mode,
+        obs_mode: ObsMode::Unc,
+        ..EnvConfig::default()
+    };
+    let mut configs = vec![
+        (spec_modes(ActionMode::Battery, RewardMode::Linear), ""),
+        (spec_modes(ActionMode::Paper, RewardMode::Paper), ""),
+    ];
+    match training::load_policy(&args.policies, "NSW", Distribution::Uniform)? {
+        Some((_, manifest)) => configs.push((manifest.env, ", the shipped NSW/uniform recipe")),
+        None => println!(
+            "(no shipped NSW/uniform policy in {}: its environment is not measured)",
+            args.policies.display()
+        ),
+    }
+    for (config, label) in configs {
+        let (action_mode, reward_mode) = (config.action_mode, config.reward_mode);
         let mut env = Environment::new(
             config,
             profile.clone(),
@@ -86,14 +93,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
         let seconds = start.elapsed().as_secs_f64();
         black_box(reward_sum);
         println!(
-            "env {:?}/{:?}{}: {:.2} M steps/s ({} steps incl. a reset every 48, {:.2} s)",
+            "env {:?}/{:?}{label}: {:.2} M steps/s ({} steps incl. a reset every 48, {:.2} s)",
             action_mode,
             reward_mode,
-            if shipped {
-                ", headroom 1.2, SOC guard"
-            } else {
-                ""
-            },
             args.env_steps as f64 / seconds / 1e6,
             args.env_steps,
             seconds
@@ -165,6 +167,23 @@ pub fn run(args: BenchArgs) -> Result<()> {
         args.solves,
         percentile_ms(&mut times, 0.5),
         percentile_ms(&mut times, 0.9)
+    );
+
+    // Scoring a day, as `evaluate`, the report and the page do it: `Evaluation::standard`
+    // (optimum, day-ahead, price rule, grid only), each planned and rolled out.
+    let mut evaluation = bess_core::Evaluation::standard();
+    let mut day_times = Vec::new();
+    for seed in 0..args.solves.min(100) {
+        let scenario = bess_core::Scenario::sample(&profile, &noise, seed);
+        let start = Instant::now();
+        black_box(evaluation.score(&scenario, &system, &|| 0.0)?);
+        day_times.push(start.elapsed().as_secs_f64());
+    }
+    println!(
+        "score a day (Evaluation::standard: 4 solvers), {} days: median {:.2} ms, p90 {:.2} ms",
+        day_times.len(),
+        percentile_ms(&mut day_times, 0.5),
+        percentile_ms(&mut day_times, 0.9)
     );
 
     // How often do the shipped days need binaries at all? (All regions, the paper's five noises.)
