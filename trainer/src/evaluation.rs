@@ -10,8 +10,9 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Held-out evaluation days use seeds from here on; SAC trains on days from its own seed's
-/// stream and validates on `training::VALIDATION_SEED_BASE` on, both below this.
+/// Held-out evaluation days use seeds from here on. Training uses no day seeds at all (SAC draws
+/// its days from one ChaCha8 stream seeded by its training seed); validation days are seeds
+/// `training::VALIDATION_SEED_BASE` on, fewer than 100,000 of them, so below this.
 pub const EVALUATION_SEED_BASE: u64 = 1_000_000;
 
 /// Seconds since the call, for the core's `clock` parameters (the core reads no clock).

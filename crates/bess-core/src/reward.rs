@@ -52,7 +52,7 @@ pub struct RewardConfig {
     /// soc_window_margin, soc_soft_max - soc_window_margin]`. For the same reason as the end
     /// margin: a policy aiming at the window's edge crosses it slightly on some days (0.801 on
     /// a traced VIC day, 0.8077 at worst in SA), and the SPEC counts every such interval as a
-    /// violation. Off (0) in the shipped policies: ARCHITECTURE.md has the trade-off.
+    /// violation. Off (0) in the shipped policies: policies/EXPERIMENTS.md has the trade-off.
     pub soc_window_margin: f64,
 }
 

@@ -882,6 +882,23 @@ fn adam_section(
     paper_claims(md, &held_out.adam_reports, &held_out.reports, trained);
 }
 
+/// The hand-written record of the recipe experiments (`policies/EXPERIMENTS.md`), verbatim,
+/// one heading level down.
+fn experiments_section(md: &mut String, policies: &Path) -> Result<()> {
+    let path = policies.join("EXPERIMENTS.md");
+    if !path.exists() {
+        return Ok(());
+    }
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    for line in text.lines() {
+        let demoted = if line.starts_with('#') { "#" } else { "" };
+        let _ = writeln!(md, "{demoted}{line}");
+    }
+    md.push('\n');
+    Ok(())
+}
+
 fn every_pair_section(md: &mut String, reports: &[PairReport]) {
     let _ = writeln!(
         md,
@@ -941,6 +958,7 @@ pub fn write(
     recipe_section(&mut md, &mappings, &held_out.reports, &trained);
     reward_modes_section(&mut md, &ablation);
     adam_section(&mut md, &held_out, &trained, settings);
+    experiments_section(&mut md, policies)?;
     every_pair_section(&mut md, &held_out.reports);
     plots_section(&mut md);
     std::fs::write(policies.join("REPORT.md"), md)?;
