@@ -126,6 +126,56 @@ fn project(var: &Var, lo_t: &Tensor, hi_t: &Tensor, lo: &[f64], hi: &[f64]) -> R
         .all(|(&v, (&lo, &hi))| (lo as f32..=hi as f32).contains(&v)))
 }
 
+/// `alpha'_g`: the tariff mapped linearly onto `[alpha_min, alpha_max]` (SPEC §4.2).
+fn alpha_g_target(s: &AdamSettings, tariff: &[f64]) -> Vec<f64> {
+    let (c_lo, c_hi) = tariff
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &c| {
+            (lo.min(c), hi.max(c))
+        });
+    tariff
+        .iter()
+        .map(|&c| {
+            if c_hi > c_lo {
+                s.alpha_min + (c - c_lo) / (c_hi - c_lo) * (s.alpha_max - s.alpha_min)
+            } else {
+                s.alpha_min
+            }
+        })
+        .collect()
+}
+
+/// The starting point and the bounds of `[p_g | p_b | alpha_g | alpha_b]` (MW, MW, -, -).
+/// The four per-interval variables live in one vector: Adam is element-wise, so this is the
+/// same algorithm, but one optimizer update and one projection per epoch instead of four
+/// (candle's per-op overhead, not arithmetic, is what a 48-interval day costs). The start is
+/// grid-only (battery idle), alphas at their targets.
+fn start_and_bounds(
+    s: &AdamSettings,
+    required: &[f64],
+    alpha_g_target: &[f64],
+    p_g_max: f64,
+    p_b_max: f64,
+) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+    let n = required.len();
+    let initial = required
+        .iter()
+        .map(|r| r.clamp(0.0, p_g_max))
+        .chain(std::iter::repeat_n(0.0, n))
+        .chain(alpha_g_target.iter().copied())
+        .chain(std::iter::repeat_n(s.alpha_min, n))
+        .collect();
+    let lower = std::iter::repeat_n(0.0, n)
+        .chain(std::iter::repeat_n(-p_b_max, n))
+        .chain(std::iter::repeat_n(s.alpha_min, 2 * n))
+        .collect();
+    let upper = std::iter::repeat_n(p_g_max, n)
+        .chain(std::iter::repeat_n(p_b_max, n))
+        .chain(std::iter::repeat_n(s.alpha_max, 2 * n))
+        .collect();
+    (initial, lower, upper)
+}
+
 /// Run Algorithm 1 on a realised day.
 pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Result<AdamSolution> {
     settings.validate()?;
@@ -137,44 +187,8 @@ pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Resul
     let scale = s.power_scale_kw;
     let (p_g_max, p_b_max) = (system.grid_max_kw / scale, system.battery_power_kw / scale);
     let required: Vec<f64> = (0..n).map(|t| day.required_kw(t) / scale).collect();
-    // alpha'_g: the tariff mapped linearly onto [alpha_min, alpha_max].
-    let (c_lo, c_hi) = day
-        .tariff
-        .iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &c| {
-            (lo.min(c), hi.max(c))
-        });
-    let alpha_g_target: Vec<f64> = day
-        .tariff
-        .iter()
-        .map(|&c| {
-            if c_hi > c_lo {
-                s.alpha_min + (c - c_lo) / (c_hi - c_lo) * (s.alpha_max - s.alpha_min)
-            } else {
-                s.alpha_min
-            }
-        })
-        .collect();
-
-    // Start from grid-only (battery idle), alphas at their targets. The four per-interval
-    // variables live in one vector `[p_g | p_b | alpha_g | alpha_b]`: Adam is element-wise, so
-    // this is the same algorithm, but one optimizer update and one projection per epoch instead
-    // of four (candle's per-op overhead, not arithmetic, is what a 48-interval day costs).
-    let initial: Vec<f64> = required
-        .iter()
-        .map(|r| r.clamp(0.0, p_g_max))
-        .chain(std::iter::repeat_n(0.0, n))
-        .chain(alpha_g_target.iter().copied())
-        .chain(std::iter::repeat_n(s.alpha_min, n))
-        .collect();
-    let lower: Vec<f64> = std::iter::repeat_n(0.0, n)
-        .chain(std::iter::repeat_n(-p_b_max, n))
-        .chain(std::iter::repeat_n(s.alpha_min, 2 * n))
-        .collect();
-    let upper: Vec<f64> = std::iter::repeat_n(p_g_max, n)
-        .chain(std::iter::repeat_n(p_b_max, n))
-        .chain(std::iter::repeat_n(s.alpha_max, 2 * n))
-        .collect();
+    let alpha_g_target = alpha_g_target(s, &day.tariff);
+    let (initial, lower, upper) = start_and_bounds(s, &required, &alpha_g_target, p_g_max, p_b_max);
     let variables = Var::from_tensor(&vector(&initial)?)?;
     let (lower_t, upper_t) = (vector(&lower)?, vector(&upper)?);
     let tariff = vector(&day.tariff)?;
@@ -248,16 +262,6 @@ pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Resul
             last_check = value;
         }
     }
-    let x: Vec<f32> = variables.as_tensor().to_vec1()?;
-    let (g, b) = (&x[..n], &x[n..2 * n]);
-    let set_points = g
-        .iter()
-        .zip(b)
-        .map(|(&g, &b)| SetPoint::GridAndBattery {
-            grid_kw: f64::from(g) * scale,
-            battery_kw: f64::from(b) * scale,
-        })
-        .collect();
     let report = PlanReport {
         status,
         objective: history.last().copied(),
@@ -265,11 +269,27 @@ pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Resul
         used_integer_variables: false,
     };
     Ok(AdamSolution {
-        schedule: Schedule { set_points, report },
+        schedule: Schedule {
+            set_points: set_points(&variables, n, scale)?,
+            report,
+        },
         loss_history: history,
         epochs,
         always_in_bounds,
     })
+}
+
+/// The solved `[p_g | p_b | ...]` as kW set points.
+fn set_points(variables: &Var, n: usize, scale: f64) -> Result<Vec<SetPoint>> {
+    let x: Vec<f32> = variables.as_tensor().to_vec1()?;
+    let (g, b) = (&x[..n], &x[n..2 * n]);
+    Ok(g.iter()
+        .zip(b)
+        .map(|(&g, &b)| SetPoint::GridAndBattery {
+            grid_kw: f64::from(g) * scale,
+            battery_kw: f64::from(b) * scale,
+        })
+        .collect())
 }
 
 /// Adam as a controller: solves the realised day in `begin_day`, replays both powers.

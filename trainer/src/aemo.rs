@@ -382,6 +382,121 @@ pub fn parse_date(text: &str) -> Result<Date> {
         .with_context(|| format!("--date `{text}` is not a date like 2023-06-13"))
 }
 
+/// What `trainer import-aemo` was asked to build.
+pub struct ImportRequest {
+    pub price_demand: Vec<PathBuf>,
+    pub rooftop_pv: PathBuf,
+    pub date: String,
+    pub regions: Vec<&'static str>,
+    /// The `--region` argument as given, for the manifest's command.
+    pub region_arg: String,
+    pub out: PathBuf,
+}
+
+/// Build the requested regions' profiles for the day from AEMO's files, and write them with
+/// their manifest into `OUT/DATE/`. Nothing is written when any row is bad; `on_region` gets a
+/// line per region written.
+pub fn import(args: &ImportRequest, on_region: &mut dyn FnMut(String)) -> Result<()> {
+    let date = parse_date(&args.date)?;
+    let mut texts = Vec::new();
+    for path in &args.price_demand {
+        texts.push((
+            path.display().to_string(),
+            std::fs::read_to_string(path)
+                .with_context(|| format!("cannot read {}", path.display()))?,
+        ));
+    }
+    let pv_name = args.rooftop_pv.display().to_string();
+    let pv_text = std::fs::read_to_string(&args.rooftop_pv)
+        .with_context(|| format!("cannot read {pv_name}"))?;
+    let mut errors = Vec::new();
+    let mut built = Vec::new();
+    for &region in &args.regions {
+        let id = region_id(region).expect("validated");
+        let mut price_demand = PriceDemand::default();
+        for (name, text) in &texts {
+            read_price_and_demand(text, name, id, date, &mut price_demand, &mut errors);
+        }
+        let pv = read_rooftop_pv(&pv_text, &pv_name, id, date, &mut errors);
+        if errors.is_empty() {
+            built.push((region, build_profile(id, date, &price_demand, &pv)?));
+        }
+    }
+    if !errors.is_empty() {
+        for e in errors.iter().take(20) {
+            eprintln!("{e}");
+        }
+        bail!(
+            "{} bad row{} in the AEMO files; nothing was written",
+            errors.len(),
+            if errors.len() == 1 { "" } else { "s" }
+        );
+    }
+    let folder = args.out.join(&args.date);
+    std::fs::create_dir_all(&folder)
+        .with_context(|| format!("cannot create {}", folder.display()))?;
+    let mut manifest_regions = Vec::new();
+    for (region, profile) in &built {
+        let path = profiles::profile_path(&args.out, &args.date, region);
+        std::fs::write(&path, profile.day.to_csv_string())
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        let tariff = &profile.day.tariff;
+        manifest_regions.push(profiles::RegionManifest {
+            region: region.to_string(),
+            region_id: profile.region_id.to_string(),
+            file: format!("{region}.csv"),
+            scale_kw_per_mw: profile.scale_kw_per_mw,
+            peak_underlying_mw: profile.peak_underlying_mw,
+            peak_underlying_kw: profile
+                .day
+                .demand_kw
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max),
+            tariff_min: tariff.iter().copied().fold(f64::INFINITY, f64::min),
+            tariff_max: tariff.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        });
+        on_region(format!(
+            "{region}: scale {:.6} kW/MW (regional peak {:.1} MW) -> {}",
+            profile.scale_kw_per_mw,
+            profile.peak_underlying_mw,
+            path.display()
+        ));
+    }
+    let file_name = |p: &PathBuf| {
+        p.file_name().map_or_else(
+            || p.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        )
+    };
+    let manifest = profiles::Manifest {
+        date: args.date.clone(),
+        source: "Source: AEMO (aggregated price and demand data; MMSDM ROOFTOP_PV_ACTUAL)".into(),
+        generated_by: format!(
+            "trainer import-aemo --date {} --region {}",
+            args.date, args.region_arg
+        ),
+        trainer_version: env!("CARGO_PKG_VERSION").into(),
+        interval_minutes: 30,
+        time_convention:
+            "row i covers the half-hour ending at 00:30 + 30 i minutes, NEM time (UTC+10)".into(),
+        inputs: args
+            .price_demand
+            .iter()
+            .map(file_name)
+            .chain([file_name(&args.rooftop_pv)])
+            .collect(),
+        regions: manifest_regions,
+    };
+    let manifest_path = folder.join("profiles.json");
+    std::fs::write(
+        &manifest_path,
+        serde_json::to_string_pretty(&manifest)? + "\n",
+    )
+    .with_context(|| format!("cannot write {}", manifest_path.display()))?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -571,119 +686,4 @@ mod tests {
         assert_eq!(region_id("TAS1"), Some("TAS1"));
         assert_eq!(region_id("WA"), None);
     }
-}
-
-/// What `trainer import-aemo` was asked to build.
-pub struct ImportRequest {
-    pub price_demand: Vec<PathBuf>,
-    pub rooftop_pv: PathBuf,
-    pub date: String,
-    pub regions: Vec<&'static str>,
-    /// The `--region` argument as given, for the manifest's command.
-    pub region_arg: String,
-    pub out: PathBuf,
-}
-
-/// Build the requested regions' profiles for the day from AEMO's files, and write them with
-/// their manifest into `OUT/DATE/`. Nothing is written when any row is bad; `on_region` gets a
-/// line per region written.
-pub fn import(args: &ImportRequest, on_region: &mut dyn FnMut(String)) -> Result<()> {
-    let date = parse_date(&args.date)?;
-    let mut texts = Vec::new();
-    for path in &args.price_demand {
-        texts.push((
-            path.display().to_string(),
-            std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read {}", path.display()))?,
-        ));
-    }
-    let pv_name = args.rooftop_pv.display().to_string();
-    let pv_text = std::fs::read_to_string(&args.rooftop_pv)
-        .with_context(|| format!("cannot read {pv_name}"))?;
-    let mut errors = Vec::new();
-    let mut built = Vec::new();
-    for &region in &args.regions {
-        let id = region_id(region).expect("validated");
-        let mut price_demand = PriceDemand::default();
-        for (name, text) in &texts {
-            read_price_and_demand(text, name, id, date, &mut price_demand, &mut errors);
-        }
-        let pv = read_rooftop_pv(&pv_text, &pv_name, id, date, &mut errors);
-        if errors.is_empty() {
-            built.push((region, build_profile(id, date, &price_demand, &pv)?));
-        }
-    }
-    if !errors.is_empty() {
-        for e in errors.iter().take(20) {
-            eprintln!("{e}");
-        }
-        bail!(
-            "{} bad row{} in the AEMO files; nothing was written",
-            errors.len(),
-            if errors.len() == 1 { "" } else { "s" }
-        );
-    }
-    let folder = args.out.join(&args.date);
-    std::fs::create_dir_all(&folder)
-        .with_context(|| format!("cannot create {}", folder.display()))?;
-    let mut manifest_regions = Vec::new();
-    for (region, profile) in &built {
-        let path = profiles::profile_path(&args.out, &args.date, region);
-        std::fs::write(&path, profile.day.to_csv_string())
-            .with_context(|| format!("cannot write {}", path.display()))?;
-        let tariff = &profile.day.tariff;
-        manifest_regions.push(profiles::RegionManifest {
-            region: region.to_string(),
-            region_id: profile.region_id.to_string(),
-            file: format!("{region}.csv"),
-            scale_kw_per_mw: profile.scale_kw_per_mw,
-            peak_underlying_mw: profile.peak_underlying_mw,
-            peak_underlying_kw: profile
-                .day
-                .demand_kw
-                .iter()
-                .copied()
-                .fold(f64::NEG_INFINITY, f64::max),
-            tariff_min: tariff.iter().copied().fold(f64::INFINITY, f64::min),
-            tariff_max: tariff.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-        });
-        on_region(format!(
-            "{region}: scale {:.6} kW/MW (regional peak {:.1} MW) -> {}",
-            profile.scale_kw_per_mw,
-            profile.peak_underlying_mw,
-            path.display()
-        ));
-    }
-    let file_name = |p: &PathBuf| {
-        p.file_name().map_or_else(
-            || p.display().to_string(),
-            |n| n.to_string_lossy().into_owned(),
-        )
-    };
-    let manifest = profiles::Manifest {
-        date: args.date.clone(),
-        source: "Source: AEMO (aggregated price and demand data; MMSDM ROOFTOP_PV_ACTUAL)".into(),
-        generated_by: format!(
-            "trainer import-aemo --date {} --region {}",
-            args.date, args.region_arg
-        ),
-        trainer_version: env!("CARGO_PKG_VERSION").into(),
-        interval_minutes: 30,
-        time_convention:
-            "row i covers the half-hour ending at 00:30 + 30 i minutes, NEM time (UTC+10)".into(),
-        inputs: args
-            .price_demand
-            .iter()
-            .map(file_name)
-            .chain([file_name(&args.rooftop_pv)])
-            .collect(),
-        regions: manifest_regions,
-    };
-    let manifest_path = folder.join("profiles.json");
-    std::fs::write(
-        &manifest_path,
-        serde_json::to_string_pretty(&manifest)? + "\n",
-    )
-    .with_context(|| format!("cannot write {}", manifest_path.display()))?;
-    Ok(())
 }

@@ -49,6 +49,14 @@ fn percentile_ms(samples: &mut [f64], q: f64) -> f64 {
 pub fn run(args: BenchArgs) -> Result<()> {
     let profile = profiles::load(&args.data, &args.date, &args.region)?;
     println!("bench: region {} {}, one thread", args.region, args.date);
+    environment(&args, &profile)?;
+    sac_training(&args, &profile)?;
+    adam_reference(&args)?;
+    optimum(&args, &profile)
+}
+
+/// Environment steps/s in the SPEC's two pairings of modes and the shipped recipe's.
+fn environment(args: &BenchArgs, profile: &Day) -> Result<()> {
     // The SPEC's two pairings of modes, and the environment the shipped NSW/uniform policy was
     // trained in, as its manifest records it (savings reward, headroom, SOC guard; its guard
     // works out the forecast's charge reach once a day).
@@ -102,7 +110,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
         );
     }
 
-    // SAC training throughput: what `train-sac` does per step, without the validation days.
+    Ok(())
+}
+
+/// SAC training throughput: what `train-sac` does per step, without the validation days.
+fn sac_training(args: &BenchArgs, profile: &Day) -> Result<()> {
     let sac = SacConfig {
         total_timesteps: args.sac_steps,
         ..SacConfig::default()
@@ -128,11 +140,14 @@ pub fn run(args: BenchArgs) -> Result<()> {
         seconds
     );
 
+    Ok(())
+}
+
+/// The Adam reference: the whole of Algorithm 1 on one realised day, each region's seeds 1..=N
+/// (the shipped Adam days are seeds 1..5).
+fn adam_reference(args: &BenchArgs) -> Result<()> {
     let system = SystemConfig::default();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1)?;
-
-    // The Adam reference: the whole of Algorithm 1 on one realised day, each region's seeds 1..=N
-    // (the shipped Adam days are seeds 1..5).
     let mut adam_times = Vec::new();
     for (region, _) in crate::aemo::REGIONS {
         let base = profiles::load(&args.data, &args.date, region)?;
@@ -154,9 +169,17 @@ pub fn run(args: BenchArgs) -> Result<()> {
         );
     }
 
+    Ok(())
+}
+
+/// The optimum's solve times (LP, the MILP stress case), how often binaries are needed, and
+/// a whole day scored through `Evaluation`.
+fn optimum(args: &BenchArgs, profile: &Day) -> Result<()> {
+    let system = SystemConfig::default();
+    let noise = NoiseModel::new(Distribution::Uniform, 0.1)?;
     let mut times = Vec::new();
     for seed in 0..args.solves {
-        let day = bess_core::Scenario::sample(&profile, &noise, seed).realised;
+        let day = bess_core::Scenario::sample(profile, &noise, seed).realised;
         let start = Instant::now();
         let solution = optimum::solve(&system, &day)?;
         times.push(start.elapsed().as_secs_f64());
@@ -174,7 +197,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let mut evaluation = bess_core::Evaluation::standard();
     let mut day_times = Vec::new();
     for seed in 0..args.solves.min(100) {
-        let scenario = bess_core::Scenario::sample(&profile, &noise, seed);
+        let scenario = bess_core::Scenario::sample(profile, &noise, seed);
         let start = Instant::now();
         black_box(evaluation.score(&scenario, &system, &|| 0.0)?);
         day_times.push(start.elapsed().as_secs_f64());
@@ -213,7 +236,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let mut milp_times = Vec::new();
     let mut binaries_used = 0;
     for seed in 0..args.solves.min(50) {
-        let mut day = bess_core::Scenario::sample(&profile, &noise, seed).realised;
+        let mut day = bess_core::Scenario::sample(profile, &noise, seed).realised;
         negative_night(&mut day);
         let start = Instant::now();
         let solution = optimum::solve(&system, &day)?;

@@ -429,18 +429,15 @@ fn row(out: &mut String, name: &str, s: &SolverSummary) {
     let _ = writeln!(out, "| {} |", cells.join(" | "));
 }
 
-/// SPEC §5's paper figures beside ours, with the verdict on its two headline claims.
-fn paper_claims(
+/// The paper-claims table, a row per region; returns each region's SAC / Adam raw and adjusted
+/// cost ratios and its SAC training time in Adam days.
+fn paper_claims_table(
     md: &mut String,
     adam_reports: &[PairReport],
     reports: &[PairReport],
     trained: &[TrainingRow],
-) {
+) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
     let mean = |r: &PairReport, s: Solver| r.get(s).map(|s| s.summary.mean.clone());
-    let _ = writeln!(
-        md,
-        "## The paper's claims on our data\n\nThe paper's cost, time and end-SOC figures (SPEC §5) beside ours, as ratios because the scales differ. Adam and SAC on the same first held-out days of each region (uniform noise).\n\n| region | paper SAC / Adam cost | ours, raw cost | ours, adjusted cost | Adam s per day | SAC training s | SAC ms per day | SAC end SOC (mean, worst) |\n|---|---|---|---|---|---|---|---|"
-    );
     let (mut raw, mut adjusted, mut days_per_training) = (Vec::new(), Vec::new(), Vec::new());
     for a in adam_reports {
         let (Some(adam), Some(sac)) = (mean(a, Solver::Adam), mean(a, Solver::Sac)) else {
@@ -479,6 +476,22 @@ fn paper_claims(
             soc.1
         );
     }
+    (raw, adjusted, days_per_training)
+}
+
+/// SPEC §5's paper figures beside ours, with the verdict on its two headline claims.
+fn paper_claims(
+    md: &mut String,
+    adam_reports: &[PairReport],
+    reports: &[PairReport],
+    trained: &[TrainingRow],
+) {
+    let mean = |r: &PairReport, s: Solver| r.get(s).map(|s| s.summary.mean.clone());
+    let _ = writeln!(
+        md,
+        "## The paper's claims on our data\n\nThe paper's cost, time and end-SOC figures (SPEC §5) beside ours, as ratios because the scales differ. Adam and SAC on the same first held-out days of each region (uniform noise).\n\n| region | paper SAC / Adam cost | ours, raw cost | ours, adjusted cost | Adam s per day | SAC training s | SAC ms per day | SAC end SOC (mean, worst) |\n|---|---|---|---|---|---|---|---|"
+    );
+    let (raw, adjusted, days_per_training) = paper_claims_table(md, adam_reports, reports, trained);
     if raw.is_empty() {
         return;
     }
@@ -889,8 +902,8 @@ fn experiments_section(md: &mut String, policies: &Path) -> Result<()> {
     if !path.exists() {
         return Ok(());
     }
-    let text =
-        std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
     for line in text.lines() {
         let demoted = if line.starts_with('#') { "#" } else { "" };
         let _ = writeln!(md, "{demoted}{line}");
