@@ -364,6 +364,9 @@ fn variant_section(
     trained: &[TrainingRow],
     label: &VariantLabel,
 ) {
+    if variants.is_empty() {
+        return;
+    }
     let _ = writeln!(md, "{intro}\n");
     let _ = writeln!(
         md,
@@ -785,51 +788,20 @@ fn training_section(md: &mut String, trained: &[TrainingRow]) {
     md.push('\n');
 }
 
-fn seeds_section(
-    md: &mut String,
-    seeds: &[VariantRow],
-    reports: &[PairReport],
-    trained: &[TrainingRow],
-) {
-    if seeds.is_empty() {
-        return;
-    }
-    variant_section(
-        md,
-        "## Seeds: how much of a gap is the training seed's luck\n\nThe same command with `--seed N --out policies/seeds/seedN`, on the same held-out days, beside the shipped policy of the pair.",
-        seeds,
-        reports,
-        trained,
-        &VariantLabel {
-            column: "seed",
-            shipped: |r| r.seed.to_string(),
-            variant: |m| m.training.seed.to_string(),
-        },
-    );
-}
+/// The seed check: the shipped command with another `--seed`.
+const SEED_VARIANTS: VariantLabel = VariantLabel {
+    column: "seed",
+    shipped: |r| r.seed.to_string(),
+    variant: |m| m.training.seed.to_string(),
+};
+const SEEDS_INTRO: &str = "## Seeds: how much of a gap is the training seed's luck\n\nThe same command with `--seed N --out policies/seeds/seedN`, on the same held-out days, beside the shipped policy of the pair.";
 
-fn recipe_section(
-    md: &mut String,
-    mappings: &[VariantRow],
-    reports: &[PairReport],
-    trained: &[TrainingRow],
-) {
-    if mappings.is_empty() {
-        return;
-    }
-    variant_section(
-        md,
-        RECIPE_INTRO.trim_end(),
-        mappings,
-        reports,
-        trained,
-        &VariantLabel {
-            column: "recipe",
-            shipped: |r| r.recipe.clone(),
-            variant: recipe_label,
-        },
-    );
-}
+/// The recipe check: the shipped command with parts of the recipe taken away.
+const RECIPE_VARIANTS: VariantLabel = VariantLabel {
+    column: "recipe",
+    shipped: |r| r.recipe.clone(),
+    variant: recipe_label,
+};
 
 fn reward_modes_section(md: &mut String, ablation: &[LabelledSummary]) {
     if ablation.is_empty() {
@@ -967,8 +939,23 @@ pub fn write(
     header_section(&mut md, command, settings);
     baselines_section(&mut md, &held_out.reports);
     training_section(&mut md, &trained);
-    seeds_section(&mut md, &seeds, &held_out.reports, &trained);
-    recipe_section(&mut md, &mappings, &held_out.reports, &trained);
+    let (reports, intro) = (&held_out.reports, RECIPE_INTRO.trim_end());
+    variant_section(
+        &mut md,
+        SEEDS_INTRO,
+        &seeds,
+        reports,
+        &trained,
+        &SEED_VARIANTS,
+    );
+    variant_section(
+        &mut md,
+        intro,
+        &mappings,
+        reports,
+        &trained,
+        &RECIPE_VARIANTS,
+    );
     reward_modes_section(&mut md, &ablation);
     adam_section(&mut md, &held_out, &trained, settings);
     experiments_section(&mut md, policies)?;
