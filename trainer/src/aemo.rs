@@ -12,7 +12,7 @@ use anyhow::{Context, Result, bail};
 use bess_core::scenario::{BATTERY_COST_PER_KWH, Day, HOURS_PER_DAY};
 use jiff::civil::{Date, DateTime};
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// The district's peak underlying demand after scale-down, kW (SPEC §1).
 pub const DISTRICT_PEAK_KW: f64 = 3_000.0;
@@ -53,18 +53,6 @@ impl std::fmt::Display for RowError {
     }
 }
 
-/// `(half-hour index 0..48, minutes after midnight)` of an interval-end timestamp within
-/// `date`, or `None` when the interval does not belong to that day.
-fn half_hour_of(end: DateTime, date: Date) -> Option<(usize, i64)> {
-    let start_of_day = date.to_datetime(jiff::civil::Time::midnight());
-    let minutes = end.duration_since(start_of_day).as_secs() / 60;
-    if minutes <= 0 || minutes > 24 * 60 {
-        return None;
-    }
-    let half_hour = ((minutes - 1) / 30) as usize;
-    Some((half_hour, minutes))
-}
-
 fn parse_time(text: &str) -> Option<DateTime> {
     let text = text.trim().trim_matches('"');
     DateTime::strptime("%Y/%m/%d %H:%M:%S", text).ok()
@@ -78,231 +66,380 @@ fn parse_number(text: &str) -> Option<f64> {
         .filter(|v| v.is_finite())
 }
 
-/// 5-minute TOTALDEMAND (MW) and RRP ($/MWh) of one region and day, per dispatch interval.
-#[derive(Debug, Default, Clone)]
-pub struct PriceDemand {
-    /// `(minutes after midnight of interval end) -> (TOTALDEMAND, RRP)`.
-    pub rows: BTreeMap<i64, (f64, f64)>,
+type Rows<T> = BTreeMap<(String, DateTime), (T, Origin)>;
+
+/// Where a row came from, for errors and for telling a repeat across files from a duplicate.
+#[derive(Debug, Clone, PartialEq)]
+struct Origin {
+    file: usize,
+    line: u64,
 }
 
-/// Read the rows of `region_id` on `date` from one price-and-demand CSV. Rows of other regions
-/// or days are skipped (a monthly file holds a whole month); a bad row is an error.
-pub fn read_price_and_demand(
-    text: &str,
-    file: &str,
-    region_id: &str,
-    date: Date,
-    into: &mut PriceDemand,
-    errors: &mut Vec<RowError>,
-) {
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(true)
-        .flexible(true)
-        .from_reader(text.as_bytes());
-    let err = |line: u64, message: String| RowError {
-        file: file.to_string(),
-        line,
-        message,
-    };
-    let header: Vec<String> = match reader.headers() {
-        Ok(h) => h.iter().map(|s| s.trim().to_ascii_uppercase()).collect(),
-        Err(e) => return errors.push(err(1, format!("cannot read the header: {e}"))),
-    };
-    let column = |name: &str| header.iter().position(|h| h == name);
-    let (Some(c_region), Some(c_time), Some(c_demand), Some(c_rrp)) = (
-        column("REGION"),
-        column("SETTLEMENTDATE"),
-        column("TOTALDEMAND"),
-        column("RRP"),
-    ) else {
-        return errors.push(err(
-            1,
-            format!(
+/// Every row read from AEMO's files, by region and interval end: what the days are built from.
+/// A monthly rooftop-PV file also holds the next month's first day, so the same row in two
+/// files is one row; the same interval twice in one file, or with two values, is a conflict,
+/// and no day holding it is built.
+#[derive(Debug, Default)]
+pub struct AemoRows {
+    files: Vec<String>,
+    /// `(REGIONID, interval end) -> (TOTALDEMAND MW, RRP $/MWh)`, 5-minute.
+    price_demand: BTreeMap<(String, DateTime), ((f64, f64), Origin)>,
+    /// `(REGIONID, interval end) -> POWER MW`, half-hourly, estimate type `MEASUREMENT`.
+    pv: BTreeMap<(String, DateTime), (f64, Origin)>,
+    /// Intervals that cannot be used, per table, with why and where: seen twice, or with a
+    /// value that is empty or not a number (AEMO's files have empty POWER cells). A day
+    /// holding one is left out.
+    price_demand_problems: BTreeMap<(String, DateTime), String>,
+    pv_problems: BTreeMap<(String, DateTime), String>,
+    /// Rows that could not be read at all.
+    pub errors: Vec<RowError>,
+}
+
+impl AemoRows {
+    fn file_index(&mut self, file: &str) -> usize {
+        self.files.push(file.to_string());
+        self.files.len() - 1
+    }
+
+    fn error(&mut self, file: usize, line: u64, message: String) {
+        self.errors.push(RowError {
+            file: self.files[file].clone(),
+            line,
+            message,
+        });
+    }
+
+    fn insert<T: PartialEq + Copy>(
+        map: &mut BTreeMap<(String, DateTime), (T, Origin)>,
+        problems: &mut BTreeMap<(String, DateTime), String>,
+        files: &[String],
+        key: (String, DateTime),
+        value: T,
+        origin: Origin,
+    ) {
+        match map.get(&key) {
+            None => {
+                map.insert(key, (value, origin));
+            }
+            // The overlap of consecutive monthly files: the same row again.
+            Some((v, o)) if *v == value && o.file != origin.file => {}
+            Some((_, o)) => {
+                let what = if o.file == origin.file {
+                    "duplicated"
+                } else {
+                    "given two values"
+                };
+                problems.insert(
+                    key,
+                    format!(
+                        "{what} ({}:{} and {}:{})",
+                        files[o.file], o.line, files[origin.file], origin.line
+                    ),
+                );
+            }
+        }
+    }
+
+    /// Read one price-and-demand CSV: every region and interval it holds. Columns are found by
+    /// the header's names.
+    pub fn read_price_and_demand(&mut self, text: &str, file: &str) {
+        let f = self.file_index(file);
+        let mut reader = csv::ReaderBuilder::new()
+            .has_headers(true)
+            .flexible(true)
+            .from_reader(text.as_bytes());
+        let header: Vec<String> = match reader.headers() {
+            Ok(h) => h.iter().map(|s| s.trim().to_ascii_uppercase()).collect(),
+            Err(e) => return self.error(f, 1, format!("cannot read the header: {e}")),
+        };
+        let column = |name: &str| header.iter().position(|h| h == name);
+        let (Some(c_region), Some(c_time), Some(c_demand), Some(c_rrp)) = (
+            column("REGION"),
+            column("SETTLEMENTDATE"),
+            column("TOTALDEMAND"),
+            column("RRP"),
+        ) else {
+            let message = format!(
                 "header `{}` lacks REGION, SETTLEMENTDATE, TOTALDEMAND or RRP",
                 header.join(",")
-            ),
-        ));
-    };
-    let width = header.len();
-    for (index, record) in reader.records().enumerate() {
-        let line = index as u64 + 2;
-        let record = match record {
-            Ok(r) => r,
-            Err(e) => {
-                errors.push(err(line, e.to_string()));
+            );
+            return self.error(f, 1, message);
+        };
+        let width = header.len();
+        for (index, record) in reader.records().enumerate() {
+            let line = index as u64 + 2;
+            let record = match record {
+                Ok(r) if r.len() == width => r,
+                Ok(r) => {
+                    let message = format!("has {} fields, the header has {width}", r.len());
+                    self.error(f, line, message);
+                    continue;
+                }
+                Err(e) => {
+                    self.error(f, line, e.to_string());
+                    continue;
+                }
+            };
+            let time = &record[c_time];
+            let Some(end) = parse_time(time).filter(|t| t.minute() % 5 == 0 && t.second() == 0)
+            else {
+                let message = format!(
+                    "SETTLEMENTDATE `{time}` is not YYYY/MM/DD HH:MM:SS on the 5-minute grid"
+                );
+                self.error(f, line, message);
                 continue;
-            }
-        };
-        if record.len() != width {
-            errors.push(err(
-                line,
-                format!("has {} fields, the header has {width}", record.len()),
-            ));
-            continue;
-        }
-        if record[c_region].trim() != region_id {
-            continue;
-        }
-        let Some(end) = parse_time(&record[c_time]) else {
-            errors.push(err(
-                line,
-                format!(
-                    "SETTLEMENTDATE `{}` is not YYYY/MM/DD HH:MM:SS",
-                    &record[c_time]
-                ),
-            ));
-            continue;
-        };
-        let Some((_, minutes)) = half_hour_of(end, date) else {
-            continue;
-        };
-        if minutes % 5 != 0 {
-            errors.push(err(
-                line,
-                format!(
-                    "SETTLEMENTDATE `{}` is not on the 5-minute grid",
-                    &record[c_time]
-                ),
-            ));
-            continue;
-        }
-        let (Some(demand), Some(rrp)) = (
-            parse_number(&record[c_demand]),
-            parse_number(&record[c_rrp]),
-        ) else {
-            errors.push(err(
-                line,
-                format!(
-                    "TOTALDEMAND `{}` or RRP `{}` is not a number",
+            };
+            let key = (record[c_region].trim().to_string(), end);
+            let (Some(demand), Some(rrp)) = (
+                parse_number(&record[c_demand]),
+                parse_number(&record[c_rrp]),
+            ) else {
+                let message = format!(
+                    "unusable: TOTALDEMAND `{}` or RRP `{}` is not a number ({file}:{line})",
                     &record[c_demand], &record[c_rrp]
-                ),
-            ));
-            continue;
-        };
-        if into.rows.insert(minutes, (demand, rrp)).is_some() {
-            errors.push(err(
-                line,
-                format!("duplicate interval {} for {region_id}", &record[c_time]),
-            ));
+                );
+                self.price_demand_problems.insert(key, message);
+                continue;
+            };
+            let origin = Origin { file: f, line };
+            Self::insert(
+                &mut self.price_demand,
+                &mut self.price_demand_problems,
+                &self.files,
+                key,
+                (demand, rrp),
+                origin,
+            );
         }
+    }
+
+    /// Read one MMSDM `ROOFTOP_PV_ACTUAL` file: `C` lines are comments, the `I` line names the
+    /// columns (AEMO has changed their order), `D` lines are rows; only `MEASUREMENT` estimates
+    /// are kept (the other, SATELLITE, must never be added to them).
+    pub fn read_rooftop_pv(&mut self, text: &str, file: &str) {
+        let f = self.file_index(file);
+        let mut reader = csv::ReaderBuilder::new()
+            .has_headers(false)
+            .flexible(true)
+            .from_reader(text.as_bytes());
+        let mut columns: Option<PvColumns> = None;
+        for (index, record) in reader.records().enumerate() {
+            let line = index as u64 + 1;
+            let record = match record {
+                Ok(r) => r,
+                Err(e) => {
+                    self.error(f, line, e.to_string());
+                    continue;
+                }
+            };
+            match record.get(0).map(str::trim) {
+                Some("I") => match PvColumns::from_i_line(&record) {
+                    Some(c) => columns = Some(c),
+                    None => self.error(
+                        f,
+                        line,
+                        "I line lacks INTERVAL_DATETIME, REGIONID, POWER or TYPE".into(),
+                    ),
+                },
+                Some("D") => match columns.as_ref().map(|c| c.read(&record)) {
+                    None => self.error(
+                        f,
+                        line,
+                        "D line before any I line naming the columns".into(),
+                    ),
+                    Some(Err(PvRowError::Unreadable(message))) => self.error(f, line, message),
+                    Some(Err(PvRowError::BadValue(key, message))) => {
+                        self.pv_problems
+                            .insert(key, format!("unusable: {message} ({file}:{line})"));
+                    }
+                    Some(Ok(None)) => {}
+                    Some(Ok(Some((region, end, power)))) => Self::insert(
+                        &mut self.pv,
+                        &mut self.pv_problems,
+                        &self.files,
+                        (region, end),
+                        power,
+                        Origin { file: f, line },
+                    ),
+                },
+                Some("C") | Some("") | None => {}
+                Some(other) => self.error(
+                    f,
+                    line,
+                    format!("unknown record type `{other}` (expected C, I or D)"),
+                ),
+            }
+        }
+    }
+
+    /// The days (NEM time) that hold at least one row of `region_id`.
+    pub fn dates(&self, region_id: &str) -> Vec<Date> {
+        let mut dates: Vec<Date> = self
+            .price_demand
+            .keys()
+            .filter(|(r, _)| r == region_id)
+            .map(|(_, end)| day_of_interval_end(*end))
+            .collect();
+        dates.dedup();
+        dates
+    }
+
+    /// The half-hourly series of `region_id` on `date`, or what is missing or in conflict.
+    pub fn day_series(&self, region_id: &str, date: Date) -> Result<DaySeries, String> {
+        let start = date.to_datetime(jiff::civil::Time::midnight());
+        let mut series = DaySeries::default();
+        for half_hour in 0..HALF_HOURS {
+            let mut sum = (0.0, 0.0);
+            for k in 1..=FIVE_MIN_PER_HALF_HOUR {
+                let end = start + jiff::Span::new().minutes((half_hour * 30 + k * 5) as i64);
+                sum = match self.lookup(
+                    (&self.price_demand, &self.price_demand_problems),
+                    region_id,
+                    end,
+                    "price-and-demand",
+                )? {
+                    (d, p) => (sum.0 + d, sum.1 + p),
+                };
+            }
+            series.demand_mw.push(sum.0 / FIVE_MIN_PER_HALF_HOUR as f64);
+            series.rrp.push(sum.1 / FIVE_MIN_PER_HALF_HOUR as f64);
+            let end = start + jiff::Span::new().minutes(((half_hour + 1) * 30) as i64);
+            series.pv_mw.push(self.lookup(
+                (&self.pv, &self.pv_problems),
+                region_id,
+                end,
+                "rooftop PV (MEASUREMENT)",
+            )?);
+        }
+        Ok(series)
+    }
+
+    /// `table`: the rows and the problems of one AEMO table.
+    fn lookup<T: Copy>(
+        &self,
+        (map, problems): (&Rows<T>, &BTreeMap<(String, DateTime), String>),
+        region_id: &str,
+        end: DateTime,
+        what: &str,
+    ) -> Result<T, String> {
+        let key = (region_id.to_string(), end);
+        let at = || end.strftime("%H:%M").to_string();
+        if let Some(problem) = problems.get(&key) {
+            return Err(format!("the {what} interval ending {} is {problem}", at()));
+        }
+        map.get(&key)
+            .map(|(v, _)| *v)
+            .ok_or_else(|| format!("no {what} row for the interval ending {}", at()))
     }
 }
 
-/// Half-hourly rooftop PV (MW) of one region and day from an MMSDM `ROOFTOP_PV_ACTUAL` file,
-/// estimate type `MEASUREMENT`. `C` lines are comments, the `I` line names the columns.
-pub fn read_rooftop_pv(
-    text: &str,
-    file: &str,
-    region_id: &str,
-    date: Date,
-    errors: &mut Vec<RowError>,
-) -> BTreeMap<usize, f64> {
-    let mut out = BTreeMap::new();
-    let err = |line: u64, message: String| RowError {
-        file: file.to_string(),
-        line,
-        message,
-    };
-    let mut reader = csv::ReaderBuilder::new()
-        .has_headers(false)
-        .flexible(true)
-        .from_reader(text.as_bytes());
-    let mut columns: Option<(usize, usize, usize, usize, usize)> = None;
-    for (index, record) in reader.records().enumerate() {
-        let line = index as u64 + 1;
-        let record = match record {
-            Ok(r) => r,
-            Err(e) => {
-                errors.push(err(line, e.to_string()));
-                continue;
-            }
-        };
-        match record.get(0).map(str::trim) {
-            Some("I") => {
-                let names: Vec<String> = record
-                    .iter()
-                    .map(|s| s.trim().to_ascii_uppercase())
-                    .collect();
-                let find = |n: &str| names.iter().position(|h| h == n);
-                match (
-                    find("INTERVAL_DATETIME"),
-                    find("REGIONID"),
-                    find("POWER"),
-                    find("TYPE"),
-                ) {
-                    (Some(t), Some(r), Some(p), Some(ty)) => {
-                        columns = Some((t, r, p, ty, names.len()))
-                    }
-                    _ => errors.push(err(
-                        line,
-                        "I line lacks INTERVAL_DATETIME, REGIONID, POWER or TYPE".into(),
-                    )),
-                }
-            }
-            Some("D") => {
-                let Some((c_time, c_region, c_power, c_type, width)) = columns else {
-                    errors.push(err(
-                        line,
-                        "D line before any I line naming the columns".into(),
-                    ));
-                    continue;
-                };
-                if record.len() != width {
-                    errors.push(err(
-                        line,
-                        format!("has {} fields, the I line has {width}", record.len()),
-                    ));
-                    continue;
-                }
-                if record[c_region].trim() != region_id || record[c_type].trim() != PV_ESTIMATE_TYPE
-                {
-                    continue;
-                }
-                let Some(end) = parse_time(&record[c_time]) else {
-                    errors.push(err(
-                        line,
-                        format!(
-                            "INTERVAL_DATETIME `{}` is not YYYY/MM/DD HH:MM:SS",
-                            &record[c_time]
-                        ),
-                    ));
-                    continue;
-                };
-                let Some((half_hour, minutes)) = half_hour_of(end, date) else {
-                    continue;
-                };
-                if minutes % 30 != 0 {
-                    errors.push(err(
-                        line,
-                        format!(
-                            "INTERVAL_DATETIME `{}` is not on the half-hour grid",
-                            &record[c_time]
-                        ),
-                    ));
-                    continue;
-                }
-                let Some(power) = parse_number(&record[c_power]).filter(|p| *p >= 0.0) else {
-                    errors.push(err(
-                        line,
-                        format!("POWER `{}` is not a non-negative number", &record[c_power]),
-                    ));
-                    continue;
-                };
-                if out.insert(half_hour, power).is_some() {
-                    errors.push(err(
-                        line,
-                        format!("duplicate half-hour {} for {region_id}", &record[c_time]),
-                    ));
-                }
-            }
-            Some("C") | Some("") | None => {}
-            Some(other) => errors.push(err(
-                line,
-                format!("unknown record type `{other}` (expected C, I or D)"),
+/// Where the PV columns are, from the `I` line.
+struct PvColumns {
+    time: usize,
+    region: usize,
+    power: usize,
+    kind: usize,
+    width: usize,
+}
+
+impl PvColumns {
+    fn from_i_line(record: &csv::StringRecord) -> Option<Self> {
+        let names: Vec<String> = record
+            .iter()
+            .map(|s| s.trim().to_ascii_uppercase())
+            .collect();
+        let find = |n: &str| names.iter().position(|h| h == n);
+        Some(Self {
+            time: find("INTERVAL_DATETIME")?,
+            region: find("REGIONID")?,
+            power: find("POWER")?,
+            kind: find("TYPE")?,
+            width: names.len(),
+        })
+    }
+
+    /// A `D` line: `None` for another estimate type, an error naming what is wrong.
+    fn read(
+        &self,
+        record: &csv::StringRecord,
+    ) -> Result<Option<(String, DateTime, f64)>, PvRowError> {
+        if record.len() != self.width {
+            return Err(PvRowError::Unreadable(format!(
+                "has {} fields, the I line has {}",
+                record.len(),
+                self.width
+            )));
+        }
+        if record[self.kind].trim() != PV_ESTIMATE_TYPE {
+            return Ok(None);
+        }
+        let time = &record[self.time];
+        let end = parse_time(time)
+            .filter(|t| t.minute() % 30 == 0 && t.second() == 0)
+            .ok_or_else(|| {
+                PvRowError::Unreadable(format!(
+                    "INTERVAL_DATETIME `{time}` is not YYYY/MM/DD HH:MM:SS on the half-hour grid"
+                ))
+            })?;
+        let region = record[self.region].trim().to_string();
+        match parse_number(&record[self.power]).filter(|p| *p >= 0.0) {
+            Some(power) => Ok(Some((region, end, power))),
+            None => Err(PvRowError::BadValue(
+                (region, end),
+                format!(
+                    "POWER `{}` is not a non-negative number",
+                    &record[self.power]
+                ),
             )),
         }
     }
-    out
+}
+
+/// Why a `D` line was not read: the row itself, or only its value (then its interval is
+/// known, and only the day holding it is left out).
+enum PvRowError {
+    Unreadable(String),
+    BadValue((String, DateTime), String),
+}
+
+/// The NEM day an interval belongs to: the one its end falls in, `(D 00:00, D+1 00:00]`.
+fn day_of_interval_end(end: DateTime) -> Date {
+    let date = end.date();
+    if end.time() == jiff::civil::Time::midnight() {
+        date.yesterday().unwrap_or(date)
+    } else {
+        date
+    }
+}
+
+/// A region's day as AEMO gives it, half-hourly: TOTALDEMAND and RRP averaged over the six
+/// 5-minute intervals of each half-hour, and rooftop PV.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct DaySeries {
+    pub demand_mw: Vec<f64>,
+    pub rrp: Vec<f64>,
+    pub pv_mw: Vec<f64>,
+}
+
+impl DaySeries {
+    /// Peak underlying demand (TOTALDEMAND + rooftop PV), MW.
+    pub fn peak_underlying_mw(&self) -> f64 {
+        self.demand_mw
+            .iter()
+            .zip(&self.pv_mw)
+            .map(|(d, p)| d + p)
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+}
+
+/// The per-region scale of SPEC §1b, fixed at 13 June 2023: kW of district per MW of region,
+/// so that day's peak underlying demand is 3,000 kW.
+pub fn fixed_scale(paper_day: &DaySeries) -> Result<f64> {
+    let peak = paper_day.peak_underlying_mw();
+    if peak.is_nan() || peak <= 0.0 {
+        bail!("peak underlying demand is {peak} MW; cannot scale to {DISTRICT_PEAK_KW} kW");
+    }
+    Ok(DISTRICT_PEAK_KW / peak)
 }
 
 /// A region's district profile with the facts needed to trace it back to AEMO.
@@ -310,61 +447,29 @@ pub fn read_rooftop_pv(
 pub struct DistrictProfile {
     pub region_id: &'static str,
     pub day: Day,
-    /// kW of district per MW of region, chosen so the peak underlying demand is 3,000 kW.
+    /// kW of district per MW of region (SPEC §1b: the region's 13 June 2023 factor).
     pub scale_kw_per_mw: f64,
     pub peak_underlying_mw: f64,
 }
 
-/// Combine a region's 5-minute price/demand and half-hourly PV into the district profile:
-/// 5-min → 30-min means, underlying demand = TOTALDEMAND + rooftop PV, one scale factor.
+/// The district's day: underlying demand = TOTALDEMAND + rooftop PV, both scaled by `scale`
+/// (kW per MW), tariff = RRP / 1000.
 pub fn build_profile(
     region_id: &'static str,
     date: Date,
-    price_demand: &PriceDemand,
-    pv_mw: &BTreeMap<usize, f64>,
+    series: &DaySeries,
+    scale: f64,
 ) -> Result<DistrictProfile> {
-    let mut demand_mw = Vec::with_capacity(HALF_HOURS);
-    let mut rrp = Vec::with_capacity(HALF_HOURS);
-    let mut pv = Vec::with_capacity(HALF_HOURS);
-    for half_hour in 0..HALF_HOURS {
-        let mut sum = (0.0, 0.0);
-        for k in 1..=FIVE_MIN_PER_HALF_HOUR {
-            let minutes = (half_hour * 30 + k * 5) as i64;
-            let Some(&(d, p)) = price_demand.rows.get(&minutes) else {
-                bail!(
-                    "{region_id} {date}: no price-and-demand row for the interval ending {:02}:{:02}",
-                    minutes / 60 % 24,
-                    minutes % 60
-                );
-            };
-            sum.0 += d;
-            sum.1 += p;
-        }
-        demand_mw.push(sum.0 / FIVE_MIN_PER_HALF_HOUR as f64);
-        rrp.push(sum.1 / FIVE_MIN_PER_HALF_HOUR as f64);
-        let Some(&p) = pv_mw.get(&half_hour) else {
-            let minutes = (half_hour + 1) * 30;
-            bail!(
-                "{region_id} {date}: no rooftop PV ({PV_ESTIMATE_TYPE}) for the half-hour ending {:02}:{:02}",
-                minutes / 60 % 24,
-                minutes % 60
-            );
-        };
-        pv.push(p);
-    }
-    let underlying: Vec<f64> = demand_mw.iter().zip(&pv).map(|(d, p)| d + p).collect();
-    let peak = underlying.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    if peak.is_nan() || peak <= 0.0 {
-        bail!(
-            "{region_id} {date}: peak underlying demand is {peak} MW; cannot scale to {DISTRICT_PEAK_KW} kW"
-        );
-    }
-    let k = DISTRICT_PEAK_KW / peak;
+    let underlying = series
+        .demand_mw
+        .iter()
+        .zip(&series.pv_mw)
+        .map(|(d, p)| d + p);
     let day = Day::new(
         HOURS_PER_DAY / HALF_HOURS as f64,
-        underlying.iter().map(|u| u * k).collect(),
-        pv.iter().map(|p| p * k).collect(),
-        rrp.iter().map(|r| r / 1000.0).collect(),
+        underlying.map(|u| u * scale).collect(),
+        series.pv_mw.iter().map(|p| p * scale).collect(),
+        series.rrp.iter().map(|r| r / 1000.0).collect(),
         vec![BATTERY_COST_PER_KWH; HALF_HOURS],
         region_id,
     )
@@ -372,8 +477,8 @@ pub fn build_profile(
     Ok(DistrictProfile {
         region_id,
         day,
-        scale_kw_per_mw: k,
-        peak_underlying_mw: peak,
+        scale_kw_per_mw: scale,
+        peak_underlying_mw: series.peak_underlying_mw(),
     })
 }
 
@@ -385,110 +490,131 @@ pub fn parse_date(text: &str) -> Result<Date> {
 /// What `trainer import-aemo` was asked to build.
 pub struct ImportRequest {
     pub price_demand: Vec<PathBuf>,
-    pub rooftop_pv: PathBuf,
-    pub date: String,
+    pub rooftop_pv: Vec<PathBuf>,
     pub regions: Vec<&'static str>,
-    /// The `--region` argument as given, for the manifest's command.
-    pub region_arg: String,
+    /// The command as given, for the manifest.
+    pub command: String,
     pub out: PathBuf,
 }
 
-/// Build the requested regions' profiles for the day from AEMO's files, and write them with
-/// their manifest into `OUT/DATE/`. Nothing is written when any row is bad; `on_region` gets a
-/// line per region written.
-pub fn import(args: &ImportRequest, on_region: &mut dyn FnMut(String)) -> Result<()> {
-    let date = parse_date(&args.date)?;
-    let mut texts = Vec::new();
-    for path in &args.price_demand {
-        texts.push((
-            path.display().to_string(),
-            std::fs::read_to_string(path)
-                .with_context(|| format!("cannot read {}", path.display()))?,
-        ));
+/// Every input file read into one `AemoRows`. An unreadable file is an error; bad rows are
+/// collected in `rows.errors`.
+fn read_inputs(request: &ImportRequest) -> Result<AemoRows> {
+    let mut rows = AemoRows::default();
+    let read = |path: &PathBuf| {
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))
+    };
+    for path in &request.price_demand {
+        rows.read_price_and_demand(&read(path)?, &file_name(path));
     }
-    let pv_name = args.rooftop_pv.display().to_string();
-    let pv_text = std::fs::read_to_string(&args.rooftop_pv)
-        .with_context(|| format!("cannot read {pv_name}"))?;
-    let mut errors = Vec::new();
+    for path in &request.rooftop_pv {
+        rows.read_rooftop_pv(&read(path)?, &file_name(path));
+    }
+    Ok(rows)
+}
+
+fn file_name(p: &PathBuf) -> String {
+    p.file_name().map_or_else(
+        || p.display().to_string(),
+        |n| n.to_string_lossy().into_owned(),
+    )
+}
+
+/// Each region's fixed scale (SPEC §1b): from 13 June 2023 when the inputs hold it, otherwise
+/// from the shipped paper's-day manifest in `out`.
+fn scales(
+    rows: &AemoRows,
+    regions: &[&'static str],
+    out: &Path,
+) -> Result<BTreeMap<&'static str, f64>> {
+    let paper_day = bess_core::calendar::PAPER_DAY;
+    let shipped = profiles::read_manifest(out, &paper_day.to_string()).ok();
+    regions
+        .iter()
+        .map(|&region| {
+            let id = region_id(region).expect("validated");
+            let scale = match rows.day_series(id, paper_day) {
+                Ok(series) => fixed_scale(&series).with_context(|| format!("{region} {paper_day}"))?,
+                Err(missing) => shipped
+                    .as_ref()
+                    .and_then(|m| m.regions.iter().find(|r| r.region == region))
+                    .map(|r| r.scale_kw_per_mw)
+                    .with_context(|| format!(
+                        "{region}: the scale is fixed by {paper_day} (SPEC §1b), which the inputs cannot give ({missing}) and {} does not record",
+                        profiles::manifest_path(out, &paper_day.to_string()).display()
+                    ))?,
+            };
+            Ok((region, scale))
+        })
+        .collect()
+}
+
+/// A bad row stops the import before anything is written.
+fn refuse_bad_rows(rows: &AemoRows) -> Result<()> {
+    if rows.errors.is_empty() {
+        return Ok(());
+    }
+    for e in rows.errors.iter().take(20) {
+        eprintln!("{e}");
+    }
+    bail!(
+        "{} bad row{} in the AEMO files; nothing was written",
+        rows.errors.len(),
+        if rows.errors.len() == 1 { "" } else { "s" }
+    )
+}
+
+/// `import-aemo --date D`: one day of the requested regions into `OUT/D/` with its manifest.
+/// Any bad row or missing interval stops it before anything is written.
+pub fn import_day(
+    request: &ImportRequest,
+    date: &str,
+    on_line: &mut dyn FnMut(String),
+) -> Result<()> {
+    let day = parse_date(date)?;
+    let rows = read_inputs(request)?;
+    refuse_bad_rows(&rows)?;
+    let scales = scales(&rows, &request.regions, &request.out)?;
     let mut built = Vec::new();
-    for &region in &args.regions {
+    for &region in &request.regions {
         let id = region_id(region).expect("validated");
-        let mut price_demand = PriceDemand::default();
-        for (name, text) in &texts {
-            read_price_and_demand(text, name, id, date, &mut price_demand, &mut errors);
-        }
-        let pv = read_rooftop_pv(&pv_text, &pv_name, id, date, &mut errors);
-        if errors.is_empty() {
-            built.push((region, build_profile(id, date, &price_demand, &pv)?));
-        }
+        let series = rows
+            .day_series(id, day)
+            .map_err(|problem| anyhow::anyhow!("{id} {day}: {problem}"))?;
+        built.push((region, build_profile(id, day, &series, scales[region])?));
     }
-    if !errors.is_empty() {
-        for e in errors.iter().take(20) {
-            eprintln!("{e}");
-        }
-        bail!(
-            "{} bad row{} in the AEMO files; nothing was written",
-            errors.len(),
-            if errors.len() == 1 { "" } else { "s" }
-        );
-    }
-    let folder = args.out.join(&args.date);
+    let folder = request.out.join(date);
     std::fs::create_dir_all(&folder)
         .with_context(|| format!("cannot create {}", folder.display()))?;
     let mut manifest_regions = Vec::new();
     for (region, profile) in &built {
-        let path = profiles::profile_path(&args.out, &args.date, region);
+        let path = profiles::profile_path(&request.out, date, region);
         std::fs::write(&path, profile.day.to_csv_string())
             .with_context(|| format!("cannot write {}", path.display()))?;
-        let tariff = &profile.day.tariff;
-        manifest_regions.push(profiles::RegionManifest {
-            region: region.to_string(),
-            region_id: profile.region_id.to_string(),
-            file: format!("{region}.csv"),
-            scale_kw_per_mw: profile.scale_kw_per_mw,
-            peak_underlying_mw: profile.peak_underlying_mw,
-            peak_underlying_kw: profile
-                .day
-                .demand_kw
-                .iter()
-                .copied()
-                .fold(f64::NEG_INFINITY, f64::max),
-            tariff_min: tariff.iter().copied().fold(f64::INFINITY, f64::min),
-            tariff_max: tariff.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-        });
-        on_region(format!(
+        manifest_regions.push(profiles::RegionManifest::of(region, profile));
+        on_line(format!(
             "{region}: scale {:.6} kW/MW (regional peak {:.1} MW) -> {}",
             profile.scale_kw_per_mw,
             profile.peak_underlying_mw,
             path.display()
         ));
     }
-    let file_name = |p: &PathBuf| {
-        p.file_name().map_or_else(
-            || p.display().to_string(),
-            |n| n.to_string_lossy().into_owned(),
-        )
-    };
     let manifest = profiles::Manifest {
-        date: args.date.clone(),
-        source: "Source: AEMO (aggregated price and demand data; MMSDM ROOFTOP_PV_ACTUAL)".into(),
-        generated_by: format!(
-            "trainer import-aemo --date {} --region {}",
-            args.date, args.region_arg
-        ),
+        date: date.to_string(),
+        source: profiles::SOURCE.into(),
+        generated_by: request.command.clone(),
         trainer_version: env!("CARGO_PKG_VERSION").into(),
         interval_minutes: 30,
-        time_convention:
-            "row i covers the half-hour ending at 00:30 + 30 i minutes, NEM time (UTC+10)".into(),
-        inputs: args
+        time_convention: profiles::TIME_CONVENTION.into(),
+        inputs: request
             .price_demand
             .iter()
+            .chain(&request.rooftop_pv)
             .map(file_name)
-            .chain([file_name(&args.rooftop_pv)])
             .collect(),
         regions: manifest_regions,
     };
-    let manifest_path = folder.join("profiles.json");
+    let manifest_path = profiles::manifest_path(&request.out, date);
     std::fs::write(
         &manifest_path,
         serde_json::to_string_pretty(&manifest)? + "\n",
@@ -497,187 +623,331 @@ pub fn import(args: &ImportRequest, on_region: &mut dyn FnMut(String)) -> Result
     Ok(())
 }
 
+/// `import-aemo --calendar`: every day the files hold, every requested region, into
+/// `OUT/calendar/<REGION>/<YYYY-MM>.csv` with `OUT/calendar/calendar.json`. A day with a
+/// missing or conflicting interval is reported and left out; the rest imports. Rows that cannot
+/// be read at all stop it. It is written beside the old calendar and then moved over it, so an
+/// error leaves the old one whole; the same files give the same bytes.
+pub fn import_calendar(request: &ImportRequest, on_line: &mut dyn FnMut(String)) -> Result<()> {
+    let rows = read_inputs(request)?;
+    refuse_bad_rows(&rows)?;
+    let scales = scales(&rows, &request.regions, &request.out)?;
+    let target = profiles::calendar_dir(&request.out);
+    let staging = request.out.join(".calendar.partial");
+    if staging.exists() {
+        std::fs::remove_dir_all(&staging)
+            .with_context(|| format!("cannot remove {}", staging.display()))?;
+    }
+    let mut manifest = profiles::CalendarManifest {
+        source: profiles::SOURCE.into(),
+        generated_by: request.command.clone(),
+        trainer_version: env!("CARGO_PKG_VERSION").into(),
+        time_convention: profiles::TIME_CONVENTION.into(),
+        layout: "<REGION>/<YYYY-MM>.csv: date,interval,demand_kw,pv_kw,tariff,battery_cost, 48 rows a day".into(),
+        inputs: request.price_demand.iter().chain(&request.rooftop_pv).map(file_name).collect(),
+        regions: Vec::new(),
+    };
+    for &region in &request.regions {
+        let id = region_id(region).expect("validated");
+        let mut region_manifest = profiles::CalendarRegion {
+            region: region.to_string(),
+            region_id: id.to_string(),
+            scale_kw_per_mw: scales[region],
+            months: BTreeMap::new(),
+            left_out: Vec::new(),
+        };
+        let mut months: BTreeMap<String, BTreeMap<Date, Day>> = BTreeMap::new();
+        for date in rows
+            .dates(id)
+            .into_iter()
+            .filter(|d| bess_core::calendar::in_calendar(*d))
+        {
+            match rows.day_series(id, date) {
+                Ok(series) => {
+                    let profile = build_profile(id, date, &series, scales[region])?;
+                    months
+                        .entry(bess_core::calendar::month_of(date))
+                        .or_default()
+                        .insert(date, profile.day);
+                }
+                Err(problem) => region_manifest.left_out.push(profiles::LeftOut {
+                    date: date.to_string(),
+                    problem,
+                }),
+            }
+        }
+        let dir = staging.join(region);
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        for (month, days) in &months {
+            let path = dir.join(format!("{month}.csv"));
+            std::fs::write(&path, bess_core::calendar::month_to_csv(days))
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            region_manifest.months.insert(month.clone(), days.len());
+        }
+        for left in &region_manifest.left_out {
+            on_line(format!(
+                "{region} {}: left out: {}",
+                left.date, left.problem
+            ));
+        }
+        on_line(format!(
+            "{region}: {} days in {} months, {} left out (scale {:.6} kW/MW, fixed by {})",
+            months.values().map(BTreeMap::len).sum::<usize>(),
+            months.len(),
+            region_manifest.left_out.len(),
+            scales[region],
+            bess_core::calendar::PAPER_DAY
+        ));
+        manifest.regions.push(region_manifest);
+    }
+    let manifest_path = staging.join(profiles::CALENDAR_MANIFEST);
+    std::fs::write(
+        &manifest_path,
+        serde_json::to_string_pretty(&manifest)? + "\n",
+    )
+    .with_context(|| format!("cannot write {}", manifest_path.display()))?;
+    if target.exists() {
+        std::fs::remove_dir_all(&target)
+            .with_context(|| format!("cannot replace {}", target.display()))?;
+    }
+    std::fs::rename(&staging, &target)
+        .with_context(|| format!("cannot move {} to {}", staging.display(), target.display()))?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    fn date() -> Date {
-        parse_date("2023-06-13").unwrap()
+    fn date(text: &str) -> Date {
+        parse_date(text).unwrap()
     }
 
-    /// A fixture in AEMO's price-and-demand format: the day's 288 rows for one region,
-    /// demand 1000 + the half-hour index, RRP 50 + minutes/5, plus rows either side of the day.
-    fn price_fixture(region: &str) -> String {
+    /// `YYYY/MM/DD HH:MM:SS` of the interval ending `minutes` after midnight of 2023-06-`day`.
+    fn stamp(day: i64, minutes: i64) -> String {
+        let end = date("2023-06-01").to_datetime(jiff::civil::Time::midnight())
+            + jiff::Span::new().days(day - 1).minutes(minutes);
+        end.strftime("%Y/%m/%d %H:%M:%S").to_string()
+    }
+
+    /// AEMO's price-and-demand format for one region, the days `days` of June 2023: demand
+    /// 1000 + the half-hour index, RRP 50 + the 5-minute index within the day.
+    fn price_fixture(region: &str, days: std::ops::RangeInclusive<i64>) -> String {
         let mut s = String::from("REGION,SETTLEMENTDATE,TOTALDEMAND,RRP,PERIODTYPE\n");
-        s.push_str(&format!("{region},2023/06/13 00:00:00,9999,9999,TRADE\n"));
-        for i in 1..=288 {
-            let m = i * 5;
-            let (day, hh, mm) = if m == 1440 {
-                (14, 0, 0)
-            } else {
-                (13, m / 60, m % 60)
-            };
-            s.push_str(&format!(
-                "{region},2023/06/{day} {hh:02}:{mm:02}:00,{},{},TRADE\n",
-                1000 + (i - 1) / 6,
-                50 + i
-            ));
+        for day in days {
+            for i in 1..=288 {
+                let line = format!(
+                    "{region},{},{},{},TRADE\n",
+                    stamp(day, i * 5),
+                    1000 + (i - 1) / 6,
+                    50 + i
+                );
+                s.push_str(&line);
+            }
         }
-        s.push_str(&format!("{region},2023/06/14 00:05:00,9999,9999,TRADE\n"));
         s
     }
 
-    fn pv_fixture(region: &str) -> String {
-        let mut s = String::from(
-            "C,SETP.WORLD,DVD_ROOFTOP_PV_ACTUAL,AEMO,PUBLIC\nI,ROOFTOP,ACTUAL,2,INTERVAL_DATETIME,REGIONID,POWER,QI,TYPE,LASTCHANGED\n",
+    /// The MMSDM rooftop PV format, columns in `order` (the I line's names), PV 10 (h + 1) MW.
+    fn pv_fixture(region: &str, days: std::ops::RangeInclusive<i64>, order: &[&str]) -> String {
+        let mut s = format!(
+            "C,SETP.WORLD,DVD_ROOFTOP_PV_ACTUAL,AEMO,PUBLIC\nI,ROOFTOP,ACTUAL,2,{}\n",
+            order.join(",")
         );
-        for h in 1..=48 {
-            let m = h * 30;
-            let (day, hh, mm) = if m == 1440 {
-                (14, 0, 0)
-            } else {
-                (13, m / 60, m % 60)
-            };
-            s.push_str(&format!("D,ROOFTOP,ACTUAL,2,\"2023/06/{day} {hh:02}:{mm:02}:00\",{region},{},1,MEASUREMENT,\"x\"\n", h * 10));
-            s.push_str(&format!("D,ROOFTOP,ACTUAL,2,\"2023/06/{day} {hh:02}:{mm:02}:00\",{region},77777,0.6,SATELLITE,\"x\"\n"));
+        for day in days {
+            for h in 1..=48 {
+                for (kind, power) in [
+                    ("MEASUREMENT", (h * 10).to_string()),
+                    ("SATELLITE", "77777".into()),
+                ] {
+                    let cells: Vec<String> = order
+                        .iter()
+                        .map(|c| match *c {
+                            "INTERVAL_DATETIME" => format!("\"{}\"", stamp(day, h * 30)),
+                            "REGIONID" => region.to_string(),
+                            "POWER" => power.clone(),
+                            "TYPE" => kind.to_string(),
+                            _ => "1".to_string(),
+                        })
+                        .collect();
+                    s.push_str(&format!("D,ROOFTOP,ACTUAL,2,{}\n", cells.join(",")));
+                }
+            }
         }
         s.push_str("C,\"END OF REPORT\",99\n");
         s
     }
 
+    const ORDER_2023: [&str; 6] = [
+        "INTERVAL_DATETIME",
+        "REGIONID",
+        "POWER",
+        "QI",
+        "TYPE",
+        "LASTCHANGED",
+    ];
+    /// AEMO's archive files from August 2024 on.
+    const ORDER_2024: [&str; 6] = [
+        "INTERVAL_DATETIME",
+        "REGIONID",
+        "POWER",
+        "LASTCHANGED",
+        "TYPE",
+        "QI",
+    ];
+
+    fn rows(price: &[&str], pv: &[&str]) -> AemoRows {
+        let mut rows = AemoRows::default();
+        for (i, text) in price.iter().enumerate() {
+            rows.read_price_and_demand(text, &format!("p{i}.csv"));
+        }
+        for (i, text) in pv.iter().enumerate() {
+            rows.read_rooftop_pv(text, &format!("pv{i}.csv"));
+        }
+        rows
+    }
+
     #[test]
-    fn fixture_profile_averages_adds_pv_and_scales() {
-        let mut errors = vec![];
-        let mut pd = PriceDemand::default();
-        read_price_and_demand(
-            &price_fixture("SA1"),
-            "p.csv",
-            "SA1",
-            date(),
-            &mut pd,
-            &mut errors,
+    fn fixture_profile_averages_adds_pv_and_keeps_the_fixed_scale() {
+        let rows = rows(
+            &[&price_fixture("SA1", 12..=14)],
+            &[&pv_fixture("SA1", 12..=14, &ORDER_2023)],
         );
-        let pv = read_rooftop_pv(&pv_fixture("SA1"), "pv.csv", "SA1", date(), &mut errors);
-        assert!(errors.is_empty(), "{errors:?}");
-        let profile = build_profile("SA1", date(), &pd, &pv).unwrap();
+        assert!(rows.errors.is_empty(), "{:?}", rows.errors);
+        let paper = rows.day_series("SA1", date("2023-06-13")).unwrap();
+        let k = fixed_scale(&paper).unwrap();
         // Half-hour h: demand 1000 + h, PV 10 (h + 1); peak underlying at h = 47: 1047 + 480.
-        let k = 3000.0 / 1527.0;
-        assert!((profile.scale_kw_per_mw - k).abs() < 1e-12);
+        assert!((k - 3000.0 / 1527.0).abs() < 1e-12);
+        let profile = build_profile(
+            "SA1",
+            date("2023-06-14"),
+            &rows.day_series("SA1", date("2023-06-14")).unwrap(),
+            k,
+        )
+        .unwrap();
         assert!((profile.day.demand_kw[0] - 1010.0 * k).abs() < 1e-9);
         assert!((profile.day.pv_kw[0] - 10.0 * k).abs() < 1e-9);
         // RRP of half-hour 0: mean of 51..=56 = 53.5 $/MWh.
         assert!((profile.day.tariff[0] - 0.0535).abs() < 1e-12);
-        assert!((profile.day.demand_kw.iter().copied().fold(0.0, f64::max) - 3000.0).abs() < 1e-9);
         assert_eq!(profile.day.dt_h, 0.5);
+        assert_eq!(
+            rows.dates("SA1"),
+            [date("2023-06-12"), date("2023-06-13"), date("2023-06-14")]
+        );
     }
 
     #[test]
-    fn bad_rows_name_file_and_line() {
-        let text = price_fixture("NSW1").replacen(
-            "NSW1,2023/06/13 00:10:00,1000,52,TRADE",
-            "NSW1,2023/06/13 00:10:00,abc,52,TRADE",
-            1,
-        );
-        let mut errors = vec![];
-        read_price_and_demand(
-            &text,
-            "PRICE_AND_DEMAND_202306_NSW1.csv",
-            "NSW1",
-            date(),
-            &mut PriceDemand::default(),
-            &mut errors,
-        );
-        assert_eq!(errors.len(), 1);
-        assert_eq!(errors[0].line, 4);
+    fn pv_columns_are_found_by_the_i_line_in_either_order() {
+        let price = price_fixture("VIC1", 13..=13);
+        let a = rows(&[&price], &[&pv_fixture("VIC1", 13..=13, &ORDER_2023)]);
+        let b = rows(&[&price], &[&pv_fixture("VIC1", 13..=13, &ORDER_2024)]);
         assert!(
-            errors[0]
-                .to_string()
-                .starts_with("PRICE_AND_DEMAND_202306_NSW1.csv:4:"),
-            "{}",
-            errors[0]
+            a.errors.is_empty() && b.errors.is_empty(),
+            "{:?} {:?}",
+            a.errors,
+            b.errors
         );
-
-        let truncated = price_fixture("NSW1").replacen(
-            "NSW1,2023/06/13 00:15:00,1000,53,TRADE",
-            "NSW1,2023/06/13 00:15:00",
-            1,
+        let day = date("2023-06-13");
+        assert_eq!(
+            a.day_series("VIC1", day).unwrap(),
+            b.day_series("VIC1", day).unwrap()
         );
-        let mut errors = vec![];
-        read_price_and_demand(
-            &truncated,
-            "p.csv",
-            "NSW1",
-            date(),
-            &mut PriceDemand::default(),
-            &mut errors,
-        );
-        assert_eq!((errors.len(), errors[0].line), (1, 5), "{errors:?}");
-
-        let pv =
-            pv_fixture("NSW1").replacen(",NSW1,10,1,MEASUREMENT", ",NSW1,NaN,1,MEASUREMENT", 1);
-        let mut errors = vec![];
-        read_rooftop_pv(&pv, "pv.csv", "NSW1", date(), &mut errors);
-        assert_eq!((errors.len(), errors[0].line), (1, 3), "{errors:?}");
+        assert_eq!(a.day_series("VIC1", day).unwrap().pv_mw[47], 480.0);
     }
 
     #[test]
-    fn missing_interval_region_or_date_is_an_error() {
-        let mut errors = vec![];
-        let mut pd = PriceDemand::default();
-        let text =
-            price_fixture("VIC1").replace("VIC1,2023/06/13 12:00:00,", "VIC1,2023/06/12 12:00:00,");
-        read_price_and_demand(&text, "p.csv", "VIC1", date(), &mut pd, &mut errors);
-        let pv = read_rooftop_pv(&pv_fixture("VIC1"), "pv.csv", "VIC1", date(), &mut errors);
-        let err = build_profile("VIC1", date(), &pd, &pv)
-            .unwrap_err()
-            .to_string();
-        assert!(err.contains("ending 12:00"), "{err}");
-
+    fn a_day_missing_an_interval_is_named_and_the_others_stay() {
+        // A partial month: the PV file ends before the last day's final half-hour.
+        let pv = pv_fixture("NSW1", 12..=14, &ORDER_2023);
+        let cut = &pv[..pv.find(&stamp(14, 47 * 30)).unwrap()];
+        let cut = &cut[..cut.rfind('\n').unwrap() + 1];
+        let rows = rows(&[&price_fixture("NSW1", 12..=14)], &[cut]);
+        assert!(rows.errors.is_empty(), "{:?}", rows.errors);
+        assert!(rows.day_series("NSW1", date("2023-06-13")).is_ok());
+        let problem = rows.day_series("NSW1", date("2023-06-14")).unwrap_err();
+        assert!(
+            problem.contains("no rooftop PV (MEASUREMENT) row for the interval ending 23:30"),
+            "{problem}"
+        );
+        // A price-and-demand row taken out.
+        let price = price_fixture("NSW1", 13..=13).replace(
+            &format!("NSW1,{},", stamp(13, 725)),
+            "NSW1,1999/01/01 00:00:00,",
+        );
+        let rows = super::tests::rows(&[&price], &[&pv]);
+        let problem = rows.day_series("NSW1", date("2023-06-13")).unwrap_err();
+        assert!(
+            problem.contains("no price-and-demand row for the interval ending 12:05"),
+            "{problem}"
+        );
         // A region absent from the files.
-        let mut pd = PriceDemand::default();
-        read_price_and_demand(
-            &price_fixture("VIC1"),
-            "p.csv",
-            "TAS1",
-            date(),
-            &mut pd,
-            &mut errors,
-        );
-        assert!(build_profile("TAS1", date(), &pd, &pv).is_err());
-        // A date absent from the files.
-        let other = parse_date("2023-06-20").unwrap();
-        let mut pd = PriceDemand::default();
-        read_price_and_demand(
-            &price_fixture("VIC1"),
-            "p.csv",
-            "VIC1",
-            other,
-            &mut pd,
-            &mut errors,
-        );
-        assert!(
-            build_profile("VIC1", other, &pd, &pv)
-                .unwrap_err()
-                .to_string()
-                .contains("no price-and-demand row")
-        );
-        assert!(errors.is_empty());
+        assert!(rows.day_series("TAS1", date("2023-06-13")).is_err());
     }
 
     #[test]
-    fn duplicate_rows_are_refused() {
-        let mut text = price_fixture("QLD1");
-        text.push_str("QLD1,2023/06/13 00:05:00,1,1,TRADE\n");
-        let mut errors = vec![];
-        read_price_and_demand(
-            &text,
-            "p.csv",
-            "QLD1",
-            date(),
-            &mut PriceDemand::default(),
-            &mut errors,
+    fn duplicates_leave_their_day_out_but_a_repeat_across_files_is_one_row() {
+        let price = price_fixture("QLD1", 13..=14);
+        let pv = pv_fixture("QLD1", 13..=14, &ORDER_2023);
+        // The next month's file repeats a day, with the same values: one row.
+        let repeat = pv_fixture("QLD1", 14..=14, &ORDER_2023);
+        let rows1 = rows(&[&price], &[&pv, &repeat]);
+        assert!(rows1.day_series("QLD1", date("2023-06-14")).is_ok());
+        // Twice in one file.
+        let doubled = format!("{price}QLD1,{},1,1,TRADE\n", stamp(13, 5));
+        let problem = rows(&[&doubled], &[&pv])
+            .day_series("QLD1", date("2023-06-13"))
+            .unwrap_err();
+        assert!(
+            problem.contains("ending 00:05 is duplicated (p0.csv:2 and p0.csv:578)"),
+            "{problem}"
         );
-        assert!(errors[0].message.contains("duplicate"), "{errors:?}");
+        // Two files, two values.
+        let other = repeat.replace(",QLD1,480,", ",QLD1,481,");
+        let rows2 = rows(&[&price], &[&pv, &other]);
+        let problem = rows2.day_series("QLD1", date("2023-06-14")).unwrap_err();
+        assert!(problem.contains("given two values (pv0.csv:"), "{problem}");
+        assert!(rows2.day_series("QLD1", date("2023-06-13")).is_ok());
+    }
+
+    #[test]
+    fn an_empty_value_leaves_its_day_out_and_a_broken_row_is_an_error() {
+        let pv = pv_fixture("NSW1", 13..=13, &ORDER_2023).replacen(
+            ",NSW1,10,1,MEASUREMENT",
+            ",NSW1,,1,MEASUREMENT",
+            1,
+        );
+        let rows1 = rows(&[&price_fixture("NSW1", 13..=13)], &[&pv]);
+        assert!(rows1.errors.is_empty());
+        let problem = rows1.day_series("NSW1", date("2023-06-13")).unwrap_err();
+        assert!(
+            problem.contains(
+                "ending 00:30 is unusable: POWER `` is not a non-negative number (pv0.csv:3)"
+            ),
+            "{problem}"
+        );
+        let price = price_fixture("NSW1", 13..=13).replacen(&stamp(13, 10), "2023/06/13 00:10", 1);
+        let rows2 = rows(&[&price], &[]);
+        assert_eq!(rows2.errors.len(), 1);
+        assert!(
+            rows2.errors[0]
+                .to_string()
+                .starts_with("p0.csv:3: SETTLEMENTDATE `2023/06/13 00:10`"),
+            "{}",
+            rows2.errors[0]
+        );
+        let short = price_fixture("NSW1", 13..=13).replacen(
+            &format!("{},1000,52,TRADE", stamp(13, 10)),
+            &stamp(13, 10),
+            1,
+        );
+        let rows3 = rows(&[&short], &[]);
+        assert_eq!(
+            (rows3.errors.len(), rows3.errors[0].line),
+            (1, 3),
+            "{:?}",
+            rows3.errors
+        );
     }
 
     #[test]

@@ -182,20 +182,63 @@ enum RewardArg {
 #[derive(Args)]
 struct ImportArgs {
     /// AEMO aggregated price-and-demand CSVs (PRICE_AND_DEMAND_YYYYMM_REGION.csv); several allowed.
-    #[arg(long, num_args = 1.., default_values_os_t = [profiles::shared_aemo_dir().join("price_and_demand_2023-06-13.csv")])]
+    #[arg(long, num_args = 1..)]
     price_demand: Vec<PathBuf>,
-    /// AEMO MMSDM ROOFTOP_PV_ACTUAL file (estimate type MEASUREMENT is used).
-    #[arg(long, default_value_os_t = profiles::shared_aemo_dir().join("rooftop_pv_2023-06-13.csv"))]
-    rooftop_pv: PathBuf,
-    /// The day to build, NEM time (intervals ending in (D 00:00, D+1 00:00]).
-    #[arg(long, default_value = profiles::DEFAULT_DATE)]
+    /// AEMO MMSDM ROOFTOP_PV_ACTUAL files (estimate type MEASUREMENT is used); several allowed:
+    /// a day's last half-hour can sit in the next month's file.
+    #[arg(long, num_args = 1..)]
+    rooftop_pv: Vec<PathBuf>,
+    /// The day to build, NEM time (intervals ending in (D 00:00, D+1 00:00]), into OUT/DATE/.
+    /// Without files, the paper's day from ../shared/data/aemo/.
+    #[arg(long, default_value = profiles::DEFAULT_DATE, conflicts_with = "calendar")]
     date: String,
+    /// Build every day the files hold into OUT/calendar/<REGION>/<YYYY-MM>.csv (SPEC §1b).
+    /// Without files, every month in ../shared/data/aemo/months/.
+    #[arg(long)]
+    calendar: bool,
     /// Regions to build (NSW, QLD, SA, TAS, VIC, or all).
     #[arg(long, default_value = "all")]
     region: String,
-    /// Output folder; profiles go to OUT/DATE/REGION.csv.
+    /// Output folder.
     #[arg(long, default_value_os_t = profiles::default_data_dir())]
     out: PathBuf,
+}
+
+impl ImportArgs {
+    /// The files given, or the shared AEMO files for the day or the calendar.
+    fn inputs(&self) -> Result<(Vec<PathBuf>, Vec<PathBuf>)> {
+        if !self.price_demand.is_empty() || !self.rooftop_pv.is_empty() {
+            return Ok((self.price_demand.clone(), self.rooftop_pv.clone()));
+        }
+        let shared = profiles::shared_aemo_dir();
+        if !self.calendar {
+            return Ok((
+                vec![shared.join("price_and_demand_2023-06-13.csv")],
+                vec![shared.join("rooftop_pv_2023-06-13.csv")],
+            ));
+        }
+        let months = shared.join("months");
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&months)
+            .with_context(|| format!("cannot list {}", months.display()))?
+            .flatten()
+            .map(|e| e.path())
+            .collect();
+        files.sort();
+        let named = |prefix: &str| -> Vec<PathBuf> {
+            files
+                .iter()
+                .filter(|p| {
+                    p.file_name()
+                        .is_some_and(|n| n.to_string_lossy().starts_with(prefix))
+                })
+                .cloned()
+                .collect()
+        };
+        Ok((
+            named("PRICE_AND_DEMAND_"),
+            named("PUBLIC_DVD_ROOFTOP_PV_ACTUAL_"),
+        ))
+    }
 }
 
 /// Where the day comes from and how it is perturbed; shared by `scenario` and `evaluate`.
@@ -396,15 +439,22 @@ fn system_config(path: &Option<PathBuf>) -> Result<SystemConfig> {
 }
 
 fn import_aemo(args: ImportArgs) -> Result<()> {
-    let request = aemo::ImportRequest {
-        price_demand: args.price_demand,
-        rooftop_pv: args.rooftop_pv,
-        date: args.date,
+    let (price_demand, rooftop_pv) = args.inputs()?;
+    let mut request = aemo::ImportRequest {
+        price_demand,
+        rooftop_pv,
         regions: regions(&args.region)?,
-        region_arg: args.region,
+        command: format!("trainer import-aemo --calendar --region {}", args.region),
         out: args.out,
     };
-    aemo::import(&request, &mut |line| emit(&line))
+    if args.calendar {
+        return aemo::import_calendar(&request, &mut |line| emit(&line));
+    }
+    request.command = format!(
+        "trainer import-aemo --date {} --region {}",
+        args.date, args.region
+    );
+    aemo::import_day(&request, &args.date, &mut |line| emit(&line))
 }
 
 fn noise(dist: Distribution, envelope: f64) -> Result<NoiseModel> {

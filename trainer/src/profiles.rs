@@ -43,6 +43,65 @@ pub fn load_day_csv(path: &Path) -> Result<Day> {
     Ok(Day::from_csv_str(&text, &path.display().to_string())?)
 }
 
+/// The provenance line every data manifest carries.
+pub const SOURCE: &str = "Source: AEMO (aggregated price and demand data; MMSDM ROOFTOP_PV_ACTUAL)";
+/// How a profile's rows map to clock time.
+pub const TIME_CONVENTION: &str =
+    "row i covers the half-hour ending at 00:30 + 30 i minutes, NEM time (UTC+10)";
+/// The calendar's manifest, in `calendar_dir`.
+pub const CALENDAR_MANIFEST: &str = "calendar.json";
+
+pub fn manifest_path(data_dir: &Path, date: &str) -> PathBuf {
+    data_dir.join(date).join("profiles.json")
+}
+
+pub fn read_manifest(data_dir: &Path, date: &str) -> Result<Manifest> {
+    let path = manifest_path(data_dir, date);
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a profile manifest", path.display()))
+}
+
+/// Where the calendar lives: `data/calendar/<REGION>/<YYYY-MM>.csv`.
+pub fn calendar_dir(data_dir: &Path) -> PathBuf {
+    data_dir.join("calendar")
+}
+
+/// What `data/calendar/calendar.json` records: how the calendar was built, each region's fixed
+/// scale, its days per month, and the days left out with why.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalendarManifest {
+    pub source: String,
+    pub generated_by: String,
+    pub trainer_version: String,
+    pub time_convention: String,
+    pub layout: String,
+    pub inputs: Vec<String>,
+    pub regions: Vec<CalendarRegion>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CalendarRegion {
+    pub region: String,
+    pub region_id: String,
+    /// kW of district per MW of region, fixed by 13 June 2023 (SPEC §1b).
+    pub scale_kw_per_mw: f64,
+    /// `YYYY-MM` -> days in that month's file.
+    pub months: std::collections::BTreeMap<String, usize>,
+    pub left_out: Vec<LeftOut>,
+}
+
+/// A day the import could not build, and why (the interval missing or in conflict).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LeftOut {
+    pub date: String,
+    pub problem: String,
+}
+
 /// What `data/<date>/profiles.json` records for each region: enough to trace every number
 /// back to AEMO's rows.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -55,6 +114,26 @@ pub struct RegionManifest {
     pub peak_underlying_kw: f64,
     pub tariff_min: f64,
     pub tariff_max: f64,
+}
+
+impl RegionManifest {
+    pub fn of(region: &str, profile: &crate::aemo::DistrictProfile) -> Self {
+        let day = &profile.day;
+        Self {
+            region: region.to_string(),
+            region_id: profile.region_id.to_string(),
+            file: format!("{region}.csv"),
+            scale_kw_per_mw: profile.scale_kw_per_mw,
+            peak_underlying_mw: profile.peak_underlying_mw,
+            peak_underlying_kw: day
+                .demand_kw
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max),
+            tariff_min: day.tariff.iter().copied().fold(f64::INFINITY, f64::min),
+            tariff_max: day.tariff.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -218,7 +218,7 @@ fn bad_input_is_a_clear_error() {
     ]);
     assert!(!out.status.success());
     assert!(
-        stderr(&out).contains("PRICE_AND_DEMAND_202306_SA1.csv:2:"),
+        stderr(&out).contains("RRP `x` is not a number (PRICE_AND_DEMAND_202306_SA1.csv:2)"),
         "{}",
         stderr(&out)
     );
@@ -256,4 +256,60 @@ fn shipped_profiles_rebuild_from_the_raw_aemo_rows() {
             "data/2023-06-13/{file} differs from its rebuild; run `trainer import-aemo`"
         );
     }
+}
+
+/// Rebuilds the calendar (every month of `../shared/data/aemo/months/`, five regions) and
+/// compares it with `data/calendar/` byte for byte; its 13 June 2023 is the shipped paper's day.
+#[test]
+fn shipped_calendar_rebuilds_from_the_raw_aemo_months() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    if !root.join("../shared/data/aemo/months").is_dir() {
+        eprintln!(
+            "SKIPPED shipped_calendar_rebuilds_from_the_raw_aemo_months: no ../shared/data/aemo/months"
+        );
+        return;
+    }
+    let out_dir = temp_dir("calendar");
+    // The scale of a region is fixed by 13 June 2023, which the months hold.
+    let out = trainer(&[
+        "import-aemo",
+        "--calendar",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("SA: 850 days in 28 months, 1 left out"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("SA 2022-05-23: left out: the rooftop PV (MEASUREMENT) interval ending 13:30 is unusable"), "{stdout}");
+    let shipped = root.join("data/calendar");
+    let mut files = 0;
+    for region in ["NSW", "QLD", "SA", "TAS", "VIC"] {
+        for entry in std::fs::read_dir(shipped.join(region)).unwrap().flatten() {
+            let name = entry.file_name();
+            let rebuilt = std::fs::read(out_dir.join("calendar").join(region).join(&name)).unwrap();
+            assert!(
+                rebuilt == std::fs::read(entry.path()).unwrap(),
+                "data/calendar/{region}/{name:?} differs from its rebuild"
+            );
+            files += 1;
+        }
+        let paper_day =
+            std::fs::read_to_string(root.join(format!("data/2023-06-13/{region}.csv"))).unwrap();
+        let month = std::fs::read_to_string(shipped.join(region).join("2023-06.csv")).unwrap();
+        let rows: Vec<&str> = month
+            .lines()
+            .filter_map(|l| l.strip_prefix("2023-06-13,"))
+            .collect();
+        assert_eq!(
+            rows,
+            paper_day.lines().skip(1).collect::<Vec<_>>(),
+            "{region}: 13 June 2023"
+        );
+    }
+    assert_eq!(files, 140);
+    let manifest = |dir: &Path| std::fs::read(dir.join("calendar.json")).unwrap();
+    assert!(manifest(&out_dir.join("calendar")) == manifest(&shipped));
 }

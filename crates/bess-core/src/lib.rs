@@ -8,6 +8,7 @@
 
 pub mod action;
 pub mod baselines;
+pub mod calendar;
 pub mod config;
 pub mod env;
 pub mod evaluation;

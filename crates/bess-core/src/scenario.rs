@@ -57,6 +57,9 @@ pub enum ScenarioError {
     },
 }
 
+/// The interval counts a day CSV may have: a whole number of intervals per hour.
+pub const DAY_CSV_INTERVALS: [usize; 4] = [24, 48, 96, 288];
+
 impl Day {
     pub fn len(&self) -> usize {
         self.demand_kw.len()
@@ -223,6 +226,15 @@ impl Day {
             return Err(ScenarioError::Empty {
                 source_name: source_name.to_string(),
             });
+        }
+        // A file cut short (or with a row too many) is not a day at an odd resolution.
+        if !DAY_CSV_INTERVALS.contains(&intervals) {
+            return Err(csv_err(
+                intervals as u64 + 1,
+                format!(
+                    "the file ends after {intervals} intervals; a day is 24, 48, 96 or 288 (hourly, half-hourly, 15- or 5-minute)"
+                ),
+            ));
         }
         Day::new(
             HOURS_PER_DAY / intervals as f64,
