@@ -7,6 +7,7 @@ use bess_core::evaluation::{Evaluation, ScoredDay, SolverSummary, Tally};
 use bess_core::metrics::DayMetrics;
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -28,6 +29,9 @@ pub struct PairReport {
     pub distribution: String,
     pub envelope: f64,
     pub seeds: Vec<u64>,
+    /// The forecast days scored (`evaluate --dates`); empty for one day's seeds.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub dates: Vec<String>,
     pub solvers: Vec<SolverSummary>,
 }
 
@@ -70,8 +74,88 @@ pub fn score_pair(
         distribution: distribution.name().to_string(),
         envelope: noise.envelope(),
         seeds: seeds.to_vec(),
+        dates: Vec::new(),
         solvers: tally.summaries(),
     })
+}
+
+/// Score `evaluation` on each forecast day of `forecasts`, `draws` realised days each (seeds
+/// `seed_base..`): the whole range as one report (its `dates` named), and one per month.
+pub fn score_dates(
+    evaluation: &mut Evaluation,
+    (region, distribution): (&str, Distribution),
+    forecasts: &[(jiff::civil::Date, Day)],
+    noise: &NoiseModel,
+    (seed_base, draws): (u64, u64),
+    system: &SystemConfig,
+    on_day: &mut dyn FnMut(),
+) -> Result<(PairReport, BTreeMap<String, PairReport>)> {
+    let mut all = Tally::default();
+    let mut months: BTreeMap<String, Tally> = BTreeMap::new();
+    let clock = clock();
+    let seeds: Vec<u64> = (0..draws).map(|k| seed_base + k).collect();
+    for (date, nominal) in forecasts {
+        for &seed in &seeds {
+            let scenario = Scenario::sample(nominal, noise, seed);
+            let scored = evaluation
+                .score(&scenario, system, &clock)
+                .with_context(|| format!("{region}/{} {date} seed {seed}", distribution.name()))?;
+            all.add(&scored);
+            months
+                .entry(bess_core::calendar::month_of(*date))
+                .or_default()
+                .add(&scored);
+            on_day();
+        }
+    }
+    let report = |dates: Vec<String>, tally: &Tally| PairReport {
+        region: region.to_string(),
+        distribution: distribution.name().to_string(),
+        envelope: noise.envelope(),
+        seeds: seeds.clone(),
+        dates,
+        solvers: tally.summaries(),
+    };
+    let dates = |month: Option<&str>| -> Vec<String> {
+        forecasts
+            .iter()
+            .map(|(d, _)| d.to_string())
+            .filter(|d| month.is_none_or(|m| d.starts_with(m)))
+            .collect()
+    };
+    let by_month = months
+        .iter()
+        .map(|(m, tally)| (m.clone(), report(dates(Some(m)), tally)))
+        .collect();
+    Ok((report(dates(None), &all), by_month))
+}
+
+/// Per month: the optimum's cost a day and every other solver's mean gap, one row a month.
+pub fn format_months(months: &BTreeMap<String, PairReport>) -> String {
+    let Some(first) = months.values().next() else {
+        return String::new();
+    };
+    let solvers: Vec<bess_core::Solver> = first.solvers.iter().map(|s| s.solver).collect();
+    let mut out = format!(
+        "{} / {} by month: days, optimum $/day, mean gap % of each solver\n{:<8} {:>4} {:>10}",
+        first.region, first.distribution, "month", "days", "optimum $"
+    );
+    for s in &solvers[1..] {
+        out.push_str(&format!(" {:>11}", s.name()));
+    }
+    out.push('\n');
+    for (month, r) in months {
+        let cost = r
+            .get(bess_core::Solver::Optimum)
+            .map_or(f64::NAN, |s| s.summary.mean.cost);
+        out.push_str(&format!("{month:<8} {:>4} {cost:>10.2}", r.dates.len()));
+        for s in &solvers[1..] {
+            let gap = r.get(*s).map_or(f64::NAN, |s| s.summary.mean.gap_pct);
+            out.push_str(&format!(" {gap:>11.3}"));
+        }
+        out.push('\n');
+    }
+    out
 }
 
 /// The standard solvers, the pair's shipped SAC policy where `policies` has one (refused when
@@ -111,6 +195,7 @@ pub fn evaluate_day_file(path: &Path, system: &SystemConfig) -> Result<PairRepor
         distribution: "given".into(),
         envelope: 0.0,
         seeds: vec![],
+        dates: Vec::new(),
         solvers: tally.summaries(),
     })
 }
@@ -139,13 +224,17 @@ pub fn write_outputs(
 
 /// The SPEC §5 table for one pair, as plain text.
 pub fn format_table(report: &PairReport) -> String {
+    let days = report.seeds.len() * report.dates.len().max(1);
+    let range = match (report.dates.first(), report.dates.last()) {
+        (Some(first), Some(last)) => format!(" ({first} to {last}, {} a date)", report.seeds.len()),
+        _ => String::new(),
+    };
     let mut out = format!(
-        "{} / {} (envelope {}), {} day{}\n",
+        "{} / {} (envelope {}), {days} day{}{range}\n",
         report.region,
         report.distribution,
         report.envelope,
-        report.seeds.len(),
-        if report.seeds.len() == 1 { "" } else { "s" }
+        if days == 1 { "" } else { "s" }
     );
     out.push_str(&format!(
         "{:<11} {:>10} {:>10} {:>8} {:>8} {:>9} {:>9} {:>6} {:>7} {:>6} {:>6} {:>6} {:>9} {:>9} {:>14} {:>9}\n",

@@ -263,9 +263,14 @@ struct DayArgs {
 }
 
 impl DayArgs {
-    /// The region's profile with the `--set-tariff` edits applied.
+    /// The region's profile on `--date` with the `--set-tariff` edits applied.
     fn profile(&self, region: &str) -> Result<Day> {
-        let mut day = profiles::load(&self.data, &self.date, region)?;
+        self.profile_on(&profiles::Days::new(&self.data), region, &self.date)
+    }
+
+    /// The region's profile on `date` with the `--set-tariff` edits applied.
+    fn profile_on(&self, days: &profiles::Days, region: &str, date: &str) -> Result<Day> {
+        let mut day = days.day(region, date)?;
         for edit in &self.set_tariff {
             let parsed = edit.split_once('=').and_then(|(t, p)| {
                 Some((
@@ -319,8 +324,16 @@ struct EvaluateArgs {
     #[arg(long, default_value_t = evaluation::EVALUATION_SEED_BASE)]
     seed_base: u64,
     /// Score a realised day given as CSV instead (its forecast is the day itself).
-    #[arg(long, conflicts_with_all = ["region", "dist", "days"])]
+    #[arg(long, conflicts_with_all = ["region", "dist", "days", "dates"])]
     day: Option<PathBuf>,
+    /// Score every day of a range instead of `--date`: FROM..TO, YYYY-MM, or a split of SPEC
+    /// §1b (train, validation, test). Each day gets `--draws` noise draws (seeds from
+    /// --seed-base on); the summary is per pair and per month.
+    #[arg(long, conflicts_with = "days")]
+    dates: Option<String>,
+    /// With --dates: realised days drawn per date.
+    #[arg(long, default_value_t = 1, requires = "dates")]
+    draws: u64,
     /// Write the summaries as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -486,6 +499,8 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
         let report = evaluation::evaluate_day_file(path, &system)?;
         emit(&evaluation::format_table(&report));
         reports.push(report);
+    } else if let Some(range) = &args.dates {
+        reports = evaluate_dates(&args, range, &system)?;
     } else {
         let pairs = pairs(&args.region, &args.dist)?;
         let bar = progress_bar(
@@ -519,6 +534,47 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
         bar.finish_and_clear();
     }
     evaluation::write_outputs(&reports, &system, args.json.as_ref(), args.csv.as_ref())
+}
+
+/// `evaluate --dates`: every day of the range, each pair; a table per pair and one per month.
+fn evaluate_dates(
+    args: &EvaluateArgs,
+    range: &str,
+    system: &SystemConfig,
+) -> Result<Vec<evaluation::PairReport>> {
+    let dates = profiles::dates(range)?;
+    let pairs = pairs(&args.region, &args.dist)?;
+    let days = profiles::Days::new(&args.day_args.data);
+    let bar = progress_bar(
+        pairs.len() as u64 * dates.len() as u64 * args.draws,
+        "{prefix:>12} [{bar:30}] {pos}/{len} days, {per_sec}, eta {eta}",
+    );
+    let mut reports = Vec::new();
+    for (region, dist) in pairs {
+        bar.set_prefix(format!("{region}/{}", dist.name()));
+        let forecasts = dates
+            .iter()
+            .map(|d| Ok((*d, args.day_args.profile_on(&days, region, &d.to_string())?)))
+            .collect::<Result<Vec<_>>>()?;
+        let mut evaluation =
+            evaluation::pair_evaluation(&args.policies, (region, dist), system, args.with_adam)?;
+        let (report, months) = evaluation::score_dates(
+            &mut evaluation,
+            (region, dist),
+            &forecasts,
+            &noise(dist, args.day_args.envelope)?,
+            (args.seed_base, args.draws),
+            system,
+            &mut || bar.inc(1),
+        )?;
+        bar.suspend(|| {
+            emit(&evaluation::format_table(&report));
+            emit(&evaluation::format_months(&months));
+        });
+        reports.push(report);
+    }
+    bar.finish_and_clear();
+    Ok(reports)
 }
 
 /// Every (region, distribution) pair of two `--region` and `--dist` arguments.

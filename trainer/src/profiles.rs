@@ -1,7 +1,9 @@
 //! The shipped district profiles in `data/<date>/<REGION>.csv` and their manifest.
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use bess_core::Day;
+use bess_core::calendar::{self, Calendar};
+use jiff::civil::Date;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -31,10 +33,85 @@ pub fn profile_path(data_dir: &Path, date: &str, region: &str) -> PathBuf {
     data_dir.join(date).join(format!("{region}.csv"))
 }
 
-/// Load one region's profile; errors name the file (and line, for a malformed one).
+/// One region's forecast day by date: `data/<date>/<REGION>.csv` where that folder exists (the
+/// paper's day, or a day a user imported with `import-aemo --date`), otherwise the calendar's
+/// region-month file. Errors name the file, or the calendar's range.
 pub fn load(data_dir: &Path, date: &str, region: &str) -> Result<Day> {
-    let path = profile_path(data_dir, date, region);
-    load_day_csv(&path).with_context(|| format!("no usable {region} profile for {date}; rebuild with `trainer import-aemo --date {date}`"))
+    Days::new(data_dir).day(region, date)
+}
+
+/// Loads days by date, the calendar's months once each.
+pub struct Days {
+    data_dir: PathBuf,
+    calendar: std::cell::RefCell<Calendar>,
+}
+
+impl Days {
+    pub fn new(data_dir: &Path) -> Self {
+        Self {
+            data_dir: data_dir.to_path_buf(),
+            calendar: Default::default(),
+        }
+    }
+
+    pub fn day(&self, region: &str, date: &str) -> Result<Day> {
+        let path = profile_path(&self.data_dir, date, region);
+        if path.exists() {
+            return load_day_csv(&path).with_context(|| format!("no usable {region} profile for {date}; rebuild with `trainer import-aemo --date {date}`"));
+        }
+        let parsed: Date = date
+            .parse()
+            .with_context(|| format!("date `{date}` is not a date like 2023-06-13"))?;
+        if !calendar::in_calendar(parsed) {
+            bail!(calendar::CalendarError::OutsideCalendar(parsed));
+        }
+        let month = calendar::month_of(parsed);
+        let mut loaded = self.calendar.borrow_mut();
+        if !loaded.has_month(region, &month) {
+            let path = calendar_dir(&self.data_dir)
+                .join(region)
+                .join(format!("{month}.csv"));
+            let text = std::fs::read_to_string(&path).with_context(|| {
+                format!(
+                    "cannot read {}; rebuild the calendar with `trainer import-aemo --calendar`",
+                    path.display()
+                )
+            })?;
+            loaded.add_month(region, &month, &text, &path.display().to_string())?;
+        }
+        Ok(loaded.day(region, parsed)?.clone())
+    }
+}
+
+/// The days `--dates` names: `FROM..TO` (inclusive), `YYYY-MM` (a month), or a split of SPEC
+/// §1b (`train`, `validation`, `test`). Each must lie in the calendar.
+pub fn dates(arg: &str) -> Result<Vec<Date>> {
+    if let Some(split) = calendar::Split::from_name(arg.trim()) {
+        return Ok(split.days());
+    }
+    let parse = |text: &str| -> Result<Date> {
+        let date: Date = text.trim().parse().with_context(|| {
+            format!("--dates `{arg}`: `{text}` is not a date like 2024-01-31; expected FROM..TO, YYYY-MM, train, validation or test")
+        })?;
+        if !calendar::in_calendar(date) {
+            bail!(
+                "--dates `{arg}`: {}",
+                calendar::CalendarError::OutsideCalendar(date)
+            );
+        }
+        Ok(date)
+    };
+    let (first, last) = match arg.split_once("..") {
+        Some((a, b)) => (parse(a)?, parse(b)?),
+        None => {
+            let first = parse(&format!("{}-01", arg.trim()))?;
+            (first, first.last_of_month())
+        }
+    };
+    if first > last {
+        bail!("--dates `{arg}`: {first} is after {last}");
+    }
+    Ok(calendar::days_between(first, last.min(calendar::LAST_DAY)))
 }
 
 pub fn load_day_csv(path: &Path) -> Result<Day> {

@@ -103,6 +103,85 @@ pub enum CalendarError {
     },
     #[error("{0}")]
     Day(#[from] ScenarioError),
+    #[error("{region} {date}: its month ({month}) is not loaded")]
+    NotLoaded {
+        region: String,
+        date: Date,
+        month: String,
+    },
+    #[error(
+        "{region} {date}: not in the calendar's data (the import left it out; its manifest says why)"
+    )]
+    LeftOut { region: String, date: Date },
+    #[error("{file}: holds {date}, which is not in {month}")]
+    WrongMonth {
+        file: String,
+        date: Date,
+        month: String,
+    },
+}
+
+/// The days of the calendar a caller has loaded, by region and date. The core reads no files:
+/// callers hand it region-month files' text (the trainer from `data/calendar/`, the page from
+/// what it fetched), a month at a time.
+#[derive(Clone, Debug, Default)]
+pub struct Calendar {
+    days: BTreeMap<(String, Date), Day>,
+    months: std::collections::BTreeSet<(String, String)>,
+}
+
+impl Calendar {
+    pub fn has_month(&self, region: &str, month: &str) -> bool {
+        self.months
+            .contains(&(region.to_string(), month.to_string()))
+    }
+
+    /// Add `region`'s month `month` (`YYYY-MM`) from a region-month file's text; returns how
+    /// many days it holds. Every day must be whole, valid and of that month.
+    pub fn add_month(
+        &mut self,
+        region: &str,
+        month: &str,
+        text: &str,
+        file: &str,
+    ) -> Result<usize, CalendarError> {
+        let days = month_from_csv(text, file)?;
+        if let Some(date) = days.keys().find(|d| month_of(**d) != month) {
+            return Err(CalendarError::WrongMonth {
+                file: file.to_string(),
+                date: *date,
+                month: month.to_string(),
+            });
+        }
+        let count = days.len();
+        for (date, day) in days {
+            self.days.insert((region.to_string(), date), day);
+        }
+        self.months.insert((region.to_string(), month.to_string()));
+        Ok(count)
+    }
+
+    /// `region`'s day `date`: outside the calendar, of a month not loaded, or left out at
+    /// import, an error that says which.
+    pub fn day(&self, region: &str, date: Date) -> Result<&Day, CalendarError> {
+        if !in_calendar(date) {
+            return Err(CalendarError::OutsideCalendar(date));
+        }
+        let month = month_of(date);
+        if !self.has_month(region, &month) {
+            return Err(CalendarError::NotLoaded {
+                region: region.to_string(),
+                date,
+                month,
+            });
+        }
+        self.days
+            .get(&(region.to_string(), date))
+            .ok_or_else(|| CalendarError::LeftOut {
+                region: region.to_string(),
+                date,
+            })
+    }
 }
 
 /// `YYYY-MM` of a date: the region-month a day is shipped in.
@@ -191,6 +270,52 @@ mod tests {
         assert_eq!(Split::Validation.days().len(), 53);
         assert_eq!(Split::Test.days().len(), 121);
         assert_eq!(Split::Train.days().len(), 365 + 365 - 53);
+    }
+
+    #[test]
+    fn the_calendar_answers_by_date_and_says_why_not() {
+        let day = Day::new(
+            0.5,
+            vec![1000.0; 48],
+            vec![0.0; 48],
+            vec![0.1; 48],
+            vec![0.02; 48],
+            "d",
+        )
+        .unwrap();
+        let text = month_to_csv(&BTreeMap::from([(date(2023, 6, 13), day.clone())]));
+        let mut calendar = Calendar::default();
+        assert!(matches!(
+            calendar.day("SA", date(2023, 6, 13)),
+            Err(CalendarError::NotLoaded { .. })
+        ));
+        assert_eq!(
+            calendar
+                .add_month("SA", "2023-06", &text, "SA/2023-06.csv")
+                .unwrap(),
+            1
+        );
+        assert_eq!(calendar.day("SA", date(2023, 6, 13)).unwrap(), &day);
+        let err = calendar
+            .day("SA", date(2023, 6, 14))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("SA 2023-06-14: not in the calendar's data"),
+            "{err}"
+        );
+        let err = calendar
+            .day("SA", date(2024, 5, 1))
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            err,
+            "2024-05-01 is outside the calendar (2022-01-01 to 2024-04-30)"
+        );
+        assert!(matches!(
+            calendar.add_month("SA", "2023-07", &text, "x"),
+            Err(CalendarError::WrongMonth { .. })
+        ));
     }
 
     #[test]
