@@ -206,3 +206,41 @@ fn optimum_is_never_dearer_than_any_baseline_on_100_days_of_every_region() {
         }
     }
 }
+
+/// MPC (SPEC §4.5) is never cheaper than the optimum, never dearer than the battery left idle,
+/// and with a perfect forecast it is the optimum: re-solving the same problem from where its
+/// own plan led keeps to that plan.
+#[test]
+fn mpc_lies_between_the_optimum_and_grid_only() {
+    let system = SystemConfig::default();
+    for region in REGIONS {
+        let nominal = profile(region);
+        for (dist, seeds) in [(Distribution::None, 0..1), (Distribution::Uniform, 0..4)] {
+            let noise = NoiseModel::new(dist, 0.1).unwrap();
+            for seed in seeds {
+                let scenario = Scenario::sample(&nominal, &noise, seed);
+                let scored = bess_core::Evaluation::standard()
+                    .score(&scenario, &system, &|| 0.0)
+                    .unwrap();
+                let cost = |s| scored.get(s).unwrap().metrics.adjusted_cost;
+                let (mpc, best, idle) = (
+                    cost(bess_core::Solver::Mpc),
+                    cost(bess_core::Solver::Optimum),
+                    cost(bess_core::Solver::GridOnly),
+                );
+                let at = format!("{region}/{} seed {seed}", dist.name());
+                assert!(
+                    mpc >= best - 1e-6,
+                    "{at}: MPC {mpc} below the optimum {best}"
+                );
+                assert!(mpc <= idle + 1e-6, "{at}: MPC {mpc} above grid-only {idle}");
+                if dist == Distribution::None {
+                    assert!(
+                        (mpc - best).abs() <= 1e-6 * best.abs().max(1.0),
+                        "{at}: {mpc} vs {best}"
+                    );
+                }
+            }
+        }
+    }
+}

@@ -6,7 +6,7 @@ import init, { Simulator } from './pkg/bess_wasm.js';
 // Colours are the page's own; which solvers exist, their labels, the day's length, the SPEC's
 // battery and every field's limits come from the wasm crate (`sim.catalog()`), never from here.
 const COLORS = {
-  optimum: '#1b9e77', 'day-ahead': '#7570b3', 'price-rule': '#d95f02', 'grid-only': '#6b6b6b',
+  optimum: '#1b9e77', 'day-ahead': '#7570b3', mpc: '#e6ab02', 'price-rule': '#d95f02', 'grid-only': '#6b6b6b',
   user: '#e7298a', sac: '#1f78b4', adam: '#a6761d',
 };
 // The page's label of each settings field that Rust errors name (`RunError::field`).

@@ -3,7 +3,7 @@
 
 use crate::config::SystemConfig;
 use crate::optimum;
-use crate::scenario::Scenario;
+use crate::scenario::{Day, Scenario};
 use crate::solver::{
     Controller, DecisionContext, PlanReport, SetPoint, Solver, SolverError, SolverStatus,
 };
@@ -119,16 +119,7 @@ impl Controller for DayAhead {
                 solver: Solver::DayAhead,
                 message: e.to_string(),
             })?;
-        self.battery_kw = solution
-            .schedule
-            .set_points
-            .iter()
-            .map(|sp| match *sp {
-                SetPoint::GridAndBattery { battery_kw, .. } | SetPoint::Battery { battery_kw } => {
-                    battery_kw
-                }
-            })
-            .collect();
+        self.battery_kw = battery_set_points(&solution.schedule);
         Ok(solution.schedule.report)
     }
 
@@ -137,6 +128,84 @@ impl Controller for DayAhead {
             battery_kw: self.battery_kw[ctx.t],
         }
     }
+}
+
+/// Model-predictive control (SPEC §4.5), what a practitioner runs when the SOC can be
+/// measured: at every interval the optimum is solved on the forecast of the intervals left,
+/// from the current realised SOC, and its first battery set point executed. Forecast-only,
+/// like SAC. Should a re-solve fail, the last plan's set point for the interval is kept, as a
+/// controller in the field would (the LP has unserved energy and reachable SOC bounds, so it
+/// is always feasible; microlp has not failed on it).
+#[derive(Default)]
+pub struct Mpc {
+    /// The last plan's battery set points and the interval it starts at.
+    plan: Vec<f64>,
+    planned_at: usize,
+}
+
+impl Mpc {
+    /// The optimum on the rest of the forecast from `soc`: its battery set points.
+    fn replan(ctx: &DecisionContext<'_>) -> Result<Vec<f64>, SolverError> {
+        let forecast = &ctx.scenario.nominal;
+        let t = ctx.t;
+        let rest = Day {
+            dt_h: forecast.dt_h,
+            demand_kw: forecast.demand_kw[t..].to_vec(),
+            pv_kw: forecast.pv_kw[t..].to_vec(),
+            tariff: forecast.tariff[t..].to_vec(),
+            battery_cost: forecast.battery_cost[t..].to_vec(),
+        };
+        let system = SystemConfig {
+            soc_initial: ctx.soc,
+            ..ctx.system.clone()
+        };
+        Ok(battery_set_points(
+            &optimum::solve(&system, &rest)?.schedule,
+        ))
+    }
+}
+
+impl Controller for Mpc {
+    fn solver(&self) -> Solver {
+        Solver::Mpc
+    }
+
+    fn begin_day(
+        &mut self,
+        _scenario: &Scenario,
+        _system: &SystemConfig,
+    ) -> Result<PlanReport, SolverError> {
+        self.plan.clear();
+        self.planned_at = 0;
+        Ok(PlanReport::default())
+    }
+
+    fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
+        if let Ok(plan) = Self::replan(ctx) {
+            self.plan = plan;
+            self.planned_at = ctx.t;
+        }
+        let battery_kw = ctx
+            .t
+            .checked_sub(self.planned_at)
+            .and_then(|k| self.plan.get(k))
+            .copied()
+            .unwrap_or(0.0);
+        SetPoint::Battery { battery_kw }
+    }
+}
+
+/// The battery set points of a schedule, kW.
+fn battery_set_points(schedule: &crate::solver::Schedule) -> Vec<f64> {
+    schedule
+        .set_points
+        .iter()
+        .map(|sp| match *sp {
+            SetPoint::GridAndBattery { battery_kw, .. } | SetPoint::Battery { battery_kw } => {
+                battery_kw
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]

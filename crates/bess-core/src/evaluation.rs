@@ -6,7 +6,7 @@
 //! The core reads no clock: callers pass `clock`, a function returning seconds (`Instant` in
 //! the trainer, `performance.now()` in the browser, a constant in golden tests).
 
-use crate::baselines::{DayAhead, GridOnly, PriceRule};
+use crate::baselines::{DayAhead, GridOnly, Mpc, PriceRule};
 use crate::config::SystemConfig;
 use crate::metrics::{DayMetrics, Summary};
 use crate::optimum::Optimum;
@@ -80,10 +80,12 @@ impl Default for Evaluation {
 }
 
 impl Evaluation {
-    /// The optimum and the baselines every evaluation runs: day-ahead, price rule, grid only.
+    /// The optimum and the baselines every evaluation runs: day-ahead, MPC, price rule, grid
+    /// only.
     pub fn standard() -> Self {
         let mut evaluation = Self::default();
         evaluation.push(Box::new(DayAhead::default()));
+        evaluation.push(Box::new(Mpc::default()));
         evaluation.push(Box::new(PriceRule::default()));
         evaluation.push(Box::new(GridOnly));
         evaluation
@@ -196,6 +198,7 @@ mod tests {
             [
                 Solver::Optimum,
                 Solver::DayAhead,
+                Solver::Mpc,
                 Solver::PriceRule,
                 Solver::GridOnly
             ]
@@ -213,8 +216,8 @@ mod tests {
         tally.add(&scored);
         tally.add(&scored);
         let summaries = tally.summaries();
-        assert_eq!(summaries.len(), 4);
-        assert_eq!(summaries[3].summary.days, 2);
-        assert_eq!(summaries[3].summary.mean.cost, grid.metrics.cost);
+        assert_eq!(summaries.len(), 5);
+        assert_eq!(summaries[4].summary.days, 2);
+        assert_eq!(summaries[4].summary.mean.cost, grid.metrics.cost);
     }
 }

@@ -396,17 +396,44 @@ mod tests {
     }
 
     #[test]
+    fn a_day_csv_must_be_a_whole_day_of_counted_intervals() {
+        let good = flat_day(48).to_csv_string();
+        let cut: String = good.lines().take(30).map(|l| format!("{l}\n")).collect();
+        let err = Day::from_csv_str(&cut, "d.csv").unwrap_err().to_string();
+        assert!(
+            err.contains("d.csv, line 30: the file ends after 29 intervals"),
+            "{err}"
+        );
+        let short: String = good.lines().take(48).map(|l| format!("{l}\n")).collect();
+        assert!(Day::from_csv_str(&short, "d").is_err());
+        let jump = good.replacen("\n9,", "\n99,", 1);
+        let err = Day::from_csv_str(&jump, "d").unwrap_err().to_string();
+        assert!(
+            err.contains("interval 99 out of order, expected 9"),
+            "{err}"
+        );
+        for n in DAY_CSV_INTERVALS {
+            assert_eq!(
+                Day::from_csv_str(&flat_day(n).to_csv_string(), "d")
+                    .unwrap()
+                    .len(),
+                n
+            );
+        }
+    }
+
+    #[test]
     fn csv_errors_name_the_line() {
-        let good = flat_day(2).to_csv_string();
-        let bad = good.replace("1,1000,200", "1,abc,200");
+        let good = flat_day(24).to_csv_string();
+        let bad = good.replacen("1,1000,200", "1,abc,200", 1);
         let err = Day::from_csv_str(&bad, "day.csv").unwrap_err();
         assert!(matches!(err, ScenarioError::Csv { line: 3, .. }), "{err}");
         assert!(err.to_string().contains("day.csv, line 3"), "{err}");
 
-        let err = Day::from_csv_str(&good.replace("1,1000,200", "1,NaN,200"), "d").unwrap_err();
+        let err = Day::from_csv_str(&good.replacen("1,1000,200", "1,NaN,200", 1), "d").unwrap_err();
         assert!(err.to_string().contains("not a finite number"), "{err}");
 
-        let err = Day::from_csv_str(&good.replace("1,1000,200", "1,-5,200"), "d").unwrap_err();
+        let err = Day::from_csv_str(&good.replacen("1,1000,200", "1,-5,200", 1), "d").unwrap_err();
         assert!(
             matches!(
                 err,

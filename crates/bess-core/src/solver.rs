@@ -19,6 +19,9 @@ pub enum Solver {
     Optimum,
     /// The optimum on the forecast, replayed on the realised day (SPEC §4.4).
     DayAhead,
+    /// Receding horizon: the optimum on the forecast of the rest of the day from the measured
+    /// SOC, re-solved every interval, its first set point executed (SPEC §4.5).
+    Mpc,
     /// Percentile thresholds of the forecast tariff (SPEC §4.4).
     PriceRule,
     /// Battery idle.
@@ -32,9 +35,10 @@ pub enum Solver {
 }
 
 impl Solver {
-    pub const ALL: [Solver; 7] = [
+    pub const ALL: [Solver; 8] = [
         Solver::Optimum,
         Solver::DayAhead,
+        Solver::Mpc,
         Solver::PriceRule,
         Solver::GridOnly,
         Solver::Sac,
@@ -47,6 +51,7 @@ impl Solver {
         match self {
             Solver::Optimum => "optimum",
             Solver::DayAhead => "day-ahead",
+            Solver::Mpc => "mpc",
             Solver::PriceRule => "price-rule",
             Solver::GridOnly => "grid-only",
             Solver::Sac => "sac",
@@ -60,6 +65,7 @@ impl Solver {
         match self {
             Solver::Optimum => "optimum",
             Solver::DayAhead => "day-ahead schedule",
+            Solver::Mpc => "MPC",
             Solver::PriceRule => "price rule",
             Solver::GridOnly => "grid only",
             Solver::Sac => "SAC",
@@ -73,6 +79,7 @@ impl Solver {
         match self {
             Solver::Optimum | Solver::Adam => "the realised day (perfect foresight)",
             Solver::DayAhead | Solver::PriceRule => "the forecast day",
+            Solver::Mpc => "the forecast of the rest of the day and the measured SOC",
             Solver::GridOnly => "nothing",
             Solver::Sac => "the observation of SPEC §3, one interval at a time",
             Solver::User => "what the user drew",
