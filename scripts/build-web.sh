@@ -14,6 +14,8 @@ fi
 rm -rf web/policies && mkdir -p web/policies
 cp policies/*.json policies/*.safetensors web/policies/ 2>/dev/null || echo "[build-web] no policies in policies/: the page runs without SAC"
 if [ -d policies/adam ]; then cp -r policies/adam web/policies/adam; fi
+# The calendar, a region-month file at a time (the page fetches only the month it shows).
+rm -rf web/calendar && cp -r data/calendar web/calendar
 mkdir -p web/vendor
 cp web/node_modules/uplot/dist/uPlot.iife.min.js web/node_modules/uplot/dist/uPlot.min.css web/node_modules/uplot/LICENSE web/vendor/
 echo "[build-web] web/ is ready: $(du -sh web/pkg | cut -f1) of wasm and glue in web/pkg"

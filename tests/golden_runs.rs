@@ -8,9 +8,9 @@ use std::path::Path;
 fn native_runs_equal_golden_files() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("golden");
     let update = std::env::var_os("UPDATE_GOLDEN").is_some();
-    for (region, distribution, seed) in CASES {
-        let path = dir.join(golden_name(region, distribution));
-        let json = golden_json(region, distribution, seed);
+    for case in CASES {
+        let path = dir.join(golden_name(case));
+        let json = golden_json(case);
         if update {
             std::fs::write(&path, &json).unwrap();
             continue;

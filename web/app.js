@@ -13,7 +13,7 @@ const COLORS = {
 const FIELD_INPUTS = {
   'system.capacity_kwh': 'capacity', 'system.battery_power_kw': 'power', 'system.soc_initial': 'soc0',
   'system.eta_charge': 'efficiency', 'system.eta_discharge': 'efficiency', envelope: 'envelope',
-  region: 'region', tariff: 'tariff-value', user_battery_kw: 'user-on',
+  region: 'region', date: 'date', tariff: 'tariff-value', user_battery_kw: 'user-on',
 };
 const $ = (id) => document.getElementById(id);
 
@@ -24,6 +24,7 @@ const label = (solver) => catalog.solvers.find((s) => s.solver === solver)?.labe
 const color = (solver) => COLORS[solver] ?? '#333';
 const policyState = new Map();   // "SA_beta" -> 'loading' | 'loaded' | 'missing'
 const adamFiles = new Set();     // "SA_beta": Adam schedules asked for
+const months = new Map();        // "SA/2024-03" -> 'loading' | 'loaded' | 'missing'
 let last = null;          // the last successful RunResult
 let charts = [];          // uPlot instances
 let chartKey = '';        // which solvers the charts were built for
@@ -53,7 +54,7 @@ function numberField(id, label, { min = -Infinity, max = Infinity, minExclusive 
 }
 
 function forecastTariff(region) {
-  const aemo = sim.profile(region).tariff;
+  const aemo = sim.day(region, $('date').value).tariff;
   const mean = aemo.reduce((a, b) => a + b, 0) / aemo.length;
   const hour = (t) => t * 24 / INTERVALS;          // start of interval t
   const preset = $('preset').value;
@@ -74,6 +75,7 @@ function readOptions() {
   const efficiency = numberField('efficiency', 'Efficiency', limitsOf('eta_charge'));
   const options = {
     region: $('region').value,
+    date: $('date').value,
     distribution: $('dist').value,
     envelope: numberField('envelope', 'Envelope'),
     seed: numberField('seed', 'Seed', { min: 0, max: Number.MAX_SAFE_INTEGER, integer: true }),
@@ -258,6 +260,26 @@ async function ensurePolicy(region, distribution) {
   }
 }
 
+// A day other than the paper's comes from its region-month of the calendar, fetched once
+// (`calendar/<REGION>/<YYYY-MM>.csv`, a month at a time); the run after it shows the day.
+async function ensureMonth(region, date) {
+  if (date === catalog.date) return true;
+  const key = `${region}/${date.slice(0, 7)}`;
+  if (months.get(key) === 'loaded') return true;
+  if (months.has(key)) return false;
+  months.set(key, 'loading');
+  try {
+    const text = await fetch(`calendar/${key}.csv`).then((r) => (r.ok ? r.text() : Promise.reject(new Error(`HTTP ${r.status}`))));
+    sim.load_month(region, date.slice(0, 7), text, `calendar/${key}.csv`);
+    months.set(key, 'loaded');
+    scheduleRun();
+  } catch (e) {
+    months.set(key, 'missing');
+    showMessage(`Date: the data for ${key} could not be loaded (${e.message ?? e}).`);
+  }
+  return false;
+}
+
 // The shipped Adam schedules exist for a few seeds of each pair; Rust replays one only on
 // exactly the day it was solved for (default battery, AEMO tariff, the SPEC envelope).
 async function ensureAdam(region, distribution) {
@@ -284,6 +306,7 @@ function renderNote() {
 function run() {
   ensurePolicy($('region').value, $('dist').value);
   ensureAdam($('region').value, $('dist').value);
+  if (!ensureMonthSync()) return;
   let options;
   try {
     options = readOptions();
@@ -298,11 +321,28 @@ function run() {
     return;
   }
   showMessage('');
+  $('split').textContent = last.split ? `${last.split} day` : '';
   renderNote();
   renderTable(last);
   buildCharts(last);
   writeUrl();
   document.body.dataset.runs = String(Number(document.body.dataset.runs ?? 0) + 1);
+}
+
+// Whether the chosen day is loaded; if not, its month is fetched and the run comes after.
+function ensureMonthSync() {
+  const date = $('date').value;
+  if (!date) { showMessage('Date: choose a day.'); return false; }
+  if (date < catalog.first_day || date > catalog.last_day) {
+    showMessage(`Date: ${date} is outside the calendar (${catalog.first_day} to ${catalog.last_day}).`);
+    return false;
+  }
+  const key = `${$('region').value}/${date.slice(0, 7)}`;
+  if (date === catalog.date || months.get(key) === 'loaded') return true;
+  ensureMonth($('region').value, date);
+  showMessage(months.get(key) === 'missing' ? `Date: the data for ${key} could not be loaded.` : '');
+  $('note').textContent = `Loading ${key}…`;
+  return false;
 }
 
 let pending = 0;
@@ -312,7 +352,7 @@ function scheduleRun() {
 }
 
 // --- URL state: every setting, so a teacher can share a link -------------------------------
-const FIELDS = { region: 'region', dist: 'dist', envelope: 'envelope', seed: 'seed', soc0: 'soc0', capacity: 'capacity', power: 'power', efficiency: 'efficiency', preset: 'preset' };
+const FIELDS = { region: 'region', date: 'date', dist: 'dist', envelope: 'envelope', seed: 'seed', soc0: 'soc0', capacity: 'capacity', power: 'power', efficiency: 'efficiency', preset: 'preset' };
 
 function writeUrl() {
   const p = new URLSearchParams();
@@ -394,6 +434,7 @@ function applyCatalog() {
     if (Number.isFinite(max)) el.max = String(max);
   }
   $('envelope').value = String(catalog.default_envelope);
+  Object.assign($('date'), { min: catalog.first_day, max: catalog.last_day, value: catalog.date });
   $('tariff-interval').max = String(INTERVALS - 1);
 }
 
@@ -409,7 +450,7 @@ async function main() {
   applySettings(new URLSearchParams(location.hash.slice(1)));
   document.querySelectorAll('#settings select, #settings input').forEach((el) => {
     if (!el.id.startsWith('tariff-') && !el.id.startsWith('rule-') && el.id !== 'exercise' && el.id !== 'export-solver') {
-      el.addEventListener('change', () => { if (el.id === 'preset' || el.id === 'region') state.tariffEdits.clear(); scheduleRun(); });
+      el.addEventListener('change', () => { if (['preset', 'region', 'date'].includes(el.id)) state.tariffEdits.clear(); scheduleRun(); });
     }
   });
   $('tariff-set').addEventListener('click', () => {

@@ -124,3 +124,31 @@ test('settings survive a reload through the URL', async () => {
   assert.equal(await other.inputValue('#seed'), '1000007');
   await other.close();
 });
+
+test('a calendar day: its month is fetched, its split shown, its figures equal the native CLI', async () => {
+  let n = await runs();
+  await page.selectOption('#region', 'SA');
+  await page.selectOption('#dist', 'uniform');
+  await page.fill('#seed', '1000006');
+  await page.press('#seed', 'Tab');
+  await settle(n);
+  n = await runs();
+  await page.fill('#date', '2024-03-17');
+  await page.press('#date', 'Tab');
+  await settle(n);
+  assert.equal((await page.textContent('#split')).trim(), 'test day');
+  assert.match(page.url(), /date=2024-03-17/);
+  const shown = await kpi();
+  const native = nativeFigures(['--region', 'SA', '--dist', 'uniform', '--date', '2024-03-17', '--seed-base', '1000006', '--days', '1']);
+  assert.deepEqual(Object.keys(shown), Object.keys(native));
+  for (const [solver, m] of Object.entries(native)) {
+    const close = (a, b) => Math.abs(a - b) <= 1e-9 * Math.max(1, Math.abs(b));
+    assert.ok(close(shown[solver].cost, m.cost), `${solver} cost: page ${shown[solver].cost} vs native ${m.cost}`);
+    assert.ok(close(shown[solver].gap_pct, m.gap_pct), `${solver} gap`);
+  }
+  // A day outside the calendar is refused by name, and the page keeps what it showed.
+  await page.fill('#date', '2024-05-02');
+  await page.press('#date', 'Tab');
+  await page.waitForFunction(() => document.getElementById('message').textContent.includes('outside the calendar'));
+  assert.deepEqual(Object.keys(await kpi()), Object.keys(native));
+});

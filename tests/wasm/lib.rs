@@ -4,22 +4,34 @@
 use bess_core::Distribution;
 use bess_wasm::{Policies, RunOptions, simulate};
 
-pub const CASES: [(&str, Distribution, u64); 5] = [
-    ("NSW", Distribution::Uniform, 1_000_001),
-    ("QLD", Distribution::Normal, 1_000_002),
-    ("SA", Distribution::Exponential, 1_000_003),
-    ("TAS", Distribution::Lognormal, 1_000_004),
-    ("VIC", Distribution::Beta, 1_000_005),
+/// `(region, distribution, seed, date)`: `None` is the paper's day.
+pub type Case = (&'static str, Distribution, u64, Option<&'static str>);
+
+pub const CASES: [Case; 6] = [
+    ("NSW", Distribution::Uniform, 1_000_001, None),
+    ("QLD", Distribution::Normal, 1_000_002, None),
+    ("SA", Distribution::Exponential, 1_000_003, None),
+    ("TAS", Distribution::Lognormal, 1_000_004, None),
+    ("VIC", Distribution::Beta, 1_000_005, None),
+    // A spring day of the calendar's test months, with negative midday prices in SA.
+    ("SA", Distribution::Uniform, 1_000_006, Some("2024-03-17")),
 ];
 
-pub fn golden_name(region: &str, distribution: Distribution) -> String {
-    format!("run_{}_{}.json", region, distribution.name())
+/// The calendar month the date case needs, compiled in like the shipped profiles.
+const SA_2024_03: &str = include_str!("../../data/calendar/SA/2024-03.csv");
+
+pub fn golden_name((region, distribution, _, date): Case) -> String {
+    match date {
+        None => format!("run_{}_{}.json", region, distribution.name()),
+        Some(date) => format!("run_{}_{}_{date}.json", region, distribution.name()),
+    }
 }
 
 /// The run a golden file holds, as JSON text. The clock is fixed so wall times are 0.
-pub fn golden_json(region: &str, distribution: Distribution, seed: u64) -> String {
+pub fn golden_json((region, distribution, seed, date): Case) -> String {
     let mut options = RunOptions {
         region: region.into(),
+        date: date.map(String::from),
         distribution,
         envelope: 0.1,
         seed,
@@ -28,7 +40,7 @@ pub fn golden_json(region: &str, distribution: Distribution, seed: u64) -> Strin
         user_battery_kw: None,
     };
     // One case also scores a user schedule, so that path is checked on both sides.
-    if region == "SA" {
+    if region == "SA" && date.is_none() {
         options.user_battery_kw = Some(
             (0..48)
                 .map(|t| {
@@ -57,6 +69,9 @@ pub fn shipped_policy() -> Policies {
             "policies/NSW_uniform",
         )
         .expect("shipped policy loads");
+    policies
+        .load_month("SA", "2024-03", SA_2024_03, "data/calendar/SA/2024-03.csv")
+        .expect("shipped calendar month loads");
     policies
 }
 

@@ -2,27 +2,28 @@
 //! the wasm build must reproduce the native golden runs bit for bit — the realised day, every
 //! solver's trajectory and figures, the optimum included.
 
-use bess_wasm_tests::{CASES, first_difference, golden_json};
+use bess_wasm_tests::{CASES, first_difference, golden_json, golden_name};
 use wasm_bindgen_test::*;
 
 wasm_bindgen_test_configure!(run_in_browser);
 
-const GOLDEN: [&str; 5] = [
+const GOLDEN: [&str; 6] = [
     include_str!("../golden/run_NSW_uniform.json"),
     include_str!("../golden/run_QLD_normal.json"),
     include_str!("../golden/run_SA_exponential.json"),
     include_str!("../golden/run_TAS_lognormal.json"),
     include_str!("../golden/run_VIC_beta.json"),
+    include_str!("../golden/run_SA_uniform_2024-03-17.json"),
 ];
 
 #[wasm_bindgen_test]
 fn wasm_runs_equal_native_golden_files() {
-    for ((region, distribution, seed), golden) in CASES.into_iter().zip(GOLDEN) {
-        let json = golden_json(region, distribution, seed);
+    for (case, golden) in CASES.into_iter().zip(GOLDEN) {
+        let json = golden_json(case);
         if let Some(diff) = first_difference(&json, golden) {
             panic!(
-                "{region}/{}: wasm differs from the native golden file at {diff}",
-                distribution.name()
+                "{}: wasm differs from the native golden file at {diff}",
+                golden_name(case)
             );
         }
     }
@@ -33,6 +34,7 @@ fn bad_settings_come_back_as_errors() {
     use bess_wasm::{RunOptions, simulate};
     let mut options = RunOptions {
         region: "SA".into(),
+        date: None,
         distribution: Default::default(),
         envelope: 0.1,
         seed: 1,

@@ -52,7 +52,52 @@ pub fn run(args: BenchArgs) -> Result<()> {
     environment(&args, &profile)?;
     sac_training(&args, &profile)?;
     adam_reference(&args)?;
-    optimum(&args, &profile)
+    optimum(&args, &profile)?;
+    calendar_optimum(&args)
+}
+
+/// The optimum on every day of the calendar (the forecast days, five regions): median, p99
+/// and worst solve time, how many needed binaries, and the slowest day.
+fn calendar_optimum(args: &BenchArgs) -> Result<()> {
+    let system = SystemConfig::default();
+    let days = profiles::Days::new(&args.data);
+    let mut times = Vec::new();
+    let (mut with_binaries, mut slowest) = (0, (0.0, String::new()));
+    let dates = bess_core::calendar::days_between(
+        bess_core::calendar::FIRST_DAY,
+        bess_core::calendar::LAST_DAY,
+    );
+    for (region, _) in crate::aemo::REGIONS {
+        for date in &dates {
+            let Ok(day) = days.day(region, &date.to_string()) else {
+                continue; // left out at import
+            };
+            let start = Instant::now();
+            let solution = optimum::solve(&system, &day)?;
+            let seconds = start.elapsed().as_secs_f64();
+            with_binaries += usize::from(solution.schedule.report.used_integer_variables);
+            if seconds > slowest.0 {
+                slowest = (seconds, format!("{region} {date}"));
+            }
+            times.push(seconds);
+        }
+    }
+    if times.is_empty() {
+        println!(
+            "(no calendar in {}: the calendar figure is not measured)",
+            args.data.display()
+        );
+        return Ok(());
+    }
+    println!(
+        "optimum on every calendar day ({} region-days, forecast): median {:.2} ms, p99 {:.2} ms, worst {:.2} ms ({}), {with_binaries} needed binaries",
+        times.len(),
+        percentile_ms(&mut times, 0.5),
+        percentile_ms(&mut times, 0.99),
+        1e3 * slowest.0,
+        slowest.1
+    );
+    Ok(())
 }
 
 /// Environment steps/s in the SPEC's two pairings of modes and the shipped recipe's.

@@ -4,6 +4,7 @@
 //! `simulate` is plain Rust (tested natively and in the browser against the same golden
 //! files); the `#[wasm_bindgen]` exports only convert to and from JS values.
 
+use bess_core::calendar::{self, Calendar, Split};
 use bess_core::config::{FieldLimit, SYSTEM_LIMITS};
 use bess_core::evaluation::{Evaluation, ScoredDay, SolverDay};
 use bess_core::metrics::DayMetrics;
@@ -13,6 +14,7 @@ use bess_core::scenario::ScenarioError;
 use bess_core::schedules::AdamScheduleFile;
 use bess_core::solver::{Schedule, ScheduleReplay, SetPoint, Solver};
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
+use jiff::civil::Date;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 use wasm_bindgen::prelude::*;
@@ -33,6 +35,10 @@ pub const PROFILE_DATE: &str = "2023-06-13";
 #[serde(deny_unknown_fields)]
 pub struct RunOptions {
     pub region: String,
+    /// The day, `YYYY-MM-DD` in the calendar (SPEC §1b); absent: the paper's day. A day other
+    /// than the paper's needs its month loaded first (`Simulator.load_month`).
+    #[serde(default)]
+    pub date: Option<String>,
     #[serde(default)]
     pub distribution: Distribution,
     #[serde(default = "default_envelope")]
@@ -58,14 +64,39 @@ impl RunOptions {
     /// The AEMO tariff, the default battery and the SPEC envelope: the settings the shipped
     /// Adam schedules were solved for, so only then are they replayed.
     fn is_shipped_setting(&self) -> bool {
-        self.tariff.is_none()
+        self.on_paper_day()
+            && self.tariff.is_none()
             && self.system == SystemConfig::default()
             && self.envelope == default_envelope()
     }
 }
 
+impl RunOptions {
+    /// The day asked for, checked against the calendar.
+    pub fn date(&self) -> Result<Date, RunError> {
+        let Some(text) = &self.date else {
+            return Ok(calendar::PAPER_DAY);
+        };
+        let date: Date = text
+            .parse()
+            .map_err(|_| RunError::Date(format!("`{text}` is not a date like 2023-06-13")))?;
+        if !calendar::in_calendar(date) {
+            return Err(RunError::Date(
+                calendar::CalendarError::OutsideCalendar(date).to_string(),
+            ));
+        }
+        Ok(date)
+    }
+
+    fn on_paper_day(&self) -> bool {
+        self.date().is_ok_and(|d| d == calendar::PAPER_DAY)
+    }
+}
+
 #[derive(Debug, Error)]
 pub enum RunError {
+    #[error("date: {0}")]
+    Date(String),
     #[error("settings: {0}")]
     Settings(String),
     #[error("unknown region `{0}` (choose NSW, QLD, SA, TAS or VIC)")]
@@ -100,6 +131,7 @@ impl RunError {
     pub fn field(&self) -> Option<String> {
         match self {
             RunError::UnknownRegion(_) => Some("region".into()),
+            RunError::Date(_) => Some("date".into()),
             RunError::Config(e) => Some(format!("system.{}", e.field)),
             RunError::Noise(_) => Some("envelope".into()),
             RunError::Length { field, .. } | RunError::NotFinite { field, .. } => {
@@ -120,9 +152,10 @@ pub fn parse_options(json: &str) -> Result<RunOptions, RunError> {
     serde_json::from_str(json).map_err(|e| RunError::Settings(e.to_string()))
 }
 
-/// Trained SAC policies and shipped Adam schedules the page has loaded, by pair.
+/// Trained SAC policies, shipped Adam schedules and calendar months the page has loaded.
 #[derive(Default)]
 pub struct Policies {
+    calendar: Calendar,
     loaded: Vec<(String, Distribution, SacPolicy)>,
     adam: Vec<(String, Distribution, AdamScheduleFile<serde_json::Value>)>,
 }
@@ -148,6 +181,20 @@ impl Policies {
         self.loaded
             .push((manifest.region.to_ascii_uppercase(), distribution, policy));
         Ok(())
+    }
+
+    /// Load a region-month of the calendar (`calendar/<REGION>/<YYYY-MM>.csv`).
+    pub fn load_month(
+        &mut self,
+        region: &str,
+        month: &str,
+        text: &str,
+        file: &str,
+    ) -> Result<usize, RunError> {
+        let region = profile_name(region)?;
+        self.calendar
+            .add_month(region, month, text, file)
+            .map_err(|e| RunError::Date(e.to_string()))
     }
 
     /// Load a pair's Adam schedules (`policies/adam/<REGION>_<dist>.json`).
@@ -205,20 +252,34 @@ pub struct SolverRun {
 pub struct RunResult {
     pub region: String,
     pub date: String,
+    /// Which part of SPEC §1b's split the day is in.
+    pub split: Option<Split>,
     pub dt_h: f64,
     pub nominal: Day,
     pub realised: Day,
     pub entropy_bits: [f64; 4],
     pub solvers: Vec<SolverRun>,
-    /// SAC ran with a battery or grid other than the one it was trained for.
+    /// SAC ran outside what it was trained on: another battery or grid, envelope or day.
     pub sac_outside_training: bool,
 }
 
-pub fn profile(region: &str) -> Result<Day, RunError> {
-    let (name, text) = PROFILES
+/// The region's name as the shipped data spells it.
+fn profile_name(region: &str) -> Result<&'static str, RunError> {
+    PROFILES
         .iter()
         .find(|(name, _)| name.eq_ignore_ascii_case(region))
-        .ok_or_else(|| RunError::UnknownRegion(region.to_string()))?;
+        .map(|(name, _)| *name)
+        .ok_or_else(|| RunError::UnknownRegion(region.to_string()))
+}
+
+/// The paper's day of a region (compiled in).
+pub fn profile(region: &str) -> Result<Day, RunError> {
+    let name = profile_name(region)?;
+    let text = PROFILES
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, t)| *t)
+        .unwrap_or_default();
     Ok(Day::from_csv_str(
         text,
         &format!("data/{PROFILE_DATE}/{name}.csv"),
@@ -271,9 +332,18 @@ fn solver_run(run: &SolverDay) -> SolverRun {
     }
 }
 
-/// The forecast day `options` describe: the region's profile with the page's tariff.
-fn nominal_day(options: &RunOptions) -> Result<Day, RunError> {
-    let mut nominal = profile(&options.region)?;
+/// The forecast day `options` describe: the region's day (the paper's, compiled in, or a
+/// loaded calendar month's) with the page's tariff.
+fn nominal_day(options: &RunOptions, calendar: &Calendar) -> Result<Day, RunError> {
+    let date = options.date()?;
+    let mut nominal = if date == calendar::PAPER_DAY {
+        profile(&options.region)?
+    } else {
+        calendar
+            .day(profile_name(&options.region)?, date)
+            .map_err(|e| RunError::Date(e.to_string()))?
+            .clone()
+    };
     if let Some(tariff) = &options.tariff {
         check_series("tariff", tariff, nominal.len())?;
         nominal.tariff.clone_from(tariff);
@@ -300,13 +370,14 @@ pub fn simulate(
 ) -> Result<RunResult, RunError> {
     options.system.validate()?;
     let noise = NoiseModel::new(options.distribution, options.envelope)?;
-    let nominal = nominal_day(options)?;
+    let nominal = nominal_day(options, &policies.calendar)?;
     let scenario = Scenario::sample(&nominal, &noise, options.seed);
     let mut evaluation = Evaluation::standard();
     let mut sac_outside_training = false;
     if let Some(policy) = policies.get(&options.region, options.distribution) {
-        sac_outside_training =
-            policy.env.system != options.system || options.envelope != default_envelope();
+        sac_outside_training = policy.env.system != options.system
+            || options.envelope != default_envelope()
+            || !options.on_paper_day();
         evaluation.push(Box::new(SacPolicy::new(
             policy.net.clone(),
             policy.env.clone(),
@@ -324,9 +395,11 @@ pub fn simulate(
         evaluation.push(replay(Solver::User, set_points));
     }
     let scored: ScoredDay = evaluation.score(&scenario, &options.system, clock)?;
+    let date = options.date()?;
     Ok(RunResult {
         region: options.region.to_ascii_uppercase(),
-        date: PROFILE_DATE.into(),
+        date: date.to_string(),
+        split: Split::of(date),
         dt_h: scenario.dt_h(),
         entropy_bits: scenario.entropy_bits,
         nominal: scenario.nominal,
@@ -351,6 +424,9 @@ pub struct Catalog {
     pub regions: Vec<&'static str>,
     pub distributions: Vec<&'static str>,
     pub date: &'static str,
+    /// The calendar's first and last day (SPEC §1b).
+    pub first_day: String,
+    pub last_day: String,
     /// Intervals of the shipped days.
     pub intervals: usize,
     pub dt_h: f64,
@@ -375,6 +451,8 @@ pub fn catalog() -> Result<Catalog, RunError> {
         regions: PROFILES.iter().map(|(name, _)| *name).collect(),
         distributions: Distribution::ALL.iter().map(|d| d.name()).collect(),
         date: PROFILE_DATE,
+        first_day: calendar::FIRST_DAY.to_string(),
+        last_day: calendar::LAST_DAY.to_string(),
         intervals: day.len(),
         dt_h: day.dt_h,
         default_envelope: default_envelope(),
@@ -456,6 +534,20 @@ impl Simulator {
             .map_err(js_error)
     }
 
+    /// Load a region-month of the calendar (`calendar/<REGION>/<YYYY-MM>.csv`); returns its
+    /// number of days.
+    pub fn load_month(
+        &mut self,
+        region: &str,
+        month: &str,
+        text: &str,
+        file: &str,
+    ) -> Result<usize, JsValue> {
+        self.policies
+            .load_month(region, month, text, file)
+            .map_err(js_error)
+    }
+
     /// Load a pair's shipped Adam schedules (`policies/adam/<REGION>_<dist>.json`); `run` then
     /// replays the one for its seed when the settings are the ones it was solved for.
     pub fn load_adam(&mut self, json: &str, file: &str) -> Result<(), JsValue> {
@@ -468,9 +560,13 @@ impl Simulator {
         to_js(&catalog().map_err(js_error)?)
     }
 
-    /// The nominal (forecast) day of a region.
-    pub fn profile(&self, region: &str) -> Result<JsValue, JsValue> {
-        to_js(&profile(region).map_err(js_error)?)
+    /// The nominal (forecast) day of a region on `date` (`YYYY-MM-DD`; its month loaded, or
+    /// the paper's day), before any tariff edit.
+    pub fn day(&self, region: &str, date: &str) -> Result<JsValue, JsValue> {
+        let options =
+            parse_options(&serde_json::json!({ "region": region, "date": date }).to_string())
+                .map_err(js_error)?;
+        to_js(&nominal_day(&options, &self.policies.calendar).map_err(js_error)?)
     }
 
     /// Run every solver (and the user's schedule, if given) on the day `options` describes.
@@ -537,7 +633,7 @@ impl Simulator {
         let options = options_from_js(&options)?;
         let noise = NoiseModel::new(options.distribution, options.envelope)
             .map_err(|e| js_error(e.into()))?;
-        let nominal = nominal_day(&options).map_err(js_error)?;
+        let nominal = nominal_day(&options, &self.policies.calendar).map_err(js_error)?;
         Ok(Scenario::sample(&nominal, &noise, options.seed)
             .realised
             .to_csv_string())
