@@ -71,22 +71,29 @@ function forecastTariff(region) {
   return base;
 }
 
+// Every numeric setting, each checked against the limits Rust gave; all that are wrong are
+// reported together, so mending one does not uncover the next.
 function readOptions() {
-  const efficiency = numberField('efficiency', 'Efficiency', limitsOf('eta_charge'));
+  const problems = [];
+  const field = (...args) => {
+    try { return numberField(...args); } catch (e) { if (e instanceof SettingsError) { problems.push(e.message); return NaN; } throw e; }
+  };
+  const efficiency = field('efficiency', 'Efficiency', limitsOf('eta_charge'));
   const options = {
     region: $('region').value,
     date: $('date').value,
     distribution: $('dist').value,
-    envelope: numberField('envelope', 'Envelope'),
-    seed: numberField('seed', 'Seed', { min: 0, max: Number.MAX_SAFE_INTEGER, integer: true }),
+    envelope: field('envelope', 'Envelope'),
+    seed: field('seed', 'Seed', { min: 0, max: Number.MAX_SAFE_INTEGER, integer: true }),
     system: {
-      soc_initial: numberField('soc0', 'Initial SOC', limitsOf('soc_initial')),
-      capacity_kwh: numberField('capacity', 'Capacity (kWh)', limitsOf('capacity_kwh')),
-      battery_power_kw: numberField('power', 'Power (kW)', limitsOf('battery_power_kw')),
+      soc_initial: field('soc0', 'Initial SOC', limitsOf('soc_initial')),
+      capacity_kwh: field('capacity', 'Capacity (kWh)', limitsOf('capacity_kwh')),
+      battery_power_kw: field('power', 'Power (kW)', limitsOf('battery_power_kw')),
       eta_charge: efficiency,
       eta_discharge: efficiency,
     },
   };
+  if (problems.length) throw new SettingsError(problems.join(' '));
   // The AEMO tariff is sent only when edited: Rust replays the shipped Adam schedules on
   // exactly the days they were solved for.
   if ($('preset').value !== 'aemo' || state.tariffEdits.size > 0) options.tariff = forecastTariff($('region').value);

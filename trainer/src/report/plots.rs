@@ -106,6 +106,17 @@ pub fn plot_learning(
     curves: &[(String, Vec<(f64, f64)>)],
     y_label: &str,
 ) -> Result<()> {
+    plot_lines(path, title, curves, "environment steps", y_label)
+}
+
+/// One line per named curve against `x_label`, with a legend.
+pub fn plot_lines(
+    path: &Path,
+    title: &str,
+    curves: &[(String, Vec<(f64, f64)>)],
+    x_label: &str,
+    y_label: &str,
+) -> Result<()> {
     let root = SVGBackend::new(path, (900, 420)).into_drawing_area();
     root.fill(&WHITE)?;
     let x_max = curves
@@ -127,7 +138,7 @@ pub fn plot_learning(
         .build_cartesian_2d(0.0..x_max, (y_lo - pad)..(y_hi + pad))?;
     chart
         .configure_mesh()
-        .x_desc("environment steps")
+        .x_desc(x_label)
         .y_desc(y_label)
         .draw()?;
     draw_lines(&mut chart, curves)?;
