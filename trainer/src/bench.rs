@@ -248,7 +248,7 @@ fn optimum(args: &BenchArgs, profile: &Day) -> Result<()> {
         day_times.push(start.elapsed().as_secs_f64());
     }
     println!(
-        "score a day (Evaluation::standard: 4 solvers), {} days: median {:.2} ms, p90 {:.2} ms",
+        "score a day (Evaluation::standard: optimum, day-ahead, MPC, price rule, grid only), {} days: median {:.2} ms, p90 {:.2} ms",
         day_times.len(),
         percentile_ms(&mut day_times, 0.5),
         percentile_ms(&mut day_times, 0.9)
