@@ -28,7 +28,7 @@ const months = new Map();        // "SA/2024-03" -> 'loading' | 'loaded' | 'miss
 let last = null;          // the last successful RunResult
 let charts = [];          // uPlot instances
 let chartKey = '';        // which solvers the charts were built for
-const state = { tariffEdits: new Map(), user: null };
+const state = { tariffEdits: new Map(), user: null, uploaded: null };   // uploaded: its file name
 
 class SettingsError extends Error {}
 
@@ -54,7 +54,7 @@ function numberField(id, label, { min = -Infinity, max = Infinity, minExclusive 
 }
 
 function forecastTariff(region) {
-  const aemo = sim.day(region, $('date').value).tariff;
+  const aemo = (state.uploaded ? sim.uploaded_day() : sim.day(region, $('date').value)).tariff;
   const mean = aemo.reduce((a, b) => a + b, 0) / aemo.length;
   const hour = (t) => t * 24 / INTERVALS;          // start of interval t
   const preset = $('preset').value;
@@ -82,6 +82,7 @@ function readOptions() {
   const options = {
     region: $('region').value,
     date: $('date').value,
+    uploaded: state.uploaded !== null,
     distribution: $('dist').value,
     envelope: field('envelope', 'Envelope'),
     seed: field('seed', 'Seed', { min: 0, max: Number.MAX_SAFE_INTEGER, integer: true }),
@@ -177,7 +178,7 @@ function buildCharts(result) {
         width: Math.max(280, box.clientWidth || 560), height: 210,
         cursor: { sync: { key: 'day' }, drag: { x: false, y: false } },
         scales: spec.yRange ? { x: { time: false }, y: { range: spec.yRange } } : { x: { time: false } },
-        axes: [{ label: 'hour (NEM time)' }, { size: 64 }],
+        axes: [{ label: 'time of day (NEM time)', values: (u, splits) => splits.map(clock) }, { size: 64 }],
         series: [{ label: 'hour' }, ...spec.lines.map((l) => l.series)],
       };
       const chart = new uPlot(opts, [x, ...spec.lines.map((l) => l.values)], box);
@@ -207,6 +208,12 @@ function attachEditing(chart, target, dt) {
   chart.over.addEventListener('pointerdown', (e) => { dragging = true; chart.over.setPointerCapture(e.pointerId); apply(e); scheduleRun(); });
   chart.over.addEventListener('pointermove', (e) => { if (dragging) { apply(e); scheduleRun(); } });
   chart.over.addEventListener('pointerup', () => { dragging = false; scheduleRun(); });
+}
+
+// Hours since midnight as clock time: 13.5 -> "13:30".
+function clock(hours) {
+  const minutes = Math.round(hours * 60);
+  return `${String(Math.floor(minutes / 60)).padStart(2, '0')}:${String(minutes % 60).padStart(2, '0')}`;
 }
 
 function fmt(v, digits) { return Number.isFinite(v) ? v.toFixed(digits) : '—'; }
@@ -328,7 +335,7 @@ function run() {
     return;
   }
   showMessage('');
-  $('split').textContent = last.split ? `${last.split} day` : '';
+  $('split').textContent = state.uploaded ? `your day: ${state.uploaded}` : (last.split ? `${last.split} day` : '');
   renderNote();
   renderTable(last);
   buildCharts(last);
@@ -338,6 +345,7 @@ function run() {
 
 // Whether the chosen day is loaded; if not, its month is fetched and the run comes after.
 function ensureMonthSync() {
+  if (state.uploaded) return true;
   const date = $('date').value;
   if (!date) { showMessage('Date: choose a day.'); return false; }
   if (date < catalog.first_day || date > catalog.last_day) {
@@ -388,6 +396,23 @@ function fillFromRule() {
   const power = numberField('power', 'Power (kW)');
   state.user = forecastTariff($('region').value).map((p) => (p <= low ? -power : p >= high ? power : 0));
   $('user-on').checked = true;
+}
+
+// The user's own day, in the CLI's day format; a bad file is refused by line and field and the
+// page keeps what it showed.
+async function uploadDay() {
+  const file = $('day-file').files[0];
+  if (!file) return;
+  try {
+    sim.load_day_csv(await file.text(), file.name);
+  } catch (e) {
+    showMessage(`Your day: ${String(e.message ?? e)}`);
+    return;
+  }
+  state.uploaded = file.name;
+  state.tariffEdits.clear();
+  $('day-clear').hidden = false;
+  run();
 }
 
 function download(name, text) {
@@ -456,7 +481,7 @@ async function main() {
   $('dist').value = 'uniform';
   applySettings(new URLSearchParams(location.hash.slice(1)));
   document.querySelectorAll('#settings select, #settings input').forEach((el) => {
-    if (!el.id.startsWith('tariff-') && !el.id.startsWith('rule-') && el.id !== 'exercise' && el.id !== 'export-solver') {
+    if (!el.id.startsWith('tariff-') && !el.id.startsWith('rule-') && el.id !== 'exercise' && el.id !== 'export-solver' && el.id !== 'day-file') {
       el.addEventListener('change', () => { if (['preset', 'region', 'date'].includes(el.id)) state.tariffEdits.clear(); scheduleRun(); });
     }
   });
@@ -472,6 +497,8 @@ async function main() {
   });
   $('user-clear').addEventListener('click', () => { state.user = new Array(INTERVALS).fill(0); run(); });
   $('export').addEventListener('click', exportCsv);
+  $('day-file').addEventListener('change', uploadDay);
+  $('day-clear').addEventListener('click', () => { state.uploaded = null; $('day-clear').hidden = true; $('day-file').value = ''; state.tariffEdits.clear(); run(); });
   $('share').addEventListener('click', async () => {
     try { await navigator.clipboard.writeText(location.href); showMessage(''); $('exercise-text').textContent = 'Link copied.'; }
     catch { $('exercise-text').textContent = location.href; }

@@ -152,3 +152,35 @@ test('a calendar day: its month is fetched, its split shown, its figures equal t
   await page.waitForFunction(() => document.getElementById('message').textContent.includes('outside the calendar'));
   assert.deepEqual(Object.keys(await kpi()), Object.keys(native));
 });
+
+test('a day uploaded as CSV is scored as the CLI scores it; a bad file is refused by line', async () => {
+  const dir = fs.mkdtempSync(path.join(os.tmpdir(), 'bess-e2e-day-'));
+  const good = path.join(dir, 'vic.csv');
+  execFileSync('cargo', ['run', '--release', '--quiet', '-p', 'bess-trainer', '--', 'scenario', '--region', 'VIC', '--dist', 'beta', '--seed', '7', '--out', good], { cwd: repo, stdio: ['ignore', 'ignore', 'inherit'] });
+  let n = await runs();
+  await page.fill('#date', '2023-06-13');   // the last test left a date outside the calendar
+  await page.press('#date', 'Tab');
+  await settle(n);
+  n = await runs();
+  await page.selectOption('#dist', 'none');
+  await settle(n);
+  n = await runs();
+  await page.setInputFiles('#day-file', good);
+  await settle(n);
+  assert.equal((await page.textContent('#split')).trim(), 'your day: vic.csv');
+  const shown = await kpi();
+  const native = nativeFigures(['--day', good]);
+  assert.deepEqual(Object.keys(shown), Object.keys(native));
+  for (const [solver, m] of Object.entries(native)) {
+    assert.ok(Math.abs(shown[solver].cost - m.cost) <= 1e-9 * Math.max(1, Math.abs(m.cost)), `${solver}: page ${shown[solver].cost} vs native ${m.cost}`);
+  }
+  // A file cut after 29 rows: refused, naming the line; the page keeps the day it showed.
+  const cut = path.join(dir, 'cut.csv');
+  fs.writeFileSync(cut, fs.readFileSync(good, 'utf8').split('\n').slice(0, 30).join('\n') + '\n');
+  await page.setInputFiles('#day-file', cut);
+  await page.waitForFunction(() => document.getElementById('message').textContent.includes('cut.csv, line 30'));
+  const figures = (table) => Object.fromEntries(Object.entries(table).map(([s, m]) => [s, { ...m, wall_time_ms: undefined }]));
+  assert.deepEqual(figures(await kpi()), figures(shown));
+  await page.click('#day-clear');
+  await page.waitForFunction(() => !document.getElementById('split').textContent.includes('your day'));
+});

@@ -32,6 +32,7 @@ pub fn golden_json((region, distribution, seed, date): Case) -> String {
     let mut options = RunOptions {
         region: region.into(),
         date: date.map(String::from),
+        uploaded: false,
         distribution,
         envelope: 0.1,
         seed,

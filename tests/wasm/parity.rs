@@ -35,6 +35,7 @@ fn bad_settings_come_back_as_errors() {
     let mut options = RunOptions {
         region: "SA".into(),
         date: None,
+        uploaded: false,
         distribution: Default::default(),
         envelope: 0.1,
         seed: 1,

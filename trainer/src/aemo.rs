@@ -292,14 +292,13 @@ impl AemoRows {
             let mut sum = (0.0, 0.0);
             for k in 1..=FIVE_MIN_PER_HALF_HOUR {
                 let end = start + jiff::Span::new().minutes((half_hour * 30 + k * 5) as i64);
-                sum = match self.lookup(
+                let (d, p) = self.lookup(
                     (&self.price_demand, &self.price_demand_problems),
                     region_id,
                     end,
                     "price-and-demand",
-                )? {
-                    (d, p) => (sum.0 + d, sum.1 + p),
-                };
+                )?;
+                sum = (sum.0 + d, sum.1 + p);
             }
             series.demand_mw.push(sum.0 / FIVE_MIN_PER_HALF_HOUR as f64);
             series.rrp.push(sum.1 / FIVE_MIN_PER_HALF_HOUR as f64);
@@ -513,7 +512,7 @@ fn read_inputs(request: &ImportRequest) -> Result<AemoRows> {
     Ok(rows)
 }
 
-fn file_name(p: &PathBuf) -> String {
+fn file_name(p: &Path) -> String {
     p.file_name().map_or_else(
         || p.display().to_string(),
         |n| n.to_string_lossy().into_owned(),
@@ -610,7 +609,7 @@ pub fn import_day(
             .price_demand
             .iter()
             .chain(&request.rooftop_pv)
-            .map(file_name)
+            .map(|p| file_name(p))
             .collect(),
         regions: manifest_regions,
     };
@@ -644,7 +643,7 @@ pub fn import_calendar(request: &ImportRequest, on_line: &mut dyn FnMut(String))
         trainer_version: env!("CARGO_PKG_VERSION").into(),
         time_convention: profiles::TIME_CONVENTION.into(),
         layout: "<REGION>/<YYYY-MM>.csv: date,interval,demand_kw,pv_kw,tariff,battery_cost, 48 rows a day".into(),
-        inputs: request.price_demand.iter().chain(&request.rooftop_pv).map(file_name).collect(),
+        inputs: request.price_demand.iter().chain(&request.rooftop_pv).map(|p| file_name(p)).collect(),
         regions: Vec::new(),
     };
     for &region in &request.regions {

@@ -39,6 +39,10 @@ pub struct RunOptions {
     /// than the paper's needs its month loaded first (`Simulator.load_month`).
     #[serde(default)]
     pub date: Option<String>,
+    /// Score the day the user uploaded (`Simulator.load_day_csv`) instead of an AEMO day; its
+    /// forecast is the day itself, and noise is drawn on it as on any day.
+    #[serde(default)]
+    pub uploaded: bool,
     #[serde(default)]
     pub distribution: Distribution,
     #[serde(default = "default_envelope")]
@@ -89,7 +93,7 @@ impl RunOptions {
     }
 
     fn on_paper_day(&self) -> bool {
-        self.date().is_ok_and(|d| d == calendar::PAPER_DAY)
+        !self.uploaded && self.date().is_ok_and(|d| d == calendar::PAPER_DAY)
     }
 }
 
@@ -156,6 +160,8 @@ pub fn parse_options(json: &str) -> Result<RunOptions, RunError> {
 #[derive(Default)]
 pub struct Policies {
     calendar: Calendar,
+    /// The user's own day (the CLI's day CSV), and the name it came under.
+    uploaded: Option<(String, Day)>,
     loaded: Vec<(String, Distribution, SacPolicy)>,
     adam: Vec<(String, Distribution, AdamScheduleFile<serde_json::Value>)>,
 }
@@ -181,6 +187,15 @@ impl Policies {
         self.loaded
             .push((manifest.region.to_ascii_uppercase(), distribution, policy));
         Ok(())
+    }
+
+    /// Take the user's day (the day CSV of `trainer scenario` and `evaluate --day`). A bad
+    /// file is an error naming its line and field, and the day loaded before stays.
+    pub fn load_day_csv(&mut self, text: &str, file: &str) -> Result<usize, RunError> {
+        let day = Day::from_csv_str(text, file)?;
+        let len = day.len();
+        self.uploaded = Some((file.to_string(), day));
+        Ok(len)
     }
 
     /// Load a region-month of the calendar (`calendar/<REGION>/<YYYY-MM>.csv`).
@@ -334,9 +349,15 @@ fn solver_run(run: &SolverDay) -> SolverRun {
 
 /// The forecast day `options` describe: the region's day (the paper's, compiled in, or a
 /// loaded calendar month's) with the page's tariff.
-fn nominal_day(options: &RunOptions, calendar: &Calendar) -> Result<Day, RunError> {
+fn nominal_day(options: &RunOptions, policies: &Policies) -> Result<Day, RunError> {
     let date = options.date()?;
-    let mut nominal = if date == calendar::PAPER_DAY {
+    let calendar = &policies.calendar;
+    let mut nominal = if options.uploaded {
+        let (_, day) = policies.uploaded.as_ref().ok_or_else(|| {
+            RunError::Date("no day has been uploaded (Simulator.load_day_csv)".into())
+        })?;
+        day.clone()
+    } else if date == calendar::PAPER_DAY {
         profile(&options.region)?
     } else {
         calendar
@@ -370,7 +391,7 @@ pub fn simulate(
 ) -> Result<RunResult, RunError> {
     options.system.validate()?;
     let noise = NoiseModel::new(options.distribution, options.envelope)?;
-    let nominal = nominal_day(options, &policies.calendar)?;
+    let nominal = nominal_day(options, policies)?;
     let scenario = Scenario::sample(&nominal, &noise, options.seed);
     let mut evaluation = Evaluation::standard();
     let mut sac_outside_training = false;
@@ -396,10 +417,18 @@ pub fn simulate(
     }
     let scored: ScoredDay = evaluation.score(&scenario, &options.system, clock)?;
     let date = options.date()?;
+    let uploaded = options
+        .uploaded
+        .then(|| policies.uploaded.as_ref().map(|(f, _)| f.clone()))
+        .flatten();
     Ok(RunResult {
         region: options.region.to_ascii_uppercase(),
-        date: date.to_string(),
-        split: Split::of(date),
+        date: uploaded.clone().unwrap_or_else(|| date.to_string()),
+        split: if uploaded.is_some() {
+            None
+        } else {
+            Split::of(date)
+        },
         dt_h: scenario.dt_h(),
         entropy_bits: scenario.entropy_bits,
         nominal: scenario.nominal,
@@ -534,6 +563,12 @@ impl Simulator {
             .map_err(js_error)
     }
 
+    /// Take the user's own day (the day CSV format); returns its number of intervals. A bad
+    /// file is an `Error` naming the line and field; the day loaded before stays.
+    pub fn load_day_csv(&mut self, text: &str, file: &str) -> Result<usize, JsValue> {
+        self.policies.load_day_csv(text, file).map_err(js_error)
+    }
+
     /// Load a region-month of the calendar (`calendar/<REGION>/<YYYY-MM>.csv`); returns its
     /// number of days.
     pub fn load_month(
@@ -566,7 +601,7 @@ impl Simulator {
         let options =
             parse_options(&serde_json::json!({ "region": region, "date": date }).to_string())
                 .map_err(js_error)?;
-        to_js(&nominal_day(&options, &self.policies.calendar).map_err(js_error)?)
+        to_js(&nominal_day(&options, &self.policies).map_err(js_error)?)
     }
 
     /// Run every solver (and the user's schedule, if given) on the day `options` describes.
@@ -633,7 +668,7 @@ impl Simulator {
         let options = options_from_js(&options)?;
         let noise = NoiseModel::new(options.distribution, options.envelope)
             .map_err(|e| js_error(e.into()))?;
-        let nominal = nominal_day(&options, &self.policies.calendar).map_err(js_error)?;
+        let nominal = nominal_day(&options, &self.policies).map_err(js_error)?;
         Ok(Scenario::sample(&nominal, &noise, options.seed)
             .realised
             .to_csv_string())
@@ -684,6 +719,41 @@ mod tests {
         options.region = "WA".into();
         let err = simulate(&options, &Policies::default(), &|| 0.0).unwrap_err();
         assert_eq!(err.field().as_deref(), Some("region"));
+    }
+
+    #[test]
+    fn an_uploaded_day_is_scored_and_a_bad_one_is_refused_by_line() {
+        let mut policies = Policies::default();
+        let mut options =
+            parse_options(r#"{"region": "NSW", "uploaded": true, "distribution": "none"}"#)
+                .unwrap();
+        assert!(
+            simulate(&options, &policies, &|| 0.0).is_err(),
+            "nothing uploaded yet"
+        );
+        let day = profile("SA").unwrap().to_csv_string();
+        assert_eq!(policies.load_day_csv(&day, "mine.csv").unwrap(), 48);
+        let result = simulate(&options, &policies, &|| 0.0).unwrap();
+        assert_eq!((result.date.as_str(), result.split), ("mine.csv", None));
+        assert_eq!(result.nominal, profile("SA").unwrap());
+        let cut: String = day.lines().take(30).map(|l| format!("{l}\n")).collect();
+        let err = policies
+            .load_day_csv(&cut, "cut.csv")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("cut.csv, line 30"), "{err}");
+        let bad = day.replacen("\n5,", "\n5,x", 1);
+        let err = policies
+            .load_day_csv(&bad, "bad.csv")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("bad.csv, line 7: demand_kw"), "{err}");
+        // The good day stays.
+        options.seed = 1;
+        assert_eq!(
+            simulate(&options, &policies, &|| 0.0).unwrap().date,
+            "mine.csv"
+        );
     }
 
     #[test]
