@@ -90,8 +90,8 @@ fn evaluate_writes_csv_for_several_pairs() {
     let out = trainer(&[&args[..], &["--policies", no_policies.to_str().unwrap()]].concat());
     assert!(out.status.success(), "{}", stderr(&out));
     let text = std::fs::read_to_string(&csv).unwrap();
-    // Header + 2 regions × 2 distributions × 4 solvers (no policies: no SAC).
-    assert_eq!(text.lines().count(), 1 + 16, "{text}");
+    // Header + 2 regions × 2 distributions × 5 solvers (no policies: no SAC).
+    assert_eq!(text.lines().count(), 1 + 20, "{text}");
     assert!(
         text.lines()
             .nth(1)
