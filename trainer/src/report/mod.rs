@@ -43,6 +43,17 @@ pub struct ReportSettings {
     pub envelope: f64,
 }
 
+/// What every evaluating section reads: where the days and policies are, the held-out
+/// settings, the battery and grid, and where the plots go.
+struct Inputs<'a> {
+    data: &'a Path,
+    date: &'a str,
+    policies: &'a Path,
+    settings: &'a ReportSettings,
+    system: SystemConfig,
+    plot_dir: std::path::PathBuf,
+}
+
 /// How one shipped policy was trained, from its manifest.
 struct TrainingRow {
     stem: String,
@@ -186,14 +197,16 @@ struct HeldOut {
 }
 
 /// Every pair on the held-out days, and each region's day and learning-curve plots.
-fn held_out(
-    data: &Path,
-    date: &str,
-    policies: &Path,
-    settings: &ReportSettings,
-    system: &SystemConfig,
-    plot_dir: &Path,
-) -> Result<HeldOut> {
+fn held_out(inputs: &Inputs<'_>) -> Result<HeldOut> {
+    let Inputs {
+        data,
+        date,
+        policies,
+        settings,
+        system,
+        plot_dir,
+        ..
+    } = inputs;
     let (mut reports, mut adam_reports) = (Vec::new(), Vec::new());
     for (region, _) in crate::aemo::REGIONS {
         let nominal = profiles::load(data, date, region)?;
@@ -306,14 +319,15 @@ struct VariantRow {
 
 /// Every policy under `policies/<group>/<folder>/`, so the report can say how much of a pair's
 /// gap one setting explains.
-fn variant_rows(
-    data: &Path,
-    date: &str,
-    policies: &Path,
-    group: &str,
-    settings: &ReportSettings,
-    system: &SystemConfig,
-) -> Result<Vec<VariantRow>> {
+fn variant_rows(inputs: &Inputs<'_>, group: &str) -> Result<Vec<VariantRow>> {
+    let Inputs {
+        data,
+        date,
+        policies,
+        settings,
+        system,
+        ..
+    } = inputs;
     let dir = policies.join(group);
     let mut folders: Vec<_> = match std::fs::read_dir(&dir) {
         Ok(entries) => entries
@@ -558,14 +572,16 @@ struct LabelledSummary {
 
 /// Reward and action modes compared on NSW/uniform: the shipped NSW/uniform policy (savings
 /// reward) and every run under `policies/ablation/`, on the held-out days, with their curves.
-fn reward_modes(
-    data: &Path,
-    date: &str,
-    policies: &Path,
-    settings: &ReportSettings,
-    system: &SystemConfig,
-    plot_dir: &Path,
-) -> Result<Vec<LabelledSummary>> {
+fn reward_modes(inputs: &Inputs<'_>) -> Result<Vec<LabelledSummary>> {
+    let Inputs {
+        data,
+        date,
+        policies,
+        settings,
+        system,
+        plot_dir,
+        ..
+    } = inputs;
     let ablation_dir = policies.join("ablation");
     if !ablation_dir.is_dir() {
         return Ok(Vec::new());
@@ -1070,16 +1086,23 @@ pub fn write(
     settings: &ReportSettings,
     command: &str,
 ) -> Result<()> {
-    let system = SystemConfig::default();
-    let plot_dir = policies.join("plots");
-    std::fs::create_dir_all(&plot_dir)
+    let inputs = Inputs {
+        data,
+        date,
+        policies,
+        settings,
+        system: SystemConfig::default(),
+        plot_dir: policies.join("plots"),
+    };
+    let plot_dir = &inputs.plot_dir;
+    std::fs::create_dir_all(plot_dir)
         .with_context(|| format!("cannot create {}", plot_dir.display()))?;
-    let held_out = held_out(data, date, policies, settings, &system, &plot_dir)?;
-    let ablation = reward_modes(data, date, policies, settings, &system, &plot_dir)?;
+    let held_out = held_out(&inputs)?;
+    let ablation = reward_modes(&inputs)?;
     let trained = training_rows(policies)?;
-    let seeds = variant_rows(data, date, policies, "seeds", settings, &system)?;
-    let mappings = variant_rows(data, date, policies, "mapping", settings, &system)?;
-    let calendar = calendar_regions(data, &system)?;
+    let seeds = variant_rows(&inputs, "seeds")?;
+    let mappings = variant_rows(&inputs, "mapping")?;
+    let calendar = calendar_regions(data, &inputs.system)?;
 
     let mut md = String::new();
     header_section(&mut md, command, settings);
@@ -1104,7 +1127,7 @@ pub fn write(
     );
     reward_modes_section(&mut md, &ablation);
     adam_section(&mut md, &held_out, &trained, settings);
-    calendar_section(&mut md, &calendar, &plot_dir)?;
+    calendar_section(&mut md, &calendar, plot_dir)?;
     experiments_section(&mut md, policies)?;
     every_pair_section(&mut md, &held_out.reports);
     plots_section(&mut md);
