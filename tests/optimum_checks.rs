@@ -3,10 +3,10 @@
 
 use bess_core::baselines::{DayAhead, GridOnly, PriceRule};
 use bess_core::metrics::DayMetrics;
-use bess_core::optimum::{self, Optimum};
-use bess_core::solver::{Controller, run_day};
-use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
-use bess_tests::{REGIONS, dp_optimum, profile};
+use bess_core::optimum::{self, Optimum, milp};
+use bess_core::solver::{Controller, DecisionContext, run_day};
+use bess_core::{Day, Distribution, NoiseModel, Scenario, SetPoint, Solver, SystemConfig};
+use bess_tests::{REGIONS, calendar_days, dp_optimum, profile};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -42,6 +42,39 @@ fn random_tiny_day(
     Day::new(24.0 / len as f64, demand, pv, tariff, battery_cost, "tiny").unwrap()
 }
 
+/// A quarter-hourly tiny day whose every energy move is a whole kWh (powers in multiples of
+/// 4 kW): surpluses beyond the battery's power, demand beyond grid plus battery, and tariffs from
+/// below the market floor to above the unserved price. Forced moves only in the first half, so
+/// the window and end target stay reachable.
+fn random_extreme_day(rng: &mut ChaCha8Rng, len: usize) -> Day {
+    let mut required = Vec::with_capacity(len);
+    for t in 0..len {
+        let kind = rng.random_range(0..if t < len / 2 { 5 } else { 3 });
+        let r: i32 = match kind {
+            0 => rng.random_range(-10..0),    // a surplus the battery can take
+            1 | 2 => rng.random_range(0..50), // within the grid limit
+            3 => rng.random_range(-20..-10),  // a surplus beyond its power: curtailment
+            _ => rng.random_range(61..70),    // beyond grid and battery: unserved
+        };
+        required.push(4.0 * f64::from(r));
+    }
+    let demand: Vec<f64> = required.iter().map(|r| r.max(0.0) + 20.0).collect();
+    let pv = demand.iter().zip(&required).map(|(d, r)| d - r).collect();
+    let tariff = (0..len).map(|_| rng.random_range(-1.2..15.0)).collect();
+    let battery_cost = (0..len).map(|_| rng.random_range(0.0..0.05)).collect();
+    let mut day = Day::new(
+        24.0 / len as f64,
+        demand,
+        pv,
+        tariff,
+        battery_cost,
+        "extreme",
+    )
+    .unwrap();
+    day.dt_h = 0.25;
+    day
+}
+
 fn replay_cost(system: &SystemConfig, day: &Day) -> (f64, f64) {
     let scenario = Scenario::from_realised(day.clone());
     let trace = run_day(&mut Optimum::default(), &scenario, system).unwrap();
@@ -65,6 +98,76 @@ fn lossless_optimum_equals_the_dynamic_program_exactly() {
             lp.cost
         );
     }
+}
+
+#[test]
+fn optimum_equals_the_physics_dp_on_curtailment_unserved_and_spike_days() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let system = SystemConfig {
+        soc_initial: 0.5,
+        ..tiny_system(1.0)
+    };
+    let mut checked = 0;
+    for case in 0..60 {
+        let day = random_extreme_day(&mut rng, 6);
+        let solution = optimum::solve(&system, &day).unwrap();
+        let (replayed, soc_end) = replay_cost(&system, &day);
+        let unserved_cost = optimum::UNSERVED_PRICE * solution.unserved_kwh;
+        assert!(
+            (replayed - solution.cost).abs() < 1e-6,
+            "case {case}: replay {replayed} vs objective {}",
+            solution.cost
+        );
+        let dp = dp_optimum(&system, &day, 100);
+        if dp.is_finite() {
+            // Every state and forced move lies on the 1 kWh grid: the DP is exact here.
+            checked += 1;
+            assert!(
+                (solution.cost + unserved_cost - dp).abs() < 1e-6,
+                "case {case}: optimum {} + unserved {unserved_cost} vs DP {dp}",
+                solution.cost
+            );
+            assert!(
+                system.meets_end_target(soc_end),
+                "case {case}: end SOC {soc_end}"
+            );
+        }
+    }
+    assert!(
+        checked >= 40,
+        "only {checked} of 60 days had a feasible window"
+    );
+}
+
+#[test]
+fn optimum_equals_the_milp_on_negative_price_days() {
+    // Lossy, with PV surpluses the battery can take: the MILP needs binaries where charging
+    // and discharging at once would pay, the DP is exact everywhere. From half full, so the
+    // battery is never forced to its ceiling (where the MILP may curtail short of full
+    // charge, which the environment cannot: see `milp`).
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let system = SystemConfig {
+        soc_initial: 0.5,
+        ..tiny_system(0.9)
+    };
+    let mut with_binaries = 0;
+    for case in 0..40 {
+        let mut day = random_tiny_day(&mut rng, 6, true, 0.0);
+        day.dt_h = 1.0;
+        for t in (case % 2..6).step_by(3) {
+            day.pv_kw[t] = day.demand_kw[t] + rng.random_range(0.0..30.0);
+        }
+        let dp = optimum::solve(&system, &day).unwrap();
+        let reference = milp::solve(&system, &day).unwrap();
+        with_binaries += usize::from(reference.schedule.report.nonconvex_intervals > 0);
+        assert!(
+            (dp.cost - reference.cost).abs() < 1e-6,
+            "case {case}: DP {} vs MILP {}",
+            dp.cost,
+            reference.cost
+        );
+    }
+    assert!(with_binaries >= 10, "{with_binaries} days needed binaries");
 }
 
 #[test]
@@ -110,7 +213,7 @@ fn negative_prices_need_binaries_and_the_answer_stays_executable() {
     )
     .unwrap();
     let solution = optimum::solve(&system, &day).unwrap();
-    assert!(solution.schedule.report.used_integer_variables);
+    assert!(solution.schedule.report.nonconvex_intervals > 0);
     let dp = dp_optimum(&system, &day, 1000);
     assert!(
         solution.cost <= dp + 1e-6 && dp - solution.cost < 0.5,
@@ -241,6 +344,108 @@ fn mpc_lies_between_the_optimum_and_grid_only() {
                     );
                 }
             }
+        }
+    }
+}
+
+/// A schedule replayed as given.
+struct Replay(Vec<SetPoint>);
+
+impl Controller for Replay {
+    fn solver(&self) -> Solver {
+        Solver::User
+    }
+
+    fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
+        self.0[ctx.t]
+    }
+}
+
+/// On real days: equal to the MILP wherever the MILP's model is the environment's (every
+/// tenth day; prices below `UNSERVED_PRICE`), and on price-spike days, where the MILP sheds
+/// demand by choice and the environment serves it, below the MILP schedule's own replay.
+#[test]
+fn optimum_equals_the_milp_on_calendar_days_and_beats_it_on_spike_days() {
+    let system = SystemConfig::default();
+    let (mut compared, mut spikes) = (0, 0);
+    for region in REGIONS {
+        for (k, (date, day)) in calendar_days(region).into_iter().enumerate() {
+            let spike = day.tariff.iter().any(|&p| p > optimum::UNSERVED_PRICE);
+            if !spike && k % 10 != 0 {
+                continue;
+            }
+            let dp = optimum::solve(&system, &day).unwrap();
+            let reference = milp::solve(&system, &day).unwrap();
+            let at = format!("{region} {date}");
+            if spike {
+                spikes += 1;
+                let scenario = Scenario::from_realised(day.clone());
+                let replay = run_day(
+                    &mut Replay(reference.schedule.set_points),
+                    &scenario,
+                    &system,
+                )
+                .unwrap()
+                .total_cost();
+                assert!(
+                    dp.cost <= replay + 1e-6,
+                    "{at}: DP {} above the MILP's replay {replay}",
+                    dp.cost
+                );
+                assert!(
+                    dp.unserved_kwh < 1e-9,
+                    "{at}: the DP shed {} kWh",
+                    dp.unserved_kwh
+                );
+            } else {
+                compared += 1;
+                assert!(
+                    (dp.cost - reference.cost).abs() <= 1e-6 * reference.cost.abs().max(1.0),
+                    "{at}: DP {} vs MILP {}",
+                    dp.cost,
+                    reference.cost
+                );
+            }
+            let (replayed, _) = replay_cost(&system, &day);
+            assert!(
+                (replayed - dp.cost).abs() <= 1e-6 * dp.cost.abs().max(1.0),
+                "{at}: replay {replayed} vs {}",
+                dp.cost
+            );
+        }
+    }
+    assert!(
+        compared > 400 && spikes > 20,
+        "{compared} days compared, {spikes} spike days"
+    );
+}
+
+/// The stress cases: the market floor (-1 $/kWh) for the first 24 intervals, and all
+/// day, in every region. Exact and executable, and no dearer than the physics DP on a
+/// 50 kWh grid (a subset of the schedules), which it must come close to.
+#[test]
+fn optimum_at_the_market_floor_is_executable_and_beats_a_grid_search() {
+    let system = SystemConfig::default();
+    for region in REGIONS {
+        for floor_until in [24, 48] {
+            let mut day = profile(region);
+            day.tariff[..floor_until].fill(-1.0);
+            let solution = optimum::solve(&system, &day).unwrap();
+            assert!(solution.schedule.report.nonconvex_intervals >= floor_until);
+            let (replayed, soc_end) = replay_cost(&system, &day);
+            let at = format!("{region}, floor for {floor_until} intervals");
+            assert!(
+                (replayed - solution.cost).abs() < 1e-6 * solution.cost.abs(),
+                "{at}: replay {replayed} vs {}",
+                solution.cost
+            );
+            assert!(system.meets_end_target(soc_end), "{at}: end SOC {soc_end}");
+            let grid = dp_optimum(&system, &day, 400);
+            assert!(
+                solution.cost <= grid + 1e-6 && grid - solution.cost < 0.01 * solution.cost.abs(),
+                "{at}: optimum {} vs grid search {grid}",
+                solution.cost
+            );
         }
     }
 }

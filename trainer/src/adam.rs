@@ -266,7 +266,7 @@ pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Resul
         status,
         objective: history.last().copied(),
         iterations: epochs,
-        used_integer_variables: false,
+        nonconvex_intervals: 0,
     };
     Ok(AdamSolution {
         schedule: Schedule {

@@ -39,6 +39,19 @@ pub struct BenchArgs {
     /// Adam reference days per region (uniform noise, seeds 1..=N), every region.
     #[arg(long, default_value_t = 5)]
     adam_days: u64,
+    /// Which parts to run (default: all), e.g. `--only optimum,calendar`.
+    #[arg(long, value_enum, value_delimiter = ',')]
+    only: Vec<Section>,
+}
+
+/// The parts of `bench`, each printing its own lines.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Section {
+    Environment,
+    Sac,
+    Adam,
+    Optimum,
+    Calendar,
 }
 
 fn percentile_ms(samples: &mut [f64], q: f64) -> f64 {
@@ -49,11 +62,23 @@ fn percentile_ms(samples: &mut [f64], q: f64) -> f64 {
 pub fn run(args: BenchArgs) -> Result<()> {
     let profile = profiles::load(&args.data, &args.date, &args.region)?;
     println!("bench: region {} {}, one thread", args.region, args.date);
-    environment(&args, &profile)?;
-    sac_training(&args, &profile)?;
-    adam_reference(&args)?;
-    optimum(&args, &profile)?;
-    calendar_optimum(&args)
+    let wanted = |section| args.only.is_empty() || args.only.contains(&section);
+    if wanted(Section::Environment) {
+        environment(&args, &profile)?;
+    }
+    if wanted(Section::Sac) {
+        sac_training(&args, &profile)?;
+    }
+    if wanted(Section::Adam) {
+        adam_reference(&args)?;
+    }
+    if wanted(Section::Optimum) {
+        optimum(&args, &profile)?;
+    }
+    if wanted(Section::Calendar) {
+        calendar_optimum(&args)?;
+    }
+    Ok(())
 }
 
 /// The optimum on every day of the calendar (the forecast days, five regions): median, p99
@@ -75,7 +100,7 @@ fn calendar_optimum(args: &BenchArgs) -> Result<()> {
             let start = Instant::now();
             let solution = optimum::solve(&system, &day)?;
             let seconds = start.elapsed().as_secs_f64();
-            with_binaries += usize::from(solution.schedule.report.used_integer_variables);
+            with_binaries += usize::from(solution.schedule.report.nonconvex_intervals > 0);
             if seconds > slowest.0 {
                 slowest = (seconds, format!("{region} {date}"));
             }
@@ -267,7 +292,8 @@ fn optimum(args: &BenchArgs, profile: &Day) -> Result<()> {
                     optimum::solve(&system, &day)?
                         .schedule
                         .report
-                        .used_integer_variables,
+                        .nonconvex_intervals
+                        > 0,
                 );
             }
         }
@@ -286,7 +312,7 @@ fn optimum(args: &BenchArgs, profile: &Day) -> Result<()> {
         let start = Instant::now();
         let solution = optimum::solve(&system, &day)?;
         milp_times.push(start.elapsed().as_secs_f64());
-        binaries_used += usize::from(solution.schedule.report.used_integer_variables);
+        binaries_used += usize::from(solution.schedule.report.nonconvex_intervals > 0);
     }
     println!(
         "optimum MILP case (tariff -1 $/kWh 00:00-08:00), {} days, {} needed binaries: median {:.2} ms, p90 {:.2} ms",

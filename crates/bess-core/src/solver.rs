@@ -141,8 +141,10 @@ pub struct PlanReport {
     /// The solver's own objective ($ for the optimum), where it has one.
     pub objective: Option<f64>,
     pub iterations: u64,
-    /// True when the optimum needed one binary per interval (no simultaneous charge and discharge).
-    pub used_integer_variables: bool,
+    /// The optimum's intervals where charging and discharging at once would have paid (deep
+    /// negative prices): an LP needs a binary for each; the DP handles them exactly.
+    #[serde(default)]
+    pub nonconvex_intervals: usize,
 }
 
 /// A planner's output: set points for every interval plus how it got them.

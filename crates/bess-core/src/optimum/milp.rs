@@ -1,70 +1,34 @@
-//! The perfect-foresight optimum of the true cost (SPEC §4.3), as an LP solved by microlp,
-//! made a MILP only where the LP's answer is one the environment could not execute.
+//! The optimum as an LP solved by microlp, made a MILP only where the LP's answer is one the
+//! environment could not execute: the independent solve the exact DP (`dp.rs`) is checked
+//! against in tests and timed against in `bench`. Exponential at worst (the market floor for
+//! hours needs a binary an interval), which is why `optimum::solve` is the DP.
 //!
 //! Variables per interval `t`: grid `g`, charge `ch`, discharge `dis`, curtailed PV `cur`,
 //! unserved demand `uns` (kW, all >= 0) and stored energy `e[t+1]` (kWh; kWh rather than SOC
 //! keeps the coefficients within microlp's recommended range).
 //! - balance: `g + dis - ch - cur + uns = demand~ - pv~`
 //! - dynamics: `e[t+1] = e[t] + dt (eta_c ch - dis / eta_d)`
-//! - soft SOC window and day's-end target as hard bounds on `e` (relaxed only where the
-//!   initial SOC makes them unreachable, see `soc_bounds`)
+//! - the DP's `energy_bounds` on `e` (the soft window and day's-end target, relaxed only to
+//!   what is reachable)
 //! - `cur <= max(0, pv~ - demand~)`; `uns` priced at `UNSERVED_PRICE`
 //!
 //! Executability: the environment has one battery power per interval and curtails PV only
 //! when the grid is at zero and the battery charges at full power. Where the LP charges and
 //! discharges at once (it can pay to waste energy at negative prices), a binary in that
 //! interval forbids it; in an interval with a PV surplus, a binary makes curtailment imply `g = 0`
-//! and `ch = P`. The schedule's replay cost then equals the objective (tested).
+//! and `ch = P`. Two things the environment does not allow stay open to this model, so it
+//! equals the DP only on days without them: unserved demand by choice (it pays above
+//! `UNSERVED_PRICE`), and curtailing short of full charge where the SOC ceiling binds.
 
+use super::moves::Moves;
+use super::{OptimumSolution, UNSERVED_PRICE, dp};
 use crate::config::SystemConfig;
-use crate::scenario::{Day, Scenario};
-use crate::solver::{
-    Controller, DecisionContext, PlanReport, Schedule, SetPoint, Solver, SolverError, SolverStatus,
-};
+use crate::scenario::Day;
+use crate::solver::{PlanReport, Schedule, SetPoint, Solver, SolverError, SolverStatus};
 use microlp::{ComparisonOp, OptimizationDirection, Problem, Variable};
 
-/// Value of lost load, $/kWh (SPEC §4.3): keeps the LP feasible on any day.
-pub const UNSERVED_PRICE: f64 = 10.0;
 /// Below this (kW) a charge or discharge is solver round-off, not a decision.
 const ACTIVE_KW: f64 = 1e-6;
-
-/// The optimum's result: the schedule plus the LP's own view of the day.
-#[derive(Clone, Debug, PartialEq)]
-pub struct OptimumSolution {
-    pub schedule: Schedule,
-    /// Stored energy at every interval boundary (kWh), `T + 1` values.
-    pub energy_kwh: Vec<f64>,
-    /// Unserved energy the LP chose (kWh); 0 on every feasible day.
-    pub unserved_kwh: f64,
-    /// True money (grid + wear), $: the objective without the unserved-energy price.
-    pub cost: f64,
-}
-
-/// Per-boundary SOC bounds `(lo, hi)` for `t = 1..=T`: the soft window and the end target,
-/// each relaxed to what is reachable from the initial SOC when it starts outside them.
-pub fn soc_bounds(system: &SystemConfig, day: &Day) -> Vec<(f64, f64)> {
-    let e = system.capacity_kwh;
-    let (mut reach_lo, mut reach_hi) = (system.soc_initial, system.soc_initial);
-    let mut bounds = Vec::with_capacity(day.len());
-    for t in 0..day.len() {
-        let dt = day.dt_h;
-        // Fastest discharge is limited by what the district can absorb (no export);
-        // fastest charge by the grid limit plus PV.
-        let discharge = system.battery_power_kw.min(day.required_kw(t).max(0.0));
-        let charge = system
-            .battery_power_kw
-            .min(system.grid_max_kw + day.pv_kw[t]);
-        reach_lo = (reach_lo - dt * discharge / system.eta_discharge / e).max(0.0);
-        reach_hi = (reach_hi + dt * system.eta_charge * charge / e).min(1.0);
-        let mut lo = system.soc_soft_min.min(reach_hi);
-        let hi = system.soc_soft_max.max(reach_lo);
-        if t + 1 == day.len() {
-            lo = lo.max(system.soc_end_target.min(reach_hi));
-        }
-        bounds.push((lo, hi.max(lo)));
-    }
-    bounds
-}
 
 struct Model {
     problem: Problem,
@@ -81,7 +45,8 @@ fn build(system: &SystemConfig, day: &Day, exclusive: &[bool], strict_curtailmen
     let e_cap = system.capacity_kwh;
     let p_max = system.battery_power_kw;
     let mut problem = Problem::new(OptimizationDirection::Minimize);
-    let bounds = soc_bounds(system, day);
+    let moves: Vec<Moves> = (0..day.len()).map(|t| Moves::of(system, day, t)).collect();
+    let bounds = dp::energy_bounds(system, day, &moves);
     let (mut grid, mut charge, mut discharge, mut unserved, mut energy) =
         (vec![], vec![], vec![], vec![], vec![]);
     for t in 0..day.len() {
@@ -92,8 +57,7 @@ fn build(system: &SystemConfig, day: &Day, exclusive: &[bool], strict_curtailmen
         let dis = problem.add_var(dt * day.battery_cost[t], (0.0, p_max));
         let cur = problem.add_var(0.0, (0.0, surplus));
         let uns = problem.add_var(dt * UNSERVED_PRICE, (0.0, day.demand_kw[t]));
-        let (lo, hi) = bounds[t];
-        let e_next = problem.add_var(0.0, (lo * e_cap, hi * e_cap));
+        let e_next = problem.add_var(0.0, bounds[t]);
         problem.add_constraint(
             [(g, 1.0), (dis, 1.0), (ch, -1.0), (cur, -1.0), (uns, 1.0)],
             ComparisonOp::Eq,
@@ -155,7 +119,7 @@ fn solve_model(model: &Model) -> Result<microlp::Solution, String> {
         .map_err(|_| "stopped before a usable solution".to_string())
 }
 
-/// Solve the optimum for `day` (the realised day: perfect foresight).
+/// The MILP optimum of `day` (the realised day: perfect foresight).
 pub fn solve(system: &SystemConfig, day: &Day) -> Result<OptimumSolution, SolverError> {
     let fail = |message: String| SolverError::Failed {
         solver: Solver::Optimum,
@@ -199,6 +163,7 @@ pub fn solve(system: &SystemConfig, day: &Day) -> Result<OptimumSolution, Solver
         }
     };
 
+    let exclusive_count = exclusive.iter().filter(|&&x| x).count();
     let dt = day.dt_h;
     let mut set_points = Vec::with_capacity(day.len());
     let mut energy_kwh = vec![system.soc_initial * system.capacity_kwh];
@@ -221,7 +186,7 @@ pub fn solve(system: &SystemConfig, day: &Day) -> Result<OptimumSolution, Solver
         },
         objective: Some(cost),
         iterations: solution.stats().lp_iterations,
-        used_integer_variables: model.problem.has_integer_vars(),
+        nonconvex_intervals: exclusive_count,
     };
     Ok(OptimumSolution {
         schedule: Schedule { set_points, report },
@@ -229,30 +194,4 @@ pub fn solve(system: &SystemConfig, day: &Day) -> Result<OptimumSolution, Solver
         unserved_kwh,
         cost,
     })
-}
-
-/// The optimum as a controller: solves the realised day, replays both powers.
-#[derive(Default)]
-pub struct Optimum {
-    plan: Vec<SetPoint>,
-}
-
-impl Controller for Optimum {
-    fn solver(&self) -> Solver {
-        Solver::Optimum
-    }
-
-    fn begin_day(
-        &mut self,
-        scenario: &Scenario,
-        system: &SystemConfig,
-    ) -> Result<PlanReport, SolverError> {
-        let solution = solve(system, &scenario.realised)?;
-        self.plan = solution.schedule.set_points;
-        Ok(solution.schedule.report)
-    }
-
-    fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
-        self.plan[ctx.t]
-    }
 }
