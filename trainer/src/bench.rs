@@ -39,6 +39,10 @@ pub struct BenchArgs {
     /// Adam reference days per region (uniform noise, seeds 1..=N), every region.
     #[arg(long, default_value_t = 5)]
     adam_days: u64,
+    /// Days for the calendar section (`FROM..TO`, `YYYY-MM`, `train`, `validation`, `test`;
+    /// default: the whole calendar).
+    #[arg(long)]
+    dates: Option<String>,
     /// Which parts to run (default: all), e.g. `--only optimum,calendar`.
     #[arg(long, value_enum, value_delimiter = ',')]
     only: Vec<Section>,
@@ -81,26 +85,28 @@ pub fn run(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// The optimum on every day of the calendar (the forecast days, five regions): median, p99
-/// and worst solve time, how many needed binaries, and the slowest day.
+/// The optimum on every day of `--dates` (default: the whole calendar; forecast days, five
+/// regions): median, p99 and worst solve time, how many days had non-convex intervals, and
+/// the slowest day.
 fn calendar_optimum(args: &BenchArgs) -> Result<()> {
     let system = SystemConfig::default();
     let days = profiles::Days::new(&args.data);
+    let dates = match &args.dates {
+        Some(arg) => profiles::dates(arg)?,
+        None => bess_core::calendar::days_between(
+            bess_core::calendar::FIRST_DAY,
+            bess_core::calendar::LAST_DAY,
+        ),
+    };
     let mut times = Vec::new();
-    let (mut with_binaries, mut slowest) = (0, (0.0, String::new()));
-    let dates = bess_core::calendar::days_between(
-        bess_core::calendar::FIRST_DAY,
-        bess_core::calendar::LAST_DAY,
-    );
+    let (mut nonconvex, mut slowest) = (0, (0.0, String::new()));
     for (region, _) in crate::aemo::REGIONS {
         for date in &dates {
             let Ok(day) = days.day(region, &date.to_string()) else {
                 continue; // left out at import
             };
-            let start = Instant::now();
-            let solution = optimum::solve(&system, &day)?;
-            let seconds = start.elapsed().as_secs_f64();
-            with_binaries += usize::from(solution.schedule.report.nonconvex_intervals > 0);
+            let (solution, seconds) = timed(|| optimum::solve(&system, &day))?;
+            nonconvex += usize::from(solution.schedule.report.nonconvex_intervals > 0);
             if seconds > slowest.0 {
                 slowest = (seconds, format!("{region} {date}"));
             }
@@ -115,14 +121,23 @@ fn calendar_optimum(args: &BenchArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "optimum on every calendar day ({} region-days, forecast): median {:.2} ms, p99 {:.2} ms, worst {:.2} ms ({}), {with_binaries} needed binaries",
+        "optimum (DP) on {} calendar region-days ({} to {}, forecast): median {:.2} ms, p99 {:.2} ms, worst {:.2} ms ({}); {nonconvex} days with non-convex intervals",
         times.len(),
+        dates[0],
+        dates[dates.len() - 1],
         percentile_ms(&mut times, 0.5),
         percentile_ms(&mut times, 0.99),
         1e3 * slowest.0,
         slowest.1
     );
     Ok(())
+}
+
+/// `f`'s result and its wall time, s.
+fn timed<T>(f: impl FnOnce() -> Result<T, bess_core::solver::SolverError>) -> Result<(T, f64)> {
+    let start = Instant::now();
+    let out = f()?;
+    Ok((out, start.elapsed().as_secs_f64()))
 }
 
 /// Environment steps/s in the SPEC's two pairings of modes and the shipped recipe's.
@@ -242,28 +257,75 @@ fn adam_reference(args: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// The optimum's solve times (LP, the MILP stress case), how often binaries are needed, and
-/// a whole day scored through `Evaluation`.
+/// The optimum's solve times (the DP beside the MILP it replaced, on seeded days and on the
+/// market-floor stress cases), MPC's day, and a whole day scored through `Evaluation`.
 fn optimum(args: &BenchArgs, profile: &Day) -> Result<()> {
     let system = SystemConfig::default();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1)?;
-    let mut times = Vec::new();
+    let seeded = |seed| bess_core::Scenario::sample(profile, &noise, seed).realised;
+    let (mut dp_times, mut milp_times) = (Vec::new(), Vec::new());
     for seed in 0..args.solves {
-        let day = bess_core::Scenario::sample(profile, &noise, seed).realised;
-        let start = Instant::now();
-        let solution = optimum::solve(&system, &day)?;
-        times.push(start.elapsed().as_secs_f64());
-        black_box(solution);
+        let day = seeded(seed);
+        dp_times.push(timed(|| optimum::solve(&system, &day))?.1);
+        milp_times.push(timed(|| optimum::milp::solve(&system, &day))?.1);
     }
     println!(
-        "optimum LP, 48 intervals, {} days: median {:.2} ms, p90 {:.2} ms",
+        "optimum, 48 intervals, {} seeded days: DP median {:.2} ms, p90 {:.2} ms; MILP (microlp, the independent check) median {:.2} ms, p90 {:.2} ms",
         args.solves,
-        percentile_ms(&mut times, 0.5),
-        percentile_ms(&mut times, 0.9)
+        percentile_ms(&mut dp_times, 0.5),
+        percentile_ms(&mut dp_times, 0.9),
+        percentile_ms(&mut milp_times, 0.5),
+        percentile_ms(&mut milp_times, 0.9)
     );
 
-    // Scoring a day, as `evaluate`, the report and the page do it: `Evaluation::standard`
-    // (optimum, day-ahead, price rule, grid only), each planned and rolled out.
+    // The market floor, where the cost is non-convex and the MILP branches: 8 hours (the old
+    // bench case, which the MILP still solves), and the 12 hours and whole day, where
+    // it gets no answer within minutes (so only the DP is timed there).
+    for (hours, milp_too) in [(8, true), (12, false), (24, false)] {
+        let (mut dp_times, mut milp_times) = (Vec::new(), Vec::new());
+        for seed in 0..args.solves.min(50) {
+            let mut day = seeded(seed);
+            day.tariff[..2 * hours].fill(-1.0);
+            dp_times.push(timed(|| optimum::solve(&system, &day))?.1);
+            if milp_too && seed < 5 {
+                milp_times.push(timed(|| optimum::milp::solve(&system, &day))?.1);
+            }
+        }
+        let milp = if milp_times.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; MILP median {:.0} ms ({} days)",
+                percentile_ms(&mut milp_times, 0.5),
+                milp_times.len()
+            )
+        };
+        println!(
+            "optimum at the market floor (-1 $/kWh from 00:00 for {hours} h), {} days: DP median {:.2} ms, worst {:.2} ms{milp}",
+            dp_times.len(),
+            percentile_ms(&mut dp_times, 0.5),
+            percentile_ms(&mut dp_times, 1.0),
+        );
+    }
+
+    // MPC's day: one optimum per interval on the rest of the forecast.
+    let mut mpc_times = Vec::new();
+    for seed in 0..args.solves.min(50) {
+        let scenario = bess_core::Scenario::sample(profile, &noise, seed);
+        let mut mpc = bess_core::baselines::Mpc::default();
+        let start = Instant::now();
+        black_box(bess_core::run_day(&mut mpc, &scenario, &system)?);
+        mpc_times.push(start.elapsed().as_secs_f64());
+    }
+    println!(
+        "MPC, a day (48 re-plans), {} days: median {:.2} ms, p90 {:.2} ms",
+        mpc_times.len(),
+        percentile_ms(&mut mpc_times, 0.5),
+        percentile_ms(&mut mpc_times, 0.9)
+    );
+
+    // Scoring a day, as `evaluate`, the report and the page do it: `Evaluation::standard`,
+    // each solver planned and rolled out.
     let mut evaluation = bess_core::Evaluation::standard();
     let mut day_times = Vec::new();
     for seed in 0..args.solves.min(100) {
@@ -278,55 +340,5 @@ fn optimum(args: &BenchArgs, profile: &Day) -> Result<()> {
         percentile_ms(&mut day_times, 0.5),
         percentile_ms(&mut day_times, 0.9)
     );
-
-    // How often do the shipped days need binaries at all? (All regions, the paper's five noises.)
-    let (mut days, mut with_binaries) = (0, 0);
-    for (region, _) in crate::aemo::REGIONS {
-        let base = profiles::load(&args.data, &args.date, region)?;
-        for dist in Distribution::PAPER_FIVE {
-            let noise = NoiseModel::new(dist, 0.1)?;
-            for seed in 0..20 {
-                let day = bess_core::Scenario::sample(&base, &noise, seed).realised;
-                days += 1;
-                with_binaries += usize::from(
-                    optimum::solve(&system, &day)?
-                        .schedule
-                        .report
-                        .nonconvex_intervals
-                        > 0,
-                );
-            }
-        }
-    }
-    println!(
-        "optimum on shipped days: {with_binaries} of {days} (5 regions x 5 distributions x 20 seeds) needed binaries"
-    );
-
-    // The MILP case: the day opens at deep negative prices with the battery at its soft ceiling,
-    // so the LP would charge and discharge at once to import more; binaries forbid it.
-    let mut milp_times = Vec::new();
-    let mut binaries_used = 0;
-    for seed in 0..args.solves.min(50) {
-        let mut day = bess_core::Scenario::sample(profile, &noise, seed).realised;
-        negative_night(&mut day);
-        let start = Instant::now();
-        let solution = optimum::solve(&system, &day)?;
-        milp_times.push(start.elapsed().as_secs_f64());
-        binaries_used += usize::from(solution.schedule.report.nonconvex_intervals > 0);
-    }
-    println!(
-        "optimum MILP case (tariff -1 $/kWh 00:00-08:00), {} days, {} needed binaries: median {:.2} ms, p90 {:.2} ms",
-        milp_times.len(),
-        binaries_used,
-        percentile_ms(&mut milp_times, 0.5),
-        percentile_ms(&mut milp_times, 0.9)
-    );
     Ok(())
-}
-
-/// Set the tariff to -1 $/kWh from 00:00 to 08:00, while the battery starts full.
-pub fn negative_night(day: &mut Day) {
-    for t in 0..16 {
-        day.tariff[t] = -1.0;
-    }
 }
