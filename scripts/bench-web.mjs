@@ -12,8 +12,8 @@ const require = createRequire(path.join(repo, 'tests/e2e/package.json'));
 const { chromium } = require('playwright-core');
 const { serve, CHROMIUM_ARGS } = await import(path.join(repo, 'tests/e2e/serve.mjs'));
 
-const wasm = fs.readFileSync(path.join(repo, 'web/pkg/bess_wasm_bg.wasm'));
-const { server, url } = await serve(path.join(repo, 'web'));
+const wasm = fs.readFileSync(path.join(repo, 'dist/pkg/bess_wasm_bg.wasm'));
+const { server, url } = await serve(path.join(repo, 'dist'));
 const browser = await chromium.launch({ executablePath: '/usr/bin/chromium', args: CHROMIUM_ARGS });
 try {
   const loads = [];

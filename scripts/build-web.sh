@@ -1,21 +1,25 @@
 #!/usr/bin/env bash
-# Build the static page: the wasm module (wasm-pack, `--target web`) into web/pkg/ and uPlot
-# (pinned in web/package-lock.json) into web/vendor/. The result, web/, is plain static files
-# for any web server. wasm-opt is off (crates/bess-wasm/Cargo.toml says why).
+# Build the deployable site into dist/: exactly what is served, nothing else. Sources are in
+# web/ (the page, its worker and styles; web/node_modules holds uPlot, pinned in
+# web/package-lock.json); dist/ gets them with the wasm module (wasm-pack, `--target web`),
+# uPlot, the trained policies and the calendar. wasm-opt is off (crates/bess-wasm/Cargo.toml
+# says why). Copy dist/ to any static web server.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-wasm-pack --quiet build crates/bess-wasm --target web --release --no-typescript --no-pack --out-dir ../../web/pkg
+rm -rf dist && mkdir -p dist/vendor dist/policies
+wasm-pack --quiet build crates/bess-wasm --target web --release --no-typescript --no-pack --out-dir ../../dist/pkg
+rm -f dist/pkg/.gitignore
 
+cp web/index.html web/app.js web/worker.js web/style.css web/exercises.json dist/
 if [ ! -f web/node_modules/uplot/dist/uPlot.iife.min.js ]; then
   npm ci --prefix web --no-audit --no-fund --silent
 fi
+cp web/node_modules/uplot/dist/uPlot.iife.min.js web/node_modules/uplot/dist/uPlot.min.css web/node_modules/uplot/LICENSE dist/vendor/
 # The trained policies, fetched by the page for the chosen region and distribution.
-rm -rf web/policies && mkdir -p web/policies
-cp policies/*.json policies/*.safetensors web/policies/ 2>/dev/null || echo "[build-web] no policies in policies/: the page runs without SAC"
-if [ -d policies/adam ]; then cp -r policies/adam web/policies/adam; fi
-# The calendar, a region-month file at a time (the page fetches only the month it shows).
-rm -rf web/calendar && cp -r data/calendar web/calendar
-mkdir -p web/vendor
-cp web/node_modules/uplot/dist/uPlot.iife.min.js web/node_modules/uplot/dist/uPlot.min.css web/node_modules/uplot/LICENSE web/vendor/
-echo "[build-web] web/ is ready: $(du -sh web/pkg | cut -f1) of wasm and glue in web/pkg"
+cp policies/*.json policies/*.safetensors dist/policies/ 2>/dev/null || echo "[build-web] no policies in policies/: the page runs without SAC"
+if [ -d policies/adam ]; then cp -r policies/adam dist/policies/adam; fi
+# The calendar, a region-month file at a time (the page fetches only the month it shows),
+# and each day's battery value for the year-at-a-glance view.
+cp -r data/calendar dist/calendar
+echo "[build-web] dist/ is ready: $(du -sh dist | cut -f1), of which $(du -sh dist/pkg | cut -f1) wasm and glue"

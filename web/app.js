@@ -1,7 +1,7 @@
 // The page: settings in, one call to the wasm Simulator, charts and figures out.
-// All physics, sampling and solving happen in Rust (crates/bess-core via crates/bess-wasm);
-// this file only gathers settings, draws, and keeps the settings in the URL.
-import init, { Simulator } from './pkg/bess_wasm.js';
+// All physics, sampling and solving happen in Rust (crates/bess-core via crates/bess-wasm),
+// in a Web Worker (worker.js), so the page stays responsive while solvers run; this file only
+// gathers settings, draws, and keeps the settings in the URL.
 
 // Colours are the page's own; which solvers exist, their labels, the day's length, the SPEC's
 // battery and every field's limits come from the wasm crate (`sim.catalog()`), never from here.
@@ -17,7 +17,31 @@ const FIELD_INPUTS = {
 };
 const $ = (id) => document.getElementById(id);
 
-let sim;
+// The Simulator in the worker: `await sim.method(...args)` calls its method there. Rust's
+// errors come back as Errors with the `field` they name.
+const sim = (() => {
+  const worker = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
+  const waiting = new Map();
+  let next = 0;
+  worker.onmessage = ({ data: { id, value, error } }) => {
+    const { resolve, reject } = waiting.get(id);
+    waiting.delete(id);
+    if (error) reject(Object.assign(new Error(error.message), { field: error.field }));
+    else resolve(value);
+  };
+  worker.onerror = (event) => {
+    const error = new Error(`the simulator stopped: ${event.message ?? 'the worker failed to load'}`);
+    for (const { reject } of waiting.values()) reject(error);
+    waiting.clear();
+  };
+  return new Proxy({}, {
+    get: (_, method) => (...args) => new Promise((resolve, reject) => {
+      const id = next++;
+      waiting.set(id, { resolve, reject });
+      worker.postMessage({ id, method, args });
+    }),
+  });
+})();
 let catalog;              // sim.catalog(): solvers, intervals, system defaults and limits
 let INTERVALS;
 const label = (solver) => catalog.solvers.find((s) => s.solver === solver)?.label ?? solver;
@@ -53,8 +77,16 @@ function numberField(id, label, { min = -Infinity, max = Infinity, minExclusive 
   return value;
 }
 
-function forecastTariff(region) {
-  const aemo = (state.uploaded ? sim.uploaded_day() : sim.day(region, $('date').value)).tariff;
+// The nominal day shown (its AEMO tariff is what presets and edits start from), fetched once.
+const nominalDays = new Map();
+async function nominalDay(region) {
+  const key = state.uploaded ? `upload:${state.uploaded}` : `${region}/${$('date').value}`;
+  if (!nominalDays.has(key)) nominalDays.set(key, await (state.uploaded ? sim.uploaded_day() : sim.day(region, $('date').value)));
+  return nominalDays.get(key);
+}
+
+async function forecastTariff(region) {
+  const aemo = (await nominalDay(region)).tariff;
   const mean = aemo.reduce((a, b) => a + b, 0) / aemo.length;
   const hour = (t) => t * 24 / INTERVALS;          // start of interval t
   const preset = $('preset').value;
@@ -73,7 +105,7 @@ function forecastTariff(region) {
 
 // Every numeric setting, each checked against the limits Rust gave; all that are wrong are
 // reported together, so mending one does not uncover the next.
-function readOptions() {
+async function readOptions() {
   const problems = [];
   const field = (...args) => {
     try { return numberField(...args); } catch (e) { if (e instanceof SettingsError) { problems.push(e.message); return NaN; } throw e; }
@@ -97,7 +129,7 @@ function readOptions() {
   if (problems.length) throw new SettingsError(problems.join(' '));
   // The AEMO tariff is sent only when edited: Rust replays the shipped Adam schedules on
   // exactly the days they were solved for.
-  if ($('preset').value !== 'aemo' || state.tariffEdits.size > 0) options.tariff = forecastTariff($('region').value);
+  if ($('preset').value !== 'aemo' || state.tariffEdits.size > 0) options.tariff = await forecastTariff($('region').value);
   if ($('user-on').checked) options.user_battery_kw = state.user ?? new Array(INTERVALS).fill(0);
   return options;
 }
@@ -260,18 +292,19 @@ async function ensurePolicy(region, distribution) {
   const stem = `${region}_${distribution}`;
   if (policyState.has(stem)) return;
   policyState.set(stem, 'loading');
+  const done = loadStarted();
   try {
     const [manifest, weights] = await Promise.all([
       fetch(`policies/${stem}.json`).then((r) => (r.ok ? r.text() : Promise.reject(new Error(`HTTP ${r.status}`)))),
       fetch(`policies/${stem}.safetensors`).then((r) => (r.ok ? r.arrayBuffer() : Promise.reject(new Error(`HTTP ${r.status}`)))),
     ]);
-    sim.load_policy(manifest, new Uint8Array(weights), `policies/${stem}`);
+    await sim.load_policy(manifest, new Uint8Array(weights), `policies/${stem}`);
     policyState.set(stem, 'loaded');
     scheduleRun();
   } catch (e) {
     policyState.set(stem, 'missing');
     renderNote();
-  }
+  } finally { done(); }
 }
 
 // A day other than the paper's comes from its region-month of the calendar, fetched once
@@ -282,15 +315,16 @@ async function ensureMonth(region, date) {
   if (months.get(key) === 'loaded') return true;
   if (months.has(key)) return false;
   months.set(key, 'loading');
+  const done = loadStarted();
   try {
     const text = await fetch(`calendar/${key}.csv`).then((r) => (r.ok ? r.text() : Promise.reject(new Error(`HTTP ${r.status}`))));
-    sim.load_month(region, date.slice(0, 7), text, `calendar/${key}.csv`);
+    await sim.load_month(region, date.slice(0, 7), text, `calendar/${key}.csv`);
     months.set(key, 'loaded');
     scheduleRun();
   } catch (e) {
     months.set(key, 'missing');
     showMessage(`Date: the data for ${key} could not be loaded (${e.message ?? e}).`);
-  }
+  } finally { done(); }
   return false;
 }
 
@@ -300,11 +334,12 @@ async function ensureAdam(region, distribution) {
   const stem = `${region}_${distribution}`;
   if (adamFiles.has(stem)) return;
   adamFiles.add(stem);
+  const done = loadStarted();
   try {
     const text = await fetch(`policies/adam/${stem}.json`).then((r) => (r.ok ? r.text() : Promise.reject()));
-    sim.load_adam(text, `policies/adam/${stem}.json`);
+    await sim.load_adam(text, `policies/adam/${stem}.json`);
     scheduleRun();
-  } catch { /* no shipped schedules for this pair */ }
+  } catch { /* no shipped schedules for this pair */ } finally { done(); }
 }
 
 function renderNote() {
@@ -317,22 +352,42 @@ function renderNote() {
   $('note').textContent = notes.join(' ');
 }
 
+// One run at a time in the worker; settings changed meanwhile run once it is done, so a drag
+// on a chart never queues up stale days.
+let running = null;
+let rerun = false;
 function run() {
+  if (running) { rerun = true; return running; }
+  running = (async () => {
+    do {
+      rerun = false;
+      // `data-runs` counts runs shown with the settings of their time still current (what the
+      // page tests wait for).
+      if (await runOnce() && !rerun) document.body.dataset.runs = String(Number(document.body.dataset.runs ?? 0) + 1);
+    } while (rerun);
+    running = null;
+    updateBusy();
+  })();
+  updateBusy();   // after the assignment: the loop above has already reached its first await
+  return running;
+}
+
+// Run the solvers on the current settings and show the result; false if nothing was shown.
+async function runOnce() {
   ensurePolicy($('region').value, $('dist').value);
   ensureAdam($('region').value, $('dist').value);
-  if (!ensureMonthSync()) return;
+  if (!ensureMonthSync()) return false;
   let options;
+  // Say so when a run takes long enough to notice (a slow device, a long day).
+  const busy = setTimeout(() => { $('note').textContent = 'Solving…'; }, 300);
   try {
-    options = readOptions();
+    options = await readOptions();
+    last = await sim.run(options);
   } catch (e) {
-    if (e instanceof SettingsError) { showMessage(e.message); return; }
-    throw e;
-  }
-  try {
-    last = sim.run(options);
-  } catch (e) {
-    showMessage(friendly(e));
-    return;
+    showMessage(e instanceof SettingsError ? e.message : friendly(e));
+    return false;
+  } finally {
+    clearTimeout(busy);
   }
   showMessage('');
   $('split').textContent = state.uploaded ? `your day: ${state.uploaded}` : (last.split ? `${last.split} day` : '');
@@ -340,7 +395,7 @@ function run() {
   renderTable(last);
   buildCharts(last);
   writeUrl();
-  document.body.dataset.runs = String(Number(document.body.dataset.runs ?? 0) + 1);
+  return true;
 }
 
 // Whether the chosen day is loaded; if not, its month is fetched and the run comes after.
@@ -361,10 +416,23 @@ function ensureMonthSync() {
 }
 
 let pending = 0;
+let scheduled = false;
 function scheduleRun() {
   cancelAnimationFrame(pending);
-  pending = requestAnimationFrame(run);
+  scheduled = true;
+  updateBusy();
+  pending = requestAnimationFrame(() => { scheduled = false; run(); });
 }
+
+// `data-busy` on <body> is "true" while a run, a scheduled run or a fetch is pending: the page
+// is idle, and shows its settings' result, when it is "false".
+let loads = 0;
+function loadStarted() {
+  loads += 1;
+  updateBusy();
+  return () => { loads -= 1; updateBusy(); };
+}
+function updateBusy() { document.body.dataset.busy = String(Boolean(running) || scheduled || loads > 0); }
 
 // --- URL state: every setting, so a teacher can share a link -------------------------------
 const FIELDS = { region: 'region', date: 'date', dist: 'dist', envelope: 'envelope', seed: 'seed', soc0: 'soc0', capacity: 'capacity', power: 'power', efficiency: 'efficiency', preset: 'preset' };
@@ -390,11 +458,11 @@ function applySettings(p) {
 }
 
 // --- Classroom helpers -------------------------------------------------------------------------
-function fillFromRule() {
+async function fillFromRule() {
   const low = numberField('rule-low', 'Charge below');
   const high = numberField('rule-high', 'Discharge above');
   const power = numberField('power', 'Power (kW)');
-  state.user = forecastTariff($('region').value).map((p) => (p <= low ? -power : p >= high ? power : 0));
+  state.user = (await forecastTariff($('region').value)).map((p) => (p <= low ? -power : p >= high ? power : 0));
   $('user-on').checked = true;
 }
 
@@ -404,12 +472,13 @@ async function uploadDay() {
   const file = $('day-file').files[0];
   if (!file) return;
   try {
-    sim.load_day_csv(await file.text(), file.name);
+    await sim.load_day_csv(await file.text(), file.name);
   } catch (e) {
     showMessage(`Your day: ${String(e.message ?? e)}`);
     return;
   }
   state.uploaded = file.name;
+  nominalDays.delete(`upload:${file.name}`);   // the same name may hold a new file
   state.tariffEdits.clear();
   $('day-clear').hidden = false;
   run();
@@ -424,11 +493,13 @@ function download(name, text) {
   URL.revokeObjectURL(url);
 }
 
-function exportCsv() {
+async function exportCsv() {
   if (!last) return;
   const which = $('export-solver').value;
   if (which === 'realised day') {
-    download(`${last.region}_realised_seed${$('seed').value}.csv`, sim.realised_csv(readOptions()));
+    try {
+      download(`${last.region}_realised_seed${$('seed').value}.csv`, await sim.realised_csv(await readOptions()));
+    } catch (e) { showMessage(e instanceof SettingsError ? e.message : friendly(e)); }
     return;
   }
   const s = last.solvers.find((x) => x.solver === which);
@@ -471,9 +542,7 @@ function applyCatalog() {
 }
 
 async function main() {
-  await init();
-  sim = new Simulator();
-  catalog = sim.catalog();
+  catalog = await sim.catalog();
   INTERVALS = catalog.intervals;
   for (const r of catalog.regions) $('region').append(new Option(r, r));
   for (const d of catalog.distributions) $('dist').append(new Option(d, d));
@@ -492,8 +561,8 @@ async function main() {
       run();
     } catch (e) { if (e instanceof SettingsError) showMessage(e.message); else throw e; }
   });
-  $('rule-fill').addEventListener('click', () => {
-    try { fillFromRule(); run(); } catch (e) { if (e instanceof SettingsError) showMessage(e.message); else throw e; }
+  $('rule-fill').addEventListener('click', async () => {
+    try { await fillFromRule(); run(); } catch (e) { showMessage(e instanceof SettingsError ? e.message : friendly(e)); }
   });
   $('user-clear').addEventListener('click', () => { state.user = new Array(INTERVALS).fill(0); run(); });
   $('export').addEventListener('click', exportCsv);
@@ -505,8 +574,8 @@ async function main() {
   });
   window.addEventListener('resize', () => { chartKey = ''; if (last) buildCharts(last); });
   loadExercises();
-  run();
-  // The first run has drawn every chart synchronously: this is "first plot" in BENCHMARKS.md.
+  await run();
+  // The first run has drawn every chart: this is "first plot" in BENCHMARKS.md.
   performance.mark('first-plot');
   document.body.dataset.ready = 'true';
 }

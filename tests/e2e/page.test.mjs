@@ -14,7 +14,7 @@ const repo = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..')
 let server, url, browser, page;
 
 before(async () => {
-  ({ server, url } = await serve(path.join(repo, 'web')));
+  ({ server, url } = await serve(path.join(repo, 'dist')));
   // Playwright gives every launch a fresh, empty profile of its own.
   browser = await chromium.launch({ executablePath: process.env.CHROMIUM ?? '/usr/bin/chromium', args: CHROMIUM_ARGS });
   page = await browser.newPage({ viewport: { width: 1280, height: 900 } });
@@ -33,10 +33,15 @@ async function kpi() {
     Object.fromEntries([...r.querySelectorAll('td[data-value]')].map((td) => [td.dataset.field, Number(td.dataset.value)]))])));
 }
 
+// The page's own URL (Playwright's `page.url()` learns of `history.replaceState` by an event
+// that can arrive after the run that wrote it).
+async function href() { return page.evaluate(() => location.href); }
+
 async function runs() { return Number(await page.getAttribute('body', 'data-runs')); }
 
+// A run has finished since `before`, and nothing is pending: the page shows its settings.
 async function settle(before) {
-  await page.waitForFunction((n) => Number(document.body.dataset.runs) > n, before);
+  await page.waitForFunction((n) => Number(document.body.dataset.runs) > n && document.body.dataset.busy === 'false', before);
 }
 
 function nativeFigures(args) {
@@ -62,8 +67,8 @@ test('KPI table equals the native CLI for the same settings', async () => {
   await page.fill('#tariff-value', '0.75');
   await page.click('#tariff-set');
   await settle(n);
-  assert.match(page.url(), /region=SA/);
-  assert.match(page.url(), /tariff=36%3A0.75/);
+  assert.match((await href()), /region=SA/);
+  assert.match((await href()), /tariff=36%3A0.75/);
 
   const shown = await kpi();
   const native = nativeFigures(['--region', 'SA', '--dist', 'beta', '--seed-base', '1000007', '--days', '1', '--set-tariff', '36=0.75']);
@@ -80,6 +85,12 @@ test('KPI table equals the native CLI for the same settings', async () => {
   for (const m of Object.values(shown)) assert.ok(m.cost >= shown.optimum.cost - 1e-6);
   fs.mkdirSync(path.join(repo, 'target/e2e'), { recursive: true });
   await page.screenshot({ path: path.join(repo, 'target/e2e/page.png'), fullPage: true });
+});
+
+test('the solvers run in a Web Worker: the page itself never loads the wasm module', async () => {
+  const loadedHere = await page.evaluate(() => performance.getEntriesByType('resource').map((e) => e.name).filter((n) => n.endsWith('.wasm')));
+  assert.deepEqual(loadedHere, []);
+  assert.ok(await runs() > 0, 'and yet the page has shown runs');
 });
 
 test('bad values give a clear message and the page keeps working', async () => {
@@ -115,7 +126,7 @@ test('bad values give a clear message and the page keeps working', async () => {
 test('settings survive a reload through the URL', async () => {
   await page.selectOption('#dist', 'normal');
   await page.waitForFunction(() => location.hash.includes('dist=normal'));
-  const shared = page.url();
+  const shared = (await href());
   const other = await browser.newPage();
   await other.goto(shared);
   await other.waitForSelector('body[data-ready="true"]');
@@ -137,7 +148,7 @@ test('a calendar day: its month is fetched, its split shown, its figures equal t
   await page.press('#date', 'Tab');
   await settle(n);
   assert.equal((await page.textContent('#split')).trim(), 'test day');
-  assert.match(page.url(), /date=2024-03-17/);
+  assert.match((await href()), /date=2024-03-17/);
   const shown = await kpi();
   const native = nativeFigures(['--region', 'SA', '--dist', 'uniform', '--date', '2024-03-17', '--seed-base', '1000006', '--days', '1']);
   assert.deepEqual(Object.keys(shown), Object.keys(native));

@@ -604,6 +604,12 @@ impl Simulator {
         to_js(&nominal_day(&options, &self.policies).map_err(js_error)?)
     }
 
+    /// The day the user uploaded (`load_day_csv`), before any tariff edit.
+    pub fn uploaded_day(&self) -> Result<JsValue, JsValue> {
+        let options = parse_options(r#"{"region": "NSW", "uploaded": true}"#).map_err(js_error)?;
+        to_js(&nominal_day(&options, &self.policies).map_err(js_error)?)
+    }
+
     /// Run every solver (and the user's schedule, if given) on the day `options` describes.
     /// Errors are `Error`s with a `field` naming the setting at fault.
     pub fn run(&self, options: JsValue) -> Result<JsValue, JsValue> {
