@@ -22,4 +22,5 @@ if [ -d policies/adam ]; then cp -r policies/adam dist/policies/adam; fi
 # The calendar, a region-month file at a time (the page fetches only the month it shows),
 # and each day's battery value for the year-at-a-glance view.
 cp -r data/calendar dist/calendar
+cp data/battery_value.json dist/calendar/battery_value.json
 echo "[build-web] dist/ is ready: $(du -sh dist | cut -f1), of which $(du -sh dist/pkg | cut -f1) wasm and glue"

@@ -395,6 +395,7 @@ async function runOnce() {
   renderTable(last);
   buildCharts(last);
   writeUrl();
+  renderYear();
   return true;
 }
 
@@ -433,6 +434,74 @@ function loadStarted() {
   return () => { loads -= 1; updateBusy(); };
 }
 function updateBusy() { document.body.dataset.busy = String(Boolean(running) || scheduled || loads > 0); }
+
+// --- Year at a glance: each day's battery value (grid-only less the optimum, no noise), which
+// `trainer battery-value` precomputes into calendar/battery_value.json ------------------------
+let batteryValues = null;   // the file, once fetched
+const SVG = 'http://www.w3.org/2000/svg';
+const PALETTE = ['#f7fcb9', '#addd8e', '#41ab5d', '#006837', '#00361c'];   // low to high value
+
+function svgNode(name, attrs) {
+  const node = document.createElementNS(SVG, name);
+  for (const [k, v] of Object.entries(attrs)) node.setAttribute(k, String(v));
+  return node;
+}
+
+function valueColor(v, top) {
+  const x = Math.max(0, Math.min(1, v / top)) * (PALETTE.length - 1);
+  const i = Math.min(PALETTE.length - 2, Math.floor(x));
+  const mix = (a, b, f) => Math.round(a + (b - a) * f);
+  const rgb = (hex) => [1, 3, 5].map((k) => parseInt(hex.slice(k, k + 2), 16));
+  const [a, b] = [rgb(PALETTE[i]), rgb(PALETTE[i + 1])];
+  return `rgb(${a.map((c, k) => mix(c, b[k], x - i)).join(',')})`;
+}
+
+// One row of weeks per year (Monday on top), a cell a day; validation days carry a dot and the
+// test months sit under a label, as SPEC §1b splits them.
+function renderYear() {
+  const region = $('region').value;
+  const values = batteryValues?.regions[region];
+  $('year-region').textContent = region;
+  if (!values) return;
+  const first = new Date(`${batteryValues.first_day}T00:00:00Z`);
+  const day = (i) => new Date(first.getTime() + i * 86400000);
+  const iso = (d) => d.toISOString().slice(0, 10);
+  const known = values.filter((v) => v !== null).sort((a, b) => a - b);
+  const top = known[Math.floor(0.98 * (known.length - 1))] || 1;
+  const cell = 12, left = 34, rowHeight = 8 * cell + 14;
+  const years = [...new Set(values.map((_, i) => day(i).getUTCFullYear()))];
+  const svg = svgNode('svg', { width: left + 54 * cell, height: years.length * rowHeight, role: 'img',
+    'aria-label': `Battery value per day in ${region}, ${batteryValues.first_day} to ${batteryValues.last_day}` });
+  years.forEach((year, row) => svg.append(Object.assign(svgNode('text', { x: 0, y: row * rowHeight + 4 * cell + 12 }), { textContent: String(year) })));
+  const chosen = $('date').value;
+  values.forEach((v, i) => {
+    const d = day(i);
+    const row = years.indexOf(d.getUTCFullYear());
+    const jan1 = Date.UTC(d.getUTCFullYear(), 0, 1);
+    const offset = (new Date(jan1).getUTCDay() + 6) % 7;          // Monday = 0
+    const index = Math.round((d.getTime() - jan1) / 86400000) + offset;
+    const [x, y] = [left + Math.floor(index / 7) * cell, row * rowHeight + 12 + (index % 7) * cell];
+    const split = batteryValues.splits[Number(batteryValues.split_of_day[i])];
+    const rect = svgNode('rect', { x, y, width: cell - 2, height: cell - 2, rx: 2, class: `day${iso(d) === chosen ? ' chosen' : ''}`,
+      fill: v === null ? '#e4e4e4' : valueColor(v, top), 'data-date': iso(d) });
+    rect.append(Object.assign(svgNode('title', {}), { textContent: `${iso(d)} (${split}): ${v === null ? 'left out at import' : `$${v.toFixed(0)}`}` }));
+    svg.append(rect);
+    if (d.getUTCDate() === 1) svg.append(Object.assign(svgNode('text', { x, y: row * rowHeight + 9 }), { textContent: d.toLocaleString('en', { month: 'short', timeZone: 'UTC' }) }));
+    if (split === 'validation') svg.append(svgNode('circle', { cx: x + (cell - 2) / 2, cy: y + (cell - 2) / 2, r: 1.6, fill: '#fff', 'pointer-events': 'none' }));
+  });
+  $('year').replaceChildren(svg);
+  $('year-legend').textContent = `Lightest: $0 a day; darkest: $${top.toFixed(0)} or more (the region's 98th percentile). `
+    + 'Grey: a day the import left out. A white dot: a validation day; 2024 is the test period (SPEC §1b).';
+}
+
+async function loadBatteryValues() {
+  try {
+    batteryValues = await fetch('calendar/battery_value.json').then((r) => (r.ok ? r.json() : Promise.reject(new Error(`HTTP ${r.status}`))));
+    renderYear();
+  } catch (e) {
+    $('year-legend').textContent = `The year at a glance could not be loaded (${e.message ?? e}).`;
+  }
+}
 
 // --- URL state: every setting, so a teacher can share a link -------------------------------
 const FIELDS = { region: 'region', date: 'date', dist: 'dist', envelope: 'envelope', seed: 'seed', soc0: 'soc0', capacity: 'capacity', power: 'power', efficiency: 'efficiency', preset: 'preset' };
@@ -482,6 +551,13 @@ async function uploadDay() {
   state.tariffEdits.clear();
   $('day-clear').hidden = false;
   run();
+}
+
+// Back from the user's own day to the AEMO day of the date field.
+function leaveUpload() {
+  state.uploaded = null;
+  $('day-clear').hidden = true;
+  $('day-file').value = '';
 }
 
 function download(name, text) {
@@ -567,16 +643,25 @@ async function main() {
   $('user-clear').addEventListener('click', () => { state.user = new Array(INTERVALS).fill(0); run(); });
   $('export').addEventListener('click', exportCsv);
   $('day-file').addEventListener('change', uploadDay);
-  $('day-clear').addEventListener('click', () => { state.uploaded = null; $('day-clear').hidden = true; $('day-file').value = ''; state.tariffEdits.clear(); run(); });
+  $('day-clear').addEventListener('click', () => { leaveUpload(); state.tariffEdits.clear(); run(); });
   $('share').addEventListener('click', async () => {
     try { await navigator.clipboard.writeText(location.href); showMessage(''); $('exercise-text').textContent = 'Link copied.'; }
     catch { $('exercise-text').textContent = location.href; }
   });
   window.addEventListener('resize', () => { chartKey = ''; if (last) buildCharts(last); });
+  $('year').addEventListener('click', (event) => {
+    const date = event.target.closest?.('rect.day')?.dataset.date;
+    if (!date || (date === $('date').value && !state.uploaded)) return;
+    $('date').value = date;
+    leaveUpload();
+    state.tariffEdits.clear();
+    scheduleRun();
+  });
   loadExercises();
   await run();
   // The first run has drawn every chart: this is "first plot" in BENCHMARKS.md.
   performance.mark('first-plot');
+  loadBatteryValues();
   document.body.dataset.ready = 'true';
 }
 

@@ -164,6 +164,19 @@ test('a calendar day: its month is fetched, its split shown, its figures equal t
   assert.deepEqual(Object.keys(await kpi()), Object.keys(native));
 });
 
+test('the year at a glance shows every day of the region and opens the one clicked', async () => {
+  await page.waitForSelector('#year rect.day');
+  assert.equal(await page.$$eval('#year rect.day', (cells) => cells.length), 851);
+  assert.equal(await page.getAttribute('#year rect[data-date="2022-05-23"]', 'fill'), '#e4e4e4', 'the day left out at import is grey');
+  const n = await runs();
+  await page.click('#year rect[data-date="2024-02-13"]');
+  await settle(n);
+  assert.equal(await page.inputValue('#date'), '2024-02-13');
+  assert.equal((await page.textContent('#split')).trim(), 'test day');
+  assert.match(await href(), /date=2024-02-13/);
+  assert.equal(await page.$$eval('#year rect.chosen', (cells) => cells.map((c) => c.dataset.date).join()), '2024-02-13');
+});
+
 test('a day uploaded as CSV is scored as the CLI scores it; a bad file is refused by line', async () => {
   const dir = fs.mkdtempSync(path.join(os.tmpdir(), 'bess-e2e-day-'));
   const good = path.join(dir, 'vic.csv');

@@ -3,6 +3,7 @@
 
 pub mod adam;
 pub mod aemo;
+pub mod battery_value;
 pub mod bench;
 pub mod evaluation;
 pub mod kernels;

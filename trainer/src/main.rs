@@ -45,6 +45,16 @@ enum Command {
     Adam(AdamArgs),
     /// Write policies/REPORT.md, report.json and plots: every solver on held-out days.
     Report(ReportArgs),
+    /// Write data/battery_value.json: each calendar day's battery value (grid-only cost less
+    /// the optimum's, no noise), for the page's year-at-a-glance view.
+    BatteryValue(BatteryValueArgs),
+}
+
+#[derive(Args)]
+struct BatteryValueArgs {
+    /// Data folder holding calendar/ (and where the file is written).
+    #[arg(long, default_value_os_t = profiles::default_data_dir())]
+    data: PathBuf,
 }
 
 #[derive(Args)]
@@ -382,6 +392,20 @@ fn run(cli: Cli) -> Result<()> {
         Command::Scenario(args) => scenario(args),
         Command::Evaluate(args) => evaluate(args),
         Command::Bench(args) => bench::run(args),
+        Command::BatteryValue(args) => {
+            let regions: Vec<&str> = bess_trainer::aemo::REGIONS.iter().map(|r| r.0).collect();
+            let file = bess_trainer::battery_value::compute(
+                &args.data,
+                &regions,
+                "trainer battery-value",
+            )?;
+            bess_trainer::battery_value::write(&args.data, &file)?;
+            println!(
+                "wrote {}",
+                args.data.join(bess_trainer::battery_value::FILE).display()
+            );
+            Ok(())
+        }
         Command::TrainSac(args) => train_sac(args),
         Command::Adam(args) => adam_schedules(args),
         Command::Report(args) => {

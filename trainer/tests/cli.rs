@@ -313,3 +313,28 @@ fn shipped_calendar_rebuilds_from_the_raw_aemo_months() {
     let manifest = |dir: &Path| std::fs::read(dir.join("calendar.json")).unwrap();
     assert!(manifest(&out_dir.join("calendar")) == manifest(&shipped));
 }
+
+/// `data/battery_value.json` is what `trainer battery-value` writes from the shipped calendar,
+/// byte for byte, and its values are the grid-only cost less the optimum's.
+#[test]
+fn shipped_battery_values_are_reproduced_by_their_command() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let dir = temp_dir("battery-value");
+    std::os::unix::fs::symlink(root.join("data/calendar"), dir.join("calendar")).unwrap();
+    let out = trainer(&["battery-value", "--data", dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let rebuilt = std::fs::read_to_string(dir.join("battery_value.json")).unwrap();
+    let shipped = std::fs::read_to_string(root.join("data/battery_value.json")).unwrap();
+    assert!(
+        rebuilt == shipped,
+        "data/battery_value.json differs from its rebuild"
+    );
+    let file: serde_json::Value = serde_json::from_str(&shipped).unwrap();
+    let sa = file["regions"]["SA"].as_array().unwrap();
+    assert_eq!(sa.len(), 851, "one value a day, 2022-01-01 to 2024-04-30");
+    assert!(sa[142].is_null(), "2022-05-23 was left out at import");
+    assert!(
+        sa.iter().flat_map(|v| v.as_f64()).all(|v| v >= -1e-9),
+        "a battery never costs money with perfect foresight"
+    );
+}

@@ -943,10 +943,6 @@ fn calendar_regions(data: &Path, system: &SystemConfig) -> Result<Vec<CalendarRe
     if !profiles::calendar_dir(data).is_dir() {
         return Ok(Vec::new());
     }
-    let all = bess_core::calendar::days_between(
-        bess_core::calendar::FIRST_DAY,
-        bess_core::calendar::LAST_DAY,
-    );
     let test = bess_core::calendar::Split::Test.days();
     let uniform = NoiseModel::new(
         Distribution::Uniform,
@@ -967,27 +963,10 @@ fn calendar_regions(data: &Path, system: &SystemConfig) -> Result<Vec<CalendarRe
             system,
             &mut || {},
         )?;
-        let mut worth: BTreeMap<String, (usize, f64)> = BTreeMap::new();
-        let mut pair = Evaluation::default();
-        pair.push(Box::new(bess_core::baselines::GridOnly));
-        for date in &all {
-            let Ok(day) = days.day(region, &date.to_string()) else {
-                continue;
-            };
-            let scored = pair.score(&Scenario::from_realised(day), system, &|| 0.0)?;
-            let saved = scored
-                .get(Solver::GridOnly)
-                .map_or(f64::NAN, |r| r.metrics.cost)
-                - scored.optimum_cost;
-            let slot = worth
-                .entry(bess_core::calendar::month_of(*date))
-                .or_default();
-            *slot = (slot.0 + 1, slot.1 + saved);
-        }
-        let battery_worth = worth
-            .into_iter()
-            .map(|(m, (n, sum))| (m, (n, sum / n as f64)))
-            .collect();
+        let battery_worth = crate::battery_value::monthly_means(
+            &crate::battery_value::compute(data, &[region], "trainer report")?,
+            region,
+        );
         eprintln!("report: {region} over the calendar done");
         regions.push(CalendarRegion {
             region: region.to_string(),
