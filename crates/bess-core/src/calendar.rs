@@ -161,6 +161,13 @@ impl Calendar {
         Ok(count)
     }
 
+    /// Every loaded day, by region and date.
+    pub fn days(&self) -> impl Iterator<Item = (&str, Date, &Day)> {
+        self.days
+            .iter()
+            .map(|((region, date), day)| (region.as_str(), *date, day))
+    }
+
     /// `region`'s day `date`: outside the calendar, of a month not loaded, or left out at
     /// import, an error that says which.
     pub fn day(&self, region: &str, date: Date) -> Result<&Day, CalendarError> {

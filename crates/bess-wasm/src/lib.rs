@@ -669,6 +669,37 @@ impl Simulator {
         to_js(&result)
     }
 
+    /// The optimum on every calendar day loaded (`load_month`), as AEMO gave it: how many,
+    /// the median, p99 and worst solve time in this browser (ms) and the slowest day.
+    pub fn bench_optimum_calendar(&self) -> Result<JsValue, JsValue> {
+        let system = SystemConfig::default();
+        let mut times = Vec::new();
+        let mut worst = (0.0, String::new());
+        for (region, date, day) in self.policies.calendar.days() {
+            let start = now_seconds();
+            bess_core::optimum::solve(&system, day)
+                .map_err(|e| js_error(RunError::Settings(e.to_string())))?;
+            let ms = 1e3 * (now_seconds() - start);
+            if ms > worst.0 {
+                worst = (ms, format!("{region} {date}"));
+            }
+            times.push(ms);
+        }
+        times.sort_by(f64::total_cmp);
+        let at = |q: f64| {
+            times
+                .get(((times.len().max(1) - 1) as f64 * q).round() as usize)
+                .copied()
+        };
+        to_js(&serde_json::json!({
+            "days": times.len(),
+            "median_ms": at(0.5),
+            "p99_ms": at(0.99),
+            "worst_ms": worst.0,
+            "worst_day": worst.1,
+        }))
+    }
+
     /// The realised day as CSV (`interval,demand_kw,pv_kw,tariff,battery_cost`), for `trainer evaluate --day`.
     pub fn realised_csv(&self, options: JsValue) -> Result<String, JsValue> {
         let options = options_from_js(&options)?;
