@@ -107,7 +107,7 @@ fn optimum_equals_the_physics_dp_on_curtailment_unserved_and_spike_days() {
         soc_initial: 0.5,
         ..tiny_system(1.0)
     };
-    let mut checked = 0;
+    let (mut checked, mut shed, mut curtailed) = (0, 0, 0);
     for case in 0..60 {
         let day = random_extreme_day(&mut rng, 6);
         let solution = optimum::solve(&system, &day).unwrap();
@@ -122,6 +122,9 @@ fn optimum_equals_the_physics_dp_on_curtailment_unserved_and_spike_days() {
         if dp.is_finite() {
             // Every state and forced move lies on the 1 kWh grid: the DP is exact here.
             checked += 1;
+            shed += usize::from(solution.unserved_kwh > 0.0);
+            curtailed +=
+                usize::from((0..day.len()).any(|t| -day.required_kw(t) > system.battery_power_kw));
             assert!(
                 (solution.cost + unserved_cost - dp).abs() < 1e-6,
                 "case {case}: optimum {} + unserved {unserved_cost} vs DP {dp}",
@@ -134,8 +137,8 @@ fn optimum_equals_the_physics_dp_on_curtailment_unserved_and_spike_days() {
         }
     }
     assert!(
-        checked >= 40,
-        "only {checked} of 60 days had a feasible window"
+        checked >= 40 && shed >= 5 && curtailed >= 5,
+        "{checked} of 60 days had a feasible window, {shed} with unserved demand, {curtailed} with curtailment"
     );
 }
 

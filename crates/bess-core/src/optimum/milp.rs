@@ -24,7 +24,7 @@ use super::moves::Moves;
 use super::{OptimumSolution, UNSERVED_PRICE, dp};
 use crate::config::SystemConfig;
 use crate::scenario::Day;
-use crate::solver::{PlanReport, Schedule, SetPoint, Solver, SolverError, SolverStatus};
+use crate::solver::{PlanReport, Schedule, SetPoint, SolverError, SolverStatus};
 use microlp::{ComparisonOp, OptimizationDirection, Problem, Variable};
 
 /// Below this (kW) a charge or discharge is solver round-off, not a decision.
@@ -121,13 +121,7 @@ fn solve_model(model: &Model) -> Result<microlp::Solution, String> {
 
 /// The MILP optimum of `day` (the realised day: perfect foresight).
 pub fn solve(system: &SystemConfig, day: &Day) -> Result<OptimumSolution, SolverError> {
-    let fail = |message: String| SolverError::Failed {
-        solver: Solver::Optimum,
-        message,
-    };
-    system.validate().map_err(|e| fail(e.to_string()))?;
-    day.validate("optimum day")
-        .map_err(|e| fail(e.to_string()))?;
+    super::check_inputs(system, day)?;
 
     // Binaries go only where the LP charged and discharged at once; re-solve until it does so
     // nowhere. The set only grows, so this ends after at most T rounds (usually one or two).
@@ -159,7 +153,7 @@ pub fn solve(system: &SystemConfig, day: &Day) -> Result<OptimumSolution, Solver
             {
                 strict_curtailment = false;
             }
-            Err(message) => return Err(fail(message)),
+            Err(message) => return Err(super::failed(message)),
         }
     };
 

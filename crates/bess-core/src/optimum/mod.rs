@@ -36,15 +36,24 @@ pub struct OptimumSolution {
     pub cost: f64,
 }
 
-/// Solve the optimum for `day` (the realised day: perfect foresight).
-pub fn solve(system: &SystemConfig, day: &Day) -> Result<OptimumSolution, SolverError> {
-    let fail = |message: String| SolverError::Failed {
+/// The optimum's error with `message`.
+fn failed(message: String) -> SolverError {
+    SolverError::Failed {
         solver: Solver::Optimum,
         message,
-    };
-    system.validate().map_err(|e| fail(e.to_string()))?;
+    }
+}
+
+/// Both inputs valid, or the optimum's error naming the bad field.
+fn check_inputs(system: &SystemConfig, day: &Day) -> Result<(), SolverError> {
+    system.validate().map_err(|e| failed(e.to_string()))?;
     day.validate("optimum day")
-        .map_err(|e| fail(e.to_string()))?;
+        .map_err(|e| failed(e.to_string()))
+}
+
+/// Solve the optimum for `day` (the realised day: perfect foresight).
+pub fn solve(system: &SystemConfig, day: &Day) -> Result<OptimumSolution, SolverError> {
+    check_inputs(system, day)?;
 
     let moves: Vec<Moves> = (0..day.len()).map(|t| Moves::of(system, day, t)).collect();
     let bounds = dp::energy_bounds(system, day, &moves);
