@@ -12,7 +12,7 @@ use rand_chacha::ChaCha8Rng;
 
 fn all_configs() -> Vec<EnvConfig> {
     let mut configs = Vec::new();
-    for obs_mode in [ObsMode::Unc, ObsMode::Entropy] {
+    for obs_mode in [ObsMode::Unc, ObsMode::Entropy, ObsMode::Forecast] {
         for action_mode in [ActionMode::Paper, ActionMode::Battery] {
             for reward_mode in [RewardMode::Paper, RewardMode::Linear, RewardMode::Savings] {
                 for time_left in [false, true] {

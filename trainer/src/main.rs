@@ -174,6 +174,8 @@ struct TrainSacArgs {
 enum ObsArg {
     Unc,
     Entropy,
+    /// "unc" plus the rest of the day's forecast and the time left (SPEC §3).
+    Forecast,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -628,6 +630,7 @@ impl TrainSacArgs {
             obs_mode: match self.obs_mode {
                 ObsArg::Unc => ObsMode::Unc,
                 ObsArg::Entropy => ObsMode::Entropy,
+                ObsArg::Forecast => ObsMode::Forecast,
             },
             action_mode: match self.action_mode {
                 ActionArg::Battery => ActionMode::Battery,

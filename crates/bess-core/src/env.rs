@@ -66,9 +66,10 @@ impl Default for EnvConfig {
 }
 
 impl EnvConfig {
-    /// Numbers in the observation: the mode's, and one more with `time_left`.
+    /// Numbers in the observation: the mode's, and one more with `time_left` (which the
+    /// forecast mode holds already).
     pub fn obs_len(&self) -> usize {
-        self.obs_mode.obs_len() + usize::from(self.time_left)
+        self.obs_mode.obs_len() + usize::from(self.time_left && self.obs_mode != ObsMode::Forecast)
     }
 
     /// The system, the reward and the action mapping, each error naming its field.
@@ -403,10 +404,8 @@ mod tests {
             ..EnvConfig::default()
         };
         let (low, high) = observation_bounds(&entropy);
-        assert_eq!(
-            (low.len(), high.len(), entropy.obs_len()),
-            (OBS_MAX, OBS_MAX, OBS_MAX)
-        );
+        let n = OBS_LEN_ENTROPY + 1;
+        assert_eq!((low.len(), high.len(), entropy.obs_len()), (n, n, n));
     }
 
     #[test]

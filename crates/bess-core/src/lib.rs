@@ -12,6 +12,7 @@ pub mod calendar;
 pub mod config;
 pub mod env;
 pub mod evaluation;
+pub mod forecast;
 pub mod metrics;
 pub mod observation;
 pub mod optimum;

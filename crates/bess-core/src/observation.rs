@@ -1,7 +1,9 @@
 //! The observation of SPEC §3: the forecast of the current interval, the uncertainty feature
-//! (`P_unc` or the day's entropies), SOC and the time of day; optionally the share of the day left.
+//! (`P_unc` or the day's entropies), SOC and the time of day; optionally the share of the day
+//! left; in mode "forecast" also the rest of the day's forecast (`forecast.rs`).
 
 use crate::env::EnvConfig;
+use crate::forecast::{self, FORECAST_LEN};
 use crate::scenario::Scenario;
 use serde::{Deserialize, Serialize};
 
@@ -11,8 +13,10 @@ pub const PRICE_SCALE: f64 = 10.0;
 /// Observation length per mode: 8 with `P_unc`, 11 with the four entropies.
 pub const OBS_LEN_UNC: usize = 8;
 pub const OBS_LEN_ENTROPY: usize = 11;
-/// The longest observation: the entropy mode's with the time-left feature.
-pub const OBS_MAX: usize = OBS_LEN_ENTROPY + 1;
+/// Mode "forecast": the "unc" observation and the forecast part (which holds the time left).
+pub const OBS_LEN_FORECAST: usize = OBS_LEN_UNC + FORECAST_LEN;
+/// The longest observation.
+pub const OBS_MAX: usize = OBS_LEN_FORECAST;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -22,6 +26,8 @@ pub enum ObsMode {
     Unc,
     /// `u` = the day's four entropies (paper eq. (17)).
     Entropy,
+    /// "unc" plus the rest of the day's forecast and the time left (SPEC §3, `forecast.rs`).
+    Forecast,
 }
 
 impl ObsMode {
@@ -29,6 +35,7 @@ impl ObsMode {
         match self {
             ObsMode::Unc => OBS_LEN_UNC,
             ObsMode::Entropy => OBS_LEN_ENTROPY,
+            ObsMode::Forecast => OBS_LEN_FORECAST,
         }
     }
 }
@@ -78,7 +85,7 @@ pub(crate) fn observe_with_time(
     values[2] = day.tariff[i] * PRICE_SCALE;
     values[3] = day.battery_cost[i] * PRICE_SCALE;
     let mut len = match config.obs_mode {
-        ObsMode::Unc => {
+        ObsMode::Unc | ObsMode::Forecast => {
             values[4] = scenario.p_unc_kw(i) / POWER_SCALE_KW;
             values[5] = soc;
             values[6] = sin;
@@ -93,7 +100,10 @@ pub(crate) fn observe_with_time(
             OBS_LEN_ENTROPY
         }
     };
-    if config.time_left {
+    if config.obs_mode == ObsMode::Forecast {
+        forecast::encode(day, t, &mut values[len..len + FORECAST_LEN]);
+        len += FORECAST_LEN;
+    } else if config.time_left {
         values[len] = (scenario.len() - t.min(scenario.len())) as f64 / scenario.len() as f64;
         len += 1;
     }
@@ -108,7 +118,7 @@ pub fn observation_bounds(config: &EnvConfig) -> (Vec<f64>, Vec<f64>) {
     let mut low = vec![0.0, 0.0, price_lo, 0.0];
     let mut high = vec![power_max, power_max, price_hi, 10.0];
     match config.obs_mode {
-        ObsMode::Unc => {
+        ObsMode::Unc | ObsMode::Forecast => {
             low.push(-2.0 * power_max);
             high.push(2.0 * power_max);
         }
@@ -120,7 +130,11 @@ pub fn observation_bounds(config: &EnvConfig) -> (Vec<f64>, Vec<f64>) {
     }
     low.extend([0.0, -1.0, -1.0]);
     high.extend([1.0, 1.0, 1.0]);
-    if config.time_left {
+    if config.obs_mode == ObsMode::Forecast {
+        let (lo, hi) = forecast::bounds();
+        low.extend(lo);
+        high.extend(hi);
+    } else if config.time_left {
         low.push(0.0);
         high.push(1.0);
     }

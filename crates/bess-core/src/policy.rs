@@ -428,7 +428,7 @@ pub fn observation_names(env: &EnvConfig) -> Vec<String> {
     .map(|s| s.to_string())
     .collect();
     match env.obs_mode {
-        ObsMode::Unc => names.push("p_unc [MW]".into()),
+        ObsMode::Unc | ObsMode::Forecast => names.push("p_unc [MW]".into()),
         ObsMode::Entropy => names.extend(
             [
                 "entropy demand [bits]",
@@ -440,7 +440,9 @@ pub fn observation_names(env: &EnvConfig) -> Vec<String> {
         ),
     }
     names.extend(["soc", "sin(2 pi t / T)", "cos(2 pi t / T)"].map(String::from));
-    if env.time_left {
+    if env.obs_mode == ObsMode::Forecast {
+        names.extend(crate::forecast::names());
+    } else if env.time_left {
         names.push("time left (T - t) / T".into());
     }
     names

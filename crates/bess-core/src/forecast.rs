@@ -1,0 +1,204 @@
+//! The forecast part of observation mode "forecast" (SPEC §3): what an operator knows at
+//! interval `t` — the day-ahead forecast of the rest of the day — in a fixed-size encoding, so
+//! one network reads a day of any tariff.
+//!
+//! Layout, appended to the "unc" observation (41 numbers):
+//! - the share of the day left, `(T - t) / T`;
+//! - the forecast tariff, then the forecast net demand (demand less PV), each in 18 slots from
+//!   the start of interval `t` on: 8 half-hours (the next 4 hours, where timing matters most),
+//!   then 10 blocks of 2 hours (the next 20): 24 hours in all, whatever the day's resolution.
+//!   A slot holds the mean of the intervals starting in it, 0 past the day's end (the time
+//!   left says where that is);
+//! - four summaries of the rest of the day's tariff: its minimum, maximum and mean, and the
+//!   share of the remaining intervals cheaper than the current one (the price rule's
+//!   percentile, which the network would otherwise have to learn to compute).
+//!
+//! Prices enter as `asinh(10 p)`: linear near zero like SPEC §3's `10 p`, logarithmic beyond,
+//! so the market's cap (17.5 $/kWh, 5.9) and floor (−1, −3.0) stay in the range a network
+//! trained mostly on 0–0.5 $/kWh handles. Net demand enters in MW, as the other powers.
+
+use crate::observation::POWER_SCALE_KW;
+use crate::scenario::Day;
+
+/// Half-hour slots, then two-hour blocks.
+pub const NEAR_SLOTS: usize = 8;
+pub const FAR_SLOTS: usize = 10;
+const NEAR_HOURS: f64 = 0.5;
+const FAR_HOURS: f64 = 2.0;
+pub const SLOTS: usize = NEAR_SLOTS + FAR_SLOTS;
+/// Numbers the forecast part adds: time left, two series of slots, four summaries.
+pub const FORECAST_LEN: usize = 1 + 2 * SLOTS + 4;
+
+/// A price as the forecast part encodes it.
+#[inline]
+pub fn price_feature(price: f64) -> f64 {
+    libm::asinh(10.0 * price)
+}
+
+/// The slot of an interval starting `hours` after the start of interval `t`, if any.
+#[inline]
+fn slot_of(hours: f64) -> Option<usize> {
+    let near_end = NEAR_SLOTS as f64 * NEAR_HOURS;
+    // A small tolerance: interval starts are multiples of dt, up to round-off.
+    let h = hours + 1e-9;
+    if h < near_end {
+        Some((h / NEAR_HOURS) as usize)
+    } else {
+        let far = ((h - near_end) / FAR_HOURS) as usize;
+        (far < FAR_SLOTS).then_some(NEAR_SLOTS + far)
+    }
+}
+
+/// Write the forecast part for interval `t` of the nominal `day` into `out`
+/// (`FORECAST_LEN` numbers). At `t = T` (after the last step) only the time left, 0, is set.
+pub fn encode(day: &Day, t: usize, out: &mut [f64]) {
+    debug_assert_eq!(out.len(), FORECAST_LEN);
+    out.fill(0.0);
+    let len = day.len();
+    out[0] = (len - t.min(len)) as f64 / len as f64;
+    if t >= len {
+        return;
+    }
+    let (tariff, net) = out[1..1 + 2 * SLOTS].split_at_mut(SLOTS);
+    let mut counts = [0u32; SLOTS];
+    let (mut lo, mut hi, mut sum, mut cheaper) = (f64::INFINITY, f64::NEG_INFINITY, 0.0, 0usize);
+    let now = day.tariff[t];
+    for i in t..len {
+        let price = day.tariff[i];
+        if let Some(s) = slot_of((i - t) as f64 * day.dt_h) {
+            tariff[s] += price_feature(price);
+            net[s] += day.required_kw(i) / POWER_SCALE_KW;
+            counts[s] += 1;
+        }
+        lo = lo.min(price);
+        hi = hi.max(price);
+        sum += price;
+        cheaper += usize::from(price < now);
+    }
+    for (s, &n) in counts.iter().enumerate() {
+        if n > 0 {
+            tariff[s] /= f64::from(n);
+            net[s] /= f64::from(n);
+        }
+    }
+    let summary = &mut out[1 + 2 * SLOTS..];
+    summary[0] = price_feature(lo);
+    summary[1] = price_feature(hi);
+    summary[2] = price_feature(sum / (len - t) as f64);
+    summary[3] = cheaper as f64 / (len - t) as f64;
+}
+
+/// The names of the `FORECAST_LEN` numbers, for the policy manifest.
+pub fn names() -> Vec<String> {
+    let mut names = vec!["time left (T - t) / T".to_string()];
+    let slot = |s: usize| {
+        if s < NEAR_SLOTS {
+            format!(
+                "+{:.1}h..+{:.1}h",
+                s as f64 * NEAR_HOURS,
+                (s + 1) as f64 * NEAR_HOURS
+            )
+        } else {
+            let start = NEAR_SLOTS as f64 * NEAR_HOURS + (s - NEAR_SLOTS) as f64 * FAR_HOURS;
+            format!("+{start:.0}h..+{:.0}h", start + FAR_HOURS)
+        }
+    };
+    names.extend((0..SLOTS).map(|s| format!("forecast tariff {} [asinh(10 $/kWh)]", slot(s))));
+    names.extend((0..SLOTS).map(|s| format!("forecast net demand {} [MW]", slot(s))));
+    names.extend(
+        [
+            "rest-of-day tariff min [asinh(10 $/kWh)]",
+            "rest-of-day tariff max [asinh(10 $/kWh)]",
+            "rest-of-day tariff mean [asinh(10 $/kWh)]",
+            "share of the rest of the day cheaper than now",
+        ]
+        .map(String::from),
+    );
+    names
+}
+
+/// Finite bounds of each number (the observation box).
+pub fn bounds() -> (Vec<f64>, Vec<f64>) {
+    let (price_lo, price_hi) = (price_feature(-2.0), price_feature(35.0));
+    let mut low = vec![0.0];
+    let mut high = vec![1.0];
+    low.extend([price_lo; SLOTS]);
+    high.extend([price_hi; SLOTS]);
+    low.extend([-100.0; SLOTS]);
+    high.extend([100.0; SLOTS]);
+    low.extend([price_lo, price_lo, price_lo, 0.0]);
+    high.extend([price_hi, price_hi, price_hi, 1.0]);
+    (low, high)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn day(tariff: Vec<f64>) -> Day {
+        let n = tariff.len();
+        Day::new(
+            24.0 / n as f64,
+            vec![2000.0; n],
+            vec![500.0; n],
+            tariff,
+            vec![0.02; n],
+            "t",
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn half_hour_slots_then_two_hour_blocks_cover_the_rest_of_the_day() {
+        let tariff: Vec<f64> = (0..48).map(|i| i as f64 / 100.0).collect();
+        let d = day(tariff.clone());
+        let mut out = [0.0; FORECAST_LEN];
+        encode(&d, 10, &mut out);
+        assert_eq!(out[0], 38.0 / 48.0);
+        // Near slots: intervals 10..17 one by one.
+        for k in 0..NEAR_SLOTS {
+            assert!(
+                (out[1 + k] - price_feature(tariff[10 + k])).abs() < 1e-12,
+                "slot {k}"
+            );
+        }
+        // First block: intervals 18..21, their mean feature.
+        let block: f64 = (18..22).map(|i| price_feature(tariff[i])).sum::<f64>() / 4.0;
+        assert!((out[1 + NEAR_SLOTS] - block).abs() < 1e-12);
+        // Intervals 10..47 fill 8 half-hours and 8 blocks (38 = 8 + 30 -> 7 full blocks + 2).
+        assert!(out[1 + NEAR_SLOTS + 7] != 0.0 && out[1 + NEAR_SLOTS + 8] == 0.0);
+        // Net demand is 1.5 MW in every filled slot.
+        assert_eq!(out[1 + SLOTS], 1.5);
+        let summary = &out[1 + 2 * SLOTS..];
+        assert_eq!(summary[0], price_feature(0.10));
+        assert_eq!(summary[1], price_feature(0.47));
+        assert_eq!(
+            summary[3], 0.0,
+            "the price rises all day: nothing later is cheaper"
+        );
+    }
+
+    #[test]
+    fn a_quarter_hourly_day_fills_the_same_hours() {
+        let d48 = day(vec![0.1; 48]);
+        let d96 = day(vec![0.1; 96]);
+        let (mut a, mut b) = ([0.0; FORECAST_LEN], [0.0; FORECAST_LEN]);
+        encode(&d48, 24, &mut a);
+        encode(&d96, 48, &mut b);
+        // Noon on either resolution sees the same rest of the day.
+        for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+            assert!((x - y).abs() < 1e-12, "number {k}: {x} vs {y}");
+        }
+    }
+
+    #[test]
+    fn after_the_last_interval_only_the_time_left_remains() {
+        let d = day(vec![0.3; 48]);
+        let mut out = [1.0; FORECAST_LEN];
+        encode(&d, 48, &mut out);
+        assert!(out.iter().all(|&x| x == 0.0));
+        assert_eq!(names().len(), FORECAST_LEN);
+        let (lo, hi) = bounds();
+        assert_eq!((lo.len(), hi.len()), (FORECAST_LEN, FORECAST_LEN));
+    }
+}
