@@ -17,8 +17,9 @@ pub use crate::reward::{RewardConfig, RewardMode, RewardTerms};
 use crate::config::{ConfigError, SystemConfig};
 use crate::observation::observe_with_time;
 use crate::scenario::{Day, Scenario, ScenarioError};
+use crate::tariffs::TariffVariety;
 use crate::uncertainty::NoiseModel;
-use rand::SeedableRng;
+use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -106,6 +107,14 @@ pub enum EnvError {
     EpisodeOver,
     #[error("step() called before reset()")]
     NotReset,
+    #[error("a day pool needs at least one day and one noise model")]
+    EmptyPool,
+    #[error("pool day {index} has {len} intervals, the first has {first}: one length per pool")]
+    MixedLengths {
+        first: usize,
+        index: usize,
+        len: usize,
+    },
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -143,8 +152,36 @@ enum DaySource {
         noise: NoiseModel,
         rng: ChaCha8Rng,
     },
+    /// A fresh day per reset from a pool of forecast days (the calendar's), each with a
+    /// tariff of a drawn family and one of several noise models.
+    Pool {
+        pool: DayPool,
+        rng: ChaCha8Rng,
+        /// The drawn day before noise, kept to avoid an allocation per reset.
+        nominal: Day,
+    },
     /// The same day on every reset (evaluation on a given realised day).
     Fixed,
+}
+
+/// Training days across the calendar: each reset draws one of `days` (forecast days, all of
+/// one length), lays a tariff of a family drawn from `variety` over it, and samples one of
+/// `noises` on top.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DayPool {
+    pub days: Vec<Day>,
+    pub noises: Vec<NoiseModel>,
+    pub variety: TariffVariety,
+}
+
+impl DayPool {
+    /// Draw the next day's forecast into `nominal` and the noise model to sample it with.
+    fn draw<'a>(&'a self, rng: &mut ChaCha8Rng, nominal: &mut Day) -> &'a NoiseModel {
+        let day = &self.days[rng.random_range(0..self.days.len())];
+        nominal.clone_from(day);
+        self.variety.draw(rng).apply(nominal, rng);
+        &self.noises[rng.random_range(0..self.noises.len())]
+    }
 }
 
 pub struct Environment {
@@ -175,6 +212,33 @@ impl Environment {
                 noise,
                 rng,
             },
+            scenario,
+        ))
+    }
+
+    /// An environment drawing each reset's day from `pool` (SPEC §1b's calendar).
+    pub fn from_pool(config: EnvConfig, pool: DayPool) -> Result<Self, EnvError> {
+        config.validate()?;
+        let first = pool.days.first().ok_or(EnvError::EmptyPool)?;
+        for (k, day) in pool.days.iter().enumerate() {
+            day.validate(&format!("pool day {k}"))?;
+            if day.len() != first.len() {
+                return Err(EnvError::MixedLengths {
+                    first: first.len(),
+                    index: k,
+                    len: day.len(),
+                });
+            }
+        }
+        if pool.noises.is_empty() {
+            return Err(EnvError::EmptyPool);
+        }
+        let nominal = first.clone();
+        let scenario = Scenario::sample(&nominal, &pool.noises[0], 0);
+        let rng = ChaCha8Rng::seed_from_u64(0);
+        Ok(Self::build(
+            config,
+            DaySource::Pool { pool, rng, nominal },
             scenario,
         ))
     }
@@ -242,18 +306,29 @@ impl Environment {
     /// Start a day. `Some(seed)` reseeds the generator (same seed, same day); `None` draws
     /// the next day from the running stream. A fixed-scenario environment replays its day.
     pub fn reset(&mut self, seed: Option<u64>) -> (Observation, ResetInfo) {
-        if let DaySource::Sampled {
-            nominal,
-            noise,
-            rng,
-        } = &mut self.source
-        {
-            if let Some(seed) = seed {
-                *rng = ChaCha8Rng::seed_from_u64(seed);
+        match &mut self.source {
+            DaySource::Sampled {
+                nominal,
+                noise,
+                rng,
+            } => {
+                if let Some(seed) = seed {
+                    *rng = ChaCha8Rng::seed_from_u64(seed);
+                }
+                self.scenario.resample_with(nominal, noise, rng, seed);
             }
-            self.scenario.resample_with(nominal, noise, rng, seed);
-            self.tariff_max = self.realised_tariff_max();
+            DaySource::Pool { pool, rng, nominal } => {
+                if let Some(seed) = seed {
+                    *rng = ChaCha8Rng::seed_from_u64(seed);
+                }
+                let noise = pool.draw(rng, nominal);
+                self.scenario.resample_with(nominal, noise, rng, seed);
+                // The guard's reach and the time features follow the drawn forecast.
+                self.reach = ChargeReach::new(&self.config.system, &self.scenario.nominal);
+            }
+            DaySource::Fixed => {}
         }
+        self.tariff_max = self.realised_tariff_max();
         self.t = 0;
         self.soc = self.config.system.soc_initial;
         self.started = true;
@@ -336,6 +411,43 @@ mod tests {
             "tiny",
         )
         .unwrap()
+    }
+
+    #[test]
+    fn a_pool_draws_its_days_by_seed_and_follows_each_forecast() {
+        let mut dear = tiny_day();
+        dear.tariff = vec![0.5; 4];
+        let pool = DayPool {
+            days: vec![tiny_day(), dear],
+            noises: vec![NoiseModel::new(Distribution::None, 0.1).unwrap()],
+            variety: TariffVariety::NONE,
+        };
+        let config = EnvConfig {
+            obs_mode: ObsMode::Forecast,
+            ..EnvConfig::default()
+        };
+        let mut env = Environment::from_pool(config.clone(), pool.clone()).unwrap();
+        let mut tariffs = std::collections::BTreeSet::new();
+        for seed in 0..20 {
+            let (obs, _) = env.reset(Some(seed));
+            let again = env.reset(Some(seed)).0;
+            assert_eq!(obs, again, "seed {seed}: the same seed, the same day");
+            // The observation is the drawn day's: its current tariff (x 10) and its forecast.
+            assert_eq!(
+                obs.as_slice()[2],
+                env.scenario().nominal.tariff[0] * PRICE_SCALE
+            );
+            tariffs.insert(env.scenario().nominal.tariff[2].to_bits());
+        }
+        assert_eq!(tariffs.len(), 2, "both days were drawn");
+        let empty = DayPool {
+            days: vec![],
+            ..pool
+        };
+        assert_eq!(
+            Environment::from_pool(config, empty).err(),
+            Some(EnvError::EmptyPool)
+        );
     }
 
     #[test]

@@ -23,6 +23,7 @@ pub mod safety;
 pub mod scenario;
 pub mod schedules;
 pub mod solver;
+pub mod tariffs;
 pub mod uncertainty;
 
 pub use config::SystemConfig;
