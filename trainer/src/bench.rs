@@ -205,11 +205,14 @@ fn sac_training(args: &BenchArgs, profile: &Day) -> Result<()> {
         ..SacConfig::default()
     };
     let start = Instant::now();
-    let (agent, _) = sac::train(
-        sac.clone(),
+    let env = Environment::new(
         EnvConfig::default(),
         profile.clone(),
         NoiseModel::new(Distribution::Uniform, 0.1)?,
+    )?;
+    let (agent, _) = sac::train(
+        sac.clone(),
+        env,
         args.sac_steps,
         &mut |_| Ok((f64::NAN, f64::NAN, f64::NAN)),
         &mut |_, _| {},

@@ -96,7 +96,8 @@ struct TrainSacArgs {
     /// Region (NSW, QLD, SA, TAS, VIC) or all.
     #[arg(long, default_value = "NSW")]
     region: String,
-    /// Distribution name, or all (the paper's five).
+    /// Distribution name, all (the paper's five, one policy each), or mixed (one policy
+    /// trained on all five and on noise-free days).
     #[arg(long, default_value = "uniform")]
     dist: String,
     /// Environment steps (warm-up included).
@@ -156,6 +157,10 @@ struct TrainSacArgs {
     /// Polyak factor of the target critics.
     #[arg(long, default_value_t = SacConfig::default().tau)]
     tau: f64,
+    /// Replay buffer capacity (SPEC §4.1: 10,000; across the calendar more days are worth
+    /// remembering).
+    #[arg(long, default_value_t = SacConfig::default().buffer_size)]
+    buffer_size: usize,
     /// Evaluate on the validation days every this many steps.
     #[arg(long, default_value_t = 5_000)]
     eval_every: u64,
@@ -168,6 +173,21 @@ struct TrainSacArgs {
     /// Output folder for <REGION>_<dist>.{safetensors,json,curve.csv}.
     #[arg(long, default_value_os_t = profiles::default_policies_dir())]
     out: PathBuf,
+    /// Train across the calendar instead of on `--date`: every day of these dates
+    /// (`FROM..TO`, `YYYY-MM`, or a split: `train`), one per episode.
+    #[arg(long)]
+    calendar: Option<String>,
+    /// With --calendar: the days checkpoints are chosen on (never test days).
+    #[arg(long, default_value = "validation")]
+    validation_dates: String,
+    /// With --calendar: one policy on the days of every region of --region (named ALL when
+    /// that is all five), instead of one per region.
+    #[arg(long)]
+    pool_regions: bool,
+    /// With --calendar: the share of training days that keep their AEMO tariff; the rest get
+    /// a generated one (flat, two- and three-level time of use, spike, negative, scaled).
+    #[arg(long, default_value_t = 1.0)]
+    real_tariff_share: f64,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -667,25 +687,105 @@ impl TrainSacArgs {
             tau: self.tau,
             alpha: self.alpha,
             linear_lr_decay: self.linear_lr_decay,
+            buffer_size: self.buffer_size,
             ..SacConfig::default()
         }
     }
 }
 
+/// One policy to train: its name's region and distribution, the regions whose days it sees,
+/// and the noise models it trains on (validation uses the first).
+struct TrainingRun {
+    region: &'static str,
+    regions: Vec<&'static str>,
+    distribution: String,
+    noises: Vec<NoiseModel>,
+}
+
+/// The runs `--region`, `--dist` and `--pool-regions` ask for.
+fn training_runs(args: &TrainSacArgs) -> Result<Vec<TrainingRun>> {
+    let envelope = args.day.envelope;
+    let noise_sets: Vec<(String, Vec<NoiseModel>)> = if args.dist == "mixed" {
+        // Uniform first: validation scores the report's headline noise.
+        let mut dists = vec![Distribution::Uniform, Distribution::None];
+        dists.extend(
+            Distribution::PAPER_FIVE
+                .into_iter()
+                .filter(|d| *d != Distribution::Uniform),
+        );
+        let noises = dists
+            .into_iter()
+            .map(|d| NoiseModel::new(d, envelope))
+            .collect::<Result<_, _>>()?;
+        vec![("mixed".into(), noises)]
+    } else {
+        distributions(&args.dist)?
+            .into_iter()
+            .map(|d| Ok((d.name().to_string(), vec![NoiseModel::new(d, envelope)?])))
+            .collect::<Result<_>>()?
+    };
+    let regions = regions(&args.region)?;
+    let groups: Vec<(&'static str, Vec<&'static str>)> = if args.pool_regions {
+        let label = if regions.len() == bess_trainer::aemo::REGIONS.len() {
+            "ALL"
+        } else {
+            regions[0]
+        };
+        vec![(label, regions)]
+    } else {
+        regions.into_iter().map(|r| (r, vec![r])).collect()
+    };
+    Ok(groups
+        .into_iter()
+        .flat_map(|(region, members)| {
+            noise_sets.iter().map(move |(name, noises)| TrainingRun {
+                region,
+                regions: members.clone(),
+                distribution: name.clone(),
+                noises: noises.clone(),
+            })
+        })
+        .collect())
+}
+
 fn train_sac(args: TrainSacArgs) -> Result<()> {
     let env = args.env_config()?;
     let command = format!("trainer {}", command_line());
-    for (region, dist) in pairs(&args.region, &args.dist)? {
+    for run in training_runs(&args)? {
+        let label = format!("{}/{}", run.region, run.distribution);
         let bar = progress_bar(
             args.steps,
             "{prefix:>16} [{bar:30}] {pos}/{len} steps, {per_sec}, eta {eta} {msg}",
         );
-        bar.set_prefix(format!("{region}/{}", dist.name()));
+        bar.set_prefix(label.clone());
+        let validation_noise = run.noises[0];
+        let (days, validation_nominals) = match &args.calendar {
+            None => {
+                let nominal = args.day.profile(run.region)?;
+                let days = training::TrainingDays::Profile {
+                    nominal: nominal.clone(),
+                    noise: validation_noise,
+                };
+                (days, vec![nominal])
+            }
+            Some(dates) => training::calendar_days(
+                &args.day.data,
+                &run.regions,
+                dates,
+                &args.validation_dates,
+                bess_core::tariffs::TariffVariety {
+                    real_share: args.real_tariff_share,
+                },
+                run.noises.clone(),
+            )?,
+        };
         let request = training::TrainRequest {
-            region,
-            distribution: dist,
+            region: run.region,
+            distribution: run.distribution.clone(),
             envelope: args.day.envelope,
-            nominal: args.day.profile(region)?,
+            days,
+            validation_nominals,
+            validation_noise,
             env: env.clone(),
             sac: args.sac_config(),
             eval_every: args.eval_every,
@@ -704,10 +804,10 @@ fn train_sac(args: TrainSacArgs) -> Result<()> {
             }
         })?;
         bar.finish_and_clear();
-        let path = training::write(&trained, &args.out, &training::policy_stem(region, dist))?;
+        let stem = format!("{}_{}", run.region, run.distribution);
+        let path = training::write(&trained, &args.out, &stem)?;
         emit(&format!(
-            "{region}/{}: {} -> {}",
-            dist.name(),
+            "{label}: {} -> {}",
             trained.summary(),
             path.display()
         ));

@@ -14,7 +14,6 @@ use bess_core::policy::{
     ACTOR_HIDDEN_LAYERS, ACTOR_LOG_STD_LAYER, ACTOR_MEAN_LAYER, NetworkShape, POLICY_FORMAT,
     POLICY_FORMAT_VERSION, PolicyNet,
 };
-use bess_core::{Day, NoiseModel};
 use candle_core::{Device, Tensor, Var};
 use candle_nn::{Optimizer, ParamsAdamW};
 use rand::{RngExt, SeedableRng};
@@ -665,24 +664,25 @@ pub struct CurvePoint {
 /// A callback the loop calls every `eval_every` steps with the current agent.
 pub type Evaluator<'a> = dyn FnMut(&Sac) -> Result<(f64, f64, f64)> + 'a;
 
-/// Train on days drawn from `nominal` and `noise`. `on_progress(step)` drives a progress bar.
+/// The environment's generator is seeded with `seed + ENV_SEED_OFFSET`, the agent's with
+/// `seed`: two streams, so the days drawn are not the agent's exploration noise re-read. The
+/// offset keeps the days clear of the validation (900,000 on) and held-out (1,000,000 on) seeds.
+pub const ENV_SEED_OFFSET: u64 = 1 << 32;
+
+/// Train on the days `env` draws at each reset. `on_progress(step)` drives a progress bar.
 pub fn train(
     config: SacConfig,
-    env_config: EnvConfig,
-    nominal: Day,
-    noise: NoiseModel,
+    mut env: Environment,
     eval_every: u64,
     evaluate: &mut Evaluator<'_>,
     on_progress: &mut dyn FnMut(u64, &CurvePoint),
 ) -> Result<(Sac, Vec<CurvePoint>)> {
-    let mut env = Environment::new(env_config.clone(), nominal, noise)?;
-    let mut agent = Sac::new(config.clone(), env_config)?;
+    let mut agent = Sac::new(config.clone(), env.config().clone())?;
     let start = std::time::Instant::now();
     let mut curve = Vec::new();
     let (mut returns, mut episode_return, mut episodes) = (Vec::new(), 0.0, 0u64);
     let (mut qf_losses, mut actor_losses, mut alpha) = (Vec::new(), Vec::new(), config.alpha);
-    // Training days come from the seed's own stream; evaluation days use seeds >= 1,000,000.
-    let (first, _) = env.reset(Some(config.seed));
+    let (first, _) = env.reset(Some(config.seed + ENV_SEED_OFFSET));
     let mut obs = first.as_slice().to_vec();
     for global_step in 0..config.total_timesteps {
         // Uniform random actions until learning starts, then the stochastic policy.

@@ -4,13 +4,14 @@
 use crate::evaluation;
 use crate::sac::{self, CurvePoint, Sac, SacConfig};
 use anyhow::{Context, Result};
-use bess_core::env::EnvConfig;
+use bess_core::env::{DayPool, EnvConfig, Environment};
 use bess_core::evaluation::{Evaluation, score_against};
 use bess_core::metrics::DayMetrics;
 use bess_core::policy::{
     POLICY_FORMAT, POLICY_FORMAT_VERSION, PolicyManifest, SacPolicy, TrainingRecord,
     ValidationRecord, observation_names,
 };
+use bess_core::tariffs::TariffVariety;
 use bess_core::{Day, Distribution, NoiseModel, Scenario};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -26,9 +27,22 @@ pub struct Validation {
 }
 
 impl Validation {
-    pub fn new(nominal: &Day, noise: &NoiseModel, days: u64, env: &EnvConfig) -> Result<Self> {
+    /// `days` days with seeds `VALIDATION_SEED_BASE + k`, their forecasts spread evenly over
+    /// `nominals` (in order: seasons and regions alike), cycling when there are fewer.
+    pub fn new(nominals: &[Day], noise: &NoiseModel, days: u64, env: &EnvConfig) -> Result<Self> {
+        anyhow::ensure!(!nominals.is_empty(), "no validation days");
+        let n = nominals.len();
         let scenarios: Vec<Scenario> = (0..days)
-            .map(|i| Scenario::sample(nominal, noise, VALIDATION_SEED_BASE + i))
+            .map(|k| {
+                let k_usize = k as usize;
+                let index = if (days as usize) < n {
+                    k_usize * n / days as usize
+                } else {
+                    k_usize % n
+                };
+                let nominal = &nominals[index];
+                Scenario::sample(nominal, noise, VALIDATION_SEED_BASE + k)
+            })
             .collect();
         // Each day's optimum once; every checkpoint is then scored against it.
         let mut optimum = Evaluation::default();
@@ -64,6 +78,56 @@ impl Validation {
     }
 }
 
+/// Training days across the calendar (SPEC §1b): every day of `train_dates` of `regions`
+/// (days the import left out are skipped) with `variety`'s tariffs and `noises`, and the
+/// forecast days of `validation_dates` for checkpoint selection.
+pub fn calendar_days(
+    data: &Path,
+    regions: &[&str],
+    train_dates: &str,
+    validation_dates: &str,
+    variety: TariffVariety,
+    noises: Vec<NoiseModel>,
+) -> Result<(TrainingDays, Vec<Day>)> {
+    let days = crate::profiles::Days::new(data);
+    let load = |arg: &str| -> Result<Vec<Day>> {
+        let mut out = Vec::new();
+        for date in crate::profiles::dates(arg)? {
+            for region in regions {
+                if let Ok(day) = days.day(region, &date.to_string()) {
+                    out.push(day);
+                }
+            }
+        }
+        anyhow::ensure!(
+            !out.is_empty(),
+            "no calendar days for `{arg}` in {}",
+            data.display()
+        );
+        Ok(out)
+    };
+    let (train, validation) = (load(train_dates)?, load(validation_dates)?);
+    let description = format!(
+        "{} forecast days of {} ({}), one per episode with a {} tariff and one of {} noise models, drawn from ChaCha8 seeded with `seed + {}`",
+        train.len(),
+        regions.join(", "),
+        train_dates,
+        if variety == TariffVariety::NONE {
+            "real".to_string()
+        } else {
+            format!("real (share {}) or generated", variety.real_share)
+        },
+        noises.len(),
+        sac::ENV_SEED_OFFSET
+    );
+    let pool = DayPool {
+        days: train,
+        noises,
+        variety,
+    };
+    Ok((TrainingDays::Calendar { pool, description }, validation))
+}
+
 /// The commit this trainer was built from (`-dirty` when the tree differed), recorded by
 /// `build.rs`; "unknown" outside a git checkout.
 pub fn git_commit() -> String {
@@ -81,11 +145,46 @@ pub struct TrainedPolicy {
     pub manifest: PolicyManifest,
 }
 
+/// Where a policy's training days come from.
+pub enum TrainingDays {
+    /// One forecast day (the paper's setting), noise from one distribution.
+    Profile { nominal: Day, noise: NoiseModel },
+    /// Days of the calendar: each episode one of the pool's, with a drawn tariff and noise.
+    Calendar { pool: DayPool, description: String },
+}
+
+impl TrainingDays {
+    fn environment(&self, env: &EnvConfig) -> Result<Environment> {
+        Ok(match self {
+            TrainingDays::Profile { nominal, noise } => {
+                Environment::new(env.clone(), nominal.clone(), *noise)?
+            }
+            TrainingDays::Calendar { pool, .. } => {
+                Environment::from_pool(env.clone(), pool.clone())?
+            }
+        })
+    }
+
+    fn describe(&self) -> String {
+        match self {
+            TrainingDays::Profile { .. } => format!(
+                "drawn from ChaCha8 seeded with `seed + {}`, one per episode",
+                sac::ENV_SEED_OFFSET
+            ),
+            TrainingDays::Calendar { description, .. } => description.clone(),
+        }
+    }
+}
+
 pub struct TrainRequest<'a> {
     pub region: &'a str,
-    pub distribution: Distribution,
+    /// The distribution's name, or "mixed" for a pool of several.
+    pub distribution: String,
     pub envelope: f64,
-    pub nominal: Day,
+    pub days: TrainingDays,
+    /// The forecast days validation draws from (one for the paper's setting), and its noise.
+    pub validation_nominals: Vec<Day>,
+    pub validation_noise: NoiseModel,
     pub env: EnvConfig,
     pub sac: SacConfig,
     pub eval_every: u64,
@@ -103,10 +202,9 @@ pub fn train(
     request: TrainRequest<'_>,
     on_progress: &mut dyn FnMut(u64, &CurvePoint),
 ) -> Result<TrainedPolicy> {
-    let noise = NoiseModel::new(request.distribution, request.envelope)?;
     let validation = Validation::new(
-        &request.nominal,
-        &noise,
+        &request.validation_nominals,
+        &request.validation_noise,
         request.validation_days,
         &request.env,
     )?;
@@ -117,9 +215,7 @@ pub fn train(
     let (total, every) = (request.sac.total_timesteps, request.eval_every.max(1));
     let (mut agent, curve) = sac::train(
         request.sac.clone(),
-        request.env.clone(),
-        request.nominal.clone(),
-        noise,
+        request.days.environment(&request.env)?,
         request.eval_every,
         &mut |agent| {
             let figures = validation.evaluate(agent)?;
@@ -148,7 +244,7 @@ pub fn train(
         format: POLICY_FORMAT.into(),
         format_version: POLICY_FORMAT_VERSION,
         region: request.region.into(),
-        distribution: request.distribution.name().into(),
+        distribution: request.distribution.clone(),
         envelope: request.envelope,
         env: request.env.clone(),
         network: agent.network_shape(),
@@ -168,7 +264,7 @@ pub fn train(
             steps_per_second: request.sac.total_timesteps as f64 / wall_time_s,
             threads: candle_core::utils::get_num_threads(),
             trainer_version: env!("CARGO_PKG_VERSION").into(),
-            training_days: "drawn from ChaCha8 seeded with `seed`, one per episode".into(),
+            training_days: request.days.describe(),
             training_steps: request.sac.total_timesteps,
             validation_seeds: format!(
                 "{}..{}",

@@ -94,11 +94,17 @@ fn short_run(seed: u64, steps: u64) -> training::TrainedPolicy {
 
 fn run(seed: u64, steps: u64, eval_every: u64, select: bool) -> training::TrainedPolicy {
     one_thread();
+    let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
     let request = TrainRequest {
         region: "NSW",
-        distribution: Distribution::Uniform,
+        distribution: "uniform".into(),
         envelope: 0.1,
-        nominal: nsw(),
+        days: training::TrainingDays::Profile {
+            nominal: nsw(),
+            noise,
+        },
+        validation_nominals: vec![nsw()],
+        validation_noise: noise,
         env: EnvConfig::default(),
         sac: SacConfig {
             total_timesteps: steps,
@@ -137,7 +143,7 @@ fn kept_checkpoint_is_the_best_validated_one() {
     assert_eq!(evaluation.mean_gap_pct, best.eval_gap_pct);
     // The weights handed back are that checkpoint's: re-scoring them gives its figures exactly.
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
-    let validation = Validation::new(&nsw(), &noise, 4, &EnvConfig::default()).unwrap();
+    let validation = Validation::new(&[nsw()], &noise, 4, &EnvConfig::default()).unwrap();
     let (cost, gap, share) = validation.evaluate(&trained.agent).unwrap();
     assert_eq!(
         (cost, gap, share),
