@@ -351,22 +351,27 @@ impl TrainedPolicy {
     }
 }
 
-/// Load a shipped policy for evaluation; `None` when there is none for the pair.
+/// Load the policy that acts for a region and distribution: the most specific one in `dir`
+/// (`policy::policy_names_for`: the pair, the region on mixed noise, all regions); `None` when
+/// there is none.
 pub fn load_policy(
     dir: &Path,
     region: &str,
     distribution: Distribution,
 ) -> Result<Option<(SacPolicy, PolicyManifest)>> {
-    let stem = policy_stem(region, distribution);
-    let manifest_path = dir.join(format!("{stem}.json"));
-    if !manifest_path.exists() {
+    let names = bess_core::policy::policy_names_for(region, distribution.name());
+    let Some(stem) = names
+        .iter()
+        .find(|n| dir.join(format!("{n}.json")).exists())
+    else {
         return Ok(None);
-    }
+    };
+    let manifest_path = dir.join(format!("{stem}.json"));
     let manifest = std::fs::read_to_string(&manifest_path)
         .with_context(|| format!("cannot read {}", manifest_path.display()))?;
     let weights_path = dir.join(format!("{stem}.safetensors"));
     let weights = std::fs::read(&weights_path)
         .with_context(|| format!("cannot read {}", weights_path.display()))?;
-    let file = dir.join(&stem).display().to_string();
+    let file = dir.join(stem).display().to_string();
     Ok(Some(SacPolicy::load(&manifest, &weights, &file)?))
 }

@@ -24,6 +24,24 @@ pub const ACTOR_HIDDEN_LAYERS: [&str; 2] = ["actor.fc1", "actor.fc2"];
 pub const ACTOR_MEAN_LAYER: &str = "actor.fc_mean";
 pub const ACTOR_LOG_STD_LAYER: &str = "actor.fc_logstd";
 
+/// A manifest's `distribution` for a policy trained on several noise models at once.
+pub const MIXED_NOISE: &str = "mixed";
+/// A manifest's `region` for a policy trained on every region's days.
+pub const ALL_REGIONS: &str = "ALL";
+
+/// The policies (`<REGION>_<distribution>`) that may act for a region and distribution, most
+/// specific first: trained for exactly that pair, for the region on mixed noise, for every
+/// region on that noise, for every region on mixed noise.
+pub fn policy_names_for(region: &str, distribution: &str) -> [String; 4] {
+    let region = region.to_ascii_uppercase();
+    [
+        format!("{region}_{distribution}"),
+        format!("{region}_{MIXED_NOISE}"),
+        format!("{ALL_REGIONS}_{distribution}"),
+        format!("{ALL_REGIONS}_{MIXED_NOISE}"),
+    ]
+}
+
 /// Network shape as recorded in the manifest and the safetensors metadata.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NetworkShape {

@@ -162,7 +162,8 @@ pub struct Policies {
     calendar: Calendar,
     /// The user's own day (the CLI's day CSV), and the name it came under.
     uploaded: Option<(String, Day)>,
-    loaded: Vec<(String, Distribution, SacPolicy)>,
+    /// By name (`<REGION>_<distribution>`, `policy::policy_names_for`).
+    loaded: Vec<(String, SacPolicy)>,
     adam: Vec<(String, Distribution, AdamScheduleFile<serde_json::Value>)>,
 }
 
@@ -181,11 +182,16 @@ impl Policies {
     ) -> Result<(), RunError> {
         let (policy, manifest) = SacPolicy::load(manifest_json, weights, file)
             .map_err(|e| RunError::Policy(e.to_string()))?;
-        let distribution = pair_distribution(&manifest.distribution, file)?;
-        self.loaded
-            .retain(|(r, d, _)| !(r.eq_ignore_ascii_case(&manifest.region) && *d == distribution));
-        self.loaded
-            .push((manifest.region.to_ascii_uppercase(), distribution, policy));
+        if manifest.distribution != bess_core::policy::MIXED_NOISE {
+            pair_distribution(&manifest.distribution, file)?;
+        }
+        let name = format!(
+            "{}_{}",
+            manifest.region.to_ascii_uppercase(),
+            manifest.distribution
+        );
+        self.loaded.retain(|(n, _)| *n != name);
+        self.loaded.push((name, policy));
         Ok(())
     }
 
@@ -224,11 +230,12 @@ impl Policies {
         Ok(())
     }
 
+    /// The most specific loaded policy for the pair (`policy::policy_names_for`).
     fn get(&self, region: &str, distribution: Distribution) -> Option<&SacPolicy> {
-        self.loaded
+        bess_core::policy::policy_names_for(region, distribution.name())
             .iter()
-            .find(|(r, d, _)| r.eq_ignore_ascii_case(region) && *d == distribution)
-            .map(|(_, _, p)| p)
+            .find_map(|name| self.loaded.iter().find(|(n, _)| n == name))
+            .map(|(_, p)| p)
     }
 
     /// The shipped Adam schedule for exactly the day `options` describes, if there is one.
