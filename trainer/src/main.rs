@@ -372,7 +372,8 @@ struct EvaluateArgs {
     /// Write one CSV row per pair and solver here.
     #[arg(long)]
     csv: Option<PathBuf>,
-    /// Folder of trained policies; SAC is scored with the most specific policy there: <REGION>_<dist>, <REGION>_mixed, ALL_<dist> or ALL_mixed.
+    /// Folder of trained policies; SAC is scored with the most specific one there:
+    /// <REGION>_<dist>, <REGION>_mixed, ALL_<dist> or ALL_mixed.
     #[arg(long, default_value_os_t = profiles::default_policies_dir())]
     policies: PathBuf,
     /// Also run the paper's Adam reference (up to about a second per day).

@@ -465,3 +465,16 @@ pub fn observation_names(env: &EnvConfig) -> Vec<String> {
     }
     names
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_most_specific_policy_comes_first() {
+        assert_eq!(
+            policy_names_for("sa", "beta"),
+            ["SA_beta", "SA_mixed", "ALL_beta", "ALL_mixed"].map(String::from)
+        );
+    }
+}
