@@ -130,6 +130,30 @@ pub fn score_dates(
     Ok((report(dates(None), &all), by_month))
 }
 
+/// Replace each day's forecast tariff by one of `family` (`TariffFamily::from_name`), drawn
+/// from ChaCha8 seeded with `seed_base` plus the day's index in the calendar: the same date
+/// gets the same tariff in every region and run.
+pub fn lay_tariffs(
+    forecasts: &mut [(jiff::civil::Date, Day)],
+    family: &str,
+    seed_base: u64,
+) -> Result<()> {
+    use rand::SeedableRng;
+    let names = || {
+        bess_core::tariffs::TariffFamily::ALL
+            .map(|f| f.name())
+            .join(", ")
+    };
+    let family = bess_core::tariffs::TariffFamily::from_name(family)
+        .with_context(|| format!("--tariff-family `{family}`: not one of {}", names()))?;
+    for (date, day) in forecasts {
+        let index = (*date - bess_core::calendar::FIRST_DAY).get_days();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed_base + index as u64);
+        family.apply(day, &mut rng);
+    }
+    Ok(())
+}
+
 /// Per month: the optimum's cost a day and every other solver's mean gap, one row a month.
 pub fn format_months(months: &BTreeMap<String, PairReport>) -> String {
     let Some(first) = months.values().next() else {

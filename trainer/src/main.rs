@@ -352,6 +352,10 @@ struct EvaluateArgs {
     /// Held-out days per pair (seeds from --seed-base on).
     #[arg(long, default_value_t = 100)]
     days: u64,
+    /// With --dates: lay a tariff of this family over every day before noise (real, flat,
+    /// two-level, three-level, spike, negative, scaled), drawn per date from --seed-base.
+    #[arg(long)]
+    tariff_family: Option<String>,
     /// First evaluation seed; training never uses seeds at or above the default.
     #[arg(long, default_value_t = evaluation::EVALUATION_SEED_BASE)]
     seed_base: u64,
@@ -541,6 +545,9 @@ fn scenario(args: ScenarioArgs) -> Result<()> {
 
 fn evaluate(args: EvaluateArgs) -> Result<()> {
     let system = system_config(&args.day_args.system)?;
+    if args.tariff_family.is_some() && args.dates.is_none() {
+        bail!("--tariff-family needs --dates (it lays a tariff over calendar days)");
+    }
     let mut reports = Vec::new();
     if let Some(path) = &args.day {
         let report = evaluation::evaluate_day_file(path, &system)?;
@@ -583,7 +590,8 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
     evaluation::write_outputs(&reports, &system, args.json.as_ref(), args.csv.as_ref())
 }
 
-/// `evaluate --dates`: every day of the range, each pair; a table per pair and one per month.
+/// `evaluate --dates`: every day of the range, each pair; a table per pair and one per month
+/// (with `--tariff-family`, each day's tariff replaced by one of that family).
 fn evaluate_dates(
     args: &EvaluateArgs,
     range: &str,
@@ -599,10 +607,13 @@ fn evaluate_dates(
     let mut reports = Vec::new();
     for (region, dist) in pairs {
         bar.set_prefix(format!("{region}/{}", dist.name()));
-        let forecasts = dates
+        let mut forecasts = dates
             .iter()
             .map(|d| Ok((*d, args.day_args.profile_on(&days, region, &d.to_string())?)))
             .collect::<Result<Vec<_>>>()?;
+        if let Some(family) = &args.tariff_family {
+            evaluation::lay_tariffs(&mut forecasts, family, args.seed_base)?;
+        }
         let mut evaluation =
             evaluation::pair_evaluation(&args.policies, (region, dist), system, args.with_adam)?;
         let (report, months) = evaluation::score_dates(
