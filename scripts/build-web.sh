@@ -17,7 +17,16 @@ if [ ! -f web/node_modules/uplot/dist/uPlot.iife.min.js ]; then
 fi
 cp web/node_modules/uplot/dist/uPlot.iife.min.js web/node_modules/uplot/dist/uPlot.min.css web/node_modules/uplot/LICENSE dist/vendor/
 # The trained policies, fetched by the page for the chosen region and distribution.
-cp policies/*.json policies/*.safetensors dist/policies/ 2>/dev/null || echo "[build-web] no policies in policies/: the page runs without SAC"
+# Each policy is <name>.json beside <name>.safetensors; index.json lists the names.
+names=()
+for weights in policies/*.safetensors; do
+  [ -e "$weights" ] || continue
+  name=$(basename "$weights" .safetensors)
+  cp "$weights" "policies/$name.json" dist/policies/
+  names+=("\"$name\"")
+done
+[ ${#names[@]} -gt 0 ] || echo "[build-web] no policies in policies/: the page runs without SAC"
+(IFS=,; echo "[${names[*]}]") > dist/policies/index.json
 if [ -d policies/adam ]; then cp -r policies/adam dist/policies/adam; fi
 # The calendar, a region-month file at a time (the page fetches only the month it shows),
 # and each day's battery value for the year-at-a-glance view.

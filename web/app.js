@@ -47,6 +47,7 @@ let INTERVALS;
 const label = (solver) => catalog.solvers.find((s) => s.solver === solver)?.label ?? solver;
 const color = (solver) => COLORS[solver] ?? '#333';
 const policyState = new Map();   // "SA_beta" -> 'loading' | 'loaded' | 'missing'
+const loadedPolicies = new Set(); // policy names loaded into the worker
 const adamFiles = new Set();     // "SA_beta": Adam schedules asked for
 const months = new Map();        // "SA/2024-03" -> 'loading' | 'loaded' | 'missing'
 let last = null;          // the last successful RunResult
@@ -287,18 +288,32 @@ function renderTable(result) {
   if ([...select.options].some((o) => o.value === chosen)) select.value = chosen;
 }
 
-// Fetch the pair's trained SAC policy once; the run after it includes SAC.
+// The shipped policies' names (dist/policies/index.json), fetched once.
+let policyIndex = null;
+async function shippedPolicies() {
+  policyIndex ??= fetch('policies/index.json').then((r) => (r.ok ? r.json() : []), () => []);
+  return policyIndex;
+}
+
+// Fetch the policy that acts for the pair once (the most specific shipped one, by Rust's rule);
+// the run after it includes SAC.
 async function ensurePolicy(region, distribution) {
   const stem = `${region}_${distribution}`;
   if (policyState.has(stem)) return;
   policyState.set(stem, 'loading');
   const done = loadStarted();
   try {
-    const [manifest, weights] = await Promise.all([
-      fetch(`policies/${stem}.json`).then((r) => (r.ok ? r.text() : Promise.reject(new Error(`HTTP ${r.status}`)))),
-      fetch(`policies/${stem}.safetensors`).then((r) => (r.ok ? r.arrayBuffer() : Promise.reject(new Error(`HTTP ${r.status}`)))),
-    ]);
-    await sim.load_policy(manifest, new Uint8Array(weights), `policies/${stem}`);
+    const [names, shipped] = await Promise.all([sim.policy_names(region, distribution), shippedPolicies()]);
+    const name = names.find((n) => shipped.includes(n));
+    if (!name) throw new Error('none shipped');
+    if (!loadedPolicies.has(name)) {
+      const [manifest, weights] = await Promise.all([
+        fetch(`policies/${name}.json`).then((r) => (r.ok ? r.text() : Promise.reject(new Error(`HTTP ${r.status}`)))),
+        fetch(`policies/${name}.safetensors`).then((r) => (r.ok ? r.arrayBuffer() : Promise.reject(new Error(`HTTP ${r.status}`)))),
+      ]);
+      await sim.load_policy(manifest, new Uint8Array(weights), `policies/${name}`);
+      loadedPolicies.add(name);
+    }
     policyState.set(stem, 'loaded');
     scheduleRun();
   } catch (e) {

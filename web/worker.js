@@ -6,7 +6,7 @@ import init, { Simulator } from './pkg/bess_wasm.js';
 
 // What the page may call: the Simulator's methods (crates/bess-wasm/src/lib.rs).
 const METHODS = new Set(['catalog', 'day', 'uploaded_day', 'run', 'load_policy', 'load_month', 'load_adam',
-  'load_day_csv', 'realised_csv']);
+  'load_day_csv', 'realised_csv', 'policy_names']);
 const simulator = init().then(() => new Simulator());
 
 self.onmessage = async ({ data: { id, method, args } }) => {

@@ -611,6 +611,12 @@ impl Simulator {
         to_js(&nominal_day(&options, &self.policies).map_err(js_error)?)
     }
 
+    /// The policy names that may act for a region and distribution, most specific first
+    /// (`policy::policy_names_for`): the page fetches the first it has.
+    pub fn policy_names(&self, region: &str, distribution: &str) -> Result<JsValue, JsValue> {
+        to_js(&bess_core::policy::policy_names_for(region, distribution))
+    }
+
     /// The day the user uploaded (`load_day_csv`), before any tariff edit.
     pub fn uploaded_day(&self) -> Result<JsValue, JsValue> {
         let options = parse_options(r#"{"region": "NSW", "uploaded": true}"#).map_err(js_error)?;
