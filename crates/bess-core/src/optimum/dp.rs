@@ -132,7 +132,7 @@ pub fn best_step(
             let battery_kw = battery_kw(system, dt, d);
             consider(Step {
                 battery_kw,
-                grid_kw: (required - battery_kw).clamp(0.0, system.grid_max_kw),
+                grid_kw: (required - battery_kw).clamp(0.0, system.grid_max_kw) + 0.0,
                 unserved_kw: 0.0,
                 energy_after: e + d,
                 cost: piece.base + piece.slope * d + v,
@@ -174,9 +174,13 @@ fn candidates(piece: &Piece, next: &Pwl, e: f64) -> Vec<f64> {
     ds
 }
 
-/// Battery power (kW, discharge > 0) that moves the stored energy by `d` kWh.
+/// Battery power (kW, discharge > 0) that moves the stored energy by `d` kWh. An idle
+/// interval is +0.0 whatever the sign of `d`'s zero: wasm's and x86's min/max pick signed
+/// zeros differently, and native and wasm runs must agree bit for bit.
 fn battery_kw(system: &SystemConfig, dt: f64, d: f64) -> f64 {
-    if d >= 0.0 {
+    if d == 0.0 {
+        0.0
+    } else if d > 0.0 {
         -d / (dt * system.eta_charge)
     } else {
         -d * system.eta_discharge / dt

@@ -70,10 +70,11 @@ impl Forced {
     /// Battery power (kW, discharge > 0) and grid import (kW).
     pub fn powers(&self, e: f64) -> (f64, f64) {
         let moved = self.next(e) - e;
+        // `+ 0.0` makes an idle battery +0.0 (see `dp::battery_kw`).
         if self.charge {
-            (-moved / (self.dt * self.eta_charge), 0.0)
+            (-moved / (self.dt * self.eta_charge) + 0.0, 0.0)
         } else {
-            (-moved * self.eta_discharge / self.dt, self.grid_max)
+            (-moved * self.eta_discharge / self.dt + 0.0, self.grid_max)
         }
     }
 
