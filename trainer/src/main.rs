@@ -148,6 +148,10 @@ struct TrainSacArgs {
     /// Linear and savings rewards: dollars per unit of reward.
     #[arg(long, default_value_t = RewardConfig::default().cost_scale)]
     cost_scale: f64,
+    /// Linear and savings rewards: divide each day's money terms by its forecast tariff range
+    /// over 0.25 $/kWh (`RewardConfig::per_day_scale`), so spike days do not swamp the critic.
+    #[arg(long)]
+    per_day_reward_scale: bool,
     /// Anneal the learning rate linearly to zero over the run.
     #[arg(long)]
     linear_lr_decay: bool,
@@ -679,6 +683,7 @@ impl TrainSacArgs {
                 soc_window_margin: self.soc_window_margin,
                 weight_soc_window: self.soc_window_weight,
                 cost_scale: self.cost_scale,
+                per_day_scale: self.per_day_reward_scale,
                 ..RewardConfig::default()
             },
             action_headroom: self.action_headroom,

@@ -193,6 +193,8 @@ pub struct Environment {
     time: Vec<(f64, f64)>,
     /// Highest realised tariff of the day, for the linear reward's end term.
     tariff_max: f64,
+    /// The reward's per-day divisor (`reward::day_scale`), fixed at reset.
+    reward_scale: f64,
     t: usize,
     soc: f64,
     started: bool,
@@ -262,11 +264,13 @@ impl Environment {
             reach,
             time,
             tariff_max: 0.0,
+            reward_scale: 1.0,
             t: 0,
             soc,
             started: false,
         };
         env.tariff_max = env.realised_tariff_max();
+        env.reward_scale = crate::reward::day_scale(&env.config.reward, &env.scenario.nominal.tariff);
         env
     }
 
@@ -329,6 +333,8 @@ impl Environment {
             DaySource::Fixed => {}
         }
         self.tariff_max = self.realised_tariff_max();
+        self.reward_scale =
+            crate::reward::day_scale(&self.config.reward, &self.scenario.nominal.tariff);
         self.t = 0;
         self.soc = self.config.system.soc_initial;
         self.started = true;
@@ -375,7 +381,7 @@ impl Environment {
         let reward_terms = crate::reward::reward(
             &self.config,
             self.scenario.dt_h(),
-            self.tariff_max,
+            (self.tariff_max, self.reward_scale),
             &outcome,
             imbalance_mw,
             terminated,

@@ -54,6 +54,27 @@ pub struct RewardConfig {
     /// a traced VIC day, 0.8077 at worst in SA), and the SPEC counts every such interval as a
     /// violation. Off (0) in the shipped policies: policies/EXPERIMENTS.md has the trade-off.
     pub soc_window_margin: f64,
+    /// Linear and savings modes: divide the money terms by the day's scale, the forecast
+    /// tariff's range over `REFERENCE_SPREAD` (at least `MIN_SPREAD`), so a spike day and a
+    /// flat day weigh alike in the critic's regression. The scale is fixed at reset from the
+    /// forecast, which the forecast observation shows, so each day's best policy is unchanged.
+    /// Off in SPEC §3 and in the paper's-setting policies (absent from their manifests).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub per_day_scale: bool,
+}
+
+/// `per_day_scale`: the tariff range ($/kWh) that counts as scale 1, and the least range.
+pub const REFERENCE_SPREAD: f64 = 0.25;
+pub const MIN_SPREAD: f64 = 0.05;
+
+/// The divisor of a day's money terms (1 unless `per_day_scale`).
+pub fn day_scale(config: &RewardConfig, forecast_tariff: &[f64]) -> f64 {
+    if !config.per_day_scale {
+        return 1.0;
+    }
+    let hi = forecast_tariff.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let lo = forecast_tariff.iter().copied().fold(f64::INFINITY, f64::min);
+    (hi - lo).max(MIN_SPREAD) / REFERENCE_SPREAD
 }
 
 impl Default for RewardConfig {
@@ -70,6 +91,7 @@ impl Default for RewardConfig {
             end_shortfall_multiple: 2.0,
             end_target_margin: 0.01,
             soc_window_margin: 0.0,
+            per_day_scale: false,
         }
     }
 }
@@ -131,7 +153,7 @@ pub struct RewardTerms {
 pub fn reward(
     config: &EnvConfig,
     dt_h: f64,
-    tariff_max: f64,
+    (tariff_max, scale): (f64, f64),
     outcome: &IntervalOutcome,
     imbalance_mw: f64,
     terminated: bool,
@@ -174,7 +196,7 @@ pub fn reward(
                 RewardMode::Savings => dt_h * outcome.safety.required_kw * outcome.tariff,
                 _ => 0.0,
             };
-            (-(outcome.cost - baseline) / w.cost_scale, end)
+            (-(outcome.cost - baseline) / w.cost_scale / scale, end / scale)
         }
     };
     let soc_window_penalty = w.weight_soc_window * window;
@@ -207,7 +229,7 @@ mod tests {
                 soc_after,
                 ..Default::default()
             };
-            reward(&config, 0.5, 0.3, &outcome, 0.0, false).soc_window_penalty
+            reward(&config, 0.5, (0.3, 1.0), &outcome, 0.0, false).soc_window_penalty
         };
         assert_eq!(penalty(RewardMode::Savings, 0.0), 0.0);
         let expected = 1.5 * 10.0 * (soc_after - 0.795);
@@ -215,5 +237,16 @@ mod tests {
             assert!((penalty(mode, 0.005) - expected).abs() < 1e-12);
         }
         assert_eq!(penalty(RewardMode::Paper, 0.005), 0.0);
+    }
+
+    #[test]
+    fn the_per_day_scale_is_the_forecast_range_over_the_reference() {
+        let on = RewardConfig {
+            per_day_scale: true,
+            ..RewardConfig::default()
+        };
+        assert_eq!(day_scale(&RewardConfig::default(), &[0.0, 5.0]), 1.0);
+        assert_eq!(day_scale(&on, &[0.1, 0.6, 0.35]), 0.5 / REFERENCE_SPREAD);
+        assert_eq!(day_scale(&on, &[0.2; 4]), MIN_SPREAD / REFERENCE_SPREAD);
     }
 }
