@@ -363,7 +363,8 @@ function renderNote() {
   const notes = [];
   if (state === 'missing') notes.push(`No trained SAC policy is shipped for ${$('region').value} / ${$('dist').value}.`);
   if (state === 'loading') notes.push('Loading the SAC policy…');
-  if (last?.sac_outside_training) notes.push('SAC was trained with the default battery and a 0.1 envelope; with these settings it acts outside its training.');
+  if (last?.sac_policy) notes.push(`SAC acts with the policy ${last.sac_policy}.`);
+  if (last?.sac_outside_training) notes.push('Its training used the default battery and a 0.1 envelope (and, for the paper\'s policies, 13 June 2023 only): with these settings it acts outside its training.');
   $('note').textContent = notes.join(' ');
 }
 

@@ -270,7 +270,8 @@ impl Environment {
             started: false,
         };
         env.tariff_max = env.realised_tariff_max();
-        env.reward_scale = crate::reward::day_scale(&env.config.reward, &env.scenario.nominal.tariff);
+        env.reward_scale =
+            crate::reward::day_scale(&env.config.reward, &env.scenario.nominal.tariff);
         env
     }
 

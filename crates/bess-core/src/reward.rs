@@ -72,8 +72,14 @@ pub fn day_scale(config: &RewardConfig, forecast_tariff: &[f64]) -> f64 {
     if !config.per_day_scale {
         return 1.0;
     }
-    let hi = forecast_tariff.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let lo = forecast_tariff.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = forecast_tariff
+        .iter()
+        .copied()
+        .fold(f64::NEG_INFINITY, f64::max);
+    let lo = forecast_tariff
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
     (hi - lo).max(MIN_SPREAD) / REFERENCE_SPREAD
 }
 
@@ -196,7 +202,10 @@ pub fn reward(
                 RewardMode::Savings => dt_h * outcome.safety.required_kw * outcome.tariff,
                 _ => 0.0,
             };
-            (-(outcome.cost - baseline) / w.cost_scale / scale, end / scale)
+            (
+                -(outcome.cost - baseline) / w.cost_scale / scale,
+                end / scale,
+            )
         }
     };
     let soc_window_penalty = w.weight_soc_window * window;

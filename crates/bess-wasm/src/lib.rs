@@ -230,12 +230,12 @@ impl Policies {
         Ok(())
     }
 
-    /// The most specific loaded policy for the pair (`policy::policy_names_for`).
-    fn get(&self, region: &str, distribution: Distribution) -> Option<&SacPolicy> {
+    /// The most specific loaded policy for the pair (`policy::policy_names_for`), by name.
+    fn get(&self, region: &str, distribution: Distribution) -> Option<(&str, &SacPolicy)> {
         bess_core::policy::policy_names_for(region, distribution.name())
             .iter()
             .find_map(|name| self.loaded.iter().find(|(n, _)| n == name))
-            .map(|(_, p)| p)
+            .map(|(n, p)| (n.as_str(), p))
     }
 
     /// The shipped Adam schedule for exactly the day `options` describes, if there is one.
@@ -281,8 +281,11 @@ pub struct RunResult {
     pub realised: Day,
     pub entropy_bits: [f64; 4],
     pub solvers: Vec<SolverRun>,
-    /// SAC ran outside what it was trained on: another battery or grid, envelope or day.
+    /// SAC ran outside what it was trained on: another battery or grid, envelope, or (for a
+    /// policy of the paper's setting, trained on 13 June 2023) another day.
     pub sac_outside_training: bool,
+    /// The policy SAC acted with (`<REGION>_<dist>`), if one is loaded for the pair.
+    pub sac_policy: Option<String>,
 }
 
 /// The region's name as the shipped data spells it.
@@ -402,10 +405,14 @@ pub fn simulate(
     let scenario = Scenario::sample(&nominal, &noise, options.seed);
     let mut evaluation = Evaluation::standard();
     let mut sac_outside_training = false;
-    if let Some(policy) = policies.get(&options.region, options.distribution) {
+    let mut sac_policy = None;
+    if let Some((name, policy)) = policies.get(&options.region, options.distribution) {
+        // A forecast-mode policy is trained across the calendar; the others on the paper's day.
+        let paper_day_policy = policy.env.obs_mode != bess_core::ObsMode::Forecast;
         sac_outside_training = policy.env.system != options.system
             || options.envelope != default_envelope()
-            || !options.on_paper_day();
+            || (paper_day_policy && !options.on_paper_day());
+        sac_policy = Some(name.to_string());
         evaluation.push(Box::new(SacPolicy::new(
             policy.net.clone(),
             policy.env.clone(),
@@ -442,6 +449,7 @@ pub fn simulate(
         realised: scenario.realised,
         solvers: scored.runs.iter().map(solver_run).collect(),
         sac_outside_training,
+        sac_policy,
     })
 }
 
@@ -661,7 +669,7 @@ impl Simulator {
         let system = SystemConfig::default();
         let (mut optimum, mut sac) = (Vec::new(), Vec::new());
         let mut evaluation = Evaluation::default();
-        if let Some(p) = self.policies.get(region, Distribution::Uniform) {
+        if let Some((_, p)) = self.policies.get(region, Distribution::Uniform) {
             evaluation.push(Box::new(SacPolicy::new(p.net.clone(), p.env.clone())));
         }
         for seed in 0..repeats.max(1) {
