@@ -338,3 +338,65 @@ fn shipped_battery_values_are_reproduced_by_their_command() {
         "a battery never costs money with perfect foresight"
     );
 }
+
+/// `train-sac --calendar`: one policy on a month of days with mixed noise and generated
+/// tariffs, the forecast observation in its manifest, and `evaluate` acting with it for a
+/// distribution it was not named after (the lookup's `<REGION>_mixed`).
+#[test]
+fn a_calendar_policy_is_trained_recorded_and_found() {
+    let dir = temp_dir("calendar-policy");
+    let out = trainer(&[
+        "train-sac",
+        "--region",
+        "NSW",
+        "--dist",
+        "mixed",
+        "--calendar",
+        "2022-01",
+        "--validation-dates",
+        "2023-01-07..2023-01-21",
+        "--obs-mode",
+        "forecast",
+        "--real-tariff-share",
+        "0.5",
+        "--per-day-reward-scale",
+        "--steps",
+        "1200",
+        "--eval-every",
+        "600",
+        "--validation-days",
+        "3",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("NSW_mixed.json")).unwrap())
+            .unwrap();
+    assert_eq!(manifest["distribution"], "mixed");
+    assert_eq!(manifest["env"]["obs_mode"], "forecast");
+    assert_eq!(manifest["network"]["obs_len"], 49);
+    assert_eq!(manifest["env"]["reward"]["per_day_scale"], true);
+    let days = manifest["training"]["training_days"].as_str().unwrap();
+    assert!(
+        days.starts_with("31 forecast days of NSW (2022-01)"),
+        "{days}"
+    );
+    assert!(days.contains("6 noise models"), "{days}");
+    let eval = trainer(&[
+        "evaluate",
+        "--region",
+        "NSW",
+        "--dist",
+        "beta",
+        "--date",
+        "2024-02-02",
+        "--days",
+        "2",
+        "--policies",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(eval.status.success(), "{}", stderr(&eval));
+    let table = String::from_utf8_lossy(&eval.stdout);
+    assert!(table.lines().any(|l| l.starts_with("sac ")), "{table}");
+}
