@@ -364,7 +364,7 @@ function renderNote() {
   if (state === 'missing') notes.push(`No trained SAC policy is shipped for ${$('region').value} / ${$('dist').value}.`);
   if (state === 'loading') notes.push('Loading the SAC policy…');
   if (last?.sac_policy) notes.push(`SAC acts with the policy ${last.sac_policy}.`);
-  if (last?.sac_outside_training) notes.push('Its training used the default battery and a 0.1 envelope (and, for the paper\'s policies, 13 June 2023 only): with these settings it acts outside its training.');
+  if (last?.sac_outside_training) notes.push('Its training used the default battery, a 0.1 envelope and its own noise (and, for the paper\'s policies, 13 June 2023 only): with these settings it acts outside its training.');
   $('note').textContent = notes.join(' ');
 }
 

@@ -193,7 +193,9 @@ test('a day uploaded as CSV is scored as the CLI scores it; a bad file is refuse
   await settle(n);
   assert.equal((await page.textContent('#split')).trim(), 'your day: vic.csv');
   const shown = await kpi();
-  const native = nativeFigures(['--day', good]);
+  // SAC acts on an uploaded day with the policy of the page's region and noise, as the CLI's.
+  const native = nativeFigures(['--day', good, '--region', await page.inputValue('#region'), '--dist', 'none']);
+  assert.ok('sac' in native, 'a policy acts for noise none too (the region\'s uniform one)');
   assert.deepEqual(Object.keys(shown), Object.keys(native));
   for (const [solver, m] of Object.entries(native)) {
     assert.ok(Math.abs(shown[solver].cost - m.cost) <= 1e-9 * Math.max(1, Math.abs(m.cost)), `${solver}: page ${shown[solver].cost} vs native ${m.cost}`);

@@ -206,12 +206,16 @@ pub fn pair_evaluation(
     Ok(evaluation)
 }
 
-/// `evaluate --day FILE`: the standard solvers on a realised day given as CSV (its forecast
+/// `evaluate --day FILE`: `evaluation`'s solvers on a realised day given as CSV (its forecast
 /// is the day itself).
-pub fn evaluate_day_file(path: &Path, system: &SystemConfig) -> Result<PairReport> {
+pub fn evaluate_day_file(
+    path: &Path,
+    evaluation: &mut Evaluation,
+    system: &SystemConfig,
+) -> Result<PairReport> {
     let day = profiles::load_day_csv(path)?;
     let scenario = Scenario::from_realised(day);
-    let scored = Evaluation::standard().score(&scenario, system, &clock())?;
+    let scored = evaluation.score(&scenario, system, &clock())?;
     let mut tally = Tally::default();
     tally.add(&scored);
     Ok(PairReport {

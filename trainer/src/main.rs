@@ -363,8 +363,9 @@ struct EvaluateArgs {
     /// First evaluation seed; training never uses seeds at or above the default.
     #[arg(long, default_value_t = evaluation::EVALUATION_SEED_BASE)]
     seed_base: u64,
-    /// Score a realised day given as CSV instead (its forecast is the day itself).
-    #[arg(long, conflicts_with_all = ["region", "dist", "days", "dates"])]
+    /// Score a realised day given as CSV instead (its forecast is the day itself); SAC acts
+    /// with the policy of --region and --dist, as on the page.
+    #[arg(long, conflicts_with_all = ["days", "dates"])]
     day: Option<PathBuf>,
     /// Score every day of a range instead of `--date`: FROM..TO, YYYY-MM, or a split of SPEC
     /// §1b (train, validation, test). Each day gets `--draws` noise draws (seeds from
@@ -381,7 +382,7 @@ struct EvaluateArgs {
     #[arg(long)]
     csv: Option<PathBuf>,
     /// Folder of trained policies; SAC is scored with the most specific one there:
-    /// <REGION>_<dist>, <REGION>_mixed, ALL_<dist> or ALL_mixed.
+    /// <REGION>_<dist>, <REGION>_mixed, ALL_<dist>, ALL_mixed, or last <REGION>_uniform.
     #[arg(long, default_value_os_t = profiles::default_policies_dir())]
     policies: PathBuf,
     /// Also run the paper's Adam reference (up to about a second per day).
@@ -554,7 +555,13 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
     }
     let mut reports = Vec::new();
     if let Some(path) = &args.day {
-        let report = evaluation::evaluate_day_file(path, &system)?;
+        // SAC acts with the policy of the one pair --region and --dist name, as on the page.
+        let [(region, dist)] = pairs(&args.region, &args.dist)?[..] else {
+            bail!("--day takes one --region and one --dist: SAC acts with that pair's policy");
+        };
+        let mut evaluation =
+            evaluation::pair_evaluation(&args.policies, (region, dist), &system, args.with_adam)?;
+        let report = evaluation::evaluate_day_file(path, &mut evaluation, &system)?;
         emit(&evaluation::format_table(&report));
         reports.push(report);
     } else if let Some(range) = &args.dates {

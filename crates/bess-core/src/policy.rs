@@ -31,15 +31,24 @@ pub const ALL_REGIONS: &str = "ALL";
 
 /// The policies (`<REGION>_<distribution>`) that may act for a region and distribution, most
 /// specific first: trained for exactly that pair, for the region on mixed noise, for every
-/// region on that noise, for every region on mixed noise.
-pub fn policy_names_for(region: &str, distribution: &str) -> [String; 4] {
+/// region on that noise, for every region on mixed noise, and last the region's uniform-noise
+/// policy (so SAC answers for every distribution, `none` included; callers say when the
+/// policy acting was trained on another noise, `trained_for`).
+pub fn policy_names_for(region: &str, distribution: &str) -> [String; 5] {
     let region = region.to_ascii_uppercase();
     [
         format!("{region}_{distribution}"),
         format!("{region}_{MIXED_NOISE}"),
         format!("{ALL_REGIONS}_{distribution}"),
         format!("{ALL_REGIONS}_{MIXED_NOISE}"),
+        format!("{region}_uniform"),
     ]
+}
+
+/// Whether the policy named `name` was trained on `distribution`'s noise (its own, or mixed).
+pub fn trained_for(name: &str, distribution: &str) -> bool {
+    name.rsplit_once('_')
+        .is_some_and(|(_, noise)| noise == distribution || noise == MIXED_NOISE)
 }
 
 /// Network shape as recorded in the manifest and the safetensors metadata.
@@ -473,8 +482,10 @@ mod tests {
     #[test]
     fn the_most_specific_policy_comes_first() {
         assert_eq!(
-            policy_names_for("sa", "beta"),
-            ["SA_beta", "SA_mixed", "ALL_beta", "ALL_mixed"].map(String::from)
+            policy_names_for("sa", "none"),
+            ["SA_none", "SA_mixed", "ALL_none", "ALL_mixed", "SA_uniform"].map(String::from)
         );
+        assert!(trained_for("SA_mixed", "none") && trained_for("ALL_beta", "beta"));
+        assert!(!trained_for("SA_uniform", "none"));
     }
 }

@@ -411,6 +411,7 @@ pub fn simulate(
         let paper_day_policy = policy.env.obs_mode != bess_core::ObsMode::Forecast;
         sac_outside_training = policy.env.system != options.system
             || options.envelope != default_envelope()
+            || !bess_core::policy::trained_for(name, options.distribution.name())
             || (paper_day_policy && !options.on_paper_day());
         sac_policy = Some(name.to_string());
         evaluation.push(Box::new(SacPolicy::new(
