@@ -181,6 +181,10 @@ struct TrainSacArgs {
     /// (`FROM..TO`, `YYYY-MM`, or a split: `train`), one per episode.
     #[arg(long)]
     calendar: Option<String>,
+    /// Choose the checkpoint by the pooled validation gap (the days' total cost over their
+    /// optimum's) rather than the mean of per-day gaps, which cheap days dominate.
+    #[arg(long)]
+    select_on_pooled_gap: bool,
     /// With --calendar: the days checkpoints are chosen on (never test days).
     #[arg(long, default_value = "validation")]
     validation_dates: String,
@@ -815,6 +819,7 @@ fn train_sac(args: TrainSacArgs) -> Result<()> {
             eval_every: args.eval_every,
             validation_days: args.validation_days,
             select_best_checkpoint: !args.keep_last,
+            select_on_pooled_gap: args.select_on_pooled_gap,
             command: command.clone(),
         };
         let trained = training::train(request, &mut |step, point| {

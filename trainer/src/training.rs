@@ -67,15 +67,36 @@ impl Validation {
 
     /// `(mean cost, mean gap %, share meeting the end target)` of the agent's deterministic policy.
     pub fn evaluate(&self, agent: &Sac) -> Result<(f64, f64, f64)> {
+        self.figures(agent)
+            .map(|f| (f.mean_cost, f.mean_gap_pct, f.end_target_share))
+    }
+
+    /// Every figure of the agent's deterministic policy on the validation days.
+    pub fn figures(&self, agent: &Sac) -> Result<ValidationFigures> {
         let mut policy = SacPolicy::new(agent.policy_net()?, agent.env_config.clone());
         let days = self.score(&mut policy, &agent.env_config)?;
         let n = days.len().max(1) as f64;
-        Ok((
-            days.iter().map(|d| d.cost).sum::<f64>() / n,
-            days.iter().map(|d| d.gap_pct).sum::<f64>() / n,
-            days.iter().filter(|d| d.meets_end_target).count() as f64 / n,
-        ))
+        let adjusted: f64 = days.iter().map(|d| d.adjusted_cost).sum();
+        let optimum: f64 = self.optimum_costs.iter().sum();
+        Ok(ValidationFigures {
+            mean_cost: days.iter().map(|d| d.cost).sum::<f64>() / n,
+            mean_gap_pct: days.iter().map(|d| d.gap_pct).sum::<f64>() / n,
+            pooled_gap_pct: 100.0 * (adjusted - optimum) / optimum.abs().max(1e-9),
+            end_target_share: days.iter().filter(|d| d.meets_end_target).count() as f64 / n,
+        })
     }
+}
+
+/// A checkpoint on the validation days.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ValidationFigures {
+    pub mean_cost: f64,
+    /// The mean of per-day gaps (SPEC §5's figure).
+    pub mean_gap_pct: f64,
+    /// The days' adjusted cost in total over their optimum's, less one: on the calendar,
+    /// where a cheap day's few dollars are many percent, the steadier yardstick.
+    pub pooled_gap_pct: f64,
+    pub end_target_share: f64,
 }
 
 /// Training days across the calendar (SPEC §1b): every day of `train_dates` of `regions`
@@ -192,6 +213,9 @@ pub struct TrainRequest<'a> {
     /// Ship the checkpoint with the lowest validation gap among those meeting the end target
     /// on at least 95 % of validation days, rather than the last one.
     pub select_best_checkpoint: bool,
+    /// Compare checkpoints by the pooled gap (`ValidationFigures::pooled_gap_pct`) instead of
+    /// the mean of per-day gaps.
+    pub select_on_pooled_gap: bool,
     pub command: String,
 }
 
@@ -218,15 +242,19 @@ pub fn train(
         request.days.environment(&request.env)?,
         request.eval_every,
         &mut |agent| {
-            let figures = validation.evaluate(agent)?;
+            let f = validation.figures(agent)?;
             evaluations += 1;
-            let (_, gap, share) = figures;
+            let (gap, share) = if request.select_on_pooled_gap {
+                (f.pooled_gap_pct, f.end_target_share)
+            } else {
+                (f.mean_gap_pct, f.end_target_share)
+            };
             let step = (evaluations * every).min(total);
             let better = best.as_ref().is_none_or(|(g, _, _)| gap < *g);
             if request.select_best_checkpoint && share >= SELECTABLE_END_TARGET_SHARE && better {
                 best = Some((gap, step, agent.to_safetensors(BTreeMap::new())?));
             }
-            Ok(figures)
+            Ok((f.mean_cost, f.mean_gap_pct, f.end_target_share))
         },
         on_progress,
     )?;
@@ -255,10 +283,10 @@ pub fn train(
             sac: request.sac.clone(),
             seed: request.sac.seed,
             selected_step,
-            selection: if request.select_best_checkpoint {
-                "the checkpoint with the lowest mean validation gap among those meeting the end target on at least 95 % of validation days (the last one if none does)"
-            } else {
-                "the last checkpoint"
+            selection: match (request.select_best_checkpoint, request.select_on_pooled_gap) {
+                (true, false) => "the checkpoint with the lowest mean validation gap among those meeting the end target on at least 95 % of validation days (the last one if none does)",
+                (true, true) => "the checkpoint with the lowest pooled validation gap (total cost over the optimum's) among those meeting the end target on at least 95 % of validation days (the last one if none does)",
+                (false, _) => "the last checkpoint",
             }
             .into(),
             steps_per_second: request.sac.total_timesteps as f64 / wall_time_s,

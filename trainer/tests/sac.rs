@@ -114,6 +114,7 @@ fn run(seed: u64, steps: u64, eval_every: u64, select: bool) -> training::Traine
         eval_every,
         validation_days: 4,
         select_best_checkpoint: select,
+        select_on_pooled_gap: false,
         command: "test".into(),
     };
     training::train(request, &mut |_, _| {}).unwrap()
