@@ -101,6 +101,58 @@ fn lossless_optimum_equals_the_dynamic_program_exactly() {
 }
 
 #[test]
+fn value_functions_answer_from_states_off_the_optimal_path() {
+    // `ValueFunctions::best_step` from any (interval, stored energy) the day can reach: its
+    // cost-to-go is the day's tail solved from that state by the grid DP, and walking it to the
+    // day's end pays exactly that. This is the feedback law SAC's imitation term reads.
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let system = tiny_system(1.0);
+    for case in 0..10 {
+        let mut day = random_tiny_day(&mut rng, 6, case % 2 == 1, system.battery_power_kw);
+        day.dt_h = 1.0;
+        let values = optimum::ValueFunctions::new(&system, &day).unwrap();
+        for t0 in 1..=4 {
+            let tail = |v: &[f64]| v[t0..].to_vec();
+            let rest = Day::new(
+                1.0,
+                tail(&day.demand_kw),
+                tail(&day.pv_kw),
+                tail(&day.tariff),
+                tail(&day.battery_cost),
+                "tail",
+            )
+            .unwrap();
+            // Every state some schedule of the day reaches, on whole kWh (where the grid DP is
+            // exact): the path from 80 % passes through few of them.
+            let (lo, hi) = values.domain(t0);
+            for k in 0..=4 {
+                let energy = (lo + (hi - lo) * f64::from(k) / 4.0).round();
+                let from_here = SystemConfig {
+                    soc_initial: energy / system.capacity_kwh,
+                    ..system.clone()
+                };
+                let grid = dp_optimum(&from_here, &rest, 100);
+                let first = values.best_step(t0, energy);
+                assert!(
+                    (first.cost - grid).abs() < 1e-6,
+                    "case {case}, t {t0}, {energy} kWh: V {} vs grid DP {grid}",
+                    first.cost
+                );
+                let (mut e, mut paid) = (energy, 0.0);
+                for t in t0..day.len() {
+                    let step = values.best_step(t, e);
+                    paid += day.dt_h * (step.grid_kw * day.tariff[t])
+                        + day.dt_h * step.battery_kw.abs() * day.battery_cost[t];
+                    e = step.energy_after;
+                }
+                assert!((paid - grid).abs() < 1e-6, "walked {paid} vs {grid}");
+                assert!(e >= 50.0 - 1e-9, "the walk meets the end target: {e} kWh");
+            }
+        }
+    }
+}
+
+#[test]
 fn optimum_equals_the_physics_dp_on_curtailment_unserved_and_spike_days() {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let system = SystemConfig {

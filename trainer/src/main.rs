@@ -155,6 +155,14 @@ struct TrainSacArgs {
     /// Anneal the learning rate linearly to zero over the run.
     #[arg(long)]
     linear_lr_decay: bool,
+    /// Widths of the two hidden layers of actor and critics (SPEC §4.1: 64,64).
+    #[arg(long, value_delimiter = ',', default_values_t = SacConfig::default().hidden)]
+    hidden: Vec<usize>,
+    /// Weight of the imitation term in the actor's loss: the squared distance of the
+    /// deterministic action from the forecast day's optimal action at the state visited
+    /// (0, the default, is SAC as published).
+    #[arg(long, default_value_t = 0.0)]
+    demo_weight: f64,
     /// Initial entropy temperature (learned from there on).
     #[arg(long, default_value_t = SacConfig::default().alpha)]
     alpha: f64,
@@ -716,6 +724,8 @@ impl TrainSacArgs {
             alpha: self.alpha,
             linear_lr_decay: self.linear_lr_decay,
             buffer_size: self.buffer_size,
+            hidden: self.hidden.clone(),
+            demo_weight: self.demo_weight,
             ..SacConfig::default()
         }
     }

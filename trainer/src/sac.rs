@@ -9,7 +9,8 @@
 use crate::kernels;
 use crate::optim::{self, Adam};
 use anyhow::{Context, Result, bail};
-use bess_core::env::{EnvConfig, Environment};
+use bess_core::env::{EnvConfig, Environment, Step};
+use bess_core::optimum::ValueFunctions;
 use bess_core::policy::{
     ACTOR_HIDDEN_LAYERS, ACTOR_LOG_STD_LAYER, ACTOR_MEAN_LAYER, NetworkShape, POLICY_FORMAT,
     POLICY_FORMAT_VERSION, PolicyNet,
@@ -40,6 +41,12 @@ fn validate(config: &SacConfig) -> Result<()> {
         if !(value.is_finite() && value > 0.0) {
             bail!("SAC setting {field} = {value} must be a positive number");
         }
+    }
+    if !(config.demo_weight.is_finite() && config.demo_weight >= 0.0) {
+        bail!(
+            "SAC setting demo_weight = {} must be a number >= 0",
+            config.demo_weight
+        );
     }
     if !(0.0..=1.0).contains(&config.gamma) || config.tau > 1.0 {
         bail!(
@@ -188,10 +195,14 @@ impl Actor {
     /// tanh change-of-variables correction (SAC paper, Appendix C).
     fn sample(&self, obs: &Tensor, eps: &Tensor) -> Result<(Tensor, Tensor)> {
         let (mean, log_std) = self.forward(obs)?;
-        let x = (&mean + (log_std.exp()? * eps)?)?;
+        Self::squashed_sample(&mean, &log_std, eps)
+    }
+
+    fn squashed_sample(mean: &Tensor, log_std: &Tensor, eps: &Tensor) -> Result<(Tensor, Tensor)> {
+        let x = (mean + (log_std.exp()? * eps)?)?;
         let action = x.tanh()?;
         // log N(x; mean, std) = -eps^2 / 2 - log std - ln(2 pi) / 2, since (x - mean) / std = eps.
-        let gaussian = ((eps.sqr()? * -0.5)? - &log_std)?.affine(1.0, -0.5 * LN_2PI)?;
+        let gaussian = ((eps.sqr()? * -0.5)? - log_std)?.affine(1.0, -0.5 * LN_2PI)?;
         let squash = action.sqr()?.affine(-1.0, 1.0 + 1e-6)?.log()?;
         let log_prob = (gaussian - squash)?.sum_keepdim(1)?;
         Ok((action, log_prob))
@@ -249,6 +260,9 @@ struct ReplayBuffer {
     obs: Vec<f32>,
     next_obs: Vec<f32>,
     actions: Vec<f32>,
+    /// The optimal action of the forecast day at `obs`'s state, for the imitation term
+    /// (`SacConfig::demo_weight`); zeros when it is off.
+    demo_actions: Vec<f32>,
     rewards: Vec<f32>,
     /// 1 where the next state is terminal (the day's end): no bootstrap past it.
     terminations: Vec<f32>,
@@ -265,6 +279,7 @@ impl ReplayBuffer {
             obs: vec![0.0; capacity * obs_len],
             next_obs: vec![0.0; capacity * obs_len],
             actions: vec![0.0; capacity * action_len],
+            demo_actions: vec![0.0; capacity * action_len],
             rewards: vec![0.0; capacity],
             terminations: vec![0.0; capacity],
             len: 0,
@@ -272,14 +287,8 @@ impl ReplayBuffer {
         }
     }
 
-    fn add(
-        &mut self,
-        obs: &[f64],
-        action: &[f64],
-        reward: f64,
-        next_obs: &[f64],
-        terminated: bool,
-    ) {
+    fn add(&mut self, obs: &[f64], action: &[f64], demo_action: &[f64], step: &Step) {
+        let (reward, next_obs, terminated) = (step.reward, step.obs.as_slice(), step.terminated);
         let i = self.cursor;
         let (o, a) = (self.obs_len, self.action_len);
         for (dst, src) in self.obs[i * o..(i + 1) * o].iter_mut().zip(obs) {
@@ -291,14 +300,21 @@ impl ReplayBuffer {
         for (dst, src) in self.actions[i * a..(i + 1) * a].iter_mut().zip(action) {
             *dst = *src as f32;
         }
+        for (dst, src) in self.demo_actions[i * a..(i + 1) * a]
+            .iter_mut()
+            .zip(demo_action)
+        {
+            *dst = *src as f32;
+        }
         self.rewards[i] = reward as f32;
         self.terminations[i] = f32::from(u8::from(terminated));
         self.cursor = (self.cursor + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
 
-    /// `(obs, actions, rewards, next_obs, terminations)` of `batch` transitions drawn uniformly.
-    fn sample(&self, batch: usize, rng: &mut ChaCha8Rng) -> Result<[Tensor; 5]> {
+    /// `(obs, actions, rewards, next_obs, terminations, demo_actions)` of `batch` transitions
+    /// drawn uniformly.
+    fn sample(&self, batch: usize, rng: &mut ChaCha8Rng) -> Result<[Tensor; 6]> {
         let (o, a) = (self.obs_len, self.action_len);
         let picks: Vec<usize> = (0..batch).map(|_| rng.random_range(0..self.len)).collect();
         let gather = |source: &[f32], width: usize| -> Vec<f32> {
@@ -314,6 +330,7 @@ impl ReplayBuffer {
             Tensor::from_vec(gather(&self.rewards, 1), (batch, 1), dev)?,
             Tensor::from_vec(gather(&self.next_obs, o), (batch, o), dev)?,
             Tensor::from_vec(gather(&self.terminations, 1), (batch, 1), dev)?,
+            Tensor::from_vec(gather(&self.demo_actions, a), (batch, a), dev)?,
         ])
     }
 }
@@ -470,7 +487,7 @@ impl Sac {
 
     /// One gradient step on critics, actor and temperature, then the Polyak update.
     fn update(&mut self) -> Result<UpdateStats> {
-        let [obs, actions, rewards, next_obs, terminations] =
+        let [obs, actions, rewards, next_obs, terminations, demo_actions] =
             self.buffer.sample(self.config.batch_size, &mut self.rng)?;
         let batch = self.config.batch_size;
         let alpha = self.log_alpha.as_tensor().exp()?.detach();
@@ -497,12 +514,20 @@ impl Sac {
 
         // Actor loss: E[alpha log pi(a|s) - min_i Q_i(s, a)], a reparameterised.
         let eps = self.normal(batch)?;
-        let (pi, log_prob) = self.actor.sample(&obs, &eps)?;
+        let (mean, log_std) = self.actor.forward(&obs)?;
+        let (pi, log_prob) = Actor::squashed_sample(&mean, &log_std, &eps)?;
         let min_q_pi = self
             .qf1
             .forward_frozen(&obs, &pi)?
             .minimum(&self.qf2.forward_frozen(&obs, &pi)?)?;
-        let actor_loss = (alpha.broadcast_mul(&log_prob)? - min_q_pi)?.mean_all()?;
+        let mut actor_loss = (alpha.broadcast_mul(&log_prob)? - min_q_pi)?.mean_all()?;
+        // Imitation of the forecast day's optimum (off by default): the deterministic action
+        // tanh(mean) pulled toward the DP's action at the same state, as in TD3+BC's
+        // behaviour-cloning term (Fujimoto & Gu, 2021) with an oracle for the behaviour.
+        if self.config.demo_weight > 0.0 {
+            let imitation = (mean.tanh()? - demo_actions)?.sqr()?.mean_all()?;
+            actor_loss = (actor_loss + (imitation * self.config.demo_weight)?)?;
+        }
         self.actor_optimizer.backward_step(&actor_loss)?;
 
         // Temperature loss: E[-alpha (log pi(a|s) + target_entropy)].
@@ -684,6 +709,7 @@ pub fn train(
     let (mut qf_losses, mut actor_losses, mut alpha) = (Vec::new(), Vec::new(), config.alpha);
     let (first, _) = env.reset(Some(config.seed + ENV_SEED_OFFSET));
     let mut obs = first.as_slice().to_vec();
+    let mut demo = Demonstrator::new(&config, &env)?;
     for global_step in 0..config.total_timesteps {
         // Uniform random actions until learning starts, then the stochastic policy.
         let action: Vec<f64> = if global_step < config.learning_starts {
@@ -693,21 +719,18 @@ pub fn train(
         } else {
             agent.explore(&obs)?
         };
+        let demo_action = demo.action(&env);
         let step = env.step(&action)?;
         // Store the agent's own action, before the safety layer changed anything.
-        agent.buffer.add(
-            &obs,
-            &action,
-            step.reward,
-            step.obs.as_slice(),
-            step.terminated,
-        );
+        agent.buffer.add(&obs, &action, &demo_action, &step);
         episode_return += step.reward;
         obs = if step.terminated || step.truncated {
             returns.push(episode_return);
             episode_return = 0.0;
             episodes += 1;
-            env.reset(None).0.as_slice().to_vec()
+            let obs = env.reset(None).0.as_slice().to_vec();
+            demo.begin_day(&env)?;
+            obs
         } else {
             step.obs.as_slice().to_vec()
         };
@@ -756,6 +779,54 @@ pub fn train(
         }
     }
     Ok((agent, curve))
+}
+
+/// The imitation target of `SacConfig::demo_weight`: the optimal action of the forecast day
+/// (the day the agent's observation describes) from the state the environment is in — the
+/// DP's value functions read as a feedback law, which is what MPC executes. Nothing when the
+/// weight is 0.
+struct Demonstrator {
+    enabled: bool,
+    values: Option<ValueFunctions>,
+    action_len: usize,
+}
+
+impl Demonstrator {
+    fn new(config: &SacConfig, env: &Environment) -> Result<Self> {
+        let enabled = config.demo_weight > 0.0;
+        if enabled && env.config().battery_action(0.0).is_none() {
+            bail!("SAC setting demo_weight needs the battery action mode");
+        }
+        let mut demo = Self {
+            enabled,
+            values: None,
+            action_len: env.action_len(),
+        };
+        demo.begin_day(env)?;
+        Ok(demo)
+    }
+
+    /// Solve the day `env` has just drawn.
+    fn begin_day(&mut self, env: &Environment) -> Result<()> {
+        if self.enabled {
+            let system = &env.config().system;
+            self.values = Some(
+                ValueFunctions::new(system, &env.scenario().nominal)
+                    .context("the imitation target's optimum")?,
+            );
+        }
+        Ok(())
+    }
+
+    fn action(&self, env: &Environment) -> Vec<f64> {
+        let Some(values) = &self.values else {
+            return vec![0.0; self.action_len];
+        };
+        let config = env.config();
+        let energy = env.soc() * config.system.capacity_kwh;
+        let step = values.best_step(env.t(), energy);
+        vec![config.battery_action(step.battery_kw).unwrap_or(0.0)]
+    }
 }
 
 /// The safetensors crate writes the header's metadata from a `HashMap`, so two identical

@@ -2,7 +2,7 @@
 
 use bess_core::env::{ActionMode, EnvConfig, map_action};
 use bess_core::metrics::DayMetrics;
-use bess_core::optimum::Optimum;
+use bess_core::optimum::{self, Optimum, ValueFunctions};
 use bess_core::policy::{PolicyError, PolicyManifest, PolicyNet, SacPolicy, observation_names};
 use bess_core::solver::{Controller, DecisionContext, SetPoint, Solver, run_day};
 use bess_core::{Day, Distribution, NoiseModel, Scenario};
@@ -93,6 +93,16 @@ fn short_run(seed: u64, steps: u64) -> training::TrainedPolicy {
 }
 
 fn run(seed: u64, steps: u64, eval_every: u64, select: bool) -> training::TrainedPolicy {
+    run_with(seed, steps, eval_every, select, 0.0)
+}
+
+fn run_with(
+    seed: u64,
+    steps: u64,
+    eval_every: u64,
+    select: bool,
+    demo_weight: f64,
+) -> training::TrainedPolicy {
     one_thread();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
     let request = TrainRequest {
@@ -109,6 +119,7 @@ fn run(seed: u64, steps: u64, eval_every: u64, select: bool) -> training::Traine
         sac: SacConfig {
             total_timesteps: steps,
             seed,
+            demo_weight,
             ..SacConfig::default()
         },
         eval_every,
@@ -173,6 +184,38 @@ fn same_seed_gives_bit_identical_weights() {
     let mut reloaded = c.agent;
     reloaded.load_safetensors(&file_a, "a").unwrap();
     assert!(reloaded.weights_equal(&a.agent).unwrap());
+}
+
+#[test]
+fn imitation_pulls_the_actor_toward_the_forecast_days_optimum() {
+    // With `demo_weight` the actor's loss carries the squared distance of its deterministic
+    // action from the DP's at the same state. Measured along the optimal path of the
+    // noise-free day, the actor trained with it must sit far closer to the optimum's actions
+    // than the same seed without it, after the same short run.
+    let env = EnvConfig::default();
+    let day = nsw();
+    let values = ValueFunctions::new(&env.system, &day).unwrap();
+    let path = optimum::solve(&env.system, &day).unwrap().energy_kwh;
+    let distance = |trained: &training::TrainedPolicy| {
+        let scenario = Scenario::from_realised(day.clone());
+        let net = trained.agent.policy_net().unwrap();
+        let mut total = 0.0;
+        for t in 0..day.len() {
+            let soc = path[t] / env.system.capacity_kwh;
+            let obs = bess_core::observation::observe(&env, &scenario, t, soc);
+            let target = env
+                .battery_action(values.best_step(t, path[t]).battery_kw)
+                .unwrap();
+            total += (net.act(obs.as_slice())[0] - target).powi(2);
+        }
+        total / day.len() as f64
+    };
+    let plain = distance(&run_with(2, 1500, 1500, false, 0.0));
+    let guided = distance(&run_with(2, 1500, 1500, false, 5.0));
+    assert!(
+        guided < 0.5 * plain && guided < 0.1,
+        "mean squared distance from the optimum's actions: {guided} with imitation, {plain} without"
+    );
 }
 
 /// Uniformly random battery actions, the reference a learner must clearly beat.

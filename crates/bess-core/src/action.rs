@@ -84,6 +84,21 @@ impl EnvConfig {
     }
 }
 
+impl EnvConfig {
+    /// The battery-mode action that asks for `battery_kw` (discharge > 0): `map_action`'s
+    /// scaling undone, before the guard, so a target set point (an imitation label) is in the
+    /// agent's units. `None` in the paper's action mode, whose grid action has no such target.
+    pub fn battery_action(&self, battery_kw: f64) -> Option<f64> {
+        match self.action_mode {
+            ActionMode::Paper => None,
+            ActionMode::Battery => Some(
+                (battery_kw / (self.system.battery_power_kw * self.action_headroom))
+                    .clamp(-1.0, 1.0),
+            ),
+        }
+    }
+}
+
 /// What the SOC guard needs to know of a day, worked out once: for every interval, the SOC
 /// that charging at full power in the intervals after it can add, within the grid limit at the
 /// forecast demand (`SystemConfig::charge_reach`). The forecast, because an online controller
@@ -178,5 +193,34 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn battery_action_is_the_mapping_undone() {
+        let config = EnvConfig {
+            action_headroom: 1.2,
+            ..EnvConfig::default()
+        };
+        let full_range = (-1000.0, 1000.0);
+        for kw in [-1000.0, -640.0, 0.0, 250.0, 999.0] {
+            let a = config.battery_action(kw).unwrap();
+            let (_, battery) = map_action(
+                ActionMode::Battery,
+                &config.system,
+                1800.0,
+                &[a],
+                1.2,
+                full_range,
+            );
+            assert!(
+                (battery - kw).abs() < 1e-9,
+                "{kw} kW -> a = {a} -> {battery} kW"
+            );
+        }
+        let paper = EnvConfig {
+            action_mode: ActionMode::Paper,
+            ..EnvConfig::default()
+        };
+        assert_eq!(paper.battery_action(500.0), None);
     }
 }

@@ -108,6 +108,15 @@ pub struct SacConfig {
     /// Hidden layer widths (paper: 2 x 64).
     pub hidden: Vec<usize>,
     pub seed: u64,
+    /// Weight of the imitation term in the actor's loss: the mean squared distance of the
+    /// deterministic action from the optimal action of the forecast day at the state visited
+    /// (`optimum::ValueFunctions`). 0, the SAC paper, leaves it out.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub demo_weight: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl Default for SacConfig {
@@ -125,6 +134,7 @@ impl Default for SacConfig {
             alpha: 1.0,
             hidden: vec![64, 64],
             seed: 1,
+            demo_weight: 0.0,
         }
     }
 }

@@ -18,6 +18,7 @@ use crate::scenario::{Day, Scenario};
 use crate::solver::{
     Controller, DecisionContext, PlanReport, Schedule, SetPoint, Solver, SolverError, SolverStatus,
 };
+pub use dp::Step;
 use moves::Moves;
 
 /// Value of lost load, $/kWh (SPEC §4.3): demand that neither the grid nor the battery can
@@ -51,21 +52,71 @@ fn check_inputs(system: &SystemConfig, day: &Day) -> Result<(), SolverError> {
         .map_err(|e| failed(e.to_string()))
 }
 
+/// The DP's value functions of one day: the least cost to the day's end from any stored
+/// energy at any interval boundary, and so the optimal move from any state, not only along the
+/// optimal path. `solve` walks it from the day's first state; `best_step` answers for any
+/// other (a policy's imitation target, MPC-like feedback from a measured SOC).
+pub struct ValueFunctions {
+    system: SystemConfig,
+    day: Day,
+    moves: Vec<Moves>,
+    /// `V_0 .. V_T`.
+    values: Vec<pwl::Pwl>,
+}
+
+impl ValueFunctions {
+    pub fn new(system: &SystemConfig, day: &Day) -> Result<Self, SolverError> {
+        check_inputs(system, day)?;
+        let moves: Vec<Moves> = (0..day.len()).map(|t| Moves::of(system, day, t)).collect();
+        let bounds = dp::energy_bounds(system, day, &moves);
+        let values = dp::value_functions(system, day, &moves, &bounds);
+        Ok(Self {
+            system: system.clone(),
+            day: day.clone(),
+            moves,
+            values,
+        })
+    }
+
+    /// The optimal move of interval `t` from `energy_kwh` stored. A state no schedule of this
+    /// day reaches inside the soft window (outside `domain(t)`; at `t = 0` anything but the
+    /// initial state) is answered from the nearest one that is: with noise, the realised day
+    /// can reach states its forecast cannot.
+    pub fn best_step(&self, t: usize, energy_kwh: f64) -> Step {
+        let (lo, hi) = self.values[t].domain();
+        let e = energy_kwh.clamp(lo, hi);
+        dp::best_step(
+            &self.system,
+            &self.day,
+            t,
+            &self.moves[t],
+            &self.values[t + 1],
+            e,
+        )
+    }
+
+    /// The stored energies `V_t` is defined on (kWh): the states schedules of this day reach at
+    /// boundary `t` inside the soft window (and, at the end, the target).
+    pub fn domain(&self, t: usize) -> (f64, f64) {
+        self.values[t].domain()
+    }
+
+    /// Breakpoints of all the value functions: the DP's work.
+    fn breakpoints(&self) -> u64 {
+        self.values.iter().map(|v| v.len() as u64).sum()
+    }
+}
+
 /// Solve the optimum for `day` (the realised day: perfect foresight).
 pub fn solve(system: &SystemConfig, day: &Day) -> Result<OptimumSolution, SolverError> {
-    check_inputs(system, day)?;
-
-    let moves: Vec<Moves> = (0..day.len()).map(|t| Moves::of(system, day, t)).collect();
-    let bounds = dp::energy_bounds(system, day, &moves);
-    let values = dp::value_functions(system, day, &moves, &bounds);
-
+    let values = ValueFunctions::new(system, day)?;
     let dt = day.dt_h;
     let mut energy = system.soc_initial * system.capacity_kwh;
     let mut energy_kwh = vec![energy];
     let mut set_points = Vec::with_capacity(day.len());
     let (mut cost, mut unserved_kwh) = (0.0, 0.0);
     for t in 0..day.len() {
-        let step = dp::best_step(system, day, t, &moves[t], &values[t + 1], energy);
+        let step = values.best_step(t, energy);
         let (g, b) = (step.grid_kw, step.battery_kw);
         set_points.push(SetPoint::GridAndBattery {
             grid_kw: g,
@@ -79,9 +130,8 @@ pub fn solve(system: &SystemConfig, day: &Day) -> Result<OptimumSolution, Solver
     let report = PlanReport {
         status: SolverStatus::Optimal,
         objective: Some(cost),
-        // The DP's work: breakpoints of its value functions.
-        iterations: values.iter().map(|v| v.len() as u64).sum(),
-        nonconvex_intervals: moves.iter().filter(|m| m.is_nonconvex()).count(),
+        iterations: values.breakpoints(),
+        nonconvex_intervals: values.moves.iter().filter(|m| m.is_nonconvex()).count(),
     };
     Ok(OptimumSolution {
         schedule: Schedule { set_points, report },
