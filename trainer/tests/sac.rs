@@ -200,11 +200,11 @@ fn imitation_pulls_the_actor_toward_the_forecast_days_optimum() {
         let scenario = Scenario::from_realised(day.clone());
         let net = trained.agent.policy_net().unwrap();
         let mut total = 0.0;
-        for t in 0..day.len() {
-            let soc = path[t] / env.system.capacity_kwh;
+        for (t, &energy) in path[..day.len()].iter().enumerate() {
+            let soc = energy / env.system.capacity_kwh;
             let obs = bess_core::observation::observe(&env, &scenario, t, soc);
             let target = env
-                .battery_action(values.best_step(t, path[t]).battery_kw)
+                .battery_action(values.best_step(t, energy).battery_kw)
                 .unwrap();
             total += (net.act(obs.as_slice())[0] - target).powi(2);
         }
