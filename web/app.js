@@ -295,8 +295,9 @@ async function shippedPolicies() {
   return policyIndex;
 }
 
-// Fetch the policy that acts for the pair once (the most specific shipped one, by Rust's rule);
-// the run after it includes SAC.
+// Fetch the policies that may act for the pair once: the first shipped one, by Rust's rule,
+// for the paper's setting and for any other day (Rust picks between them run by run); the
+// run after them includes SAC.
 async function ensurePolicy(region, distribution) {
   const stem = `${region}_${distribution}`;
   if (policyState.has(stem)) return;
@@ -304,16 +305,17 @@ async function ensurePolicy(region, distribution) {
   const done = loadStarted();
   try {
     const [names, shipped] = await Promise.all([sim.policy_names(region, distribution), shippedPolicies()]);
-    const name = names.find((n) => shipped.includes(n));
-    if (!name) throw new Error('none shipped');
-    if (!loadedPolicies.has(name)) {
+    const wanted = new Set([names.paper_day, names.any_day].map((list) => list.find((n) => shipped.includes(n))));
+    wanted.delete(undefined);
+    if (wanted.size === 0) throw new Error('none shipped');
+    await Promise.all([...wanted].filter((name) => !loadedPolicies.has(name)).map(async (name) => {
       const [manifest, weights] = await Promise.all([
         fetch(`policies/${name}.json`).then((r) => (r.ok ? r.text() : Promise.reject(new Error(`HTTP ${r.status}`)))),
         fetch(`policies/${name}.safetensors`).then((r) => (r.ok ? r.arrayBuffer() : Promise.reject(new Error(`HTTP ${r.status}`)))),
       ]);
       await sim.load_policy(manifest, new Uint8Array(weights), `policies/${name}`);
       loadedPolicies.add(name);
-    }
+    }));
     policyState.set(stem, 'loaded');
     scheduleRun();
   } catch (e) {

@@ -155,7 +155,12 @@ fn environment(args: &BenchArgs, profile: &Day) -> Result<()> {
         (spec_modes(ActionMode::Battery, RewardMode::Linear), ""),
         (spec_modes(ActionMode::Paper, RewardMode::Paper), ""),
     ];
-    match training::load_policy(&args.policies, "NSW", Distribution::Uniform)? {
+    match training::load_policy(
+        &args.policies,
+        "NSW",
+        Distribution::Uniform,
+        bess_core::policy::PolicySetting::PaperDay,
+    )? {
         Some((_, manifest)) => configs.push((manifest.env, ", the shipped NSW/uniform recipe")),
         None => println!(
             "(no shipped NSW/uniform policy in {}: its environment is not measured)",

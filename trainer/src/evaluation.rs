@@ -5,6 +5,7 @@ use crate::{profiles, training};
 use anyhow::{Context, Result, bail};
 use bess_core::evaluation::{Evaluation, ScoredDay, SolverSummary, Tally};
 use bess_core::metrics::DayMetrics;
+use bess_core::policy::PolicySetting;
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -182,16 +183,19 @@ pub fn format_months(months: &BTreeMap<String, PairReport>) -> String {
     out
 }
 
-/// The standard solvers, the pair's shipped SAC policy where `policies` has one (refused when
-/// it was trained for another battery or grid), and Adam when asked for.
+/// The standard solvers, the SAC policy that acts for the pair in `setting` where `policies`
+/// has one (refused when it was trained for another battery or grid), and Adam when asked for.
 pub fn pair_evaluation(
     policies: &Path,
     (region, distribution): (&str, Distribution),
+    setting: PolicySetting,
     system: &SystemConfig,
     with_adam: bool,
 ) -> Result<Evaluation> {
     let mut evaluation = Evaluation::standard();
-    if let Some((policy, manifest)) = training::load_policy(policies, region, distribution)? {
+    if let Some((policy, manifest)) =
+        training::load_policy(policies, region, distribution, setting)?
+    {
         if manifest.env.system != *system {
             bail!(
                 "{region}/{}: the shipped policy was trained for another battery/grid configuration",

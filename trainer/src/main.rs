@@ -4,6 +4,7 @@ use bess_trainer::{adam, aemo, bench, evaluation, profiles, training};
 
 use anyhow::{Context, Result, bail};
 use bess_core::env::{ActionMode, EnvConfig, ObsMode, RewardConfig, RewardMode, SocGuard};
+use bess_core::policy::PolicySetting;
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
 use bess_trainer::sac::SacConfig;
 use clap::{Args, Parser, Subcommand};
@@ -311,6 +312,20 @@ struct DayArgs {
 }
 
 impl DayArgs {
+    /// The paper's policies act in the paper's setting exactly (its day, tariff, battery and
+    /// envelope), as on the page; anything else asks for a policy trained across the calendar.
+    fn policy_setting(&self) -> PolicySetting {
+        let paper = self.date == profiles::DEFAULT_DATE
+            && self.set_tariff.is_empty()
+            && self.system.is_none()
+            && self.envelope == bess_core::uncertainty::DEFAULT_ENVELOPE;
+        if paper {
+            PolicySetting::PaperDay
+        } else {
+            PolicySetting::AnyDay
+        }
+    }
+
     /// The region's profile on `--date` with the `--set-tariff` edits applied.
     fn profile(&self, region: &str) -> Result<Day> {
         self.profile_on(&profiles::Days::new(&self.data), region, &self.date)
@@ -571,8 +586,13 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
         let [(region, dist)] = pairs(&args.region, &args.dist)?[..] else {
             bail!("--day takes one --region and one --dist: SAC acts with that pair's policy");
         };
-        let mut evaluation =
-            evaluation::pair_evaluation(&args.policies, (region, dist), &system, args.with_adam)?;
+        let mut evaluation = evaluation::pair_evaluation(
+            &args.policies,
+            (region, dist),
+            PolicySetting::AnyDay,
+            &system,
+            args.with_adam,
+        )?;
         let report = evaluation::evaluate_day_file(path, &mut evaluation, &system)?;
         emit(&evaluation::format_table(&report));
         reports.push(report);
@@ -590,6 +610,7 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
             let mut evaluation = evaluation::pair_evaluation(
                 &args.policies,
                 (region, dist),
+                args.day_args.policy_setting(),
                 &system,
                 args.with_adam,
             )?;
@@ -637,8 +658,14 @@ fn evaluate_dates(
         if let Some(family) = &args.tariff_family {
             evaluation::lay_tariffs(&mut forecasts, family, args.seed_base)?;
         }
-        let mut evaluation =
-            evaluation::pair_evaluation(&args.policies, (region, dist), system, args.with_adam)?;
+        // Calendar days: the policies trained across the calendar act first.
+        let mut evaluation = evaluation::pair_evaluation(
+            &args.policies,
+            (region, dist),
+            PolicySetting::AnyDay,
+            system,
+            args.with_adam,
+        )?;
         let (report, months) = evaluation::score_dates(
             &mut evaluation,
             (region, dist),

@@ -8,7 +8,7 @@ use bess_core::env::{DayPool, EnvConfig, Environment};
 use bess_core::evaluation::{Evaluation, score_against};
 use bess_core::metrics::DayMetrics;
 use bess_core::policy::{
-    POLICY_FORMAT, POLICY_FORMAT_VERSION, PolicyManifest, SacPolicy, TrainingRecord,
+    POLICY_FORMAT, POLICY_FORMAT_VERSION, PolicyManifest, PolicySetting, SacPolicy, TrainingRecord,
     ValidationRecord, observation_names,
 };
 use bess_core::tariffs::TariffVariety;
@@ -379,15 +379,15 @@ impl TrainedPolicy {
     }
 }
 
-/// Load the policy that acts for a region and distribution: the most specific one in `dir`
-/// (`policy::policy_names_for`: the pair, the region on mixed noise, all regions); `None` when
-/// there is none.
+/// Load the policy that acts for a region and distribution in `setting`: the first one `dir`
+/// has in `policy::policy_names_for`'s order; `None` when there is none.
 pub fn load_policy(
     dir: &Path,
     region: &str,
     distribution: Distribution,
+    setting: PolicySetting,
 ) -> Result<Option<(SacPolicy, PolicyManifest)>> {
-    let names = bess_core::policy::policy_names_for(region, distribution.name());
+    let names = bess_core::policy::policy_names_for(region, distribution.name(), setting);
     let Some(stem) = names
         .iter()
         .find(|n| dir.join(format!("{n}.json")).exists())

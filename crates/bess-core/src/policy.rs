@@ -29,20 +29,35 @@ pub const MIXED_NOISE: &str = "mixed";
 /// A manifest's `region` for a policy trained on every region's days.
 pub const ALL_REGIONS: &str = "ALL";
 
-/// The policies (`<REGION>_<distribution>`) that may act for a region and distribution, most
-/// specific first: trained for exactly that pair, for the region on mixed noise, for every
-/// region on that noise, for every region on mixed noise, and last the region's uniform-noise
-/// policy (so SAC answers for every distribution, `none` included; callers say when the
-/// policy acting was trained on another noise, `trained_for`).
-pub fn policy_names_for(region: &str, distribution: &str) -> [String; 5] {
+/// Which kind of policy a run asks for first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PolicySetting {
+    /// The paper's setting exactly: 13 June 2023, its AEMO tariff, the default battery and
+    /// envelope. The policies trained on that one day (SPEC §4.1) act, as the paper's tables
+    /// have them.
+    PaperDay,
+    /// Any other day, tariff or setting: a policy trained across the calendar acts first.
+    AnyDay,
+}
+
+/// The policies (`<REGION>_<distribution>`) that may act for a region and distribution, in
+/// the order they are preferred. On the paper's day: trained for exactly that pair, for the
+/// region on mixed noise, for every region on that noise, for every region on mixed noise.
+/// On any other day the policies trained across the calendar (mixed noise, a region's or all
+/// regions') come before the paper's per-pair ones, which have seen one day only. Last, in
+/// both, the region's uniform-noise policy, so SAC answers for every distribution, `none`
+/// included; callers say when the policy acting was trained on another noise (`trained_for`).
+pub fn policy_names_for(region: &str, distribution: &str, setting: PolicySetting) -> [String; 5] {
     let region = region.to_ascii_uppercase();
-    [
-        format!("{region}_{distribution}"),
-        format!("{region}_{MIXED_NOISE}"),
-        format!("{ALL_REGIONS}_{distribution}"),
-        format!("{ALL_REGIONS}_{MIXED_NOISE}"),
-        format!("{region}_uniform"),
-    ]
+    let pair = format!("{region}_{distribution}");
+    let region_mixed = format!("{region}_{MIXED_NOISE}");
+    let all_pair = format!("{ALL_REGIONS}_{distribution}");
+    let all_mixed = format!("{ALL_REGIONS}_{MIXED_NOISE}");
+    let fallback = format!("{region}_uniform");
+    match setting {
+        PolicySetting::PaperDay => [pair, region_mixed, all_pair, all_mixed, fallback],
+        PolicySetting::AnyDay => [region_mixed, all_pair, all_mixed, pair, fallback],
+    }
 }
 
 /// Whether the policy named `name` was trained on `distribution`'s noise (its own, or mixed).
@@ -492,8 +507,12 @@ mod tests {
     #[test]
     fn the_most_specific_policy_comes_first() {
         assert_eq!(
-            policy_names_for("sa", "none"),
+            policy_names_for("sa", "none", PolicySetting::PaperDay),
             ["SA_none", "SA_mixed", "ALL_none", "ALL_mixed", "SA_uniform"].map(String::from)
+        );
+        assert_eq!(
+            policy_names_for("sa", "beta", PolicySetting::AnyDay),
+            ["SA_mixed", "ALL_beta", "ALL_mixed", "SA_beta", "SA_uniform"].map(String::from)
         );
         assert!(trained_for("SA_mixed", "none") && trained_for("ALL_beta", "beta"));
         assert!(!trained_for("SA_uniform", "none"));

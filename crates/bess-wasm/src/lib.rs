@@ -8,7 +8,7 @@ use bess_core::calendar::{self, Calendar, Split};
 use bess_core::config::{FieldLimit, SYSTEM_LIMITS};
 use bess_core::evaluation::{Evaluation, ScoredDay, SolverDay};
 use bess_core::metrics::DayMetrics;
-use bess_core::policy::SacPolicy;
+use bess_core::policy::{PolicySetting, SacPolicy};
 use bess_core::safety::Correction;
 use bess_core::scenario::ScenarioError;
 use bess_core::schedules::AdamScheduleFile;
@@ -230,9 +230,25 @@ impl Policies {
         Ok(())
     }
 
-    /// The most specific loaded policy for the pair (`policy::policy_names_for`), by name.
-    fn get(&self, region: &str, distribution: Distribution) -> Option<(&str, &SacPolicy)> {
-        bess_core::policy::policy_names_for(region, distribution.name())
+    /// The loaded policy that acts for the run (`policy::policy_names_for`), by name: the
+    /// paper's in its exact setting, one trained across the calendar anywhere else.
+    fn for_run(&self, options: &RunOptions) -> Option<(&str, &SacPolicy)> {
+        let setting = if options.is_shipped_setting() {
+            PolicySetting::PaperDay
+        } else {
+            PolicySetting::AnyDay
+        };
+        self.get(&options.region, options.distribution, setting)
+    }
+
+    /// The first loaded policy for the pair in `setting`'s order, by name.
+    fn get(
+        &self,
+        region: &str,
+        distribution: Distribution,
+        setting: PolicySetting,
+    ) -> Option<(&str, &SacPolicy)> {
+        bess_core::policy::policy_names_for(region, distribution.name(), setting)
             .iter()
             .find_map(|name| self.loaded.iter().find(|(n, _)| n == name))
             .map(|(n, p)| (n.as_str(), p))
@@ -406,7 +422,7 @@ pub fn simulate(
     let mut evaluation = Evaluation::standard();
     let mut sac_outside_training = false;
     let mut sac_policy = None;
-    if let Some((name, policy)) = policies.get(&options.region, options.distribution) {
+    if let Some((name, policy)) = policies.for_run(options) {
         // A forecast-mode policy is trained across the calendar; the others on the paper's day.
         let paper_day_policy = policy.env.obs_mode != bess_core::ObsMode::Forecast;
         sac_outside_training = policy.env.system != options.system
@@ -620,10 +636,15 @@ impl Simulator {
         to_js(&nominal_day(&options, &self.policies).map_err(js_error)?)
     }
 
-    /// The policy names that may act for a region and distribution, most specific first
-    /// (`policy::policy_names_for`): the page fetches the first it has.
+    /// The policy names that may act for a region and distribution, preferred first
+    /// (`policy::policy_names_for`), as `{ paper_day, any_day }`: the page fetches the first it
+    /// has of each, and every run picks by its own setting.
     pub fn policy_names(&self, region: &str, distribution: &str) -> Result<JsValue, JsValue> {
-        to_js(&bess_core::policy::policy_names_for(region, distribution))
+        let names = |setting| bess_core::policy::policy_names_for(region, distribution, setting);
+        to_js(&serde_json::json!({
+            "paper_day": names(PolicySetting::PaperDay),
+            "any_day": names(PolicySetting::AnyDay),
+        }))
     }
 
     /// The day the user uploaded (`load_day_csv`), before any tariff edit.
@@ -670,7 +691,10 @@ impl Simulator {
         let system = SystemConfig::default();
         let (mut optimum, mut sac) = (Vec::new(), Vec::new());
         let mut evaluation = Evaluation::default();
-        if let Some((_, p)) = self.policies.get(region, Distribution::Uniform) {
+        if let Some((_, p)) =
+            self.policies
+                .get(region, Distribution::Uniform, PolicySetting::PaperDay)
+        {
             evaluation.push(Box::new(SacPolicy::new(p.net.clone(), p.env.clone())));
         }
         for seed in 0..repeats.max(1) {

@@ -11,6 +11,7 @@ use crate::{profiles, training};
 use anyhow::{Context, Result};
 use bess_core::evaluation::{SolverSummary, score_against};
 use bess_core::metrics::DayMetrics;
+use bess_core::policy::PolicySetting;
 use bess_core::policy::{PolicyManifest, SacPolicy};
 use bess_core::solver::{DayTrace, Solver};
 use bess_core::{Day, Distribution, Evaluation, NoiseModel, Scenario, SystemConfig};
@@ -72,7 +73,9 @@ fn training_rows(policies: &Path) -> Result<Vec<TrainingRow>> {
     let mut rows = Vec::new();
     for (region, _) in crate::aemo::REGIONS {
         for dist in Distribution::PAPER_FIVE {
-            let Some((_, manifest)) = training::load_policy(policies, region, dist)? else {
+            let Some((_, manifest)) =
+                training::load_policy(policies, region, dist, PolicySetting::PaperDay)?
+            else {
                 continue;
             };
             let (t, e) = (&manifest.training, &manifest.evaluation);
@@ -135,7 +138,8 @@ fn evaluate_pair(
     system: &SystemConfig,
 ) -> Result<(PairReport, Option<PairReport>, Vec<DayTrace>)> {
     let noise = NoiseModel::new(pair.1, settings.envelope)?;
-    let mut evaluation = evaluation::pair_evaluation(policies, pair, system, false)?;
+    let mut evaluation =
+        evaluation::pair_evaluation(policies, pair, PolicySetting::PaperDay, system, false)?;
     let seeds = held_out_seeds(settings);
     let mut adam_rows: BTreeMap<Solver, Vec<DayMetrics>> = BTreeMap::new();
     let mut first_day = Vec::new();
@@ -342,7 +346,8 @@ fn variant_rows(inputs: &Inputs<'_>, group: &str) -> Result<Vec<VariantRow>> {
     for folder in folders {
         for (region, _) in crate::aemo::REGIONS {
             for dist in Distribution::PAPER_FIVE {
-                let Some((mut policy, manifest)) = training::load_policy(&folder, region, dist)?
+                let Some((mut policy, manifest)) =
+                    training::load_policy(&folder, region, dist, PolicySetting::PaperDay)?
                 else {
                     continue;
                 };
