@@ -3,6 +3,7 @@
 //! `write` runs the evaluations, then each section of the report is one function with its
 //! data and its rendering.
 
+mod calendar;
 mod plots;
 
 use crate::adam::AdamReference;
@@ -929,134 +930,11 @@ fn plots_section(md: &mut String) {
     }
 }
 
-/// One region over the calendar: every solver per test month, and the battery's worth
-/// (grid-only less the optimum, $/day) per month of the whole calendar.
-#[derive(Clone, Debug, Serialize)]
-struct CalendarRegion {
-    region: String,
-    test_months: BTreeMap<String, PairReport>,
-    /// `YYYY-MM` -> (days, mean $/day the battery saves with perfect foresight).
-    battery_worth: BTreeMap<String, (usize, f64)>,
-}
-
-/// The calendar days of SPEC §1b's test months (January to April 2024) with the standard
-/// solvers, uniform noise, one draw a day; and the optimum against grid-only on every day of
-/// the calendar, noise-free. SAC and Adam stay on the paper's day until a policy is trained
-/// across the calendar.
-fn calendar_regions(data: &Path, system: &SystemConfig) -> Result<Vec<CalendarRegion>> {
-    let days = profiles::Days::new(data);
-    if !profiles::calendar_dir(data).is_dir() {
-        return Ok(Vec::new());
-    }
-    let test = bess_core::calendar::Split::Test.days();
-    let uniform = NoiseModel::new(
-        Distribution::Uniform,
-        bess_core::uncertainty::DEFAULT_ENVELOPE,
-    )?;
-    let mut regions = Vec::new();
-    for (region, _) in crate::aemo::REGIONS {
-        let forecasts: Vec<_> = test
-            .iter()
-            .filter_map(|d| days.day(region, &d.to_string()).ok().map(|day| (*d, day)))
-            .collect();
-        let (_, test_months) = crate::evaluation::score_dates(
-            &mut Evaluation::standard(),
-            (region, Distribution::Uniform),
-            &forecasts,
-            &uniform,
-            (EVALUATION_SEED_BASE, 1),
-            system,
-            &mut || {},
-        )?;
-        let battery_worth = crate::battery_value::monthly_means(
-            &crate::battery_value::compute(data, &[region], "trainer report")?,
-            region,
-        );
-        eprintln!("report: {region} over the calendar done");
-        regions.push(CalendarRegion {
-            region: region.to_string(),
-            test_months,
-            battery_worth,
-        });
-    }
-    Ok(regions)
-}
-
-/// The calendar section: the test months per region, and the battery's worth by season.
-fn calendar_section(md: &mut String, regions: &[CalendarRegion], plot_dir: &Path) -> Result<()> {
-    if regions.is_empty() {
-        return Ok(());
-    }
-    let _ = writeln!(
-        md,
-        "## The calendar: the test months (January–April 2024)\n\nEvery day of SPEC §1b's test months, each region, uniform noise (one draw a day, seed {EVALUATION_SEED_BASE}), the standard solvers: the optimum's cost and each baseline's mean gap to it, per month. These days were never used to choose anything. SAC and Adam are scored on the paper's day only (above) until a policy is trained across the calendar.\n\n| region | month | days | optimum $/day | day-ahead gap % | MPC gap % | price rule gap % | grid-only gap % |\n|---|---|---|---|---|---|---|---|"
-    );
-    for r in regions {
-        for (month, report) in &r.test_months {
-            let gap = |s: Solver| report.get(s).map_or(f64::NAN, |s| s.summary.mean.gap_pct);
-            let cost = report
-                .get(Solver::Optimum)
-                .map_or(f64::NAN, |s| s.summary.mean.cost);
-            let _ = writeln!(
-                md,
-                "| {} | {month} | {} | {cost:.0} | {:.2} | {:.2} | {:.2} | {:.2} |",
-                r.region,
-                report.dates.len(),
-                gap(Solver::DayAhead),
-                gap(Solver::Mpc),
-                gap(Solver::PriceRule),
-                gap(Solver::GridOnly)
-            );
-        }
-    }
-    let _ = writeln!(
-        md,
-        "\n### What the battery is worth, month by month\n\nGrid-only cost less the optimum's, $/day, on every day of the calendar as AEMO gave it (no noise): what perfect foresight makes of a 20 MWh / 1 MW battery in each season.\n\n![battery worth](plots/calendar_battery_worth.svg)\n\n| month | {} |\n|---|{}",
-        regions
-            .iter()
-            .map(|r| r.region.as_str())
-            .collect::<Vec<_>>()
-            .join(" | "),
-        "---|".repeat(regions.len())
-    );
-    for month in regions[0].battery_worth.keys() {
-        let cells: Vec<String> = regions
-            .iter()
-            .map(|r| {
-                r.battery_worth
-                    .get(month)
-                    .map_or("–".into(), |(_, w)| format!("{w:.0}"))
-            })
-            .collect();
-        let _ = writeln!(md, "| {month} | {} |", cells.join(" | "));
-    }
-    md.push('\n');
-    let curves: Vec<(String, Vec<(f64, f64)>)> = regions
-        .iter()
-        .map(|r| {
-            let points = r
-                .battery_worth
-                .values()
-                .enumerate()
-                .map(|(i, (_, w))| (i as f64, *w))
-                .collect();
-            (r.region.clone(), points)
-        })
-        .collect();
-    plots::plot_lines(
-        &plot_dir.join("calendar_battery_worth.svg"),
-        "What the battery saves with perfect foresight ($/day, month by month from January 2022)",
-        &curves,
-        "months since January 2022",
-        "$ / day",
-    )
-}
-
 /// What `report.json` holds.
 #[derive(Serialize)]
 struct ReportFile<'a> {
     adam: &'a [PairReport],
-    calendar: &'a [CalendarRegion],
+    calendar: &'a [calendar::CalendarRegion],
     command: &'a str,
     git_commit: String,
     reports: &'a [PairReport],
@@ -1086,7 +964,7 @@ pub fn write(
     let trained = training_rows(policies)?;
     let seeds = variant_rows(&inputs, "seeds")?;
     let mappings = variant_rows(&inputs, "mapping")?;
-    let calendar = calendar_regions(data, &inputs.system)?;
+    let calendar = calendar::calendar_regions(data, policies, &inputs.system)?;
 
     let mut md = String::new();
     header_section(&mut md, command, settings);
@@ -1111,7 +989,7 @@ pub fn write(
     );
     reward_modes_section(&mut md, &ablation);
     adam_section(&mut md, &held_out, &trained, settings);
-    calendar_section(&mut md, &calendar, plot_dir)?;
+    calendar::calendar_section(&mut md, &calendar, policies, plot_dir)?;
     experiments_section(&mut md, policies)?;
     every_pair_section(&mut md, &held_out.reports);
     plots_section(&mut md);

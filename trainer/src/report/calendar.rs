@@ -1,0 +1,456 @@
+//! The report's calendar sections: SPEC §1b's test months (January to April 2024), every
+//! region, every solver, and SAC in both its kinds — the policy trained across the calendar
+//! (what acts on any day but the paper's) and the paper's 13 June 2023 policy (what acted
+//! everywhere before) — on the same days, so the gain is visible. Beside them the other four
+//! noise distributions and the generated tariff families, and the battery's worth by month.
+//! None of these days chose anything: checkpoints and recipes are chosen on validation days.
+
+use super::plots;
+use crate::evaluation::{self, EVALUATION_SEED_BASE, PairReport, score_dates};
+use crate::{profiles, training};
+use anyhow::Result;
+use bess_core::calendar::Split;
+use bess_core::policy::PolicySetting;
+use bess_core::tariffs::TariffFamily;
+use bess_core::uncertainty::DEFAULT_ENVELOPE;
+use bess_core::{Day, Distribution, Evaluation, NoiseModel, Solver, SystemConfig};
+use jiff::civil::Date;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// One region over the calendar.
+#[derive(Clone, Debug, Serialize)]
+pub struct CalendarRegion {
+    region: String,
+    /// Uniform noise, per test month: the standard solvers and the calendar policy.
+    test_months: BTreeMap<String, PairReport>,
+    /// The same, all test days at once.
+    test_days: PairReport,
+    /// The paper's 13 June 2023 policy (`PolicySetting::PaperDay`) on the same days, per month;
+    /// empty without one.
+    paper_policy_months: BTreeMap<String, PairReport>,
+    /// All test days under each of the other noise distributions.
+    other_noise: Vec<PairReport>,
+    /// All test days, uniform noise, with each generated tariff family laid over them.
+    tariff_families: BTreeMap<String, PairReport>,
+    /// All test days, uniform noise, with the policy of each `calendar-seeds/<folder>` (the
+    /// shipped command at another `--seed`), by folder.
+    seeds: BTreeMap<String, PairReport>,
+    /// `YYYY-MM` -> (days, mean $/day the battery saves with perfect foresight).
+    battery_worth: BTreeMap<String, (usize, f64)>,
+}
+
+/// The region's test days that the data folder holds.
+fn test_days(data: &Path, region: &str) -> Vec<(Date, Day)> {
+    let days = profiles::Days::new(data);
+    Split::Test
+        .days()
+        .iter()
+        .filter_map(|d| days.day(region, &d.to_string()).ok().map(|day| (*d, day)))
+        .collect()
+}
+
+/// Score `forecasts` with the standard solvers and the policy `setting` asks for (`standard`
+/// false: the optimum and that policy alone), one draw a day from the held-out seeds.
+fn score(
+    policies: &Path,
+    (region, distribution): (&str, Distribution),
+    (setting, standard): (PolicySetting, bool),
+    forecasts: &[(Date, Day)],
+    system: &SystemConfig,
+) -> Result<(PairReport, BTreeMap<String, PairReport>)> {
+    let mut scored = Evaluation::default();
+    if standard {
+        scored =
+            evaluation::pair_evaluation(policies, (region, distribution), setting, system, false)?;
+    } else if let Some((policy, _)) =
+        training::load_policy(policies, region, distribution, setting)?
+    {
+        scored.push(Box::new(policy));
+    }
+    let noise = NoiseModel::new(distribution, DEFAULT_ENVELOPE)?;
+    score_dates(
+        &mut scored,
+        (region, distribution),
+        forecasts,
+        &noise,
+        (EVALUATION_SEED_BASE, 1),
+        system,
+        &mut || {},
+    )
+}
+
+/// Every region over the calendar; empty when `data` has no calendar.
+pub fn calendar_regions(
+    data: &Path,
+    policies: &Path,
+    system: &SystemConfig,
+) -> Result<Vec<CalendarRegion>> {
+    if !profiles::calendar_dir(data).is_dir() {
+        return Ok(Vec::new());
+    }
+    let mut regions = Vec::new();
+    for (region, _) in crate::aemo::REGIONS {
+        regions.push(calendar_region(data, policies, region, system)?);
+        eprintln!("report: {region} over the calendar done");
+    }
+    Ok(regions)
+}
+
+fn calendar_region(
+    data: &Path,
+    policies: &Path,
+    region: &str,
+    system: &SystemConfig,
+) -> Result<CalendarRegion> {
+    let forecasts = test_days(data, region);
+    let uniform = (region, Distribution::Uniform);
+    let any_day = (PolicySetting::AnyDay, true);
+    let (test_days, test_months) = score(policies, uniform, any_day, &forecasts, system)?;
+    let paper = (PolicySetting::PaperDay, false);
+    let (_, mut paper_policy_months) = score(policies, uniform, paper, &forecasts, system)?;
+    if paper_policy_months
+        .values()
+        .all(|r| r.get(Solver::Sac).is_none())
+    {
+        paper_policy_months.clear();
+    }
+    let mut other_noise = Vec::new();
+    for dist in Distribution::PAPER_FIVE {
+        if dist != Distribution::Uniform {
+            let pair = (region, dist);
+            other_noise.push(score(policies, pair, any_day, &forecasts, system)?.0);
+        }
+    }
+    let mut tariff_families = BTreeMap::new();
+    for family in TariffFamily::ALL
+        .into_iter()
+        .filter(|f| *f != TariffFamily::Real)
+    {
+        let mut laid = forecasts.clone();
+        evaluation::lay_tariffs(&mut laid, family.name(), EVALUATION_SEED_BASE)?;
+        let (report, _) = score(policies, uniform, any_day, &laid, system)?;
+        tariff_families.insert(family.name().to_string(), report);
+    }
+    let mut seeds = BTreeMap::new();
+    for folder in seed_folders(policies) {
+        let only_sac = (PolicySetting::AnyDay, false);
+        let (report, _) = score(&folder, uniform, only_sac, &forecasts, system)?;
+        if report.get(Solver::Sac).is_some() {
+            let name = folder.file_name().unwrap_or_default().to_string_lossy();
+            seeds.insert(name.into_owned(), report);
+        }
+    }
+    let battery_worth = crate::battery_value::monthly_means(
+        &crate::battery_value::compute(data, &[region], "trainer report")?,
+        region,
+    );
+    Ok(CalendarRegion {
+        region: region.to_string(),
+        test_months,
+        test_days,
+        paper_policy_months,
+        other_noise,
+        tariff_families,
+        seeds,
+        battery_worth,
+    })
+}
+
+/// `policies/calendar-seeds/*/`, sorted.
+fn seed_folders(policies: &Path) -> Vec<std::path::PathBuf> {
+    let Ok(entries) = std::fs::read_dir(policies.join(SEEDS_DIR)) else {
+        return Vec::new();
+    };
+    let mut folders: Vec<_> = entries
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.is_dir())
+        .collect();
+    folders.sort();
+    folders
+}
+
+/// Where the calendar policy's command at other seeds writes (`--out`): apart from
+/// `policies/seeds/`, whose per-pair lookup on the paper's day would find it.
+pub const SEEDS_DIR: &str = "calendar-seeds";
+
+/// A solver's mean gap in `report`, NaN when it did not run.
+fn gap(report: &PairReport, solver: Solver) -> f64 {
+    report
+        .get(solver)
+        .map_or(f64::NAN, |s| s.summary.mean.gap_pct)
+}
+
+/// The days' total cost over the optimum's, % (the pooled gap: cheap days weigh little).
+fn pooled_gap(report: &PairReport, solver: Solver) -> f64 {
+    let cost = |s: Solver| report.get(s).map_or(f64::NAN, |s| s.summary.mean.cost);
+    100.0 * (cost(solver) / cost(Solver::Optimum) - 1.0)
+}
+
+/// The calendar sections of the report.
+pub fn calendar_section(
+    md: &mut String,
+    regions: &[CalendarRegion],
+    policies: &Path,
+    plot_dir: &Path,
+) -> Result<()> {
+    if regions.is_empty() {
+        return Ok(());
+    }
+    training_table(md, policies)?;
+    test_month_table(md, regions);
+    region_summary_table(md, regions);
+    other_noise_table(md, regions);
+    tariff_family_table(md, regions);
+    seeds_table(md, regions);
+    battery_worth_table(md, regions, plot_dir)
+}
+
+/// How each policy that acts on calendar days was trained, from its manifest (each once).
+fn training_table(md: &mut String, policies: &Path) -> Result<()> {
+    let _ = writeln!(
+        md,
+        "## How the calendar policy was trained\n\nThe policies that act on any day but the paper's (`policy::policy_names_for` with `PolicySetting::AnyDay`), from their manifests. Each was chosen by its checkpoint's cost on SPEC §1b's validation days (`training_days` and `validation` below); `policies/EXPERIMENTS.md` has the runs that chose the recipe.\n\n| policy | regions | steps | kept step | wall s | steps/s | validation $/day | validation mean gap % | command |\n|---|---|---|---|---|---|---|---|---|"
+    );
+    let mut seen: BTreeMap<String, Vec<&str>> = BTreeMap::new();
+    let mut rows = Vec::new();
+    for (region, _) in crate::aemo::REGIONS {
+        let dist = Distribution::Uniform;
+        let Some((_, m)) = training::load_policy(policies, region, dist, PolicySetting::AnyDay)?
+        else {
+            continue;
+        };
+        if m.env.obs_mode != bess_core::ObsMode::Forecast {
+            continue;
+        }
+        let name = format!("{}_{}", m.region, m.distribution);
+        if !seen.contains_key(&name) {
+            rows.push((name.clone(), m));
+        }
+        seen.entry(name).or_default().push(region);
+    }
+    for (name, m) in rows {
+        let (t, e) = (&m.training, &m.evaluation);
+        let _ = writeln!(
+            md,
+            "| {name} | {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.2} | `{}` |",
+            seen[&name].join(", "),
+            t.training_steps,
+            e.step,
+            t.wall_time_s,
+            t.steps_per_second,
+            e.mean_cost,
+            e.mean_gap_pct,
+            t.command
+        );
+    }
+    md.push('\n');
+    Ok(())
+}
+
+fn test_month_table(md: &mut String, regions: &[CalendarRegion]) {
+    let _ = writeln!(
+        md,
+        "## The calendar: the test months (January–April 2024)\n\nEvery day of SPEC §1b's test months, each region, uniform noise (one draw a day, seed {EVALUATION_SEED_BASE}), every solver: the optimum's cost and each solver's mean gap to it, per month. **SAC** is the policy that acts on any day but the paper's (`PolicySetting::AnyDay`: trained across the calendar, see \"How the calendar policy was trained\"); **SAC, 13 June** is the paper's policy of the pair, trained on 13 June 2023 alone, on the same days. These days were never used to choose anything.\n\n| region | month | days | optimum $/day | SAC gap % | SAC, 13 June gap % | MPC gap % | day-ahead gap % | price rule gap % | grid-only gap % | SAC end ≥ 0.5 | SAC SOC viol. |\n|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
+    for r in regions {
+        for (month, report) in &r.test_months {
+            let paper = r.paper_policy_months.get(month);
+            let sac = report.get(Solver::Sac);
+            let _ = writeln!(
+                md,
+                "| {} | {month} | {} | {:.0} | {:.2} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} |",
+                r.region,
+                report.dates.len(),
+                report
+                    .get(Solver::Optimum)
+                    .map_or(f64::NAN, |s| s.summary.mean.cost),
+                gap(report, Solver::Sac),
+                paper.map_or("–".into(), |p| format!("{:.2}", gap(p, Solver::Sac))),
+                gap(report, Solver::Mpc),
+                gap(report, Solver::DayAhead),
+                gap(report, Solver::PriceRule),
+                gap(report, Solver::GridOnly),
+                sac.map_or("–".into(), |s| format!(
+                    "{:.0} %",
+                    100.0 * s.summary.share_meeting_end_target
+                )),
+                sac.map_or("–".into(), |s| format!("{:.2}", s.mean_soc_violations)),
+            );
+        }
+    }
+    md.push('\n');
+}
+
+fn region_summary_table(md: &mut String, regions: &[CalendarRegion]) {
+    let _ = writeln!(
+        md,
+        "### Per region, all test days (uniform noise)\n\nThe mean of per-day gaps (cheap days weigh as much as dear ones), the worst month's mean, and the pooled gap (the days' total cost over the optimum's).\n\n| region | days | SAC gap % | SAC worst month % | SAC pooled % | SAC months below the price rule | price rule gap % | price rule pooled % | MPC gap % | day-ahead gap % |\n|---|---|---|---|---|---|---|---|---|---|"
+    );
+    for r in regions {
+        let t = &r.test_days;
+        let worst = r
+            .test_months
+            .values()
+            .map(|m| gap(m, Solver::Sac))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let below = r
+            .test_months
+            .values()
+            .filter(|m| gap(m, Solver::Sac) < gap(m, Solver::PriceRule))
+            .count();
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:.2} | {worst:.2} | {:.2} | {below} of {} | {:.2} | {:.2} | {:.2} | {:.2} |",
+            r.region,
+            t.dates.len(),
+            gap(t, Solver::Sac),
+            pooled_gap(t, Solver::Sac),
+            r.test_months.len(),
+            gap(t, Solver::PriceRule),
+            pooled_gap(t, Solver::PriceRule),
+            gap(t, Solver::Mpc),
+            gap(t, Solver::DayAhead),
+        );
+    }
+    md.push('\n');
+}
+
+fn other_noise_table(md: &mut String, regions: &[CalendarRegion]) {
+    let _ = writeln!(
+        md,
+        "### The other noise distributions (all test days)\n\nMean gap %, SAC / price rule / day-ahead; the same policy acts for every distribution when one is trained on mixed noise.\n\n| region | {} |\n|---|{}",
+        regions[0]
+            .other_noise
+            .iter()
+            .map(|r| r.distribution.as_str())
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "---|".repeat(regions[0].other_noise.len())
+    );
+    for r in regions {
+        let cells: Vec<String> = r
+            .other_noise
+            .iter()
+            .map(|n| {
+                format!(
+                    "{:.2} / {:.2} / {:.2}",
+                    gap(n, Solver::Sac),
+                    gap(n, Solver::PriceRule),
+                    gap(n, Solver::DayAhead)
+                )
+            })
+            .collect();
+        let _ = writeln!(md, "| {} | {} |", r.region, cells.join(" | "));
+    }
+    md.push('\n');
+}
+
+fn tariff_family_table(md: &mut String, regions: &[CalendarRegion]) {
+    let families: Vec<&String> = regions[0].tariff_families.keys().collect();
+    let _ = writeln!(
+        md,
+        "### Generated tariffs laid over the test days (uniform noise)\n\nEach test day's forecast tariff replaced by one of the family (`evaluate --dates test --tariff-family F`, drawn from seed {EVALUATION_SEED_BASE} plus the day's index). Mean gap %, SAC / price rule / MPC.\n\n| region | {} |\n|---|{}",
+        families
+            .iter()
+            .map(|f| f.as_str())
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "---|".repeat(families.len())
+    );
+    for r in regions {
+        let cells: Vec<String> = r
+            .tariff_families
+            .values()
+            .map(|f| {
+                format!(
+                    "{:.2} / {:.2} / {:.2}",
+                    gap(f, Solver::Sac),
+                    gap(f, Solver::PriceRule),
+                    gap(f, Solver::Mpc)
+                )
+            })
+            .collect();
+        let _ = writeln!(md, "| {} | {} |", r.region, cells.join(" | "));
+    }
+    md.push('\n');
+}
+
+fn seeds_table(md: &mut String, regions: &[CalendarRegion]) {
+    let folders: Vec<&String> = regions[0].seeds.keys().collect();
+    if folders.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        md,
+        "### Training seeds\n\nThe shipped command with `--seed N --out policies/{SEEDS_DIR}/seedN`, on the same test days (uniform noise): mean gap % (pooled gap %), and the spread of the mean gap over the seeds.\n\n| region | shipped | {} | spread, points |\n|---|---|{}---|",
+        folders
+            .iter()
+            .map(|f| f.as_str())
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "---|".repeat(folders.len())
+    );
+    for r in regions {
+        let reports: Vec<&PairReport> = std::iter::once(&r.test_days)
+            .chain(r.seeds.values())
+            .collect();
+        let gaps: Vec<f64> = reports.iter().map(|t| gap(t, Solver::Sac)).collect();
+        let cells: Vec<String> = reports
+            .iter()
+            .zip(&gaps)
+            .map(|(t, g)| format!("{g:.2} ({:.2})", pooled_gap(t, Solver::Sac)))
+            .collect();
+        let spread = gaps.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+            - gaps.iter().copied().fold(f64::INFINITY, f64::min);
+        let _ = writeln!(md, "| {} | {} | {spread:.2} |", r.region, cells.join(" | "));
+    }
+    md.push('\n');
+}
+
+fn battery_worth_table(md: &mut String, regions: &[CalendarRegion], plot_dir: &Path) -> Result<()> {
+    let _ = writeln!(
+        md,
+        "### What the battery is worth, month by month\n\nGrid-only cost less the optimum's, $/day, on every day of the calendar as AEMO gave it (no noise): what perfect foresight makes of a 20 MWh / 1 MW battery in each season.\n\n![battery worth](plots/calendar_battery_worth.svg)\n\n| month | {} |\n|---|{}",
+        regions
+            .iter()
+            .map(|r| r.region.as_str())
+            .collect::<Vec<_>>()
+            .join(" | "),
+        "---|".repeat(regions.len())
+    );
+    for month in regions[0].battery_worth.keys() {
+        let cells: Vec<String> = regions
+            .iter()
+            .map(|r| {
+                r.battery_worth
+                    .get(month)
+                    .map_or("–".into(), |(_, w)| format!("{w:.0}"))
+            })
+            .collect();
+        let _ = writeln!(md, "| {month} | {} |", cells.join(" | "));
+    }
+    md.push('\n');
+    let curves: Vec<(String, Vec<(f64, f64)>)> = regions
+        .iter()
+        .map(|r| {
+            let points = r
+                .battery_worth
+                .values()
+                .enumerate()
+                .map(|(i, (_, w))| (i as f64, *w))
+                .collect();
+            (r.region.clone(), points)
+        })
+        .collect();
+    plots::plot_lines(
+        &plot_dir.join("calendar_battery_worth.svg"),
+        "What the battery saves with perfect foresight ($/day, month by month from January 2022)",
+        &curves,
+        "months since January 2022",
+        "$ / day",
+    )
+}
