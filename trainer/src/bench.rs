@@ -72,6 +72,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     if wanted(Section::Sac) {
         sac_training(&args, &profile)?;
+        sac_ceiling(&args, &profile)?;
     }
     if wanted(Section::Adam) {
         adam_reference(&args)?;
@@ -205,35 +206,89 @@ fn environment(args: &BenchArgs, profile: &Day) -> Result<()> {
 
 /// SAC training throughput: what `train-sac` does per step, without the validation days.
 fn sac_training(args: &BenchArgs, profile: &Day) -> Result<()> {
+    let sac = SacConfig::default();
+    let start = Instant::now();
+    let steps_per_second = sac_steps_per_second(args, profile, &EnvConfig::default())?;
+    println!(
+        "SAC training: {steps_per_second:.0} env steps/s, one gradient step each from step {} on, batch {} ({} steps, {:.1} s)",
+        sac.learning_starts,
+        sac.batch_size,
+        args.sac_steps,
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// f32 matrix products per second on one thread at `(rows × inner) · (inner × cols)`, candle's
+/// `matmul` as SAC's layers run it (`kernels.rs` calls the same gemm).
+fn matmul_rate(rows: usize, inner: usize, cols: usize) -> Result<f64> {
+    use candle_core::{Device, Tensor};
+    let x = Tensor::ones((rows, inner), candle_core::DType::F32, &Device::Cpu)?;
+    let w = Tensor::ones((inner, cols), candle_core::DType::F32, &Device::Cpu)?;
+    let repeats = (2e9 / (2.0 * (rows * inner * cols) as f64)).ceil() as usize;
+    black_box(x.matmul(&w)?);
+    let start = Instant::now();
+    for _ in 0..repeats {
+        black_box(x.matmul(&w)?);
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    Ok(repeats as f64 * 2.0 * (rows * inner * cols) as f64 / seconds)
+}
+
+/// SAC's compute ceiling beside its measured speed, for the paper's 8-input observation and
+/// the forecast observation (49): FLOP per update (`sac::flop_per_update`) over the matmul
+/// rate at the hidden layer's shape, measured here, is the most updates a second one core
+/// can do; the measured env steps/s (one update each) as a share of it.
+fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
+    let sac = SacConfig::default();
+    let (batch, hidden) = (sac.batch_size, sac.hidden.clone());
+    let rate = matmul_rate(batch, hidden[0], hidden[1])?;
+    let first = matmul_rate(batch, 49, hidden[0])?;
+    println!(
+        "f32 matmul, one thread: {:.1} GFLOP/s at ({batch}×{h})·({h}×{h}), {:.1} GFLOP/s at ({batch}×49)·(49×{h})",
+        rate / 1e9,
+        first / 1e9,
+        h = hidden[0]
+    );
+    for obs_mode in [ObsMode::Unc, ObsMode::Forecast] {
+        let env_config = EnvConfig {
+            obs_mode,
+            ..EnvConfig::default()
+        };
+        let flop = sac::flop_per_update(env_config.obs_len(), &hidden, 1, batch);
+        let measured = sac_steps_per_second(args, profile, &env_config)?;
+        println!(
+            "SAC ceiling, {} inputs, {hidden:?}, batch {batch}: {:.1} MFLOP per update, {:.0} updates/s at that rate; measured {measured:.0} env steps/s, {:.0} % of the ceiling",
+            env_config.obs_len(),
+            flop / 1e6,
+            rate / flop,
+            100.0 * measured * flop / rate
+        );
+    }
+    Ok(())
+}
+
+/// `train-sac`'s loop alone (no validation days) for `--sac-steps` steps: env steps per second.
+fn sac_steps_per_second(args: &BenchArgs, profile: &Day, env_config: &EnvConfig) -> Result<f64> {
     let sac = SacConfig {
         total_timesteps: args.sac_steps,
         ..SacConfig::default()
     };
-    let start = Instant::now();
     let env = Environment::new(
-        EnvConfig::default(),
+        env_config.clone(),
         profile.clone(),
         NoiseModel::new(Distribution::Uniform, 0.1)?,
     )?;
+    let start = Instant::now();
     let (agent, _) = sac::train(
-        sac.clone(),
+        sac,
         env,
         args.sac_steps,
         &mut |_| Ok((f64::NAN, f64::NAN, f64::NAN)),
         &mut |_, _| {},
     )?;
-    let seconds = start.elapsed().as_secs_f64();
     black_box(agent.parameter_count());
-    println!(
-        "SAC training: {:.0} env steps/s, one gradient step each from step {} on, batch {} ({} steps, {:.1} s)",
-        args.sac_steps as f64 / seconds,
-        sac.learning_starts,
-        sac.batch_size,
-        args.sac_steps,
-        seconds
-    );
-
-    Ok(())
+    Ok(args.sac_steps as f64 / start.elapsed().as_secs_f64())
 }
 
 /// The Adam reference: the whole of Algorithm 1 on one realised day, each region's seeds 1..=N

@@ -335,6 +335,40 @@ impl ReplayBuffer {
     }
 }
 
+/// Floating-point operations of one `Sac::update`'s matrix products at this shape (the dense
+/// layers; element-wise work is a few per cent more), counted as `2 m k n` per product:
+/// - the target: actor and both target critics forward on the next observations;
+/// - the critics' loss: both forward, then backward for their weights and for the inputs of
+///   every layer but the first;
+/// - the actor's loss: actor and both critics forward, the critics backward for their inputs
+///   only (their weights are frozen; the first layer's input holds the action), the actor
+///   backward for its weights and its inner layers' inputs.
+///
+/// 2 × 64 with 8 inputs at batch 256 is 38 MFLOP, the "about 39".
+pub fn flop_per_update(obs_len: usize, hidden: &[usize], action_len: usize, batch: usize) -> f64 {
+    let products = |widths: &[usize]| -> Vec<f64> {
+        widths
+            .windows(2)
+            .map(|w| 2.0 * (batch * w[0] * w[1]) as f64)
+            .collect()
+    };
+    let widths = |first: usize, last: usize| -> Vec<usize> {
+        std::iter::once(first)
+            .chain(hidden.iter().copied())
+            .chain(std::iter::once(last))
+            .collect()
+    };
+    // The actor's two heads (mean, log std) as one product of width 2 × action_len.
+    let actor = products(&widths(obs_len, 2 * action_len));
+    let critic = products(&widths(obs_len + action_len, 1));
+    let forward = |layers: &[f64]| layers.iter().sum::<f64>();
+    let inner = |layers: &[f64]| layers[1..].iter().sum::<f64>();
+    let target = forward(&actor) + 2.0 * forward(&critic);
+    let critic_loss = 2.0 * (2.0 * forward(&critic) + inner(&critic));
+    let actor_loss = 2.0 * forward(&actor) + inner(&actor) + 2.0 * 2.0 * forward(&critic);
+    target + critic_loss + actor_loss
+}
+
 /// Losses of one update, for the learning curve (CleanRL's metric names).
 #[derive(Clone, Copy, Debug, Default, Serialize)]
 pub struct UpdateStats {
