@@ -377,3 +377,17 @@ fn wrong_shape_or_version_is_a_clear_error() {
             .starts_with("empty.json")
     );
 }
+
+#[test]
+fn flop_count_matches_the_hand_count() {
+    // 8 inputs, 2 × 64, one action, batch 256; each product 2 · 256 · in · out:
+    // actor forward 512 · (8·64 + 64·64 + 64·2) = 2,424,832, a critic's 512 · (9·64 + 64·64 +
+    // 64) = 2,424,832; without their first layers 2,162,688 and 2,129,920.
+    // Target 3 · 2,424,832; critics 2 · (2 · 2,424,832 + 2,129,920); actor 2 · 2,424,832 +
+    // 2,162,688 + 4 · 2,424,832.
+    let expected = 7_274_496.0 + 13_959_168.0 + 16_711_680.0;
+    assert_eq!(
+        bess_trainer::sac::flop_per_update(8, &[64, 64], 1, 256),
+        expected
+    );
+}
