@@ -210,3 +210,36 @@ test('a day uploaded as CSV is scored as the CLI scores it; a bad file is refuse
   await page.click('#day-clear');
   await page.waitForFunction(() => !document.getElementById('split').textContent.includes('your day'));
 });
+
+test('the paper\'s policy acts in the paper\'s setting, the calendar policy on any other day or tariff', async () => {
+  const note = () => page.textContent('#note');
+  const choose = async (id, value) => {
+    const n = await runs();
+    await page.selectOption(id, value);
+    await settle(n);
+  };
+  const type = async (id, value) => {
+    const n = await runs();
+    await page.fill(id, value);
+    await page.press(id, 'Tab');
+    await settle(n);
+  };
+  await choose('#region', 'NSW');
+  await choose('#dist', 'uniform');
+  await type('#date', '2023-06-13');
+  await choose('#preset', 'aemo');
+  await page.waitForFunction(() => document.getElementById('note').textContent.includes('policy NSW_uniform'));
+  assert.doesNotMatch(await note(), /outside its training/);
+  await type('#date', '2024-02-13');
+  await page.waitForFunction(() => document.getElementById('note').textContent.includes('policy ALL_mixed'));
+  // Back on the paper's day, a tariff edit hands over to the policy that reads the forecast.
+  await type('#date', '2023-06-13');
+  await page.waitForFunction(() => document.getElementById('note').textContent.includes('policy NSW_uniform'));
+  const n = await runs();
+  await page.fill('#tariff-interval', '14');
+  await page.fill('#tariff-value', '2');
+  await page.click('#tariff-set');
+  await settle(n);
+  await page.waitForFunction(() => document.getElementById('note').textContent.includes('policy ALL_mixed'));
+  assert.ok('sac' in await kpi());
+});

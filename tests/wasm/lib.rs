@@ -60,7 +60,9 @@ pub fn golden_json((region, distribution, seed, date): Case) -> String {
     serde_json::to_string_pretty(&result).expect("serialisable") + "\n"
 }
 
-/// The shipped NSW/uniform SAC policy, so the golden NSW run includes SAC's actions.
+/// The shipped NSW/uniform SAC policy of the paper's day, and the calendar policy with its
+/// 49-number forecast observation: the golden NSW run has the first's actions, every other
+/// case the second's (`policy::policy_names_for`), so both networks are checked in wasm.
 pub fn shipped_policy() -> Policies {
     let mut policies = Policies::default();
     policies
@@ -70,6 +72,13 @@ pub fn shipped_policy() -> Policies {
             "policies/NSW_uniform",
         )
         .expect("shipped policy loads");
+    policies
+        .load(
+            include_str!("../../policies/ALL_mixed.json"),
+            include_bytes!("../../policies/ALL_mixed.safetensors"),
+            "policies/ALL_mixed",
+        )
+        .expect("shipped calendar policy loads");
     policies
         .load_month("SA", "2024-03", SA_2024_03, "data/calendar/SA/2024-03.csv")
         .expect("shipped calendar month loads");
