@@ -319,29 +319,31 @@ fn region_summary_table(md: &mut String, regions: &[CalendarRegion]) {
     md.push('\n');
 }
 
-fn other_noise_table(md: &mut String, regions: &[CalendarRegion]) {
+/// A region × variant table whose cells are three solvers' mean gaps, `a / b / c`, under a
+/// heading and an intro; `variants` gives a region's `(column name, report)` pairs.
+fn three_gap_table<'a>(
+    md: &mut String,
+    intro: &str,
+    regions: &'a [CalendarRegion],
+    variants: impl Fn(&'a CalendarRegion) -> Vec<(&'a str, &'a PairReport)>,
+    solvers: [Solver; 3],
+) {
+    let columns: Vec<&str> = variants(&regions[0])
+        .iter()
+        .map(|(name, _)| *name)
+        .collect();
     let _ = writeln!(
         md,
-        "### The other noise distributions (all test days)\n\nMean gap %, SAC / price rule / day-ahead; the same policy acts for every distribution when one is trained on mixed noise.\n\n| region | {} |\n|---|{}",
-        regions[0]
-            .other_noise
-            .iter()
-            .map(|r| r.distribution.as_str())
-            .collect::<Vec<_>>()
-            .join(" | "),
-        "---|".repeat(regions[0].other_noise.len())
+        "{intro}\n\n| region | {} |\n|---|{}",
+        columns.join(" | "),
+        "---|".repeat(columns.len())
     );
     for r in regions {
-        let cells: Vec<String> = r
-            .other_noise
+        let cells: Vec<String> = variants(r)
             .iter()
-            .map(|n| {
-                format!(
-                    "{:.2} / {:.2} / {:.2}",
-                    gap(n, Solver::Sac),
-                    gap(n, Solver::PriceRule),
-                    gap(n, Solver::DayAhead)
-                )
+            .map(|(_, report)| {
+                let [a, b, c] = solvers.map(|s| gap(report, s));
+                format!("{a:.2} / {b:.2} / {c:.2}")
             })
             .collect();
         let _ = writeln!(md, "| {} | {} |", r.region, cells.join(" | "));
@@ -349,34 +351,37 @@ fn other_noise_table(md: &mut String, regions: &[CalendarRegion]) {
     md.push('\n');
 }
 
-fn tariff_family_table(md: &mut String, regions: &[CalendarRegion]) {
-    let families: Vec<&String> = regions[0].tariff_families.keys().collect();
-    let _ = writeln!(
+fn other_noise_table(md: &mut String, regions: &[CalendarRegion]) {
+    three_gap_table(
         md,
-        "### Generated tariffs laid over the test days (uniform noise)\n\nEach test day's forecast tariff replaced by one of the family (`evaluate --dates test --tariff-family F`, drawn from seed {EVALUATION_SEED_BASE} plus the day's index). Mean gap %, SAC / price rule / MPC.\n\n| region | {} |\n|---|{}",
-        families
-            .iter()
-            .map(|f| f.as_str())
-            .collect::<Vec<_>>()
-            .join(" | "),
-        "---|".repeat(families.len())
+        "### The other noise distributions (all test days)\n\nMean gap %, SAC / price rule / day-ahead; the same policy acts for every distribution when one is trained on mixed noise.",
+        regions,
+        |r| {
+            r.other_noise
+                .iter()
+                .map(|n| (n.distribution.as_str(), n))
+                .collect()
+        },
+        [Solver::Sac, Solver::PriceRule, Solver::DayAhead],
     );
-    for r in regions {
-        let cells: Vec<String> = r
-            .tariff_families
-            .values()
-            .map(|f| {
-                format!(
-                    "{:.2} / {:.2} / {:.2}",
-                    gap(f, Solver::Sac),
-                    gap(f, Solver::PriceRule),
-                    gap(f, Solver::Mpc)
-                )
-            })
-            .collect();
-        let _ = writeln!(md, "| {} | {} |", r.region, cells.join(" | "));
-    }
-    md.push('\n');
+}
+
+fn tariff_family_table(md: &mut String, regions: &[CalendarRegion]) {
+    let intro = format!(
+        "### Generated tariffs laid over the test days (uniform noise)\n\nEach test day's forecast tariff replaced by one of the family (`evaluate --dates test --tariff-family F`, drawn from seed {EVALUATION_SEED_BASE} plus the day's index). Mean gap %, SAC / price rule / MPC."
+    );
+    three_gap_table(
+        md,
+        &intro,
+        regions,
+        |r| {
+            r.tariff_families
+                .iter()
+                .map(|(family, report)| (family.as_str(), report))
+                .collect()
+        },
+        [Solver::Sac, Solver::PriceRule, Solver::Mpc],
+    );
 }
 
 fn seeds_table(md: &mut String, regions: &[CalendarRegion]) {
