@@ -15,7 +15,7 @@ use bess_core::solver::{
 };
 use bess_core::{Distribution, NoiseModel, SystemConfig};
 use candle_core::{DType, Device, Tensor, Var};
-use candle_nn::{Optimizer, ParamsAdamW};
+use candle_nn::Optimizer;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -200,16 +200,7 @@ pub fn solve(settings: &AdamSettings, system: &SystemConfig, day: &Day) -> Resul
     // The running sum as a product with an upper-triangular matrix of ones: what candle's own
     // `cumsum` does, with the matrix built once rather than every epoch.
     let running_sum = Tensor::triu2(n, DType::F32, &Device::Cpu)?;
-    let mut optimizer = Adam::new(
-        vec![variables.clone()],
-        ParamsAdamW {
-            lr: s.lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-            weight_decay: 0.0,
-        },
-    )?;
+    let mut optimizer = Adam::plain(vec![variables.clone()], s.lr)?;
 
     let loss_of = || -> Result<Tensor> {
         let x = variables.as_tensor();

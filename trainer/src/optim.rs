@@ -20,6 +20,23 @@ pub struct Adam {
     params: ParamsAdamW,
 }
 
+impl Adam {
+    /// Plain Adam at `lr` with the usual settings (β 0.9 / 0.999, ε 1e-8, no weight decay), as
+    /// SAC and the paper's Adam reference use it.
+    pub fn plain(vars: Vec<Var>, lr: f64) -> Result<Self> {
+        <Self as Optimizer>::new(
+            vars,
+            ParamsAdamW {
+                lr,
+                beta1: 0.9,
+                beta2: 0.999,
+                eps: 1e-8,
+                weight_decay: 0.0,
+            },
+        )
+    }
+}
+
 impl Optimizer for Adam {
     type Config = ParamsAdamW;
 

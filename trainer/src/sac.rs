@@ -16,7 +16,7 @@ use bess_core::policy::{
     POLICY_FORMAT_VERSION, PolicyNet,
 };
 use candle_core::{Device, Tensor, Var};
-use candle_nn::{Optimizer, ParamsAdamW};
+use candle_nn::Optimizer;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution as _, StandardNormal};
@@ -402,21 +402,6 @@ pub struct Sac {
     rng: ChaCha8Rng,
 }
 
-/// Adam with SAC's usual settings: candle-nn's `AdamW` arithmetic without weight decay, in
-/// place (`optim.rs`).
-fn adam(vars: Vec<Var>, lr: f64) -> Result<Adam> {
-    Ok(Adam::new(
-        vars,
-        ParamsAdamW {
-            lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-            weight_decay: 0.0,
-        },
-    )?)
-}
-
 impl Sac {
     pub fn new(config: SacConfig, env_config: EnvConfig) -> Result<Self> {
         validate(&config)?;
@@ -449,9 +434,9 @@ impl Sac {
         params.vars.insert("log_alpha".into(), log_alpha.clone());
         let lr = config.learning_rate;
         let q_vars = [params.with_prefix("qf1."), params.with_prefix("qf2.")].concat();
-        let q_optimizer = adam(q_vars, lr)?;
-        let actor_optimizer = adam(params.with_prefix("actor."), lr)?;
-        let alpha_optimizer = adam(vec![log_alpha.clone()], lr)?;
+        let q_optimizer = Adam::plain(q_vars, lr)?;
+        let actor_optimizer = Adam::plain(params.with_prefix("actor."), lr)?;
+        let alpha_optimizer = Adam::plain(vec![log_alpha.clone()], lr)?;
         let buffer = ReplayBuffer::new(config.buffer_size, obs_len, action_len);
         Ok(Self {
             target_entropy: -(action_len as f64),
