@@ -274,17 +274,17 @@ fn sac_steps_per_second(args: &BenchArgs, profile: &Day, env_config: &EnvConfig)
         total_timesteps: args.sac_steps,
         ..SacConfig::default()
     };
-    let env = Environment::new(
-        env_config.clone(),
-        profile.clone(),
-        NoiseModel::new(Distribution::Uniform, 0.1)?,
-    )?;
+    let noise = NoiseModel::new(Distribution::Uniform, 0.1)?;
+    let make_env = || Ok(Environment::new(env_config.clone(), profile.clone(), noise)?);
     let start = Instant::now();
-    let (agent, _) = sac::train(
-        sac,
-        env,
+    let mut agent = sac::Sac::new(sac, env_config.clone())?;
+    let seed = agent.config.seed;
+    crate::agent::train(
+        &mut agent,
+        seed,
+        &make_env,
         args.sac_steps,
-        &mut |_| Ok((f64::NAN, f64::NAN, f64::NAN)),
+        &mut |_, _| Ok((f64::NAN, f64::NAN, f64::NAN)),
         &mut |_, _| {},
     )?;
     black_box(agent.parameter_count());

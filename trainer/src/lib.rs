@@ -1,14 +1,18 @@
-//! The native side of the simulator: AEMO import, evaluation, SAC training and benchmarks.
+//! The native side of the simulator: AEMO import, evaluation, training of the learned policies (SAC, DDPG, TD3, PPO, A2C) and benchmarks.
 //! Everything that touches files or clocks lives here, never in `bess-core`.
 
 pub mod adam;
+pub mod agent;
 pub mod aemo;
 pub mod battery_value;
 pub mod bench;
 pub mod evaluation;
 pub mod kernels;
+pub mod nn;
 pub mod optim;
+pub mod ppo;
 pub mod profiles;
 pub mod report;
 pub mod sac;
+pub mod td3;
 pub mod training;

@@ -852,7 +852,7 @@ fn train_sac(args: TrainSacArgs) -> Result<()> {
             validation_nominals,
             validation_noise,
             env: env.clone(),
-            sac: args.sac_config(),
+            agent: bess_trainer::agent::AgentConfig::Sac(args.sac_config()),
             eval_every: args.eval_every,
             validation_days: args.validation_days,
             select_best_checkpoint: !args.keep_last,

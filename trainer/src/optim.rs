@@ -99,6 +99,66 @@ impl Optimizer for Adam {
     }
 }
 
+/// RMSprop as PyTorch writes it (no momentum, not centred), SB3's A2C optimiser:
+/// `v ← alpha v + (1 − alpha) g²`, `θ ← θ − lr g / (sqrt(v) + eps)`.
+pub struct RmsProp {
+    vars: Vec<(Var, Tensor)>,
+    lr: f64,
+    alpha: f64,
+    eps: f64,
+}
+
+impl RmsProp {
+    pub fn new(vars: Vec<Var>, lr: f64, alpha: f64, eps: f64) -> Result<Self> {
+        let vars = vars
+            .into_iter()
+            .map(|var| {
+                let v = Tensor::zeros(var.shape(), var.dtype(), var.device())?;
+                Ok((var, v))
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self {
+            vars,
+            lr,
+            alpha,
+            eps,
+        })
+    }
+
+    pub fn step(&mut self, grads: &GradStore) -> Result<()> {
+        for (theta, v) in &mut self.vars {
+            if let Some(g) = grads.get(theta) {
+                *v = ((&*v * self.alpha)? + (g.sqr()? * (1.0 - self.alpha))?)?;
+                let step = (g / (v.sqrt()? + self.eps)?)?;
+                theta.set(&(theta.as_tensor() - (step * self.lr)?)?)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Scale `grads` of `vars` so their joint L2 norm is at most `max_norm` (PyTorch's
+/// `clip_grad_norm_`, which SB3's PPO and A2C call with 0.5). Returns the norm before.
+pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Result<f64> {
+    let mut total = 0.0f64;
+    for var in vars {
+        if let Some(g) = grads.get(var) {
+            total += f64::from(g.sqr()?.sum_all()?.to_scalar::<f32>()?);
+        }
+    }
+    let norm = total.sqrt();
+    let scale = max_norm / (norm + 1e-6);
+    if scale < 1.0 {
+        for var in vars {
+            if let Some(g) = grads.get(var) {
+                let clipped = (g * scale)?;
+                grads.insert(var, clipped);
+            }
+        }
+    }
+    Ok(norm)
+}
+
 /// `target ← tau source + (1 − tau) target`, as candle computes `source * tau + target * (1 − tau)`.
 pub fn polyak_update(target: &Var, source: &Var, tau: f64) -> Result<()> {
     target

@@ -1,14 +1,15 @@
-//! `trainer train-sac`: train one policy per region and distribution, scoring it during
-//! training on fixed validation days against the optimum, and write it to `policies/`.
+//! `trainer train-sac` and `trainer train`: train one policy per region and distribution with
+//! any of the five algorithms, scoring it during training on fixed validation days against the
+//! optimum, and write it to `policies/`.
 
 use crate::evaluation;
-use crate::sac::{self, CurvePoint, Sac, SacConfig};
+use crate::agent::{self, Agent, AgentConfig, CurvePoint};
 use anyhow::{Context, Result};
 use bess_core::env::{DayPool, EnvConfig, Environment};
 use bess_core::evaluation::{Evaluation, score_against};
 use bess_core::metrics::DayMetrics;
 use bess_core::policy::{
-    POLICY_FORMAT, POLICY_FORMAT_VERSION, PolicyManifest, PolicySetting, SacPolicy, TrainingRecord,
+    POLICY_FORMAT, POLICY_FORMAT_VERSION, PolicyManifest, PolicySetting, LearnedPolicy, TrainingRecord,
     ValidationRecord, observation_names,
 };
 use bess_core::tariffs::TariffVariety;
@@ -57,7 +58,7 @@ impl Validation {
     }
 
     /// Per-day figures of a controller on the validation days.
-    pub fn score(&self, policy: &mut SacPolicy, env: &EnvConfig) -> Result<Vec<DayMetrics>> {
+    pub fn score(&self, policy: &mut LearnedPolicy, env: &EnvConfig) -> Result<Vec<DayMetrics>> {
         self.scenarios
             .iter()
             .zip(&self.optimum_costs)
@@ -66,15 +67,16 @@ impl Validation {
     }
 
     /// `(mean cost, mean gap %, share meeting the end target)` of the agent's deterministic policy.
-    pub fn evaluate(&self, agent: &Sac) -> Result<(f64, f64, f64)> {
+    pub fn evaluate(&self, agent: &dyn Agent) -> Result<(f64, f64, f64)> {
         self.figures(agent)
             .map(|f| (f.mean_cost, f.mean_gap_pct, f.end_target_share))
     }
 
     /// Every figure of the agent's deterministic policy on the validation days.
-    pub fn figures(&self, agent: &Sac) -> Result<ValidationFigures> {
-        let mut policy = SacPolicy::new(agent.policy_net()?, agent.env_config.clone());
-        let days = self.score(&mut policy, &agent.env_config)?;
+    pub fn figures(&self, agent: &dyn Agent) -> Result<ValidationFigures> {
+        let env = agent.env_config();
+        let mut policy = LearnedPolicy::new(agent.policy_net()?, env.clone(), agent.algorithm());
+        let days = self.score(&mut policy, env)?;
         let n = days.len().max(1) as f64;
         let adjusted: f64 = days.iter().map(|d| d.adjusted_cost).sum();
         let optimum: f64 = self.optimum_costs.iter().sum();
@@ -139,7 +141,7 @@ pub fn calendar_days(
             format!("real (share {}) or generated", variety.real_share)
         },
         noises.len(),
-        sac::ENV_SEED_OFFSET
+        agent::ENV_SEED_OFFSET
     );
     let pool = DayPool {
         days: train,
@@ -161,7 +163,7 @@ pub fn policy_stem(region: &str, distribution: Distribution) -> String {
 
 /// What one training run produced, ready to be written.
 pub struct TrainedPolicy {
-    pub agent: Sac,
+    pub agent: Box<dyn Agent>,
     pub curve: Vec<CurvePoint>,
     pub manifest: PolicyManifest,
 }
@@ -190,7 +192,7 @@ impl TrainingDays {
         match self {
             TrainingDays::Profile { .. } => format!(
                 "drawn from ChaCha8 seeded with `seed + {}`, one per episode",
-                sac::ENV_SEED_OFFSET
+                agent::ENV_SEED_OFFSET
             ),
             TrainingDays::Calendar { description, .. } => description.clone(),
         }
@@ -207,7 +209,7 @@ pub struct TrainRequest<'a> {
     pub validation_nominals: Vec<Day>,
     pub validation_noise: NoiseModel,
     pub env: EnvConfig,
-    pub sac: SacConfig,
+    pub agent: AgentConfig,
     pub eval_every: u64,
     pub validation_days: u64,
     /// Ship the checkpoint with the lowest validation gap among those meeting the end target
@@ -235,21 +237,20 @@ pub fn train(
     let start = std::time::Instant::now();
     // (validation gap, step, weights) of the best selectable checkpoint so far.
     let mut best: Option<(f64, u64, Vec<u8>)> = None;
-    let mut evaluations = 0u64;
-    let (total, every) = (request.sac.total_timesteps, request.eval_every.max(1));
-    let (mut agent, curve) = sac::train(
-        request.sac.clone(),
-        request.days.environment(&request.env)?,
+    let total = request.agent.total_timesteps();
+    let mut agent = request.agent.build(request.env.clone())?;
+    let curve = agent::train(
+        agent.as_mut(),
+        request.agent.seed(),
+        &|| request.days.environment(&request.env),
         request.eval_every,
-        &mut |agent| {
+        &mut |agent, step| {
             let f = validation.figures(agent)?;
-            evaluations += 1;
             let (gap, share) = if request.select_on_pooled_gap {
                 (f.pooled_gap_pct, f.end_target_share)
             } else {
                 (f.mean_gap_pct, f.end_target_share)
             };
-            let step = (evaluations * every).min(total);
             let better = best.as_ref().is_none_or(|(g, _, _)| gap < *g);
             if request.select_best_checkpoint && share >= SELECTABLE_END_TARGET_SHARE && better {
                 best = Some((gap, step, agent.to_safetensors(BTreeMap::new())?));
@@ -268,9 +269,15 @@ pub fn train(
         }
         None => (last.step, last.clone()),
     };
+    let algorithm = request.agent.algorithm();
+    let (sac, settings) = match &request.agent {
+        AgentConfig::Sac(config) => (Some(config.clone()), None),
+        _ => (None, Some(agent.settings())),
+    };
     let manifest = PolicyManifest {
         format: POLICY_FORMAT.into(),
         format_version: POLICY_FORMAT_VERSION,
+        algorithm,
         region: request.region.into(),
         distribution: request.distribution.clone(),
         envelope: request.envelope,
@@ -280,8 +287,9 @@ pub fn train(
         training: TrainingRecord {
             command: request.command,
             git_commit: git_commit(),
-            sac: request.sac.clone(),
-            seed: request.sac.seed,
+            sac,
+            settings,
+            seed: request.agent.seed(),
             selected_step,
             selection: match (request.select_best_checkpoint, request.select_on_pooled_gap) {
                 (true, false) => "the checkpoint with the lowest mean validation gap among those meeting the end target on at least 95 % of validation days (the last one if none does)",
@@ -289,11 +297,11 @@ pub fn train(
                 (false, _) => "the last checkpoint",
             }
             .into(),
-            steps_per_second: request.sac.total_timesteps as f64 / wall_time_s,
+            steps_per_second: total as f64 / wall_time_s,
             threads: candle_core::utils::get_num_threads(),
             trainer_version: env!("CARGO_PKG_VERSION").into(),
             training_days: request.days.describe(),
-            training_steps: request.sac.total_timesteps,
+            training_steps: total,
             validation_seeds: format!(
                 "{}..{}",
                 VALIDATION_SEED_BASE,
@@ -386,7 +394,7 @@ pub fn load_policy(
     region: &str,
     distribution: Distribution,
     setting: PolicySetting,
-) -> Result<Option<(SacPolicy, PolicyManifest)>> {
+) -> Result<Option<(LearnedPolicy, PolicyManifest)>> {
     let names = bess_core::policy::policy_names_for(region, distribution.name(), setting);
     let Some(stem) = names
         .iter()
@@ -401,5 +409,5 @@ pub fn load_policy(
     let weights = std::fs::read(&weights_path)
         .with_context(|| format!("cannot read {}", weights_path.display()))?;
     let file = dir.join(stem).display().to_string();
-    Ok(Some(SacPolicy::load(&manifest, &weights, &file)?))
+    Ok(Some(LearnedPolicy::load(&manifest, &weights, &file)?))
 }

@@ -3,7 +3,7 @@
 use bess_core::env::{ActionMode, EnvConfig, map_action};
 use bess_core::metrics::DayMetrics;
 use bess_core::optimum::{self, Optimum, ValueFunctions};
-use bess_core::policy::{PolicyError, PolicyManifest, PolicyNet, SacPolicy, observation_names};
+use bess_core::policy::{PolicyError, PolicyManifest, PolicyNet, LearnedPolicy, observation_names};
 use bess_core::solver::{Controller, DecisionContext, SetPoint, Solver, run_day};
 use bess_core::{Day, Distribution, NoiseModel, Scenario};
 use bess_trainer::sac::{Sac, SacConfig};
@@ -250,7 +250,7 @@ fn a_short_training_run_learns() {
     let trained = short_run(1, 6000);
     let env = EnvConfig::default();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
-    let mut policy = SacPolicy::new(trained.agent.policy_net().unwrap(), env.clone());
+    let mut policy = LearnedPolicy::new(trained.agent.policy_net().unwrap(), env.clone());
     let mut random = RandomPolicy(ChaCha8Rng::seed_from_u64(7));
     let (mut learned, mut baseline) = (0.0, 0.0);
     for seed in 1_000_000..1_000_010 {
@@ -294,14 +294,14 @@ fn wrong_shape_or_version_is_a_clear_error() {
     let trained = short_run(1, 600);
     let manifest = serde_json::to_string(&trained.manifest).unwrap();
     let weights = trained.agent.to_safetensors(BTreeMap::new()).unwrap();
-    SacPolicy::load(&manifest, &weights, "ok").unwrap();
+    LearnedPolicy::load(&manifest, &weights, "ok").unwrap();
 
     // A manifest that promises the entropy observation (11 inputs) for weights made for 8.
     let mut m: PolicyManifest = trained.manifest.clone();
     m.env.obs_mode = bess_core::ObsMode::Entropy;
     m.network.obs_len = 11;
     m.observation = observation_names(&m.env);
-    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
+    let err = LearnedPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
         .err()
         .unwrap();
     assert!(matches!(err, PolicyError::Shape { .. }), "{err}");
@@ -309,7 +309,7 @@ fn wrong_shape_or_version_is_a_clear_error() {
 
     let mut m = trained.manifest.clone();
     m.format_version = 99;
-    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
+    let err = LearnedPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
         .err()
         .unwrap();
     assert!(matches!(err, PolicyError::Version { .. }), "{err}");
@@ -317,7 +317,7 @@ fn wrong_shape_or_version_is_a_clear_error() {
     // A manifest whose action mapping is out of range: the file and the field are named.
     let mut m = trained.manifest.clone();
     m.env.action_headroom = 3.0;
-    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
+    let err = LearnedPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
         .err()
         .unwrap();
     assert!(matches!(err, PolicyError::Manifest { .. }), "{err}");
@@ -331,7 +331,7 @@ fn wrong_shape_or_version_is_a_clear_error() {
     // `soc_guard` field) loads with it off, as it was trained.
     let mut value = serde_json::to_value(&trained.manifest).unwrap();
     value["env"]["soc_guard"] = "sometimes".into();
-    let err = SacPolicy::load(&value.to_string(), &weights, "p")
+    let err = LearnedPolicy::load(&value.to_string(), &weights, "p")
         .err()
         .unwrap();
     let text = err.to_string();
@@ -342,7 +342,7 @@ fn wrong_shape_or_version_is_a_clear_error() {
         "{err}"
     );
     value["env"].as_object_mut().unwrap().remove("soc_guard");
-    let (old, _) = SacPolicy::load(&value.to_string(), &weights, "old").unwrap();
+    let (old, _) = LearnedPolicy::load(&value.to_string(), &weights, "old").unwrap();
     assert_eq!(old.env.soc_guard, bess_core::env::SocGuard::Off);
 
     // The time-left feature is a ninth input: a manifest that claims it for these 8-input
@@ -351,19 +351,19 @@ fn wrong_shape_or_version_is_a_clear_error() {
     let mut m = trained.manifest.clone();
     m.env.time_left = true;
     m.observation = observation_names(&m.env);
-    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
+    let err = LearnedPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
         .err()
         .unwrap();
     assert!(matches!(err, PolicyError::Mismatch { .. }), "{err}");
     assert!(err.to_string().contains("time left"), "{err}");
     let mut m = trained.manifest.clone();
     m.observation.swap(6, 7);
-    let err = SacPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
+    let err = LearnedPolicy::load(&serde_json::to_string(&m).unwrap(), &weights, "p")
         .err()
         .unwrap();
     assert!(err.to_string().contains("not the layout"), "{err}");
     value["env"].as_object_mut().unwrap().remove("time_left");
-    let (old, _) = SacPolicy::load(&value.to_string(), &weights, "old").unwrap();
+    let (old, _) = LearnedPolicy::load(&value.to_string(), &weights, "old").unwrap();
     assert!(!old.env.time_left);
 
     let err =

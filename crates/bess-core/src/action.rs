@@ -1,6 +1,6 @@
 //! The action mapping of SPEC §3: the agent's `[-1, 1]^n` to kW set points, with the action
 //! headroom and the optional `SocGuard`, before the safety layer. `EnvConfig::set_points` is the
-//! one mapping: the environment's `step` (training) and `SacPolicy` (evaluation, the page) both
+//! one mapping: the environment's `step` (training) and `LearnedPolicy` (evaluation, the page) both
 //! call it.
 
 use crate::config::SystemConfig;
@@ -55,7 +55,7 @@ impl EnvConfig {
     /// The agent's `action` at interval `t` of `scenario`, from `soc`, as kW set points
     /// `(p_g, p_b)` for the safety layer: `map_action` with this config's headroom and guard.
     /// `reach` is `ChargeReach::new(&self.system, &scenario.nominal)`, built once a day. The
-    /// environment's `step` and `SacPolicy` both call this, so training and inference map
+    /// environment's `step` and `LearnedPolicy` both call this, so training and inference map
     /// actions alike.
     #[inline]
     pub fn set_points(

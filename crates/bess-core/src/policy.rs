@@ -1,9 +1,13 @@
-//! Trained SAC policies: the file format and the inference-side forward pass.
+//! Trained policies: the file format and the inference-side forward pass.
 //!
-//! A policy is two files written by `trainer train-sac`: `<name>.safetensors` (candle's own
-//! format: the actor's tensors, named as candle-nn names them, f32) and `<name>.json`
-//! (`PolicyManifest`: what the network expects and how it was made). This module reads them
-//! without candle, with nalgebra, so the browser can act with the same weights.
+//! A policy is two files written by `trainer train-sac` or `trainer train`: `<name>.safetensors`
+//! (candle's own format: the actor's tensors, named as candle-nn names them, f32) and
+//! `<name>.json` (`PolicyManifest`: what the network expects, which algorithm made it and how).
+//! This module reads them without candle, with nalgebra, so the browser can act with the same
+//! weights. Every algorithm's actor has the same layers (`actor.fc1`, `actor.fc2`,
+//! `actor.fc_mean`); what differs is how the output becomes an action (`Squash`): `tanh` for
+//! SAC's squashed Gaussian and DDPG's and TD3's deterministic actors, a clip to [-1, 1] for
+//! PPO's and A2C's unsquashed Gaussians.
 
 use crate::action::ChargeReach;
 use crate::config::SystemConfig;
@@ -21,6 +25,8 @@ pub const POLICY_FORMAT_VERSION: u32 = 1;
 pub const POLICY_FORMAT: &str = "bess-sac-policy";
 /// The actor's layers, in order; each has `.weight` `[out, in]` and `.bias` `[out]`.
 pub const ACTOR_HIDDEN_LAYERS: [&str; 2] = ["actor.fc1", "actor.fc2"];
+/// The actor's output layer: the Gaussian's mean (SAC, PPO, A2C) or the deterministic action
+/// before its squash (DDPG's and TD3's `fc_mu`).
 pub const ACTOR_MEAN_LAYER: &str = "actor.fc_mean";
 pub const ACTOR_LOG_STD_LAYER: &str = "actor.fc_logstd";
 
@@ -66,13 +72,80 @@ pub fn trained_for(name: &str, distribution: &str) -> bool {
         .is_some_and(|(_, noise)| noise == distribution || noise == MIXED_NOISE)
 }
 
+/// The learning algorithm a policy was trained with.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Algorithm {
+    /// Soft Actor-Critic (Haarnoja et al. 2018): every manifest before the comparison.
+    #[default]
+    Sac,
+    /// Deep Deterministic Policy Gradient (Lillicrap et al. 2016).
+    Ddpg,
+    /// Twin Delayed DDPG (Fujimoto et al. 2018).
+    Td3,
+    /// Proximal Policy Optimization (Schulman et al. 2017).
+    Ppo,
+    /// Advantage Actor-Critic, synchronous (Mnih et al. 2016).
+    A2c,
+}
+
+impl Algorithm {
+    pub const ALL: [Algorithm; 5] = [
+        Algorithm::Sac,
+        Algorithm::Ddpg,
+        Algorithm::Td3,
+        Algorithm::Ppo,
+        Algorithm::A2c,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Algorithm::Sac => "sac",
+            Algorithm::Ddpg => "ddpg",
+            Algorithm::Td3 => "td3",
+            Algorithm::Ppo => "ppo",
+            Algorithm::A2c => "a2c",
+        }
+    }
+
+    /// As the papers and tables write it.
+    pub fn label(self) -> &'static str {
+        match self {
+            Algorithm::Sac => "SAC",
+            Algorithm::Ddpg => "DDPG",
+            Algorithm::Td3 => "TD3",
+            Algorithm::Ppo => "PPO",
+            Algorithm::A2c => "A2C",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL
+            .into_iter()
+            .find(|a| a.name().eq_ignore_ascii_case(name))
+    }
+
+    /// How its actor's output becomes an action in [-1, 1].
+    pub fn squash(self) -> &'static str {
+        match self {
+            Algorithm::Sac | Algorithm::Ddpg | Algorithm::Td3 => "tanh",
+            Algorithm::Ppo | Algorithm::A2c => "clip",
+        }
+    }
+
+    fn is_sac(&self) -> bool {
+        *self == Algorithm::Sac
+    }
+}
+
 /// Network shape as recorded in the manifest and the safetensors metadata.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NetworkShape {
     pub obs_len: usize,
     pub hidden: Vec<usize>,
     pub action_len: usize,
-    /// Hidden activation and output squashing; only "relu" and "tanh" exist.
+    /// Hidden activation ("relu", the only one) and how the output layer becomes an action:
+    /// "tanh" or "clip" (to [-1, 1]; `Algorithm::squash`).
     pub activation: String,
     pub squash: String,
 }
@@ -83,6 +156,9 @@ pub struct NetworkShape {
 pub struct PolicyManifest {
     pub format: String,
     pub format_version: u32,
+    /// Absent in SAC's files (every policy before the algorithm comparison was SAC's).
+    #[serde(default, skip_serializing_if = "Algorithm::is_sac")]
+    pub algorithm: Algorithm,
     pub region: String,
     pub distribution: String,
     pub envelope: f64,
@@ -161,8 +237,20 @@ impl Default for SacConfig {
 pub struct TrainingRecord {
     pub command: String,
     pub git_commit: String,
-    #[serde(serialize_with = "sorted_keys")]
-    pub sac: SacConfig,
+    /// The SAC settings (SAC's policies), or
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        serialize_with = "sorted_keys"
+    )]
+    pub sac: Option<SacConfig>,
+    /// the other algorithms' settings, by their CleanRL / SB3 names.
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        serialize_with = "sorted_keys"
+    )]
+    pub settings: Option<serde_json::Value>,
     pub seed: u64,
     pub selected_step: u64,
     /// How the shipped checkpoint was chosen.
@@ -177,6 +265,17 @@ pub struct TrainingRecord {
     /// `FIRST..END` (end excluded) of the validation days' seeds.
     pub validation_seeds: String,
     pub wall_time_s: f64,
+}
+
+impl TrainingRecord {
+    /// A numeric setting by its name, from `sac` or `settings`.
+    pub fn setting(&self, name: &str) -> Option<f64> {
+        let settings = match &self.sac {
+            Some(sac) => serde_json::to_value(sac).ok()?,
+            None => self.settings.clone()?,
+        };
+        settings.get(name)?.as_f64()
+    }
 }
 
 /// The kept checkpoint on the validation days. Fields in alphabetical order, as in the files.
@@ -256,10 +355,20 @@ impl PolicyManifest {
         let obs_len = manifest.env.obs_len();
         let action_len = manifest.env.action_mode.action_len();
         let n = &manifest.network;
+        if n.squash != manifest.algorithm.squash() {
+            return Err(PolicyError::Mismatch {
+                file: file.into(),
+                message: format!(
+                    "squash `{}` is not {}'s `{}`",
+                    n.squash,
+                    manifest.algorithm.label(),
+                    manifest.algorithm.squash()
+                ),
+            });
+        }
         if n.obs_len != obs_len
             || n.action_len != action_len
             || n.activation != "relu"
-            || n.squash != "tanh"
             || n.hidden.is_empty()
         {
             return Err(PolicyError::Mismatch {
@@ -298,11 +407,13 @@ struct Dense {
     bias: DVector<f32>,
 }
 
-/// The actor's deterministic forward pass: `tanh(mean(obs))`.
+/// The actor's deterministic forward pass: `tanh(mean(obs))`, or `mean(obs)` clipped to
+/// [-1, 1] (`NetworkShape::squash`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolicyNet {
     hidden: Vec<Dense>,
     mean: Dense,
+    clip: bool,
 }
 
 fn dense(
@@ -380,7 +491,17 @@ impl PolicyNet {
             inputs = width;
         }
         let mean = dense(&tensors, file, ACTOR_MEAN_LAYER, inputs, shape.action_len)?;
-        Ok(Self { hidden, mean })
+        let clip = match shape.squash.as_str() {
+            "tanh" => false,
+            "clip" => true,
+            other => {
+                return Err(PolicyError::Mismatch {
+                    file: file.into(),
+                    message: format!("squash `{other}`: expected `tanh` or `clip`"),
+                });
+            }
+        };
+        Ok(Self { hidden, mean, clip })
     }
 
     pub fn obs_len(&self) -> usize {
@@ -398,25 +519,32 @@ impl PolicyNet {
             x = (&layer.weight * &x + &layer.bias).map(|v| v.max(0.0));
         }
         let mean = &self.mean.weight * &x + &self.mean.bias;
-        mean.iter().map(|&m| libm::tanhf(m) as f64).collect()
+        if self.clip {
+            mean.iter().map(|&m| f64::from(m.clamp(-1.0, 1.0))).collect()
+        } else {
+            mean.iter().map(|&m| libm::tanhf(m) as f64).collect()
+        }
     }
 }
 
 /// A trained policy acting online: it sees only the observation of SPEC §3.
-pub struct SacPolicy {
+pub struct LearnedPolicy {
     pub net: PolicyNet,
     pub env: EnvConfig,
+    /// Which row it is (`Solver::learned`).
+    pub algorithm: Algorithm,
     /// The manifest's mapping on the day's system (the page may change it) and the day's
     /// `ChargeReach`, set by `begin_day`.
     day: (EnvConfig, ChargeReach),
 }
 
-impl SacPolicy {
-    pub fn new(net: PolicyNet, env: EnvConfig) -> Self {
+impl LearnedPolicy {
+    pub fn new(net: PolicyNet, env: EnvConfig, algorithm: Algorithm) -> Self {
         Self {
             net,
             day: (env.clone(), ChargeReach::default()),
             env,
+            algorithm,
         }
     }
 
@@ -432,13 +560,14 @@ impl SacPolicy {
             &manifest.network,
             &format!("{file}.safetensors"),
         )?;
-        Ok((Self::new(net, manifest.env.clone()), manifest))
+        let policy = Self::new(net, manifest.env.clone(), manifest.algorithm);
+        Ok((policy, manifest))
     }
 }
 
-impl Controller for SacPolicy {
+impl Controller for LearnedPolicy {
     fn solver(&self) -> Solver {
-        Solver::Sac
+        Solver::learned(self.algorithm)
     }
 
     fn begin_day(

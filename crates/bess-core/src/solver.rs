@@ -32,10 +32,15 @@ pub enum Solver {
     Adam,
     /// A user's own battery set points (the page's drawn schedule).
     User,
+    /// The other learned policies of the algorithm comparison (`policy::Algorithm`).
+    Ddpg,
+    Td3,
+    Ppo,
+    A2c,
 }
 
 impl Solver {
-    pub const ALL: [Solver; 8] = [
+    pub const ALL: [Solver; 12] = [
         Solver::Optimum,
         Solver::DayAhead,
         Solver::Mpc,
@@ -44,7 +49,23 @@ impl Solver {
         Solver::Sac,
         Solver::Adam,
         Solver::User,
+        Solver::Ddpg,
+        Solver::Td3,
+        Solver::Ppo,
+        Solver::A2c,
     ];
+
+    /// The row of a policy trained with `algorithm`.
+    pub fn learned(algorithm: crate::policy::Algorithm) -> Self {
+        use crate::policy::Algorithm;
+        match algorithm {
+            Algorithm::Sac => Solver::Sac,
+            Algorithm::Ddpg => Solver::Ddpg,
+            Algorithm::Td3 => Solver::Td3,
+            Algorithm::Ppo => Solver::Ppo,
+            Algorithm::A2c => Solver::A2c,
+        }
+    }
 
     /// The stable name (the serialised form).
     pub fn name(self) -> &'static str {
@@ -57,6 +78,10 @@ impl Solver {
             Solver::Sac => "sac",
             Solver::Adam => "adam",
             Solver::User => "user",
+            Solver::Ddpg => "ddpg",
+            Solver::Td3 => "td3",
+            Solver::Ppo => "ppo",
+            Solver::A2c => "a2c",
         }
     }
 
@@ -71,6 +96,10 @@ impl Solver {
             Solver::Sac => "SAC",
             Solver::Adam => "Adam (paper)",
             Solver::User => "your schedule",
+            Solver::Ddpg => "DDPG",
+            Solver::Td3 => "TD3",
+            Solver::Ppo => "PPO",
+            Solver::A2c => "A2C",
         }
     }
 
@@ -81,7 +110,9 @@ impl Solver {
             Solver::DayAhead | Solver::PriceRule => "the forecast day",
             Solver::Mpc => "the forecast of the rest of the day and the measured SOC",
             Solver::GridOnly => "nothing",
-            Solver::Sac => "the observation of SPEC §3, one interval at a time",
+            Solver::Sac | Solver::Ddpg | Solver::Td3 | Solver::Ppo | Solver::A2c => {
+                "the observation of SPEC §3, one interval at a time"
+            }
             Solver::User => "what the user drew",
         }
     }

@@ -8,7 +8,7 @@ use bess_core::calendar::{self, Calendar, Split};
 use bess_core::config::{FieldLimit, SYSTEM_LIMITS};
 use bess_core::evaluation::{Evaluation, ScoredDay, SolverDay};
 use bess_core::metrics::DayMetrics;
-use bess_core::policy::{PolicySetting, SacPolicy};
+use bess_core::policy::{PolicySetting, LearnedPolicy};
 use bess_core::safety::Correction;
 use bess_core::scenario::ScenarioError;
 use bess_core::schedules::AdamScheduleFile;
@@ -163,7 +163,7 @@ pub struct Policies {
     /// The user's own day (the CLI's day CSV), and the name it came under.
     uploaded: Option<(String, Day)>,
     /// By name (`<REGION>_<distribution>`, `policy::policy_names_for`).
-    loaded: Vec<(String, SacPolicy)>,
+    loaded: Vec<(String, LearnedPolicy)>,
     adam: Vec<(String, Distribution, AdamScheduleFile<serde_json::Value>)>,
 }
 
@@ -180,7 +180,7 @@ impl Policies {
         weights: &[u8],
         file: &str,
     ) -> Result<(), RunError> {
-        let (policy, manifest) = SacPolicy::load(manifest_json, weights, file)
+        let (policy, manifest) = LearnedPolicy::load(manifest_json, weights, file)
             .map_err(|e| RunError::Policy(e.to_string()))?;
         if manifest.distribution != bess_core::policy::MIXED_NOISE {
             pair_distribution(&manifest.distribution, file)?;
@@ -232,7 +232,7 @@ impl Policies {
 
     /// The loaded policy that acts for the run (`policy::policy_names_for`), by name: the
     /// paper's in its exact setting, one trained across the calendar anywhere else.
-    fn for_run(&self, options: &RunOptions) -> Option<(&str, &SacPolicy)> {
+    fn for_run(&self, options: &RunOptions) -> Option<(&str, &LearnedPolicy)> {
         let setting = if options.is_shipped_setting() {
             PolicySetting::PaperDay
         } else {
@@ -247,7 +247,7 @@ impl Policies {
         region: &str,
         distribution: Distribution,
         setting: PolicySetting,
-    ) -> Option<(&str, &SacPolicy)> {
+    ) -> Option<(&str, &LearnedPolicy)> {
         bess_core::policy::policy_names_for(region, distribution.name(), setting)
             .iter()
             .find_map(|name| self.loaded.iter().find(|(n, _)| n == name))
@@ -430,9 +430,10 @@ pub fn simulate(
             || !bess_core::policy::trained_for(name, options.distribution.name())
             || (paper_day_policy && !options.on_paper_day());
         sac_policy = Some(name.to_string());
-        evaluation.push(Box::new(SacPolicy::new(
+        evaluation.push(Box::new(LearnedPolicy::new(
             policy.net.clone(),
             policy.env.clone(),
+            policy.algorithm,
         )));
     }
     if let Some(adam) = policies.adam_schedule(options) {
@@ -695,7 +696,11 @@ impl Simulator {
             self.policies
                 .get(region, Distribution::Uniform, PolicySetting::PaperDay)
         {
-            evaluation.push(Box::new(SacPolicy::new(p.net.clone(), p.env.clone())));
+            evaluation.push(Box::new(LearnedPolicy::new(
+                p.net.clone(),
+                p.env.clone(),
+                p.algorithm,
+            )));
         }
         for seed in 0..repeats.max(1) {
             let scenario = Scenario::sample(&day, &noise, u64::from(seed));

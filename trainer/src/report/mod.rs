@@ -13,7 +13,7 @@ use anyhow::{Context, Result};
 use bess_core::evaluation::{SolverSummary, score_against};
 use bess_core::metrics::DayMetrics;
 use bess_core::policy::PolicySetting;
-use bess_core::policy::{PolicyManifest, SacPolicy};
+use bess_core::policy::{PolicyManifest, LearnedPolicy};
 use bess_core::solver::{DayTrace, Solver};
 use bess_core::{Day, Distribution, Evaluation, NoiseModel, Scenario, SystemConfig};
 use serde::Serialize;
@@ -107,7 +107,7 @@ fn recipe_label(manifest: &PolicyManifest) -> String {
     format!(
         "headroom {}, guard {guard}, γ {}, end margin {}{}",
         env.action_headroom,
-        manifest.training.sac.gamma,
+        manifest.training.setting("gamma").unwrap_or(f64::NAN),
         env.reward.end_target_margin,
         if env.time_left { ", time left" } else { "" }
     )
@@ -294,7 +294,7 @@ fn plot_learning_curves(region: &str, policies: &Path, plot_dir: &Path) -> Resul
 
 /// One policy alone on the report's held-out days, each against that day's optimum.
 fn held_out_days(
-    policy: &mut SacPolicy,
+    policy: &mut LearnedPolicy,
     nominal: &Day,
     dist: Distribution,
     settings: &ReportSettings,
@@ -610,7 +610,7 @@ fn reward_modes(inputs: &Inputs<'_>) -> Result<Vec<LabelledSummary>> {
         let stem = path.with_extension("").display().to_string();
         let manifest = std::fs::read_to_string(&path)?;
         let weights = std::fs::read(path.with_extension("safetensors"))?;
-        let (mut policy, m) = SacPolicy::load(&manifest, &weights, &stem)?;
+        let (mut policy, m) = LearnedPolicy::load(&manifest, &weights, &stem)?;
         let label = format!(
             "{:?} reward, {:?} action",
             m.env.reward_mode, m.env.action_mode
@@ -626,7 +626,7 @@ fn reward_modes(inputs: &Inputs<'_>) -> Result<Vec<LabelledSummary>> {
         let curve_path = path.with_extension("curve.csv");
         if curve_path.exists() {
             let curve = training::read_curve(&curve_path)?;
-            let points = |f: fn(&crate::sac::CurvePoint) -> f64| -> Vec<(f64, f64)> {
+            let points = |f: fn(&crate::agent::CurvePoint) -> f64| -> Vec<(f64, f64)> {
                 curve.iter().map(|p| (p.step as f64, f(p))).collect()
             };
             gap_curves.push((label.clone(), points(|p| p.eval_gap_pct)));

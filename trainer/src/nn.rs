@@ -1,0 +1,395 @@
+//! What the five agents are built from: named parameters in the policy file's layout, dense
+//! layers on the fused kernels, the Q-network the off-policy agents share, and the replay
+//! buffer. Each algorithm's own file holds only what its paper says.
+
+use crate::kernels;
+use anyhow::{Context, Result, bail};
+use bess_core::policy::{ACTOR_HIDDEN_LAYERS, POLICY_FORMAT, POLICY_FORMAT_VERSION};
+use candle_core::{Device, Tensor, Var};
+use rand::RngExt;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution as _, StandardNormal};
+use std::collections::BTreeMap;
+
+/// All trainable and target tensors by name: the file format (`<net>.<layer>.weight|bias`).
+#[derive(Default)]
+pub struct Params {
+    pub vars: BTreeMap<String, Var>,
+}
+
+impl Params {
+    /// A dense layer with PyTorch's default init, `U(-1/sqrt(in), 1/sqrt(in))`, from our RNG.
+    pub fn linear(
+        &mut self,
+        name: &str,
+        inputs: usize,
+        outputs: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Dense> {
+        self.linear_scaled(name, inputs, outputs, 1.0, rng)
+    }
+
+    /// As `linear`, every weight and bias then multiplied by `scale`.
+    pub fn linear_scaled(
+        &mut self,
+        name: &str,
+        inputs: usize,
+        outputs: usize,
+        scale: f32,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Dense> {
+        let bound = 1.0 / (inputs as f32).sqrt();
+        let mut draw = |n: usize| -> Vec<f32> {
+            (0..n)
+                .map(|_| rng.random_range(-bound..bound) * scale)
+                .collect()
+        };
+        let weight = Var::from_tensor(&Tensor::from_vec(
+            draw(outputs * inputs),
+            (outputs, inputs),
+            &Device::Cpu,
+        )?)?;
+        let bias = Var::from_tensor(&Tensor::from_vec(draw(outputs), outputs, &Device::Cpu)?)?;
+        let layer = Dense {
+            weight: weight.as_tensor().clone(),
+            bias: bias.as_tensor().reshape((1, outputs))?,
+        };
+        self.vars.insert(format!("{name}.weight"), weight);
+        self.vars.insert(format!("{name}.bias"), bias);
+        Ok(layer)
+    }
+
+    /// The actor's hidden layers (`ACTOR_HIDDEN_LAYERS`), `obs_len` inputs to `hidden` widths.
+    pub fn actor_hidden(
+        &mut self,
+        obs_len: usize,
+        hidden: &[usize],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Vec<Dense>> {
+        let mut layers = Vec::new();
+        let mut inputs = obs_len;
+        for (name, &width) in ACTOR_HIDDEN_LAYERS.iter().zip(hidden) {
+            layers.push(self.linear(name, inputs, width, rng)?);
+            inputs = width;
+        }
+        Ok(layers)
+    }
+
+    pub fn with_prefix(&self, prefix: &str) -> Vec<Var> {
+        self.vars
+            .iter()
+            .filter(|(k, _)| k.starts_with(prefix))
+            .map(|(_, v)| v.clone())
+            .collect()
+    }
+
+    /// `(target, source)` pairs of `<net>_target.*` and `<net>.*`, each target set to its
+    /// source: the targets start as copies.
+    pub fn target_pairs(&self, nets: &[&str]) -> Result<Vec<(Var, Var)>> {
+        let mut pairs = Vec::new();
+        for net in nets {
+            for (name, source) in self
+                .vars
+                .iter()
+                .filter(|(k, _)| k.starts_with(&format!("{net}.")))
+            {
+                let target = &self.vars[&name.replacen(net, &format!("{net}_target"), 1)];
+                target.set(source.as_tensor())?;
+                pairs.push((target.clone(), source.clone()));
+            }
+        }
+        Ok(pairs)
+    }
+
+    pub fn parameter_count(&self) -> usize {
+        self.vars.values().map(|v| v.elem_count()).sum()
+    }
+
+    /// Every tensor as safetensors, with `metadata` and the policy format's name and version.
+    pub fn to_safetensors(&self, metadata: BTreeMap<String, String>) -> Result<Vec<u8>> {
+        let mut bytes: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+        for (name, var) in &self.vars {
+            let values: Vec<f32> = var.as_tensor().flatten_all()?.to_vec1()?;
+            bytes.push((
+                name.clone(),
+                var.dims().to_vec(),
+                values.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            ));
+        }
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
+            .iter()
+            .map(|(name, shape, data)| {
+                Ok((
+                    name.clone(),
+                    safetensors::tensor::TensorView::new(
+                        safetensors::Dtype::F32,
+                        shape.clone(),
+                        data,
+                    )?,
+                ))
+            })
+            .collect::<Result<_, safetensors::SafeTensorError>>()?;
+        let mut info: std::collections::HashMap<String, String> = metadata.into_iter().collect();
+        info.insert("format".into(), POLICY_FORMAT.into());
+        info.insert("format_version".into(), POLICY_FORMAT_VERSION.to_string());
+        sorted_header(safetensors::tensor::serialize(views, Some(info))?)
+    }
+
+    /// Load every tensor back (bit-exact) from `to_safetensors` output.
+    pub fn load_safetensors(&self, bytes: &[u8], file: &str) -> Result<()> {
+        let tensors = safetensors::SafeTensors::deserialize(bytes)
+            .with_context(|| format!("{file}: not a safetensors file"))?;
+        for (name, var) in &self.vars {
+            let view = tensors
+                .tensor(name)
+                .with_context(|| format!("{file}: tensor `{name}` is missing"))?;
+            if view.shape() != var.dims() || view.dtype() != safetensors::Dtype::F32 {
+                bail!(
+                    "{file}: tensor `{name}` is {:?} {:?}, expected F32 {:?}",
+                    view.dtype(),
+                    view.shape(),
+                    var.dims()
+                );
+            }
+            let values: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
+            var.set(&Tensor::from_vec(values, view.shape(), &Device::Cpu)?)?;
+        }
+        Ok(())
+    }
+
+    /// Whether every tensor of `other` has the same bits.
+    pub fn bits_equal(&self, other: &Params) -> Result<bool> {
+        for (name, var) in &self.vars {
+            let Some(theirs) = other.vars.get(name) else {
+                return Ok(false);
+            };
+            let a: Vec<f32> = var.as_tensor().flatten_all()?.to_vec1()?;
+            let b: Vec<f32> = theirs.as_tensor().flatten_all()?.to_vec1()?;
+            if a.len() != b.len() || a.iter().zip(&b).any(|(x, y)| x.to_bits() != y.to_bits()) {
+                return Ok(false);
+            }
+        }
+        Ok(self.vars.len() == other.vars.len())
+    }
+}
+
+/// A dense layer `x W^T + b` (PyTorch's layout), run by the fused `kernels::dense`.
+pub struct Dense {
+    pub weight: Tensor,
+    /// `(1, outputs)`, a view of the stored bias.
+    pub bias: Tensor,
+}
+
+impl Dense {
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(kernels::dense(x, &self.weight, &self.bias)?)
+    }
+
+    pub fn forward_relu(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(kernels::dense_relu(x, &self.weight, &self.bias)?)
+    }
+
+    /// The layer with its weights held fixed: gradients flow to `x` only.
+    pub fn forward_frozen(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(kernels::dense(
+            x,
+            &self.weight.detach(),
+            &self.bias.detach(),
+        )?)
+    }
+
+    pub fn forward_relu_frozen(&self, x: &Tensor) -> Result<Tensor> {
+        Ok(kernels::dense_relu(
+            x,
+            &self.weight.detach(),
+            &self.bias.detach(),
+        )?)
+    }
+}
+
+/// The hidden layers' ReLU stack.
+pub fn forward_hidden(layers: &[Dense], obs: &Tensor) -> Result<Tensor> {
+    let mut x = obs.clone();
+    for layer in layers {
+        x = layer.forward_relu(&x)?;
+    }
+    Ok(x)
+}
+
+/// `Q(s, a)`: CleanRL's `SoftQNetwork` (SAC) and `QNetwork` (DDPG, TD3), one architecture.
+pub struct QNetwork {
+    layers: [Dense; 3],
+}
+
+impl QNetwork {
+    pub fn new(
+        params: &mut Params,
+        prefix: &str,
+        inputs: usize,
+        hidden: &[usize],
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Self> {
+        Ok(Self {
+            layers: [
+                params.linear(&format!("{prefix}.fc1"), inputs, hidden[0], rng)?,
+                params.linear(&format!("{prefix}.fc2"), hidden[0], hidden[1], rng)?,
+                params.linear(&format!("{prefix}.fc3"), hidden[1], 1, rng)?,
+            ],
+        })
+    }
+
+    pub fn forward(&self, obs: &Tensor, action: &Tensor) -> Result<Tensor> {
+        let x = Tensor::cat(&[obs, action], 1)?;
+        let x = self.layers[0].forward_relu(&x)?;
+        let x = self.layers[1].forward_relu(&x)?;
+        self.layers[2].forward(&x)
+    }
+
+    /// `Q(s, a)` as a fixed function of `a`, for the actor's loss: the critics' weights are not
+    /// the actor's to change, so their gradients need not be computed.
+    pub fn forward_frozen(&self, obs: &Tensor, action: &Tensor) -> Result<Tensor> {
+        let x = Tensor::cat(&[obs, action], 1)?;
+        let x = self.layers[0].forward_relu_frozen(&x)?;
+        let x = self.layers[1].forward_relu_frozen(&x)?;
+        self.layers[2].forward_frozen(&x)
+    }
+}
+
+/// A `(rows, cols)` tensor of standard normal draws from `rng`.
+pub fn standard_normal(rng: &mut ChaCha8Rng, rows: usize, cols: usize) -> Result<Tensor> {
+    let values: Vec<f32> = (0..rows * cols)
+        .map(|_| StandardNormal.sample(&mut *rng))
+        .collect();
+    Ok(Tensor::from_vec(values, (rows, cols), &Device::Cpu)?)
+}
+
+/// Observations (f64, one row each) as an f32 batch.
+pub fn batch(rows: &[Vec<f64>], width: usize) -> Result<Tensor> {
+    let flat: Vec<f32> = rows.iter().flatten().map(|&x| x as f32).collect();
+    Ok(Tensor::from_vec(flat, (rows.len(), width), &Device::Cpu)?)
+}
+
+/// A batch's rows back as f64.
+pub fn rows(t: &Tensor) -> Result<Vec<Vec<f64>>> {
+    Ok(t.to_vec2::<f32>()?
+        .into_iter()
+        .map(|r| r.into_iter().map(f64::from).collect())
+        .collect())
+}
+
+/// One environment step as an agent learns from it. The action is the agent's own, before the
+/// safety layer changed anything.
+pub struct Transition<'a> {
+    pub obs: &'a [f64],
+    pub action: &'a [f64],
+    /// The forecast day's optimal action at `obs`'s state (zeros when nobody asked for it).
+    pub demo_action: &'a [f64],
+    pub reward: f64,
+    pub next_obs: &'a [f64],
+    /// The next state is the day's end: nothing to bootstrap past it. (The environment never
+    /// truncates: every episode is a whole day.)
+    pub terminated: bool,
+}
+
+/// Transitions as the off-policy agents replay them.
+pub struct ReplayBuffer {
+    obs_len: usize,
+    action_len: usize,
+    capacity: usize,
+    obs: Vec<f32>,
+    next_obs: Vec<f32>,
+    actions: Vec<f32>,
+    /// The imitation target of `SacConfig::demo_weight`; zeros when it is off.
+    demo_actions: Vec<f32>,
+    rewards: Vec<f32>,
+    /// 1 where the next state is terminal (the day's end): no bootstrap past it.
+    terminations: Vec<f32>,
+    len: usize,
+    cursor: usize,
+}
+
+impl ReplayBuffer {
+    pub fn new(capacity: usize, obs_len: usize, action_len: usize) -> Self {
+        Self {
+            obs_len,
+            action_len,
+            capacity,
+            obs: vec![0.0; capacity * obs_len],
+            next_obs: vec![0.0; capacity * obs_len],
+            actions: vec![0.0; capacity * action_len],
+            demo_actions: vec![0.0; capacity * action_len],
+            rewards: vec![0.0; capacity],
+            terminations: vec![0.0; capacity],
+            len: 0,
+            cursor: 0,
+        }
+    }
+
+    pub fn add(&mut self, t: &Transition<'_>) {
+        let i = self.cursor;
+        let (o, a) = (self.obs_len, self.action_len);
+        let copy = |dst: &mut [f32], src: &[f64]| {
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d = *s as f32;
+            }
+        };
+        copy(&mut self.obs[i * o..(i + 1) * o], t.obs);
+        copy(&mut self.next_obs[i * o..(i + 1) * o], t.next_obs);
+        copy(&mut self.actions[i * a..(i + 1) * a], t.action);
+        copy(&mut self.demo_actions[i * a..(i + 1) * a], t.demo_action);
+        self.rewards[i] = t.reward as f32;
+        self.terminations[i] = f32::from(u8::from(t.terminated));
+        self.cursor = (self.cursor + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+
+    /// `(obs, actions, rewards, next_obs, terminations, demo_actions)` of `batch` transitions
+    /// drawn uniformly.
+    pub fn sample(&self, batch: usize, rng: &mut ChaCha8Rng) -> Result<[Tensor; 6]> {
+        let (o, a) = (self.obs_len, self.action_len);
+        let picks: Vec<usize> = (0..batch).map(|_| rng.random_range(0..self.len)).collect();
+        let gather = |source: &[f32], width: usize| -> Vec<f32> {
+            picks
+                .iter()
+                .flat_map(|&i| source[i * width..(i + 1) * width].iter().copied())
+                .collect()
+        };
+        let dev = &Device::Cpu;
+        Ok([
+            Tensor::from_vec(gather(&self.obs, o), (batch, o), dev)?,
+            Tensor::from_vec(gather(&self.actions, a), (batch, a), dev)?,
+            Tensor::from_vec(gather(&self.rewards, 1), (batch, 1), dev)?,
+            Tensor::from_vec(gather(&self.next_obs, o), (batch, o), dev)?,
+            Tensor::from_vec(gather(&self.terminations, 1), (batch, 1), dev)?,
+            Tensor::from_vec(gather(&self.demo_actions, a), (batch, a), dev)?,
+        ])
+    }
+}
+
+/// The safetensors crate writes the header's metadata from a `HashMap`, so two identical
+/// trainings gave files whose header keys came in different orders. Rewrite the header with
+/// its keys sorted (serde_json's maps are ordered by key), space-padded to a multiple of 8 bytes
+/// as the crate pads it; tensor offsets count from the end of the header, so the data is
+/// untouched. The same weights are then the same bytes, which `sha256sum` can check.
+fn sorted_header(file: Vec<u8>) -> Result<Vec<u8>> {
+    let len_bytes: [u8; 8] = file
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .context("safetensors output shorter than its header length")?;
+    let len = usize::try_from(u64::from_le_bytes(len_bytes))?;
+    let header = file
+        .get(8..8 + len)
+        .context("safetensors output shorter than its header")?;
+    let header: serde_json::Value = serde_json::from_slice(header)?;
+    let mut text = serde_json::to_vec(&header)?;
+    text.resize(text.len().div_ceil(8) * 8, b' ');
+    let mut out = Vec::with_capacity(8 + text.len() + file.len() - 8 - len);
+    out.extend_from_slice(&(text.len() as u64).to_le_bytes());
+    out.extend_from_slice(&text);
+    out.extend_from_slice(&file[8 + len..]);
+    Ok(out)
+}
