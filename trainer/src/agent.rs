@@ -77,6 +77,11 @@ pub trait Agent {
         self.params().load_safetensors(bytes, file)
     }
 
+    /// Whether every tensor has the same bits as `other`'s.
+    fn weights_equal(&self, other: &dyn Agent) -> Result<bool> {
+        self.params().bits_equal(other.params())
+    }
+
     /// The inference-side network for the current weights (as the browser would load them).
     fn policy_net(&self) -> Result<PolicyNet> {
         let bytes = self.to_safetensors(BTreeMap::new())?;
@@ -258,7 +263,8 @@ pub fn train(
     let mut step = 0u64;
     while step < total {
         let actions = agent.explore(&obs, step)?;
-        let demo_actions: Vec<Vec<f64>> = demos.iter().zip(&envs).map(|(d, e)| d.action(e)).collect();
+        let demo_actions: Vec<Vec<f64>> =
+            demos.iter().zip(&envs).map(|(d, e)| d.action(e)).collect();
         let mut outcomes = Vec::with_capacity(n);
         for (env, action) in envs.iter_mut().zip(&actions) {
             outcomes.push(env.step(action)?);

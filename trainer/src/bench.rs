@@ -275,7 +275,13 @@ fn sac_steps_per_second(args: &BenchArgs, profile: &Day, env_config: &EnvConfig)
         ..SacConfig::default()
     };
     let noise = NoiseModel::new(Distribution::Uniform, 0.1)?;
-    let make_env = || Ok(Environment::new(env_config.clone(), profile.clone(), noise)?);
+    let make_env = || {
+        Ok(Environment::new(
+            env_config.clone(),
+            profile.clone(),
+            noise,
+        )?)
+    };
     let start = Instant::now();
     let mut agent = sac::Sac::new(sac, env_config.clone())?;
     let seed = agent.config.seed;

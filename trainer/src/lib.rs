@@ -2,8 +2,8 @@
 //! Everything that touches files or clocks lives here, never in `bess-core`.
 
 pub mod adam;
-pub mod agent;
 pub mod aemo;
+pub mod agent;
 pub mod battery_value;
 pub mod bench;
 pub mod evaluation;
@@ -14,5 +14,6 @@ pub mod ppo;
 pub mod profiles;
 pub mod report;
 pub mod sac;
+pub mod sweep;
 pub mod td3;
 pub mod training;

@@ -4,8 +4,10 @@ use bess_trainer::{adam, aemo, bench, evaluation, profiles, training};
 
 use anyhow::{Context, Result, bail};
 use bess_core::env::{ActionMode, EnvConfig, ObsMode, RewardConfig, RewardMode, SocGuard};
+use bess_core::policy::Algorithm;
 use bess_core::policy::PolicySetting;
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
+use bess_trainer::agent::AgentConfig;
 use bess_trainer::sac::SacConfig;
 use clap::{Args, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -40,8 +42,13 @@ enum Command {
     Evaluate(EvaluateArgs),
     /// Measure environment throughput and optimum solve times (figures for BENCHMARKS.md).
     Bench(bench::BenchArgs),
-    /// Train SAC policies (one per region and distribution) and write them to policies/.
+    /// Train policies (one per region and distribution) with SAC, or with DDPG, TD3, PPO or
+    /// A2C (`--algo`), and write them to policies/.
+    #[command(alias = "train")]
     TrainSac(TrainSacArgs),
+    /// The algorithm comparison: every algorithm × region × distribution × seed, on one machine
+    /// or split into shards (`--shard I/N`), then `--merge` checks every piece is there.
+    Sweep(SweepArgs),
     /// Solve the paper's Adam reference on realised days and write the schedules.
     Adam(AdamArgs),
     /// Write policies/REPORT.md, report.json and plots: every solver on held-out days.
@@ -94,6 +101,10 @@ struct AdamArgs {
 struct TrainSacArgs {
     #[command(flatten)]
     day: DayArgs,
+    /// Learning algorithm: sac (the shipped policies), ddpg, td3, ppo or a2c. The flags below
+    /// that only SAC has (--alpha, --demo-weight, --linear-lr-decay) are refused for the others.
+    #[arg(long, default_value = "sac")]
+    algo: String,
     /// Region (NSW, QLD, SA, TAS, VIC) or all.
     #[arg(long, default_value = "NSW")]
     region: String,
@@ -205,6 +216,30 @@ struct TrainSacArgs {
     /// a generated one (flat, two- and three-level time of use, spike, negative, scaled).
     #[arg(long, default_value_t = 1.0)]
     real_tariff_share: f64,
+}
+
+#[derive(Args)]
+struct SweepArgs {
+    /// Every training flag of `train-sac` applies to every piece (steps, environment, days);
+    /// SAC's own (--alpha, --demo-weight, --linear-lr-decay) to SAC's pieces only. --seed is
+    /// replaced by --seeds; the pieces go to <--out>/comparison/<algorithm>/seed<k>/.
+    #[command(flatten)]
+    train: TrainSacArgs,
+    /// Algorithms, comma-separated.
+    #[arg(long, default_value = "sac,ddpg,td3,ppo,a2c")]
+    algos: String,
+    /// Seeds FIRST..LAST of every algorithm, region and distribution.
+    #[arg(long, default_value = "1..3")]
+    seeds: String,
+    /// Run only shard I of N (I from 0): the pieces whose place in the plan is I modulo N.
+    #[arg(long)]
+    shard: Option<bess_trainer::sweep::Shard>,
+    /// Skip pieces whose three files are already there (a preempted shard's rerun).
+    #[arg(long)]
+    resume: bool,
+    /// Train nothing: check that every piece of the plan is there and write sweep.json.
+    #[arg(long)]
+    merge: bool,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -466,6 +501,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::TrainSac(args) => train_sac(args),
+        Command::Sweep(args) => sweep(args),
         Command::Adam(args) => adam_schedules(args),
         Command::Report(args) => {
             let command = format!(
@@ -742,10 +778,10 @@ impl TrainSacArgs {
         })
     }
 
-    fn sac_config(&self) -> SacConfig {
+    fn sac_config(&self, seed: u64) -> SacConfig {
         SacConfig {
             total_timesteps: self.steps,
-            seed: self.seed,
+            seed,
             gamma: self.gamma,
             tau: self.tau,
             alpha: self.alpha,
@@ -755,6 +791,44 @@ impl TrainSacArgs {
             demo_weight: self.demo_weight,
             ..SacConfig::default()
         }
+    }
+
+    /// `algorithm`'s settings from the flags: steps, seed, gamma and widths for all, the
+    /// buffer and tau for the off-policy ones, the rest its defaults (`AgentConfig::defaults`).
+    /// SAC's own flags are refused for the others when `strict`, and left to SAC's runs in a
+    /// sweep.
+    fn agent_config(&self, algorithm: Algorithm, seed: u64, strict: bool) -> Result<AgentConfig> {
+        let sac_only = [
+            ("--alpha", self.alpha != SacConfig::default().alpha),
+            ("--demo-weight", self.demo_weight != 0.0),
+            ("--linear-lr-decay", self.linear_lr_decay),
+        ];
+        let refused = sac_only.iter().find(|(_, set)| *set);
+        if let (true, Some((flag, _))) = (strict && algorithm != Algorithm::Sac, refused) {
+            bail!(
+                "{flag} is a SAC setting; {} has no such setting",
+                algorithm.label()
+            );
+        }
+        Ok(match AgentConfig::defaults(algorithm) {
+            AgentConfig::Sac(_) => AgentConfig::Sac(self.sac_config(seed)),
+            AgentConfig::Td3(c) => AgentConfig::Td3(bess_trainer::td3::Td3Config {
+                total_timesteps: self.steps,
+                seed,
+                gamma: self.gamma,
+                tau: self.tau,
+                buffer_size: self.buffer_size,
+                hidden: self.hidden.clone(),
+                ..c
+            }),
+            AgentConfig::OnPolicy(c) => AgentConfig::OnPolicy(bess_trainer::ppo::OnPolicyConfig {
+                total_timesteps: self.steps,
+                seed,
+                gamma: self.gamma,
+                hidden: self.hidden.clone(),
+                ..c
+            }),
+        })
     }
 }
 
@@ -813,70 +887,137 @@ fn training_runs(args: &TrainSacArgs) -> Result<Vec<TrainingRun>> {
         .collect())
 }
 
+fn algorithm(name: &str) -> Result<Algorithm> {
+    Algorithm::from_name(name.trim())
+        .with_context(|| format!("unknown algorithm `{name}`: expected sac, ddpg, td3, ppo or a2c"))
+}
+
 fn train_sac(args: TrainSacArgs) -> Result<()> {
-    let env = args.env_config()?;
+    let algorithm = algorithm(&args.algo)?;
     let command = format!("trainer {}", command_line());
     for run in training_runs(&args)? {
-        let label = format!("{}/{}", run.region, run.distribution);
-        let bar = progress_bar(
-            args.steps,
-            "{prefix:>16} [{bar:30}] {pos}/{len} steps, {per_sec}, eta {eta} {msg}",
-        );
-        bar.set_prefix(label.clone());
-        let validation_noise = run.noises[0];
-        let (days, validation_nominals) = match &args.calendar {
-            None => {
-                let nominal = args.day.profile(run.region)?;
-                let days = training::TrainingDays::Profile {
-                    nominal: nominal.clone(),
-                    noise: validation_noise,
-                };
-                (days, vec![nominal])
-            }
-            Some(dates) => training::calendar_days(
-                &args.day.data,
-                &run.regions,
-                dates,
-                &args.validation_dates,
-                bess_core::tariffs::TariffVariety {
-                    real_share: args.real_tariff_share,
-                },
-                run.noises.clone(),
-            )?,
-        };
-        let request = training::TrainRequest {
-            region: run.region,
-            distribution: run.distribution.clone(),
-            envelope: args.day.envelope,
-            days,
-            validation_nominals,
-            validation_noise,
-            env: env.clone(),
-            agent: bess_trainer::agent::AgentConfig::Sac(args.sac_config()),
-            eval_every: args.eval_every,
-            validation_days: args.validation_days,
-            select_best_checkpoint: !args.keep_last,
-            select_on_pooled_gap: args.select_on_pooled_gap,
-            command: command.clone(),
-        };
-        let trained = training::train(request, &mut |step, point| {
-            bar.set_position(step);
-            if point.step > 0 {
-                bar.set_message(format!(
-                    "val gap {:.2} %, end≥0.5 {:.0} %",
-                    point.eval_gap_pct,
-                    100.0 * point.eval_end_target_share
-                ));
-            }
-        })?;
-        bar.finish_and_clear();
-        let stem = format!("{}_{}", run.region, run.distribution);
-        let path = training::write(&trained, &args.out, &stem)?;
+        let agent = args.agent_config(algorithm, args.seed, true)?;
+        train_run(&args, &run, agent, &args.out, &command)?;
+    }
+    Ok(())
+}
+
+/// Train one run with `agent` and write it into `out` as `<REGION>_<dist>`.
+fn train_run(
+    args: &TrainSacArgs,
+    run: &TrainingRun,
+    agent: AgentConfig,
+    out: &std::path::Path,
+    command: &str,
+) -> Result<()> {
+    let label = format!(
+        "{} {}/{}",
+        agent.algorithm().label(),
+        run.region,
+        run.distribution
+    );
+    let bar = progress_bar(
+        args.steps,
+        "{prefix:>20} [{bar:30}] {pos}/{len} steps, {per_sec}, eta {eta} {msg}",
+    );
+    bar.set_prefix(label.clone());
+    let validation_noise = run.noises[0];
+    let (days, validation_nominals) = match &args.calendar {
+        None => {
+            let nominal = args.day.profile(run.region)?;
+            let days = training::TrainingDays::Profile {
+                nominal: nominal.clone(),
+                noise: validation_noise,
+            };
+            (days, vec![nominal])
+        }
+        Some(dates) => training::calendar_days(
+            &args.day.data,
+            &run.regions,
+            dates,
+            &args.validation_dates,
+            bess_core::tariffs::TariffVariety {
+                real_share: args.real_tariff_share,
+            },
+            run.noises.clone(),
+        )?,
+    };
+    let request = training::TrainRequest {
+        region: run.region,
+        distribution: run.distribution.clone(),
+        envelope: args.day.envelope,
+        days,
+        validation_nominals,
+        validation_noise,
+        env: args.env_config()?,
+        agent,
+        eval_every: args.eval_every,
+        validation_days: args.validation_days,
+        select_best_checkpoint: !args.keep_last,
+        select_on_pooled_gap: args.select_on_pooled_gap,
+        command: command.to_string(),
+    };
+    let trained = training::train(request, &mut |step, point| {
+        bar.set_position(step);
+        if point.step > 0 {
+            bar.set_message(format!(
+                "val gap {:.2} %, end≥0.5 {:.0} %",
+                point.eval_gap_pct,
+                100.0 * point.eval_end_target_share
+            ));
+        }
+    })?;
+    bar.finish_and_clear();
+    let stem = format!("{}_{}", run.region, run.distribution);
+    let path = training::write(&trained, out, &stem)?;
+    emit(&format!(
+        "{label}: {} -> {}",
+        trained.summary(),
+        path.display()
+    ));
+    Ok(())
+}
+
+fn sweep(args: SweepArgs) -> Result<()> {
+    use bess_trainer::sweep;
+    let algorithms = args
+        .algos
+        .split(',')
+        .map(algorithm)
+        .collect::<Result<Vec<_>>>()?;
+    let runs = training_runs(&args.train)?;
+    let names: Vec<(String, String)> = runs
+        .iter()
+        .map(|r| (r.region.to_string(), r.distribution.clone()))
+        .collect();
+    let plan = sweep::plan(&algorithms, &names, parse_seeds(&args.seeds)?);
+    let out = args.train.out.join(sweep::COMPARISON_DIR);
+    if args.merge {
+        let rows = sweep::merge(&out, &plan)?;
         emit(&format!(
-            "{label}: {} -> {}",
-            trained.summary(),
-            path.display()
+            "{} pieces complete -> {}",
+            rows.len(),
+            out.join(sweep::INDEX_FILE).display()
         ));
+        return Ok(());
+    }
+    let mine = match args.shard {
+        Some(shard) => sweep::shard(&plan, shard),
+        None => plan,
+    };
+    let command = format!("trainer {}", command_line());
+    for piece in mine {
+        if args.resume && piece.is_written(&out) {
+            continue;
+        }
+        let run = runs
+            .iter()
+            .find(|r| r.region == piece.region && r.distribution == piece.distribution)
+            .context("a piece of the plan has no run")?;
+        let agent = args
+            .train
+            .agent_config(piece.algorithm, piece.seed, false)?;
+        train_run(&args.train, run, agent, &piece.dir(&out), &command)?;
     }
     Ok(())
 }

@@ -234,7 +234,8 @@ impl OnPolicy {
         let h = &config.hidden;
         let actor_hidden = params.actor_hidden(obs_len, h, &mut rng)?;
         // A near-zero initial mean, as CleanRL's and SB3's small final-layer init give it.
-        let actor_mean = params.linear_scaled(ACTOR_MEAN_LAYER, h[1], action_len, 0.01, &mut rng)?;
+        let actor_mean =
+            params.linear_scaled(ACTOR_MEAN_LAYER, h[1], action_len, 0.01, &mut rng)?;
         let log_std = Var::from_tensor(&Tensor::full(
             config.log_std_init as f32,
             (1, action_len),
@@ -336,7 +337,12 @@ impl OnPolicy {
             advantages = centred.broadcast_div(&(std + 1e-8)?)?;
         }
         let new_log_prob = self.log_prob(&self.mean(&obs)?, &actions)?;
-        let pg_loss = policy_loss(&new_log_prob, &old_log_prob, &advantages, self.config.clip_range)?;
+        let pg_loss = policy_loss(
+            &new_log_prob,
+            &old_log_prob,
+            &advantages,
+            self.config.clip_range,
+        )?;
         let v_loss = (self.value(&obs)? - returns)?.sqr()?.mean_all()?;
         let loss = ((&pg_loss + (&v_loss * self.config.vf_coef)?)?
             - (self.entropy()? * self.config.ent_coef)?)?;
@@ -359,9 +365,20 @@ impl OnPolicy {
         let last = self.value(&nn::batch(obs, self.env_config.obs_len())?)?;
         let last: Vec<f64> = nn::rows(&last)?.into_iter().map(|r| r[0]).collect();
         let r = &self.rollout;
-        let (advantages, returns) = gae(&r.rewards, &r.values, &r.dones, &last, c.gamma, c.gae_lambda);
+        let (advantages, returns) = gae(
+            &r.rewards,
+            &r.values,
+            &r.dones,
+            &last,
+            c.gamma,
+            c.gae_lambda,
+        );
         let targets = [advantages.concat(), returns.concat()];
-        let size = if c.minibatch_size == 0 { c.batch_size() } else { c.minibatch_size };
+        let size = if c.minibatch_size == 0 {
+            c.batch_size()
+        } else {
+            c.minibatch_size
+        };
         let mut order: Vec<usize> = (0..c.batch_size()).collect();
         let (mut pg, mut v, mut steps) = (0.0, 0.0, 0.0);
         for _ in 0..c.update_epochs {
@@ -423,8 +440,12 @@ impl Agent for OnPolicy {
     }
 
     fn observe(&mut self, transitions: &[Transition<'_>]) -> Result<()> {
-        self.rollout.rewards.push(transitions.iter().map(|t| t.reward).collect());
-        self.rollout.dones.push(transitions.iter().map(|t| t.terminated).collect());
+        self.rollout
+            .rewards
+            .push(transitions.iter().map(|t| t.reward).collect());
+        self.rollout
+            .dones
+            .push(transitions.iter().map(|t| t.terminated).collect());
         Ok(())
     }
 

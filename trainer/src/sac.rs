@@ -329,10 +329,6 @@ impl Sac {
     pub fn parameter_count(&self) -> usize {
         self.params.parameter_count()
     }
-
-    pub fn weights_equal(&self, other: &Sac) -> Result<bool> {
-        self.params.bits_equal(&other.params)
-    }
 }
 
 impl Agent for Sac {

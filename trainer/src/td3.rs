@@ -117,7 +117,14 @@ struct Actor {
 }
 
 impl Actor {
-    fn new(params: &mut Params, prefix: &str, obs_len: usize, config: &Td3Config, action_len: usize, rng: &mut ChaCha8Rng) -> Result<Self> {
+    fn new(
+        params: &mut Params,
+        prefix: &str,
+        obs_len: usize,
+        config: &Td3Config,
+        action_len: usize,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<Self> {
         let hidden = if prefix == "actor" {
             params.actor_hidden(obs_len, &config.hidden, rng)?
         } else {
@@ -133,7 +140,10 @@ impl Actor {
     }
 
     fn forward(&self, obs: &Tensor) -> Result<Tensor> {
-        Ok(self.mu.forward(&nn::forward_hidden(&self.hidden, obs)?)?.tanh()?)
+        Ok(self
+            .mu
+            .forward(&nn::forward_hidden(&self.hidden, obs)?)?
+            .tanh()?)
     }
 }
 
@@ -166,22 +176,47 @@ impl Td3 {
         let mut params = Params::default();
         let q_in = obs_len + action_len;
         let actor = Actor::new(&mut params, "actor", obs_len, &config, action_len, &mut rng)?;
-        let names: &[&str] = if config.twin_critics { &["qf1", "qf2"] } else { &["qf1"] };
+        let names: &[&str] = if config.twin_critics {
+            &["qf1", "qf2"]
+        } else {
+            &["qf1"]
+        };
         let mut critics = Vec::new();
         for name in names {
-            critics.push(QNetwork::new(&mut params, name, q_in, &config.hidden, &mut rng)?);
+            critics.push(QNetwork::new(
+                &mut params,
+                name,
+                q_in,
+                &config.hidden,
+                &mut rng,
+            )?);
         }
         // Targets start as copies (`target_pairs` sets them).
-        let actor_target =
-            Actor::new(&mut params, "actor_target", obs_len, &config, action_len, &mut rng)?;
+        let actor_target = Actor::new(
+            &mut params,
+            "actor_target",
+            obs_len,
+            &config,
+            action_len,
+            &mut rng,
+        )?;
         let mut critic_targets = Vec::new();
         for name in names {
             let target = format!("{name}_target");
-            critic_targets.push(QNetwork::new(&mut params, &target, q_in, &config.hidden, &mut rng)?);
+            critic_targets.push(QNetwork::new(
+                &mut params,
+                &target,
+                q_in,
+                &config.hidden,
+                &mut rng,
+            )?);
         }
         let critic_pairs = params.target_pairs(names)?;
         let actor_pairs = params.target_pairs(&["actor"])?;
-        let q_vars = names.iter().flat_map(|n| params.with_prefix(&format!("{n}."))).collect();
+        let q_vars = names
+            .iter()
+            .flat_map(|n| params.with_prefix(&format!("{n}.")))
+            .collect();
         let q_optimizer = Adam::plain(q_vars, config.learning_rate)?;
         let actor_optimizer = Adam::plain(params.with_prefix("actor."), config.learning_rate)?;
         Ok(Self {
@@ -211,8 +246,8 @@ impl Td3 {
 
         // Target: r + gamma (1 - d) min_i Q_targ_i(s', clip(mu_targ(s') + clip(eps, -c, c))).
         let eps = nn::standard_normal(&mut self.rng, c.batch_size, self.action_len)?;
-        let smoothing = (eps * c.target_policy_noise)?
-            .clamp(-c.target_noise_clip, c.target_noise_clip)?;
+        let smoothing =
+            (eps * c.target_policy_noise)?.clamp(-c.target_noise_clip, c.target_noise_clip)?;
         let next_actions = (self.actor_target.forward(&next_obs)? + smoothing)?.clamp(-1.0, 1.0)?;
         let mut next_q = self.critic_targets[0].forward(&next_obs, &next_actions)?;
         for target in &self.critic_targets[1..] {
@@ -224,7 +259,9 @@ impl Td3 {
         // Critic loss: the sum of each critic's mean squared TD error.
         let mut q_loss = Tensor::zeros((), candle_core::DType::F32, obs.device())?;
         for critic in &self.critics {
-            let td = (critic.forward(&obs, &actions)? - &target)?.sqr()?.mean_all()?;
+            let td = (critic.forward(&obs, &actions)? - &target)?
+                .sqr()?
+                .mean_all()?;
             q_loss = (q_loss + td)?;
         }
         self.q_optimizer.backward_step(&q_loss)?;
@@ -232,7 +269,7 @@ impl Td3 {
 
         // Delayed policy update: maximise Q_1(s, mu(s)), then move every target.
         let mut actor_loss = None;
-        if self.updates % c.policy_delay == 0 {
+        if self.updates.is_multiple_of(c.policy_delay) {
             let q = self.critics[0].forward_frozen(&obs, &self.actor.forward(&obs)?)?;
             let loss = (q.mean_all()? * -1.0)?;
             self.actor_optimizer.backward_step(&loss)?;
@@ -288,7 +325,9 @@ impl Agent for Td3 {
                 .collect());
         }
         let eps = nn::standard_normal(&mut self.rng, obs.len(), self.action_len)?;
-        let mu = self.actor.forward(&nn::batch(obs, self.env_config.obs_len())?)?;
+        let mu = self
+            .actor
+            .forward(&nn::batch(obs, self.env_config.obs_len())?)?;
         let noisy = (mu + (eps * self.config.exploration_noise)?)?.clamp(-1.0, 1.0)?;
         nn::rows(&noisy)
     }

@@ -2,15 +2,15 @@
 //! any of the five algorithms, scoring it during training on fixed validation days against the
 //! optimum, and write it to `policies/`.
 
-use crate::evaluation;
 use crate::agent::{self, Agent, AgentConfig, CurvePoint};
+use crate::evaluation;
 use anyhow::{Context, Result};
 use bess_core::env::{DayPool, EnvConfig, Environment};
 use bess_core::evaluation::{Evaluation, score_against};
 use bess_core::metrics::DayMetrics;
 use bess_core::policy::{
-    POLICY_FORMAT, POLICY_FORMAT_VERSION, PolicyManifest, PolicySetting, LearnedPolicy, TrainingRecord,
-    ValidationRecord, observation_names,
+    LearnedPolicy, POLICY_FORMAT, POLICY_FORMAT_VERSION, PolicyManifest, PolicySetting,
+    TrainingRecord, ValidationRecord, observation_names,
 };
 use bess_core::tariffs::TariffVariety;
 use bess_core::{Day, Distribution, NoiseModel, Scenario};

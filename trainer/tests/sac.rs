@@ -3,9 +3,10 @@
 use bess_core::env::{ActionMode, EnvConfig, map_action};
 use bess_core::metrics::DayMetrics;
 use bess_core::optimum::{self, Optimum, ValueFunctions};
-use bess_core::policy::{PolicyError, PolicyManifest, PolicyNet, LearnedPolicy, observation_names};
+use bess_core::policy::{LearnedPolicy, PolicyError, PolicyManifest, PolicyNet, observation_names};
 use bess_core::solver::{Controller, DecisionContext, SetPoint, Solver, run_day};
 use bess_core::{Day, Distribution, NoiseModel, Scenario};
+use bess_trainer::agent::{Agent, AgentConfig};
 use bess_trainer::sac::{Sac, SacConfig};
 use bess_trainer::training::{self, TrainRequest, Validation};
 use rand::{RngExt, SeedableRng};
@@ -116,12 +117,12 @@ fn run_with(
         validation_nominals: vec![nsw()],
         validation_noise: noise,
         env: EnvConfig::default(),
-        sac: SacConfig {
+        agent: AgentConfig::Sac(SacConfig {
             total_timesteps: steps,
             seed,
             demo_weight,
             ..SacConfig::default()
-        },
+        }),
         eval_every,
         validation_days: 4,
         select_best_checkpoint: select,
@@ -156,7 +157,7 @@ fn kept_checkpoint_is_the_best_validated_one() {
     // The weights handed back are that checkpoint's: re-scoring them gives its figures exactly.
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
     let validation = Validation::new(&[nsw()], &noise, 4, &EnvConfig::default()).unwrap();
-    let (cost, gap, share) = validation.evaluate(&trained.agent).unwrap();
+    let (cost, gap, share) = validation.evaluate(&*trained.agent).unwrap();
     assert_eq!(
         (cost, gap, share),
         (
@@ -172,8 +173,8 @@ fn same_seed_gives_bit_identical_weights() {
     let a = short_run(3, 900);
     let b = short_run(3, 900);
     let c = short_run(4, 900);
-    assert!(a.agent.weights_equal(&b.agent).unwrap());
-    assert!(!a.agent.weights_equal(&c.agent).unwrap());
+    assert!(a.agent.weights_equal(&*b.agent).unwrap());
+    assert!(!a.agent.weights_equal(&*c.agent).unwrap());
     // And the same file bytes, metadata included: the crate collects it in a `HashMap`, whose
     // order differs from map to map, so with eight keys an unsorted header would differ.
     let metadata: BTreeMap<String, String> =
@@ -183,7 +184,7 @@ fn same_seed_gives_bit_identical_weights() {
     assert_eq!(file_a, file_b);
     let mut reloaded = c.agent;
     reloaded.load_safetensors(&file_a, "a").unwrap();
-    assert!(reloaded.weights_equal(&a.agent).unwrap());
+    assert!(reloaded.weights_equal(&*a.agent).unwrap());
 }
 
 #[test]
@@ -250,7 +251,11 @@ fn a_short_training_run_learns() {
     let trained = short_run(1, 6000);
     let env = EnvConfig::default();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
-    let mut policy = LearnedPolicy::new(trained.agent.policy_net().unwrap(), env.clone());
+    let mut policy = LearnedPolicy::new(
+        trained.agent.policy_net().unwrap(),
+        env.clone(),
+        trained.agent.algorithm(),
+    );
     let mut random = RandomPolicy(ChaCha8Rng::seed_from_u64(7));
     let (mut learned, mut baseline) = (0.0, 0.0);
     for seed in 1_000_000..1_000_010 {

@@ -73,7 +73,9 @@ pub fn trained_for(name: &str, distribution: &str) -> bool {
 }
 
 /// The learning algorithm a policy was trained with.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Algorithm {
     /// Soft Actor-Critic (Haarnoja et al. 2018): every manifest before the comparison.
@@ -520,7 +522,9 @@ impl PolicyNet {
         }
         let mean = &self.mean.weight * &x + &self.mean.bias;
         if self.clip {
-            mean.iter().map(|&m| f64::from(m.clamp(-1.0, 1.0))).collect()
+            mean.iter()
+                .map(|&m| f64::from(m.clamp(-1.0, 1.0)))
+                .collect()
         } else {
             mean.iter().map(|&m| libm::tanhf(m) as f64).collect()
         }

@@ -8,7 +8,7 @@ use bess_core::calendar::{self, Calendar, Split};
 use bess_core::config::{FieldLimit, SYSTEM_LIMITS};
 use bess_core::evaluation::{Evaluation, ScoredDay, SolverDay};
 use bess_core::metrics::DayMetrics;
-use bess_core::policy::{PolicySetting, LearnedPolicy};
+use bess_core::policy::{LearnedPolicy, PolicySetting};
 use bess_core::safety::Correction;
 use bess_core::scenario::ScenarioError;
 use bess_core::schedules::AdamScheduleFile;

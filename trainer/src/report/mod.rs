@@ -13,7 +13,7 @@ use anyhow::{Context, Result};
 use bess_core::evaluation::{SolverSummary, score_against};
 use bess_core::metrics::DayMetrics;
 use bess_core::policy::PolicySetting;
-use bess_core::policy::{PolicyManifest, LearnedPolicy};
+use bess_core::policy::{LearnedPolicy, PolicyManifest};
 use bess_core::solver::{DayTrace, Solver};
 use bess_core::{Day, Distribution, Evaluation, NoiseModel, Scenario, SystemConfig};
 use serde::Serialize;
