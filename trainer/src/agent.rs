@@ -50,6 +50,9 @@ pub trait Agent {
     /// Learn if it is time to. `step` as in `explore`; `obs` is where each environment is now
     /// (after any reset), for the on-policy agents' bootstrap.
     fn update(&mut self, step: u64, obs: &[Vec<f64>]) -> Result<Option<Losses>>;
+    /// candle's deterministic action at each observation (the mean, squashed or clipped), for
+    /// checking the inference side against.
+    fn deterministic_actions(&self, obs: &[Vec<f64>]) -> Result<Vec<Vec<f32>>>;
     /// Every tensor it has (actor, critics, targets), named as the policy file names them.
     fn params(&self) -> &Params;
     fn hidden(&self) -> &[usize];

@@ -338,4 +338,68 @@ mod tests {
         assert_eq!(bits(&target), expected);
         Ok(())
     }
+
+    #[test]
+    fn rms_prop_follows_pytorchs_update_by_hand() {
+        // Loss sum(theta^2): g = 2 theta. Two steps of v <- a v + (1 - a) g^2,
+        // theta <- theta - lr g / (sqrt(v) + eps), computed here in f64.
+        let theta = Var::from_vec(vec![1.0f32, -0.5], (1, 2), &Device::Cpu).unwrap();
+        let (lr, alpha, eps) = (0.01, 0.99, 1e-5);
+        let mut rms = RmsProp::new(vec![theta.clone()], lr, alpha, eps).unwrap();
+        let (mut expected, mut v) = (vec![1.0f64, -0.5], vec![0.0f64; 2]);
+        for _ in 0..2 {
+            let grads = theta
+                .as_tensor()
+                .sqr()
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
+            rms.step(&grads).unwrap();
+            for k in 0..2 {
+                let g = 2.0 * expected[k];
+                v[k] = alpha * v[k] + (1.0 - alpha) * g * g;
+                expected[k] -= lr * g / (v[k].sqrt() + eps);
+            }
+        }
+        let got: Vec<f32> = theta.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+        for (g, e) in got.iter().zip(&expected) {
+            assert!((f64::from(*g) - e).abs() < 1e-5, "{g} vs {e}");
+        }
+    }
+
+    #[test]
+    fn clip_grad_norm_scales_to_the_limit_and_leaves_small_gradients() {
+        let a = Var::from_vec(vec![3.0f32], (1, 1), &Device::Cpu).unwrap();
+        let b = Var::from_vec(vec![4.0f32], (1, 1), &Device::Cpu).unwrap();
+        // Loss a^2/2 + b^2/2: gradients (3, 4), norm 5.
+        let loss = || {
+            ((a.as_tensor().sqr().unwrap() + b.as_tensor().sqr().unwrap()).unwrap() * 0.5)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+        };
+        let mut grads = loss().backward().unwrap();
+        let norm = clip_grad_norm(&mut grads, &[a.clone(), b.clone()], 0.5).unwrap();
+        assert!((norm - 5.0).abs() < 1e-6);
+        let ga: f32 = grads
+            .get(&a)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap()[0];
+        assert!((ga - 0.3).abs() < 1e-5, "{ga}");
+        let mut grads = loss().backward().unwrap();
+        clip_grad_norm(&mut grads, &[a.clone(), b.clone()], 10.0).unwrap();
+        let gb: f32 = grads
+            .get(&b)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap()[0];
+        assert_eq!(gb, 4.0);
+    }
 }

@@ -84,7 +84,12 @@ impl OnPolicyConfig {
         }
     }
 
-    /// SB3's `A2C` defaults (5 steps, lambda 1, RMSprop) on 8 environments.
+    /// SB3's `A2C` defaults (5 steps, lambda 1, one step on the whole rollout) on 8
+    /// environments, with two changes: Adam instead of RMSprop, and advantages normalised in
+    /// each rollout. With SB3's RMSprop and raw advantages A2C did not learn here: over 60,000
+    /// steps on the paper's NSW day its mean drifted to "charge" and stayed, the validation
+    /// gap flat at grid only's (`policies/EXPERIMENTS.md`, run A0; `rms_prop: true,
+    /// normalize_advantage: false` restores SB3's).
     pub fn a2c() -> Self {
         Self {
             num_steps: 5,
@@ -92,8 +97,8 @@ impl OnPolicyConfig {
             clip_range: None,
             update_epochs: 1,
             minibatch_size: 0,
-            normalize_advantage: false,
-            rms_prop: true,
+            normalize_advantage: true,
+            rms_prop: false,
             ..Self::ppo()
         }
     }
@@ -296,12 +301,6 @@ impl OnPolicy {
             .affine(1.0, 0.5 * n * (1.0 + LN_2PI))?)
     }
 
-    /// candle's deterministic action: the mean clipped to [-1, 1].
-    pub fn deterministic_actions(&self, obs: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
-        let batch = nn::batch(obs, self.env_config.obs_len())?;
-        Ok(self.mean(&batch)?.clamp(-1.0, 1.0)?.to_vec2::<f32>()?)
-    }
-
     /// The rollout's rows `indices` (flat `step * num_envs + env`) as tensors.
     fn minibatch(&self, indices: &[usize], targets: &[Vec<f64>; 2]) -> Result<[Tensor; 5]> {
         let n = self.config.num_envs;
@@ -455,6 +454,12 @@ impl Agent for OnPolicy {
             return Ok(None);
         }
         self.learn(obs).map(Some)
+    }
+
+    /// candle's deterministic action: the mean clipped to [-1, 1].
+    fn deterministic_actions(&self, obs: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
+        let batch = nn::batch(obs, self.env_config.obs_len())?;
+        Ok(self.mean(&batch)?.clamp(-1.0, 1.0)?.to_vec2::<f32>()?)
     }
 
     fn params(&self) -> &Params {

@@ -240,12 +240,6 @@ impl Sac {
         nn::standard_normal(&mut self.rng, rows, self.action_len)
     }
 
-    /// candle's deterministic action `tanh(mean)`, for checking the inference side against.
-    pub fn deterministic_actions(&self, obs: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
-        let batch = nn::batch(obs, self.env_config.obs_len())?;
-        Ok(self.actor.deterministic(&batch)?.to_vec2::<f32>()?)
-    }
-
     fn set_learning_rate(&mut self, lr: f64) {
         self.q_optimizer.set_learning_rate(lr);
         self.actor_optimizer.set_learning_rate(lr);
@@ -384,6 +378,12 @@ impl Agent for Sac {
             actor: Some(f64::from(stats.actor_loss)),
             alpha: Some(f64::from(stats.alpha)),
         }))
+    }
+
+    /// candle's deterministic action `tanh(mean)`, for checking the inference side against.
+    fn deterministic_actions(&self, obs: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
+        let batch = nn::batch(obs, self.env_config.obs_len())?;
+        Ok(self.actor.deterministic(&batch)?.to_vec2::<f32>()?)
     }
 
     fn params(&self) -> &Params {

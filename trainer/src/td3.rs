@@ -110,6 +110,14 @@ impl Td3Config {
     }
 }
 
+/// Target policy smoothing (TD3 §5.3): `clip(mu_targ(s') + clip(sigma eps, -c, c), -1, 1)`
+/// for standard normal `eps`; with DDPG's sigma = c = 0, `mu_targ(s')` itself.
+pub fn smoothed_target_action(mu: &Tensor, eps: &Tensor, config: &Td3Config) -> Result<Tensor> {
+    let c = config.target_noise_clip;
+    let noise = (eps * config.target_policy_noise)?.clamp(-c, c)?;
+    Ok((mu + noise)?.clamp(-1.0, 1.0)?)
+}
+
 /// The deterministic actor `mu(s) = tanh(fc_mu(relu(fc2(relu(fc1(s))))))`.
 struct Actor {
     hidden: Vec<Dense>,
@@ -286,12 +294,6 @@ impl Td3 {
         })
     }
 
-    /// candle's deterministic action `mu(s)`, for checking the inference side against.
-    pub fn deterministic_actions(&self, obs: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
-        let batch = nn::batch(obs, self.env_config.obs_len())?;
-        Ok(self.actor.forward(&batch)?.to_vec2::<f32>()?)
-    }
-
     /// The number of actor updates so far (TD3's delay: one per `policy_delay` critic updates).
     pub fn critic_updates(&self) -> u64 {
         self.updates
@@ -344,6 +346,12 @@ impl Agent for Td3 {
             return Ok(None);
         }
         self.gradient_step().map(Some)
+    }
+
+    /// candle's deterministic action `mu(s)`, for checking the inference side against.
+    fn deterministic_actions(&self, obs: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
+        let batch = nn::batch(obs, self.env_config.obs_len())?;
+        Ok(self.actor.forward(&batch)?.to_vec2::<f32>()?)
     }
 
     fn params(&self) -> &Params {
