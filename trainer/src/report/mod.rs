@@ -4,6 +4,7 @@
 //! data and its rendering.
 
 mod calendar;
+mod comparison;
 mod plots;
 
 use crate::adam::AdamReference;
@@ -936,6 +937,7 @@ struct ReportFile<'a> {
     adam: &'a [PairReport],
     calendar: &'a [calendar::CalendarRegion],
     command: &'a str,
+    comparison: &'a [comparison::ComparisonRow],
     git_commit: String,
     reports: &'a [PairReport],
     reward_modes: &'a [LabelledSummary],
@@ -965,6 +967,15 @@ pub fn write(
     let seeds = variant_rows(&inputs, "seeds")?;
     let mappings = variant_rows(&inputs, "mapping")?;
     let calendar = calendar::calendar_regions(data, policies, &inputs.system)?;
+    let comparison = comparison::comparison_rows(
+        data,
+        date,
+        policies,
+        settings.days,
+        settings.envelope,
+        &held_out.reports,
+        &inputs.system,
+    )?;
 
     let mut md = String::new();
     header_section(&mut md, command, settings);
@@ -990,6 +1001,7 @@ pub fn write(
     reward_modes_section(&mut md, &ablation);
     adam_section(&mut md, &held_out, &trained, settings);
     calendar::calendar_section(&mut md, &calendar, policies, plot_dir)?;
+    comparison::comparison_section(&mut md, &comparison, settings.days, policies, plot_dir)?;
     experiments_section(&mut md, policies)?;
     every_pair_section(&mut md, &held_out.reports);
     plots_section(&mut md);
@@ -998,6 +1010,7 @@ pub fn write(
         adam: &held_out.adam_reports,
         calendar: &calendar,
         command,
+        comparison: &comparison,
         git_commit: training::git_commit(),
         reports: &held_out.reports,
         reward_modes: &ablation,

@@ -1,0 +1,342 @@
+//! The report's algorithm comparison (the paper's Fig. 9 question: was SAC the right pick?):
+//! every policy of `policies/comparison/` (`trainer sweep`: five algorithms × five regions ×
+//! three seeds on the paper's day) on the report's held-out days, against the optimum and the
+//! price rule, with the learning curves against environment steps and against wall time.
+
+use super::plots;
+use crate::evaluation::{EVALUATION_SEED_BASE, PairReport, clock};
+use crate::{profiles, sweep, training};
+use anyhow::{Context, Result};
+use bess_core::evaluation::score_against;
+use bess_core::metrics::DayMetrics;
+use bess_core::policy::{Algorithm, LearnedPolicy};
+use bess_core::{Distribution, Evaluation, NoiseModel, Scenario, Solver, SystemConfig};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// One piece of the sweep on the held-out days (uniform noise).
+#[derive(Clone, Debug, Serialize)]
+pub struct ComparisonRow {
+    pub algorithm: Algorithm,
+    pub region: String,
+    pub seed: u64,
+    pub mean_gap_pct: f64,
+    pub worst_gap_pct: f64,
+    pub price_rule_gap_pct: f64,
+    pub end_target_share: f64,
+    pub mean_soc_violations: f64,
+    pub validation_gap_pct: f64,
+    pub wall_time_s: f64,
+    pub steps_per_second: f64,
+}
+
+/// Every piece of the sweep's index scored on `days` held-out days of its region (uniform noise
+/// at `envelope`), each day's optimum solved once for all pieces. `reports` gives the price
+/// rule's gap on the same days. Empty when there is no sweep.
+pub fn comparison_rows(
+    data: &Path,
+    date: &str,
+    policies: &Path,
+    days: u64,
+    envelope: f64,
+    reports: &[PairReport],
+    system: &SystemConfig,
+) -> Result<Vec<ComparisonRow>> {
+    let dir = policies.join(sweep::COMPARISON_DIR);
+    if !dir.join(sweep::INDEX_FILE).exists() {
+        return Ok(Vec::new());
+    }
+    let index = sweep::read_index(&dir)?;
+    let noise = NoiseModel::new(Distribution::Uniform, envelope)?;
+    let timer = clock();
+    let mut rows = Vec::new();
+    let regions: Vec<String> = index.iter().map(|r| r.piece.region.clone()).collect();
+    for region in regions.iter().collect::<std::collections::BTreeSet<_>>() {
+        let nominal = profiles::load(data, date, region)?;
+        let mut optimum = Evaluation::default();
+        let scenarios: Vec<(Scenario, f64)> = (0..days)
+            .map(|i| {
+                let s = Scenario::sample(&nominal, &noise, EVALUATION_SEED_BASE + i);
+                let best = optimum.score(&s, system, &timer)?.optimum_cost;
+                Ok((s, best))
+            })
+            .collect::<Result<_>>()?;
+        let rule = reports
+            .iter()
+            .find(|r| r.region == *region && r.distribution == Distribution::Uniform.name())
+            .and_then(|r| r.get(Solver::PriceRule))
+            .map_or(f64::NAN, |s| s.summary.mean.gap_pct);
+        for entry in index.iter().filter(|r| r.piece.region == *region) {
+            let stem = dir.join(&entry.path).join(entry.piece.stem());
+            let file = stem.display().to_string();
+            let manifest = std::fs::read_to_string(format!("{file}.json"))
+                .with_context(|| format!("cannot read {file}.json"))?;
+            let weights = std::fs::read(format!("{file}.safetensors"))
+                .with_context(|| format!("cannot read {file}.safetensors"))?;
+            let (mut policy, _) = LearnedPolicy::load(&manifest, &weights, &file)?;
+            let metrics: Vec<DayMetrics> = scenarios
+                .iter()
+                .map(|(s, best)| Ok(score_against(&mut policy, s, system, *best, &timer)?.metrics))
+                .collect::<Result<_>>()?;
+            rows.push(row(entry, &metrics, rule));
+        }
+    }
+    Ok(rows)
+}
+
+fn row(entry: &sweep::IndexRow, days: &[DayMetrics], rule: f64) -> ComparisonRow {
+    let n = days.len().max(1) as f64;
+    let mean = |f: &dyn Fn(&DayMetrics) -> f64| days.iter().map(f).sum::<f64>() / n;
+    ComparisonRow {
+        algorithm: entry.piece.algorithm,
+        region: entry.piece.region.clone(),
+        seed: entry.piece.seed,
+        mean_gap_pct: mean(&|d| d.gap_pct),
+        worst_gap_pct: days
+            .iter()
+            .map(|d| d.gap_pct)
+            .fold(f64::NEG_INFINITY, f64::max),
+        price_rule_gap_pct: rule,
+        end_target_share: mean(&|d| f64::from(u8::from(d.meets_end_target))),
+        mean_soc_violations: mean(&|d| d.soc_violations as f64),
+        validation_gap_pct: entry.validation_gap_pct,
+        wall_time_s: entry.wall_time_s,
+        steps_per_second: entry.steps_per_second,
+    }
+}
+
+fn mean(values: impl Iterator<Item = f64>) -> f64 {
+    let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+    sum / n.max(1) as f64
+}
+
+fn spread(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    })
+}
+
+/// The comparison's section: the command, a table per algorithm, one per region, the plots.
+pub fn comparison_section(
+    md: &mut String,
+    rows: &[ComparisonRow],
+    days: u64,
+    policies: &Path,
+    plot_dir: &Path,
+) -> Result<()> {
+    if rows.is_empty() {
+        return Ok(());
+    }
+    let dir = policies.join(sweep::COMPARISON_DIR);
+    let index = sweep::read_index(&dir)?;
+    let first = &index[0];
+    let manifest = std::fs::read_to_string(
+        dir.join(&first.path)
+            .join(format!("{}.json", first.piece.stem())),
+    )?;
+    let command = serde_json::from_str::<serde_json::Value>(&manifest)?["training"]["command"]
+        .as_str()
+        .unwrap_or("")
+        .to_string();
+    let algorithms: Vec<Algorithm> = Algorithm::ALL
+        .into_iter()
+        .filter(|a| rows.iter().any(|r| r.algorithm == *a))
+        .collect();
+    let _ = writeln!(
+        md,
+        "## The algorithm comparison: SAC, DDPG, TD3, PPO and A2C (the paper's Fig. 9)\n\n\
+         Every algorithm in the paper's setting — one day per region (13 June 2023), uniform noise, the shipped SAC recipe's environment (action headroom 1.2, the SOC guard, no end margin, γ = 1) — for 60,000 environment steps, three seeds each, the checkpoint chosen on the 20 validation days; then scored here on the {} held-out days of the tables above. Settings: the paper's Table III where it applies (2 × 64, learning rate 5e-4, buffer 10,000, learning starts 500), Stable-Baselines3's defaults otherwise, each written into its manifest; SAC alone keeps its recipe's linear learning-rate decay. A2C deviates from SB3 in two settings (Adam, normalised advantages): with SB3's own it did not learn at all (`policies/EXPERIMENTS.md`, run A0). Made by\n\n`{command}`\n\n(every shard of `--shard I/2` on this machine's two cores, then `--merge`; the training times are with the two shards side by side).\n",
+        days
+    );
+    let _ = writeln!(
+        md,
+        "| algorithm | held-out gap % (mean of 15) | per region and seed, best–worst % | below the rule (of 15) | end ≥ 0.5 | SOC viol. | training s (mean) | steps/s (mean) |\n|---|---|---|---|---|---|---|---|"
+    );
+    for &a in &algorithms {
+        let mine: Vec<&ComparisonRow> = rows.iter().filter(|r| r.algorithm == a).collect();
+        let (lo, hi) = spread(mine.iter().map(|r| r.mean_gap_pct));
+        let below = mine
+            .iter()
+            .filter(|r| r.mean_gap_pct < r.price_rule_gap_pct)
+            .count();
+        let _ = writeln!(
+            md,
+            "| {} | {:.2} | {lo:.2}–{hi:.2} | {below} | {:.0} % | {:.2} | {:.0} | {:.0} |",
+            a.label(),
+            mean(mine.iter().map(|r| r.mean_gap_pct)),
+            100.0 * mean(mine.iter().map(|r| r.end_target_share)),
+            mean(mine.iter().map(|r| r.mean_soc_violations)),
+            mean(mine.iter().map(|r| r.wall_time_s)),
+            mean(mine.iter().map(|r| r.steps_per_second)),
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nRanked by the mean held-out gap: {}. {}\n",
+        verdict(rows),
+        sac_standing(rows)
+    );
+    region_table(md, rows, &algorithms);
+    learning_plots(md, &index, &dir, plot_dir)?;
+    Ok(())
+}
+
+/// Region by algorithm: the mean over seeds and the seeds' spread, with the rule beside.
+fn region_table(md: &mut String, rows: &[ComparisonRow], algorithms: &[Algorithm]) {
+    let _ = write!(
+        md,
+        "\nHeld-out gap % by region: mean of the three seeds (best–worst seed).\n\n| region | price rule |"
+    );
+    for a in algorithms {
+        let _ = write!(md, " {} |", a.label());
+    }
+    let _ = write!(md, "\n|---|---|{}\n", "---|".repeat(algorithms.len()));
+    let regions: std::collections::BTreeSet<&str> =
+        rows.iter().map(|r| r.region.as_str()).collect();
+    for region in regions {
+        let here: Vec<&ComparisonRow> = rows.iter().filter(|r| r.region == region).collect();
+        let _ = write!(md, "| {region} | {:.2} |", here[0].price_rule_gap_pct);
+        for &a in algorithms {
+            let seeds: Vec<f64> = here
+                .iter()
+                .filter(|r| r.algorithm == a)
+                .map(|r| r.mean_gap_pct)
+                .collect();
+            let (lo, hi) = spread(seeds.iter().copied());
+            let _ = write!(
+                md,
+                " {:.2} ({lo:.2}–{hi:.2}) |",
+                mean(seeds.iter().copied())
+            );
+        }
+        md.push('\n');
+    }
+}
+
+/// Per region: the validation gap of each algorithm (mean over seeds) against environment
+/// steps and against wall time.
+fn learning_plots(
+    md: &mut String,
+    index: &[sweep::IndexRow],
+    dir: &Path,
+    plot_dir: &Path,
+) -> Result<()> {
+    let regions: std::collections::BTreeSet<&str> =
+        index.iter().map(|r| r.piece.region.as_str()).collect();
+    let _ = writeln!(
+        md,
+        "\nLearning curves (validation gap, mean of the three seeds; the time axis is each run's own clock):\n"
+    );
+    for region in regions {
+        let (mut by_step, mut by_time) = (Vec::new(), Vec::new());
+        for a in Algorithm::ALL {
+            let mut curves = Vec::new();
+            for entry in index
+                .iter()
+                .filter(|r| r.piece.region == region && r.piece.algorithm == a)
+            {
+                let path = dir
+                    .join(&entry.path)
+                    .join(format!("{}.curve.csv", entry.piece.stem()));
+                curves.push(training::read_curve(&path)?);
+            }
+            if curves.is_empty() {
+                continue;
+            }
+            let points = curves[0].len();
+            let avg = |f: &dyn Fn(&crate::agent::CurvePoint) -> f64, k: usize| {
+                mean(curves.iter().filter_map(|c| c.get(k)).map(f))
+            };
+            let step: Vec<(f64, f64)> = (0..points)
+                .map(|k| (avg(&|p| p.step as f64, k), avg(&|p| p.eval_gap_pct, k)))
+                .collect();
+            let time: Vec<(f64, f64)> = (0..points)
+                .map(|k| {
+                    (
+                        avg(&|p| p.step as f64 / p.steps_per_second, k),
+                        avg(&|p| p.eval_gap_pct, k),
+                    )
+                })
+                .collect();
+            by_step.push((a.label().to_string(), step));
+            by_time.push((a.label().to_string(), time));
+        }
+        plots::plot_lines(
+            &plot_dir.join(format!("algorithms_steps_{region}.svg")),
+            &format!("{region}: validation gap (%) against environment steps"),
+            &by_step,
+            "environment steps",
+            "gap %",
+        )?;
+        plots::plot_lines(
+            &plot_dir.join(format!("algorithms_time_{region}.svg")),
+            &format!("{region}: validation gap (%) against wall time"),
+            &by_time,
+            "seconds",
+            "gap %",
+        )?;
+        let _ = writeln!(
+            md,
+            "- {region}: [against steps](plots/algorithms_steps_{region}.svg), [against wall time](plots/algorithms_time_{region}.svg)"
+        );
+    }
+    md.push('\n');
+    Ok(())
+}
+
+/// SAC's place among the five, and against the best other, from the figures.
+fn sac_standing(rows: &[ComparisonRow]) -> String {
+    let gap = |a: Algorithm| {
+        mean(
+            rows.iter()
+                .filter(|r| r.algorithm == a)
+                .map(|r| r.mean_gap_pct),
+        )
+    };
+    let sac = gap(Algorithm::Sac);
+    let best_other = Algorithm::ALL
+        .into_iter()
+        .filter(|a| *a != Algorithm::Sac && rows.iter().any(|r| r.algorithm == *a))
+        .min_by(|a, b| gap(*a).total_cmp(&gap(*b)));
+    let Some(other) = best_other else {
+        return String::new();
+    };
+    let wins = rows
+        .iter()
+        .filter(|r| r.algorithm == Algorithm::Sac)
+        .filter(|s| {
+            rows.iter()
+                .find(|o| o.algorithm == other && o.region == s.region && o.seed == s.seed)
+                .is_some_and(|o| s.mean_gap_pct < o.mean_gap_pct)
+        })
+        .count();
+    format!(
+        "SAC against the best of the others, {}: {sac:.2} % against {:.2} %, lower in {wins} of 15 region-seeds.",
+        other.label(),
+        gap(other)
+    )
+}
+
+/// What the table says of the paper's choice, from the figures themselves.
+pub fn verdict(rows: &[ComparisonRow]) -> String {
+    let mut by_algorithm: BTreeMap<Algorithm, f64> = BTreeMap::new();
+    for a in Algorithm::ALL {
+        let gaps: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.algorithm == a)
+            .map(|r| r.mean_gap_pct)
+            .collect();
+        if !gaps.is_empty() {
+            by_algorithm.insert(a, mean(gaps.into_iter()));
+        }
+    }
+    let mut ranked: Vec<(Algorithm, f64)> = by_algorithm.into_iter().collect();
+    ranked.sort_by(|a, b| a.1.total_cmp(&b.1));
+    ranked
+        .iter()
+        .map(|(a, g)| format!("{} {g:.2} %", a.label()))
+        .collect::<Vec<_>>()
+        .join(" < ")
+}
