@@ -237,7 +237,6 @@ pub fn train(
     let start = std::time::Instant::now();
     // (validation gap, step, weights) of the best selectable checkpoint so far.
     let mut best: Option<(f64, u64, Vec<u8>)> = None;
-    let total = request.agent.total_timesteps();
     let mut agent = request.agent.build(request.env.clone())?;
     let curve = agent::train(
         agent.as_mut(),
@@ -297,11 +296,13 @@ pub fn train(
                 (false, _) => "the last checkpoint",
             }
             .into(),
-            steps_per_second: total as f64 / wall_time_s,
+            steps_per_second: last.step as f64 / wall_time_s,
             threads: candle_core::utils::get_num_threads(),
             trainer_version: env!("CARGO_PKG_VERSION").into(),
             training_days: request.days.describe(),
-            training_steps: total,
+            // What was taken: vectorised agents step every environment at once, so up to
+            // `num_envs - 1` past the total asked for.
+            training_steps: last.step,
             validation_seeds: format!(
                 "{}..{}",
                 VALIDATION_SEED_BASE,
