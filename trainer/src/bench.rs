@@ -53,6 +53,8 @@ pub struct BenchArgs {
 pub enum Section {
     Environment,
     Sac,
+    /// The five learning algorithms side by side, each beside its compute ceiling.
+    Algorithms,
     Adam,
     Optimum,
     Calendar,
@@ -73,6 +75,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if wanted(Section::Sac) {
         sac_training(&args, &profile)?;
         sac_ceiling(&args, &profile)?;
+    }
+    if wanted(Section::Algorithms) {
+        algorithms(&args, &profile)?;
     }
     if wanted(Section::Adam) {
         adam_reference(&args)?;
@@ -263,6 +268,83 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
             flop / 1e6,
             rate / flop,
             100.0 * measured * flop / rate
+        );
+    }
+    Ok(())
+}
+
+/// Every algorithm's training loop (its defaults, the paper's 8-input observation, no
+/// validation days) beside its ceiling: FLOP per environment step (each module's
+/// `flop_per_env_step`) over the f32 matmul rate measured here at its update's batch shape.
+/// SAC, DDPG and TD3 run `--sac-steps` steps; PPO and A2C, far cheaper a step, ten times as
+/// many.
+fn algorithms(args: &BenchArgs, profile: &Day) -> Result<()> {
+    use crate::agent::AgentConfig;
+    use bess_core::policy::Algorithm;
+    let env_config = EnvConfig::default();
+    let (obs, act) = (env_config.obs_len(), env_config.action_mode.action_len());
+    let noise = NoiseModel::new(Distribution::Uniform, 0.1)?;
+    let make_env = || {
+        Ok(Environment::new(
+            env_config.clone(),
+            profile.clone(),
+            noise,
+        )?)
+    };
+    for algorithm in Algorithm::ALL {
+        let (config, flop, batch) = match AgentConfig::defaults(algorithm) {
+            AgentConfig::Sac(c) => {
+                let flop = sac::flop_per_update(obs, &c.hidden, act, c.batch_size);
+                let batch = c.batch_size;
+                let c = SacConfig {
+                    total_timesteps: args.sac_steps,
+                    ..c
+                };
+                (AgentConfig::Sac(c), flop, batch)
+            }
+            AgentConfig::Td3(c) => {
+                let flop = crate::td3::flop_per_env_step(&c, obs, act);
+                let batch = c.batch_size;
+                let c = crate::td3::Td3Config {
+                    total_timesteps: args.sac_steps,
+                    ..c
+                };
+                (AgentConfig::Td3(c), flop, batch)
+            }
+            AgentConfig::OnPolicy(c) => {
+                let flop = crate::ppo::flop_per_env_step(&c, obs, act);
+                let batch = if c.minibatch_size == 0 {
+                    c.num_envs * c.num_steps
+                } else {
+                    c.minibatch_size
+                };
+                let steps = 10 * args.sac_steps;
+                let c = crate::ppo::OnPolicyConfig {
+                    total_timesteps: steps,
+                    ..c
+                };
+                (AgentConfig::OnPolicy(c), flop, batch)
+            }
+        };
+        let rate = matmul_rate(batch, 64, 64)?;
+        let mut agent = config.build(env_config.clone())?;
+        let start = Instant::now();
+        crate::agent::train(
+            agent.as_mut(),
+            config.seed(),
+            &make_env,
+            config.total_timesteps(),
+            &mut |_, _| Ok((f64::NAN, f64::NAN, f64::NAN)),
+            &mut |_, _| {},
+        )?;
+        let measured = config.total_timesteps() as f64 / start.elapsed().as_secs_f64();
+        let ceiling = rate / flop;
+        println!(
+            "{}: {measured:.0} env steps/s; {:.3} MFLOP per env step; matmul {:.1} GFLOP/s at ({batch}×64)·(64×64); ceiling {ceiling:.0} env steps/s; ceiling / measured {:.2}",
+            algorithm.label(),
+            flop / 1e6,
+            rate / 1e9,
+            ceiling / measured
         );
     }
     Ok(())

@@ -259,6 +259,50 @@ impl QNetwork {
     }
 }
 
+/// Floating-point operations of an MLP's matrix products (`widths[0]` inputs through to
+/// `widths[last]` outputs) at `batch` rows, counted as `2 m k n` per dense layer: what the
+/// compute ceilings of BENCHMARKS.md divide by the measured matmul rate. Element-wise work
+/// is a few per cent more and not counted.
+#[derive(Clone, Copy, Debug)]
+pub struct MlpFlop {
+    pub forward: f64,
+    /// The first layer's share of `forward`.
+    first: f64,
+}
+
+impl MlpFlop {
+    pub fn new(widths: &[usize], batch: usize) -> Self {
+        let products: Vec<f64> = widths
+            .windows(2)
+            .map(|w| 2.0 * (batch * w[0] * w[1]) as f64)
+            .collect();
+        Self {
+            forward: products.iter().sum(),
+            first: products[0],
+        }
+    }
+
+    /// Forward, then backward for every weight and for the input of every layer but the
+    /// first (nothing upstream needs the network's input gradient).
+    pub fn train(&self) -> f64 {
+        2.0 * self.forward + (self.forward - self.first)
+    }
+
+    /// Forward, then backward for the inputs only: a network held fixed in another's loss
+    /// (the critics in the actor's), whose gradient must reach its first layer's input.
+    pub fn through(&self) -> f64 {
+        2.0 * self.forward
+    }
+}
+
+/// `obs -> hidden... -> outputs`.
+pub fn widths(obs_len: usize, hidden: &[usize], outputs: usize) -> Vec<usize> {
+    std::iter::once(obs_len)
+        .chain(hidden.iter().copied())
+        .chain(std::iter::once(outputs))
+        .collect()
+}
+
 /// A `(rows, cols)` tensor of standard normal draws from `rng`.
 pub fn standard_normal(rng: &mut ChaCha8Rng, rows: usize, cols: usize) -> Result<Tensor> {
     let values: Vec<f32> = (0..rows * cols)

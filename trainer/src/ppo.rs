@@ -198,6 +198,17 @@ pub fn policy_loss(
     Ok(unclipped.maximum(&clipped)?.mean_all()?)
 }
 
+/// Floating-point operations per environment step (`nn::MlpFlop`): acting (actor and value
+/// network forward on one observation) and, over `update_epochs`, one training pass of both
+/// networks per stored step.
+pub fn flop_per_env_step(config: &OnPolicyConfig, obs_len: usize, action_len: usize) -> f64 {
+    let h = &config.hidden;
+    let actor = nn::MlpFlop::new(&nn::widths(obs_len, h, action_len), 1);
+    let critic = nn::MlpFlop::new(&nn::widths(obs_len, h, 1), 1);
+    let acting = actor.forward + critic.forward;
+    acting + config.update_epochs as f64 * (actor.train() + critic.train())
+}
+
 enum OnPolicyOptimizer {
     Adam(Adam),
     RmsProp(RmsProp),

@@ -137,26 +137,12 @@ impl Actor {
 ///
 /// 2 × 64 with 8 inputs at batch 256 is 38 MFLOP, the "about 39".
 pub fn flop_per_update(obs_len: usize, hidden: &[usize], action_len: usize, batch: usize) -> f64 {
-    let products = |widths: &[usize]| -> Vec<f64> {
-        widths
-            .windows(2)
-            .map(|w| 2.0 * (batch * w[0] * w[1]) as f64)
-            .collect()
-    };
-    let widths = |first: usize, last: usize| -> Vec<usize> {
-        std::iter::once(first)
-            .chain(hidden.iter().copied())
-            .chain(std::iter::once(last))
-            .collect()
-    };
     // The actor's two heads (mean, log std) as one product of width 2 × action_len.
-    let actor = products(&widths(obs_len, 2 * action_len));
-    let critic = products(&widths(obs_len + action_len, 1));
-    let forward = |layers: &[f64]| layers.iter().sum::<f64>();
-    let inner = |layers: &[f64]| layers[1..].iter().sum::<f64>();
-    let target = forward(&actor) + 2.0 * forward(&critic);
-    let critic_loss = 2.0 * (2.0 * forward(&critic) + inner(&critic));
-    let actor_loss = 2.0 * forward(&actor) + inner(&actor) + 2.0 * 2.0 * forward(&critic);
+    let actor = nn::MlpFlop::new(&nn::widths(obs_len, hidden, 2 * action_len), batch);
+    let critic = nn::MlpFlop::new(&nn::widths(obs_len + action_len, hidden, 1), batch);
+    let target = actor.forward + 2.0 * critic.forward;
+    let critic_loss = 2.0 * critic.train();
+    let actor_loss = actor.train() + 2.0 * critic.through();
     target + critic_loss + actor_loss
 }
 

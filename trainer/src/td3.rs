@@ -110,6 +110,19 @@ impl Td3Config {
     }
 }
 
+/// Floating-point operations per environment step (one update each; `nn::MlpFlop`): the
+/// target (target actor and target critics forward), every critic's loss, and every
+/// `policy_delay`-th step the actor's loss through the first critic held fixed.
+pub fn flop_per_env_step(config: &Td3Config, obs_len: usize, action_len: usize) -> f64 {
+    let (h, batch) = (&config.hidden, config.batch_size);
+    let actor = nn::MlpFlop::new(&nn::widths(obs_len, h, action_len), batch);
+    let critic = nn::MlpFlop::new(&nn::widths(obs_len + action_len, h, 1), batch);
+    let critics = if config.twin_critics { 2.0 } else { 1.0 };
+    let target = actor.forward + critics * critic.forward;
+    let actor_loss = actor.train() + critic.through();
+    target + critics * critic.train() + actor_loss / config.policy_delay as f64
+}
+
 /// Target policy smoothing (TD3 §5.3): `clip(mu_targ(s') + clip(sigma eps, -c, c), -1, 1)`
 /// for standard normal `eps`; with DDPG's sigma = c = 0, `mu_targ(s')` itself.
 pub fn smoothed_target_action(mu: &Tensor, eps: &Tensor, config: &Td3Config) -> Result<Tensor> {

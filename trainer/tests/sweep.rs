@@ -26,15 +26,14 @@ const SWEEP: [&str; 16] = [
 ];
 
 fn trainer(out: &Path, extra: &[&str]) -> std::process::Output {
-    let output = Command::new(env!("CARGO_BIN_EXE_trainer"))
+    Command::new(env!("CARGO_BIN_EXE_trainer"))
         .args(SWEEP)
         .arg("--out")
         .arg(out)
         .args(extra)
         .env("RAYON_NUM_THREADS", "1")
         .output()
-        .unwrap();
-    output
+        .unwrap()
 }
 
 fn scratch(name: &str) -> PathBuf {

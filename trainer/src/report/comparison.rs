@@ -136,10 +136,11 @@ pub fn comparison_section(
         dir.join(&first.path)
             .join(format!("{}.json", first.piece.stem())),
     )?;
-    let command = serde_json::from_str::<serde_json::Value>(&manifest)?["training"]["command"]
+    let recorded = serde_json::from_str::<serde_json::Value>(&manifest)?["training"]["command"]
         .as_str()
         .unwrap_or("")
         .to_string();
+    let command = sweep_command(&recorded);
     let algorithms: Vec<Algorithm> = Algorithm::ALL
         .into_iter()
         .filter(|a| rows.iter().any(|r| r.algorithm == *a))
@@ -147,7 +148,7 @@ pub fn comparison_section(
     let _ = writeln!(
         md,
         "## The algorithm comparison: SAC, DDPG, TD3, PPO and A2C (the paper's Fig. 9)\n\n\
-         Every algorithm in the paper's setting — one day per region (13 June 2023), uniform noise, the shipped SAC recipe's environment (action headroom 1.2, the SOC guard, no end margin, γ = 1) — for 60,000 environment steps, three seeds each, the checkpoint chosen on the 20 validation days; then scored here on the {} held-out days of the tables above. Settings: the paper's Table III where it applies (2 × 64, learning rate 5e-4, buffer 10,000, learning starts 500), Stable-Baselines3's defaults otherwise, each written into its manifest; SAC alone keeps its recipe's linear learning-rate decay. A2C deviates from SB3 in two settings (Adam, normalised advantages): with SB3's own it did not learn at all (`policies/EXPERIMENTS.md`, run A0). Made by\n\n`{command}`\n\n(every shard of `--shard I/2` on this machine's two cores, then `--merge`; the training times are with the two shards side by side).\n",
+         Every algorithm in the paper's setting — one day per region (13 June 2023), uniform noise, the shipped SAC recipe's environment (action headroom 1.2, the SOC guard, no end margin, γ = 1) — for 60,000 environment steps, three seeds each, the checkpoint chosen on the 20 validation days; then scored here on the {} held-out days of the tables above. Settings: the paper's Table III where it applies (2 × 64, learning rate 5e-4, buffer 10,000, learning starts 500), Stable-Baselines3's defaults otherwise, each written into its manifest; SAC alone keeps its recipe's linear learning-rate decay. A2C deviates from SB3 in two settings (Adam, normalised advantages): with SB3's own it did not learn at all (`policies/EXPERIMENTS.md`, run A0). Made by\n\n`{command}`\n\nas `--shard 0/2` and `--shard 1/2` side by side on this machine's two cores (each manifest records its shard's command line), then the same with `--merge`; the training times are with the two shards side by side, and A2C's pieces were retrained alone after its settings changed (run A0). `scripts/cluster/` runs the same sweep as a Slurm array or a Kubernetes Indexed Job.\n",
         days
     );
     let _ = writeln!(
@@ -163,7 +164,7 @@ pub fn comparison_section(
             .count();
         let _ = writeln!(
             md,
-            "| {} | {:.2} | {lo:.2}–{hi:.2} | {below} | {:.0} % | {:.2} | {:.0} | {:.0} |",
+            "| {} | {:.2} | {lo:.2}–{hi:.2} | {below} | {:.0} % | {:.2} | {:.1} | {:.0} |",
             a.label(),
             mean(mine.iter().map(|r| r.mean_gap_pct)),
             100.0 * mean(mine.iter().map(|r| r.end_target_share)),
@@ -286,6 +287,25 @@ fn learning_plots(
     Ok(())
 }
 
+/// A recorded shard's command as the sweep's own: without `--shard I/N`, into `policies`.
+fn sweep_command(recorded: &str) -> String {
+    let mut words = recorded.split_whitespace();
+    let mut out = Vec::new();
+    while let Some(word) = words.next() {
+        match word {
+            "--shard" => {
+                words.next();
+            }
+            "--out" => {
+                words.next();
+                out.extend(["--out", "policies"]);
+            }
+            _ => out.push(word),
+        }
+    }
+    out.join(" ")
+}
+
 /// SAC's place among the five, and against the best other, from the figures.
 fn sac_standing(rows: &[ComparisonRow]) -> String {
     let gap = |a: Algorithm| {
@@ -312,8 +332,13 @@ fn sac_standing(rows: &[ComparisonRow]) -> String {
                 .is_some_and(|o| s.mean_gap_pct < o.mean_gap_pct)
         })
         .count();
+    let pick = if sac < gap(other) {
+        "The paper's pick holds in its own setting"
+    } else {
+        "The paper's pick does not hold in its own setting"
+    };
     format!(
-        "SAC against the best of the others, {}: {sac:.2} % against {:.2} %, lower in {wins} of 15 region-seeds.",
+        "{pick}: SAC against the best of the others, {}, {sac:.2} % against {:.2} %, lower in {wins} of 15 region-seeds.",
         other.label(),
         gap(other)
     )
