@@ -326,7 +326,11 @@ fn algorithms(args: &BenchArgs, profile: &Day) -> Result<()> {
                 (AgentConfig::OnPolicy(c), flop, batch)
             }
         };
-        let rate = matmul_rate(batch, 64, 64)?;
+        // The best of three: a ceiling is what the machine can reach, and a neighbour's burst
+        // only ever lowers a measurement.
+        let rate = (0..3).try_fold(0.0f64, |best, _| {
+            Ok::<_, anyhow::Error>(best.max(matmul_rate(batch, 64, 64)?))
+        })?;
         let mut agent = config.build(env_config.clone())?;
         let start = Instant::now();
         crate::agent::train(

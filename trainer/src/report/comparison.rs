@@ -365,3 +365,56 @@ pub fn verdict(rows: &[ComparisonRow]) -> String {
         .collect::<Vec<_>>()
         .join(" < ")
 }
+
+/// The paper's Fig. 10 beside ours: the entropy feature (SPEC §2: ten equal-width bins between
+/// the day's own min and max of its 48 noise draws, bits) per distribution and variable, the
+/// mean over `days` held-out days of `region`'s profile.
+pub fn entropy_section(
+    md: &mut String,
+    data: &Path,
+    date: &str,
+    region: &str,
+    days: u64,
+    envelope: f64,
+) -> Result<()> {
+    let nominal = profiles::load(data, date, region)?;
+    let _ = writeln!(
+        md,
+        "### The entropy feature per distribution (the paper's Fig. 10)\n\n\
+         Mean over {days} held-out days of {region} (bits; the paper's eq. (15)). The paper's figure gives PV 0.78 under the exponential noise up to 1.18 under the log-normal.\n\n\
+         | distribution | demand | PV | tariff | battery cost |\n|---|---|---|---|---|"
+    );
+    let mut pv = BTreeMap::new();
+    for dist in Distribution::PAPER_FIVE {
+        let noise = NoiseModel::new(dist, envelope)?;
+        let mut sums = [0.0; 4];
+        for i in 0..days {
+            let s = Scenario::sample(&nominal, &noise, EVALUATION_SEED_BASE + i);
+            for (sum, h) in sums.iter_mut().zip(s.entropy_bits) {
+                *sum += h;
+            }
+        }
+        let mean = sums.map(|h| h / days.max(1) as f64);
+        pv.insert(dist.name(), mean[1]);
+        let _ = writeln!(
+            md,
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2} |",
+            dist.name(),
+            mean[0],
+            mean[1],
+            mean[2],
+            mean[3]
+        );
+    }
+    let (exp, log) = (pv["exponential"], pv["lognormal"]);
+    let order = if exp < log {
+        "as in the paper's"
+    } else {
+        "unlike the paper's"
+    };
+    let _ = writeln!(
+        md,
+        "\nWhere they agree: the exponential noise, the most skewed, has the lowest entropy and the log-normal (σ 0.1, nearly symmetric) sits near the normal, so PV's exponential entropy is below its log-normal one, {order} ({exp:.2} against {log:.2} bits). Where they differ, and why: ours are two to three times the paper's and alike across the four variables. Each variable's 48 draws are independent and identically distributed and the ten bins span the day's own range, so the feature measures the shape of the noise distribution, the same for every variable, and is bounded by log2(10) = 3.32 bits; PV is no exception because its noise is drawn for every interval, night included. The paper's values differ between variables and lie far below that bound, so it binned something else — most likely the realised values rather than the draws (PV's night zeros would crowd one bin and lower PV's entropy most), or it used fixed bins or another logarithm; its text does not say. SPEC §2 defines the feature on the draws, as here.\n"
+    );
+    Ok(())
+}

@@ -1002,6 +1002,7 @@ pub fn write(
     adam_section(&mut md, &held_out, &trained, settings);
     calendar::calendar_section(&mut md, &calendar, policies, plot_dir)?;
     comparison::comparison_section(&mut md, &comparison, settings.days, policies, plot_dir)?;
+    comparison::entropy_section(&mut md, data, date, "NSW", settings.days, settings.envelope)?;
     experiments_section(&mut md, policies)?;
     every_pair_section(&mut md, &held_out.reports);
     plots_section(&mut md);
