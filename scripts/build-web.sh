@@ -28,6 +28,22 @@ done
 [ ${#names[@]} -gt 0 ] || echo "[build-web] no policies in policies/: the page runs without SAC"
 (IFS=,; echo "[${names[*]}]") > dist/policies/index.json
 if [ -d policies/adam ]; then cp -r policies/adam dist/policies/adam; fi
+# The algorithm comparison's seed-1 policies of DDPG, TD3, PPO and A2C (`trainer sweep`), as
+# <algo>/<REGION>_<dist>;
+# comparison/index.json lists them.
+others=()
+for weights in policies/comparison/*/seed1/*.safetensors; do
+  [ -e "$weights" ] || continue
+  algo=$(basename "$(dirname "$(dirname "$weights")")")
+  # SAC's own policies are the shipped ones above; the comparison's SAC would replace them.
+  [ "$algo" = sac ] && continue
+  name=$(basename "$weights" .safetensors)
+  mkdir -p "dist/policies/comparison/$algo"
+  cp "$weights" "${weights%.safetensors}.json" "dist/policies/comparison/$algo/"
+  others+=("\"$algo/$name\"")
+done
+mkdir -p dist/policies/comparison
+(IFS=,; echo "[${others[*]}]") > dist/policies/comparison/index.json
 # The calendar, a region-month file at a time (the page fetches only the month it shows),
 # and each day's battery value for the year-at-a-glance view.
 cp -r data/calendar dist/calendar

@@ -7,7 +7,7 @@
 // battery and every field's limits come from the wasm crate (`sim.catalog()`), never from here.
 const COLORS = {
   optimum: '#1b9e77', 'day-ahead': '#7570b3', mpc: '#e6ab02', 'price-rule': '#d95f02', 'grid-only': '#6b6b6b',
-  user: '#e7298a', sac: '#1f78b4', adam: '#a6761d',
+  user: '#e7298a', sac: '#1f78b4', adam: '#a6761d', ddpg: '#66a61e', td3: '#e41a1c', ppo: '#984ea3', a2c: '#17becf',
 };
 // The page's label of each settings field that Rust errors name (`RunError::field`).
 const FIELD_INPUTS = {
@@ -132,6 +132,7 @@ async function readOptions() {
   // exactly the days they were solved for.
   if ($('preset').value !== 'aemo' || state.tariffEdits.size > 0) options.tariff = await forecastTariff($('region').value);
   if ($('user-on').checked) options.user_battery_kw = state.user ?? new Array(INTERVALS).fill(0);
+  options.other_algorithms = $('others-on').checked;
   return options;
 }
 
@@ -324,6 +325,34 @@ async function ensurePolicy(region, distribution) {
   } finally { done(); }
 }
 
+// The algorithm comparison's policies (dist/policies/comparison/index.json: `<algo>/<stem>`,
+// seed 1 of `trainer sweep`), fetched for a pair once when asked for; Rust scores them in the
+// paper's setting, where they were trained.
+let comparisonIndex = null;
+const othersState = new Map();   // "NSW_uniform" -> 'loading' | 'loaded'
+async function ensureOthers(region, distribution) {
+  const stem = `${region}_${distribution}`;
+  if (othersState.has(stem)) return;
+  othersState.set(stem, 'loading');
+  const done = loadStarted();
+  try {
+    comparisonIndex ??= fetch('policies/comparison/index.json').then((r) => (r.ok ? r.json() : []), () => []);
+    const names = (await comparisonIndex).filter((name) => name.endsWith(`/${stem}`));
+    await Promise.all(names.map(async (name) => {
+      const [manifest, weights] = await Promise.all([
+        fetch(`policies/comparison/${name}.json`).then((r) => (r.ok ? r.text() : Promise.reject(new Error(`HTTP ${r.status}`)))),
+        fetch(`policies/comparison/${name}.safetensors`).then((r) => (r.ok ? r.arrayBuffer() : Promise.reject(new Error(`HTTP ${r.status}`)))),
+      ]);
+      await sim.load_policy(manifest, new Uint8Array(weights), `policies/comparison/${name}`);
+    }));
+    othersState.set(stem, names.length ? 'loaded' : 'none');
+    scheduleRun();
+  } catch (e) {
+    othersState.set(stem, 'none');
+    renderNote();
+  } finally { done(); }
+}
+
 // A day other than the paper's comes from its region-month of the calendar, fetched once
 // (`calendar/<REGION>/<YYYY-MM>.csv`, a month at a time); the run after it shows the day.
 async function ensureMonth(region, date) {
@@ -367,6 +396,11 @@ function renderNote() {
   if (state === 'loading') notes.push('Loading the SAC policy…');
   if (last?.sac_policy) notes.push(`SAC acts with the policy ${last.sac_policy}.`);
   if (last?.sac_outside_training) notes.push('Its training used the default battery, a 0.1 envelope and its own noise (and, for the paper\'s policies, 13 June 2023 only): with these settings it acts outside its training.');
+  if ($('others-on').checked) {
+    const shown = last?.solvers.some((s) => ['ddpg', 'td3', 'ppo', 'a2c'].includes(s.solver));
+    if (othersState.get(stem) === 'none') notes.push(`The algorithm comparison has no policies for ${$('region').value} / ${$('dist').value} (it trained on uniform noise).`);
+    else if (!shown && othersState.get(stem) === 'loaded') notes.push('DDPG, TD3, PPO and A2C were trained on 13 June 2023 with its AEMO tariff and the default battery only: they are shown in that setting.');
+  }
   $('note').textContent = notes.join(' ');
 }
 
@@ -394,6 +428,7 @@ function run() {
 async function runOnce() {
   ensurePolicy($('region').value, $('dist').value);
   ensureAdam($('region').value, $('dist').value);
+  if ($('others-on').checked) ensureOthers($('region').value, $('dist').value);
   if (!ensureMonthSync()) return false;
   let options;
   // Say so when a run takes long enough to notice (a slow device, a long day).
@@ -529,6 +564,7 @@ function writeUrl() {
   for (const [key, id] of Object.entries(FIELDS)) p.set(key, $(id).value);
   if (state.tariffEdits.size) p.set('tariff', [...state.tariffEdits].map(([t, v]) => `${t}:${v}`).join(','));
   if ($('user-on').checked) p.set('user', (state.user ?? []).join(','));
+  if ($('others-on').checked) p.set('others', '1');
   history.replaceState(null, '', `#${p}`);
 }
 
@@ -540,6 +576,7 @@ function applySettings(p) {
     if (Number.isInteger(t) && t >= 0 && t < INTERVALS && Number.isFinite(v)) state.tariffEdits.set(t, v);
   }
   $('user-on').checked = p.has('user');
+  $('others-on').checked = p.has('others');
   const user = (p.get('user') ?? '').split(',').filter((s) => s !== '').map(Number);
   state.user = user.length === INTERVALS && user.every(Number.isFinite) ? user : null;
 }

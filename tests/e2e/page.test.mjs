@@ -243,3 +243,47 @@ test('the paper\'s policy acts in the paper\'s setting, the calendar policy on a
   await page.waitForFunction(() => document.getElementById('note').textContent.includes('policy ALL_mixed'));
   assert.ok('sac' in await kpi());
 });
+
+test('the other algorithms answer beside SAC in the paper\'s setting, as the native CLI scores them', async () => {
+  const choose = async (id, value) => {
+    const n = await runs();
+    await page.selectOption(id, value);
+    await settle(n);
+  };
+  await choose('#region', 'NSW');
+  await choose('#dist', 'uniform');
+  let n = await runs();
+  await page.fill('#date', '2023-06-13');
+  await page.press('#date', 'Tab');
+  await settle(n);
+  await choose('#preset', 'aemo');
+  n = await runs();
+  await page.fill('#seed', '1000000');
+  await page.press('#seed', 'Tab');
+  await settle(n);
+  n = await runs();
+  await page.check('#others-on');
+  await settle(n);
+  await page.waitForFunction(() => ['ddpg', 'td3', 'ppo', 'a2c'].every((s) => document.querySelector(`#kpi tbody tr[data-solver="${s}"]`)));
+  assert.match(await href(), /others=1/);
+  const shown = await kpi();
+  // TD3 (a deterministic actor) and PPO (a clipped Gaussian mean) through the CLI, which
+  // loads each folder's policy for the pair and names its row by the manifest's algorithm.
+  for (const algo of ['td3', 'ppo']) {
+    const native = nativeFigures(['--region', 'NSW', '--dist', 'uniform', '--seed-base', '1000000', '--days', '1',
+      '--policies', `policies/comparison/${algo}/seed1`]);
+    const close = (a, b) => Math.abs(a - b) <= 1e-9 * Math.max(1, Math.abs(b));
+    assert.ok(close(shown[algo].cost, native[algo].cost), `${algo} cost: page ${shown[algo].cost} vs native ${native[algo].cost}`);
+    assert.ok(close(shown[algo].gap_pct, native[algo].gap_pct), `${algo} gap`);
+  }
+  // Off the paper's day they are not shown (they were trained on it only), and the note says why.
+  n = await runs();
+  await page.fill('#date', '2024-02-13');
+  await page.press('#date', 'Tab');
+  await settle(n);
+  await page.waitForFunction(() => document.getElementById('note').textContent.includes('shown in that setting'));
+  assert.ok(!('td3' in await kpi()));
+  n = await runs();
+  await page.uncheck('#others-on');
+  await settle(n);
+});

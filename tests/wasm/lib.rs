@@ -39,7 +39,11 @@ pub fn golden_json((region, distribution, seed, date): Case) -> String {
         system: Default::default(),
         tariff: None,
         user_battery_kw: None,
+        other_algorithms: false,
     };
+    // The paper's NSW case scores the other four algorithms' policies too, so every
+    // algorithm's actor (PPO's and A2C's clipped mean included) is checked on both sides.
+    options.other_algorithms = region == "NSW" && date.is_none();
     // One case also scores a user schedule, so that path is checked on both sides.
     if region == "SA" && date.is_none() {
         options.user_battery_kw = Some(
@@ -62,7 +66,9 @@ pub fn golden_json((region, distribution, seed, date): Case) -> String {
 
 /// The shipped NSW/uniform SAC policy of the paper's day, and the calendar policy with its
 /// 49-number forecast observation: the golden NSW run has the first's actions, every other
-/// case the second's (`policy::policy_names_for`), so both networks are checked in wasm.
+/// case the second's (`policy::policy_names_for`), so both networks are checked in wasm. And
+/// the comparison's NSW/uniform DDPG, TD3, PPO and A2C policies (seed 1), which only the NSW
+/// case asks for.
 pub fn shipped_policy() -> Policies {
     let mut policies = Policies::default();
     policies
@@ -79,6 +85,33 @@ pub fn shipped_policy() -> Policies {
             "policies/ALL_mixed",
         )
         .expect("shipped calendar policy loads");
+    for (algorithm, manifest, weights) in [
+        (
+            "ddpg",
+            include_str!("../../policies/comparison/ddpg/seed1/NSW_uniform.json"),
+            &include_bytes!("../../policies/comparison/ddpg/seed1/NSW_uniform.safetensors")[..],
+        ),
+        (
+            "td3",
+            include_str!("../../policies/comparison/td3/seed1/NSW_uniform.json"),
+            &include_bytes!("../../policies/comparison/td3/seed1/NSW_uniform.safetensors")[..],
+        ),
+        (
+            "ppo",
+            include_str!("../../policies/comparison/ppo/seed1/NSW_uniform.json"),
+            &include_bytes!("../../policies/comparison/ppo/seed1/NSW_uniform.safetensors")[..],
+        ),
+        (
+            "a2c",
+            include_str!("../../policies/comparison/a2c/seed1/NSW_uniform.json"),
+            &include_bytes!("../../policies/comparison/a2c/seed1/NSW_uniform.safetensors")[..],
+        ),
+    ] {
+        let file = format!("policies/comparison/{algorithm}/seed1/NSW_uniform");
+        policies
+            .load(manifest, weights, &file)
+            .expect("the comparison's policy loads");
+    }
     policies
         .load_month("SA", "2024-03", SA_2024_03, "data/calendar/SA/2024-03.csv")
         .expect("shipped calendar month loads");

@@ -42,6 +42,7 @@ fn bad_settings_come_back_as_errors() {
         system: Default::default(),
         tariff: None,
         user_battery_kw: None,
+        other_algorithms: false,
     };
     options.system.capacity_kwh = 0.0;
     let err = simulate(&options, &Default::default(), &|| 0.0)

@@ -8,7 +8,7 @@ use bess_core::calendar::{self, Calendar, Split};
 use bess_core::config::{FieldLimit, SYSTEM_LIMITS};
 use bess_core::evaluation::{Evaluation, ScoredDay, SolverDay};
 use bess_core::metrics::DayMetrics;
-use bess_core::policy::{LearnedPolicy, PolicySetting};
+use bess_core::policy::{Algorithm, LearnedPolicy, PolicySetting};
 use bess_core::safety::Correction;
 use bess_core::scenario::ScenarioError;
 use bess_core::schedules::AdamScheduleFile;
@@ -58,6 +58,10 @@ pub struct RunOptions {
     /// The user's own battery set points (kW, discharge > 0), scored like every solver.
     #[serde(default)]
     pub user_battery_kw: Option<Vec<f64>>,
+    /// Score the other algorithms' policies too (DDPG, TD3, PPO, A2C: `trainer sweep`'s), in
+    /// the paper's setting where they were trained, each loaded for the run's pair.
+    #[serde(default)]
+    pub other_algorithms: bool,
 }
 
 fn default_envelope() -> f64 {
@@ -162,7 +166,8 @@ pub struct Policies {
     calendar: Calendar,
     /// The user's own day (the CLI's day CSV), and the name it came under.
     uploaded: Option<(String, Day)>,
-    /// By name (`<REGION>_<distribution>`, `policy::policy_names_for`).
+    /// By name (`<REGION>_<distribution>`, `policy::policy_names_for`); another algorithm's
+    /// under `<algorithm>/<REGION>_<distribution>`, so it never acts as SAC.
     loaded: Vec<(String, LearnedPolicy)>,
     adam: Vec<(String, Distribution, AdamScheduleFile<serde_json::Value>)>,
 }
@@ -185,11 +190,15 @@ impl Policies {
         if manifest.distribution != bess_core::policy::MIXED_NOISE {
             pair_distribution(&manifest.distribution, file)?;
         }
-        let name = format!(
+        let pair = format!(
             "{}_{}",
             manifest.region.to_ascii_uppercase(),
             manifest.distribution
         );
+        let name = match manifest.algorithm {
+            Algorithm::Sac => pair,
+            other => format!("{}/{pair}", other.name()),
+        };
         self.loaded.retain(|(n, _)| *n != name);
         self.loaded.push((name, policy));
         Ok(())
@@ -252,6 +261,27 @@ impl Policies {
             .iter()
             .find_map(|name| self.loaded.iter().find(|(n, _)| n == name))
             .map(|(n, p)| (n.as_str(), p))
+    }
+
+    /// The other algorithms' policies for exactly the run's pair, in the paper's setting only
+    /// (they were trained on its day), in `Algorithm::ALL`'s order.
+    fn other_algorithms(&self, options: &RunOptions) -> Vec<&LearnedPolicy> {
+        if !options.other_algorithms || !options.is_shipped_setting() {
+            return Vec::new();
+        }
+        let pair = format!(
+            "{}_{}",
+            options.region.to_ascii_uppercase(),
+            options.distribution.name()
+        );
+        Algorithm::ALL
+            .into_iter()
+            .filter(|a| *a != Algorithm::Sac)
+            .filter_map(|a| {
+                let name = format!("{}/{pair}", a.name());
+                self.loaded.iter().find(|(n, _)| *n == name).map(|(_, p)| p)
+            })
+            .collect()
     }
 
     /// The shipped Adam schedule for exactly the day `options` describes, if there is one.
@@ -434,6 +464,13 @@ pub fn simulate(
             policy.net.clone(),
             policy.env.clone(),
             policy.algorithm,
+        )));
+    }
+    for other in policies.other_algorithms(options) {
+        evaluation.push(Box::new(LearnedPolicy::new(
+            other.net.clone(),
+            other.env.clone(),
+            other.algorithm,
         )));
     }
     if let Some(adam) = policies.adam_schedule(options) {
