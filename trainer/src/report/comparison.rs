@@ -228,10 +228,10 @@ fn learning_plots(
         index.iter().map(|r| r.piece.region.as_str()).collect();
     let _ = writeln!(
         md,
-        "\nLearning curves (validation gap, mean of the three seeds; the time axis is each run's own clock):\n"
+        "\nLearning curves, the mean of the three seeds: the validation gap against environment steps and against each run's own clock, and the training episodes' return (the savings reward: what the battery saved against grid only, less the penalties, scaled):\n"
     );
     for region in regions {
-        let (mut by_step, mut by_time) = (Vec::new(), Vec::new());
+        let (mut by_step, mut by_time, mut returns) = (Vec::new(), Vec::new(), Vec::new());
         for a in Algorithm::ALL {
             let mut curves = Vec::new();
             for entry in index
@@ -261,6 +261,11 @@ fn learning_plots(
                     )
                 })
                 .collect();
+            let episode: Vec<(f64, f64)> = (0..points)
+                .map(|k| (avg(&|p| p.step as f64, k), avg(&|p| p.episodic_return, k)))
+                .filter(|(_, r)| r.is_finite())
+                .collect();
+            returns.push((a.label().to_string(), episode));
             by_step.push((a.label().to_string(), step));
             by_time.push((a.label().to_string(), time));
         }
@@ -278,9 +283,18 @@ fn learning_plots(
             "seconds",
             "gap %",
         )?;
+        plots::plot_lines(
+            &plot_dir.join(format!("algorithms_return_{region}.svg")),
+            &format!(
+                "{region}: training episodes' return (savings reward) against environment steps"
+            ),
+            &returns,
+            "environment steps",
+            "return",
+        )?;
         let _ = writeln!(
             md,
-            "- {region}: [against steps](plots/algorithms_steps_{region}.svg), [against wall time](plots/algorithms_time_{region}.svg)"
+            "- {region}: gap [against steps](plots/algorithms_steps_{region}.svg), [against wall time](plots/algorithms_time_{region}.svg); [training episodes' return](plots/algorithms_return_{region}.svg)"
         );
     }
     md.push('\n');
