@@ -283,14 +283,7 @@ fn algorithms(args: &BenchArgs, profile: &Day) -> Result<()> {
     use bess_core::policy::Algorithm;
     let env_config = EnvConfig::default();
     let (obs, act) = (env_config.obs_len(), env_config.action_mode.action_len());
-    let noise = NoiseModel::new(Distribution::Uniform, 0.1)?;
-    let make_env = || {
-        Ok(Environment::new(
-            env_config.clone(),
-            profile.clone(),
-            noise,
-        )?)
-    };
+    let make_env = uniform_noise_env(&env_config, profile)?;
     for algorithm in Algorithm::ALL {
         let (config, flop, batch) = match AgentConfig::defaults(algorithm) {
             AgentConfig::Sac(c) => {
@@ -354,20 +347,28 @@ fn algorithms(args: &BenchArgs, profile: &Day) -> Result<()> {
     Ok(())
 }
 
+/// Fresh environments on `profile` with uniform noise (the training loops' `make_env`).
+fn uniform_noise_env<'a>(
+    env_config: &'a EnvConfig,
+    profile: &'a Day,
+) -> Result<impl Fn() -> Result<Environment> + 'a> {
+    let noise = NoiseModel::new(Distribution::Uniform, 0.1)?;
+    Ok(move || {
+        Ok(Environment::new(
+            env_config.clone(),
+            profile.clone(),
+            noise,
+        )?)
+    })
+}
+
 /// `train-sac`'s loop alone (no validation days) for `--sac-steps` steps: env steps per second.
 fn sac_steps_per_second(args: &BenchArgs, profile: &Day, env_config: &EnvConfig) -> Result<f64> {
     let sac = SacConfig {
         total_timesteps: args.sac_steps,
         ..SacConfig::default()
     };
-    let noise = NoiseModel::new(Distribution::Uniform, 0.1)?;
-    let make_env = || {
-        Ok(Environment::new(
-            env_config.clone(),
-            profile.clone(),
-            noise,
-        )?)
-    };
+    let make_env = uniform_noise_env(env_config, profile)?;
     let start = Instant::now();
     let mut agent = sac::Sac::new(sac, env_config.clone())?;
     let seed = agent.config.seed;

@@ -311,6 +311,14 @@ pub fn standard_normal(rng: &mut ChaCha8Rng, rows: usize, cols: usize) -> Result
     Ok(Tensor::from_vec(values, (rows, cols), &Device::Cpu)?)
 }
 
+/// `rows` actions drawn uniformly from [-1, 1]^cols, row by row: the off-policy agents'
+/// warm-up before learning starts.
+pub fn uniform_actions(rng: &mut ChaCha8Rng, rows: usize, cols: usize) -> Vec<Vec<f64>> {
+    (0..rows)
+        .map(|_| (0..cols).map(|_| rng.random_range(-1.0..=1.0)).collect())
+        .collect()
+}
+
 /// Observations (f64, one row each) as an f32 batch.
 pub fn batch(rows: &[Vec<f64>], width: usize) -> Result<Tensor> {
     let flat: Vec<f32> = rows.iter().flatten().map(|&x| x as f32).collect();

@@ -14,7 +14,7 @@ use bess_core::env::EnvConfig;
 use bess_core::policy::{ACTOR_HIDDEN_LAYERS, ACTOR_LOG_STD_LAYER, ACTOR_MEAN_LAYER, Algorithm};
 use candle_core::{Device, Tensor, Var};
 use candle_nn::Optimizer;
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
@@ -331,10 +331,11 @@ impl Agent for Sac {
     /// Uniform random actions until learning starts, then the stochastic policy.
     fn explore(&mut self, obs: &[Vec<f64>], step: u64) -> Result<Vec<Vec<f64>>> {
         if step < self.config.learning_starts {
-            let action = (0..self.action_len)
-                .map(|_| self.rng.random_range(-1.0..=1.0))
-                .collect();
-            return Ok(vec![action]);
+            return Ok(nn::uniform_actions(
+                &mut self.rng,
+                obs.len(),
+                self.action_len,
+            ));
         }
         let eps = self.normal(obs.len())?;
         let obs = nn::batch(obs, self.env_config.obs_len())?;

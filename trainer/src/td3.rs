@@ -14,7 +14,7 @@ use bess_core::env::EnvConfig;
 use bess_core::policy::{ACTOR_HIDDEN_LAYERS, ACTOR_MEAN_LAYER, Algorithm};
 use candle_core::{Tensor, Var};
 use candle_nn::Optimizer;
-use rand::{RngExt, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
@@ -333,11 +333,11 @@ impl Agent for Td3 {
     /// Uniform random actions until learning starts, then `clip(mu(s) + N(0, sigma))`.
     fn explore(&mut self, obs: &[Vec<f64>], step: u64) -> Result<Vec<Vec<f64>>> {
         if step < self.config.learning_starts {
-            let n = self.action_len;
-            return Ok(obs
-                .iter()
-                .map(|_| (0..n).map(|_| self.rng.random_range(-1.0..=1.0)).collect())
-                .collect());
+            return Ok(nn::uniform_actions(
+                &mut self.rng,
+                obs.len(),
+                self.action_len,
+            ));
         }
         let eps = nn::standard_normal(&mut self.rng, obs.len(), self.action_len)?;
         let mu = self

@@ -224,6 +224,19 @@ pub struct TrainRequest<'a> {
 /// The end-target share a checkpoint needs on the validation days to be selectable.
 pub const SELECTABLE_END_TARGET_SHARE: f64 = 0.95;
 
+/// How the shipped checkpoint is chosen, as the manifest says it.
+fn selection_rule(request: &TrainRequest<'_>) -> &'static str {
+    match (request.select_best_checkpoint, request.select_on_pooled_gap) {
+        (true, false) => {
+            "the checkpoint with the lowest mean validation gap among those meeting the end target on at least 95 % of validation days (the last one if none does)"
+        }
+        (true, true) => {
+            "the checkpoint with the lowest pooled validation gap (total cost over the optimum's) among those meeting the end target on at least 95 % of validation days (the last one if none does)"
+        }
+        (false, _) => "the last checkpoint",
+    }
+}
+
 pub fn train(
     request: TrainRequest<'_>,
     on_progress: &mut dyn FnMut(u64, &CurvePoint),
@@ -284,18 +297,13 @@ pub fn train(
         network: agent.network_shape(),
         observation: observation_names(&request.env),
         training: TrainingRecord {
-            command: request.command,
+            command: request.command.clone(),
             git_commit: git_commit(),
             sac,
             settings,
             seed: request.agent.seed(),
             selected_step,
-            selection: match (request.select_best_checkpoint, request.select_on_pooled_gap) {
-                (true, false) => "the checkpoint with the lowest mean validation gap among those meeting the end target on at least 95 % of validation days (the last one if none does)",
-                (true, true) => "the checkpoint with the lowest pooled validation gap (total cost over the optimum's) among those meeting the end target on at least 95 % of validation days (the last one if none does)",
-                (false, _) => "the last checkpoint",
-            }
-            .into(),
+            selection: selection_rule(&request).into(),
             steps_per_second: last.step as f64 / wall_time_s,
             threads: candle_core::utils::get_num_threads(),
             trainer_version: env!("CARGO_PKG_VERSION").into(),
