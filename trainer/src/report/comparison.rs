@@ -216,8 +216,49 @@ fn region_table(md: &mut String, rows: &[ComparisonRow], algorithms: &[Algorithm
     }
 }
 
-/// Per region: the validation gap of each algorithm (mean over seeds) against environment
-/// steps and against wall time.
+/// One algorithm's curves (its seeds) at point `k`: the mean, best and worst of `f`.
+fn across_seeds(
+    curves: &[Vec<crate::agent::CurvePoint>],
+    k: usize,
+    f: &dyn Fn(&crate::agent::CurvePoint) -> f64,
+) -> (f64, f64, f64) {
+    let values: Vec<f64> = curves.iter().filter_map(|c| c.get(k)).map(f).collect();
+    let (lo, hi) = spread(values.iter().copied());
+    (mean(values.into_iter()), lo, hi)
+}
+
+/// A plot's curves and, under each, the seeds' range.
+#[derive(Default)]
+struct Panel {
+    curves: Vec<(String, Vec<(f64, f64)>)>,
+    bands: Vec<plots::Band>,
+}
+
+impl Panel {
+    /// Add `label`'s mean curve of `y` against `x`, over the seeds' range of `y`.
+    fn add(
+        &mut self,
+        label: &str,
+        curves: &[Vec<crate::agent::CurvePoint>],
+        x: &dyn Fn(&crate::agent::CurvePoint) -> f64,
+        y: &dyn Fn(&crate::agent::CurvePoint) -> f64,
+    ) {
+        let (mut line, mut band) = (Vec::new(), Vec::new());
+        for k in 0..curves[0].len() {
+            let (xm, ..) = across_seeds(curves, k, x);
+            let (ym, lo, hi) = across_seeds(curves, k, y);
+            if ym.is_finite() {
+                line.push((xm, ym));
+                band.push((xm, lo, hi));
+            }
+        }
+        self.curves.push((label.to_string(), line));
+        self.bands.push(band);
+    }
+}
+
+/// Per region: each algorithm's validation gap against environment steps and against wall
+/// time, and its training episodes' return: the mean of its seeds over their range.
 fn learning_plots(
     md: &mut String,
     index: &[sweep::IndexRow],
@@ -228,10 +269,11 @@ fn learning_plots(
         index.iter().map(|r| r.piece.region.as_str()).collect();
     let _ = writeln!(
         md,
-        "\nLearning curves, the mean of the three seeds: the validation gap against environment steps and against each run's own clock, and the training episodes' return (the savings reward: what the battery saved against grid only, less the penalties, scaled):\n"
+        "\nLearning curves, the mean of the three seeds over the shaded range of their best and worst: the validation gap against environment steps and against each run's own clock, and the training episodes' return (the savings reward: what the battery saved against grid only, less the penalties, scaled):\n"
     );
     for region in regions {
-        let (mut by_step, mut by_time, mut returns) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut by_step, mut by_time, mut returns) =
+            (Panel::default(), Panel::default(), Panel::default());
         for a in Algorithm::ALL {
             let mut curves = Vec::new();
             for entry in index
@@ -246,48 +288,40 @@ fn learning_plots(
             if curves.is_empty() {
                 continue;
             }
-            let points = curves[0].len();
-            let avg = |f: &dyn Fn(&crate::agent::CurvePoint) -> f64, k: usize| {
-                mean(curves.iter().filter_map(|c| c.get(k)).map(f))
-            };
-            let step: Vec<(f64, f64)> = (0..points)
-                .map(|k| (avg(&|p| p.step as f64, k), avg(&|p| p.eval_gap_pct, k)))
-                .collect();
-            let time: Vec<(f64, f64)> = (0..points)
-                .map(|k| {
-                    (
-                        avg(&|p| p.step as f64 / p.steps_per_second, k),
-                        avg(&|p| p.eval_gap_pct, k),
-                    )
-                })
-                .collect();
-            let episode: Vec<(f64, f64)> = (0..points)
-                .map(|k| (avg(&|p| p.step as f64, k), avg(&|p| p.episodic_return, k)))
-                .filter(|(_, r)| r.is_finite())
-                .collect();
-            returns.push((a.label().to_string(), episode));
-            by_step.push((a.label().to_string(), step));
-            by_time.push((a.label().to_string(), time));
+            let steps = |p: &crate::agent::CurvePoint| p.step as f64;
+            let seconds = |p: &crate::agent::CurvePoint| p.step as f64 / p.steps_per_second;
+            let gap = |p: &crate::agent::CurvePoint| p.eval_gap_pct;
+            by_step.add(a.label(), &curves, &steps, &gap);
+            by_time.add(a.label(), &curves, &seconds, &gap);
+            returns.add(a.label(), &curves, &steps, &|p| p.episodic_return);
         }
-        plots::plot_lines(
-            &plot_dir.join(format!("algorithms_steps_{region}.svg")),
-            &format!("{region}: validation gap (%) against environment steps"),
+        let plot = |name: &str, title: &str, panel: &Panel, x: &str, y: &str| {
+            plots::plot_bands(
+                &plot_dir.join(format!("algorithms_{name}_{region}.svg")),
+                &format!("{region}: {title}"),
+                &panel.curves,
+                &panel.bands,
+                x,
+                y,
+            )
+        };
+        plot(
+            "steps",
+            "validation gap (%) against environment steps",
             &by_step,
             "environment steps",
             "gap %",
         )?;
-        plots::plot_lines(
-            &plot_dir.join(format!("algorithms_time_{region}.svg")),
-            &format!("{region}: validation gap (%) against wall time"),
+        plot(
+            "time",
+            "validation gap (%) against wall time",
             &by_time,
             "seconds",
             "gap %",
         )?;
-        plots::plot_lines(
-            &plot_dir.join(format!("algorithms_return_{region}.svg")),
-            &format!(
-                "{region}: training episodes' return (savings reward) against environment steps"
-            ),
+        plot(
+            "return",
+            "training episodes' return against environment steps",
             &returns,
             "environment steps",
             "return",

@@ -117,17 +117,34 @@ pub fn plot_lines(
     x_label: &str,
     y_label: &str,
 ) -> Result<()> {
+    plot_bands(path, title, curves, &[], x_label, y_label)
+}
+
+/// `x, lo, hi`: a shaded range around a curve (the seeds' best and worst).
+pub type Band = Vec<(f64, f64, f64)>;
+
+/// As `plot_lines`, each curve `k` over the shaded range `bands[k]` in its colour, when given.
+pub fn plot_bands(
+    path: &Path,
+    title: &str,
+    curves: &[(String, Vec<(f64, f64)>)],
+    bands: &[Band],
+    x_label: &str,
+    y_label: &str,
+) -> Result<()> {
     let root = SVGBackend::new(path, (900, 420)).into_drawing_area();
     root.fill(&WHITE)?;
-    let x_max = curves
+    let points = curves.iter().flat_map(|(_, c)| c.iter().copied());
+    let band_points = bands
         .iter()
-        .flat_map(|(_, c)| c.iter().map(|p| p.0))
-        .fold(1.0, f64::max);
-    let (y_lo, y_hi) = curves
+        .flatten()
+        .flat_map(|&(x, lo, hi)| [(x, lo), (x, hi)]);
+    let all: Vec<(f64, f64)> = points.chain(band_points).collect();
+    let x_max = all.iter().map(|p| p.0).fold(1.0, f64::max);
+    let (y_lo, y_hi) = all
         .iter()
-        .flat_map(|(_, c)| c.iter().map(|p| p.1))
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| {
-            (a.min(y), b.max(y))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), p| {
+            (a.min(p.1), b.max(p.1))
         });
     let pad = (y_hi - y_lo).abs().max(1e-6) * 0.05;
     let mut chart = ChartBuilder::on(&root)
@@ -141,6 +158,15 @@ pub fn plot_lines(
         .x_desc(x_label)
         .y_desc(y_label)
         .draw()?;
+    for (k, band) in bands.iter().enumerate() {
+        let outline: Vec<(f64, f64)> = band
+            .iter()
+            .map(|&(x, _, hi)| (x, hi))
+            .chain(band.iter().rev().map(|&(x, lo, _)| (x, lo)))
+            .collect();
+        let fill = COLORS[k % COLORS.len()].mix(0.15).filled();
+        chart.draw_series(std::iter::once(Polygon::new(outline, fill)))?;
+    }
     draw_lines(&mut chart, curves)?;
     root.present()?;
     Ok(())
