@@ -2,10 +2,12 @@
 //!
 //! candle-nn's `AdamW::step` is fifteen tensor ops and three copies per variable, each
 //! allocating a fresh tensor, and SAC updates 21 small variables every step: doing it in place
-//! takes 15 % off a step's time (`perf record`, BENCHMARKS.md). [`Adam`] does the same arithmetic, in the
-//! same order and rounding, as three passes that write into the moments and the variable: its
-//! steps are bit-identical to `AdamW`'s (the test below checks it), so trained weights do not
-//! change. [`polyak_update`] does the same for the target critics' `tau θ + (1 − tau) θ_targ`.
+//! takes 15 % off a step's time (`perf record`, BENCHMARKS.md). [`Adam`] does the same
+//! arithmetic, in the same order and rounding, as three passes that write into the moments and
+//! the variable: its steps are bit-identical to `AdamW`'s (the test below checks it), so trained
+//! weights do not change; a moment that decays into the subnormal range is stored as 0 (see
+//! `Moment`). [`polyak_update`] does the same for the target critics'
+//! `tau θ + (1 − tau) θ_targ`.
 
 use crate::kernels::{contiguous_f32, contiguous_f32_mut};
 use candle_core::backprop::GradStore;
@@ -176,7 +178,17 @@ fn same_len(op: &str, a: usize, b: usize) -> Result<()> {
 // Every `x * c + 0.0` below is candle's `Tensor * f64` (an affine op with add 0), kept so the
 // rounding, and the sign of a zero, is the same as `AdamW`'s.
 
-/// `m ← beta m + (1 − beta) g`, or the same of `g²` for the second moment.
+/// `m ← beta m + (1 − beta) g`, or the same of `g²` for the second moment, with a moment below
+/// f32's smallest normal number stored as 0.
+///
+/// Why the flush: the moments of a weight whose gradient is (nearly) always zero, such as one
+/// feeding a ReLU unit that never fires, decay geometrically through the subnormal range, and
+/// x86 takes a microcode assist of about a hundred cycles on every operation with a subnormal
+/// operand. Before the flush Adam's update pass was 11 % of a SAC step and after it 1 %
+/// (`perf record`, BENCHMARKS.md). The weights do not change: a moment under 1.2e-38 moves its
+/// weight by at most `lr × 1.2e-38 / eps`, about 1e-33, far below half an ulp of any weight
+/// not itself that small, and `sqrt(v̂) + eps` is `eps` to the last bit for any `v` that small.
+/// Trained policies came out byte-identical with and without it (BENCHMARKS.md).
 struct Moment {
     beta: f64,
     square: bool,
@@ -194,10 +206,16 @@ impl InplaceOp2 for Moment {
         let (beta, rest) = (self.beta as f32, (1.0 - self.beta) as f32);
         for (m, &g) in m.iter_mut().zip(g) {
             let g = if self.square { g * g } else { g };
-            *m = (*m * beta + 0.0) + (g * rest + 0.0);
+            let next = (*m * beta + 0.0) + (g * rest + 0.0);
+            *m = flush_subnormal(next);
         }
         Ok(())
     }
+}
+
+/// `x`, or 0 where `x` is subnormal (see `Moment`).
+fn flush_subnormal(x: f32) -> f32 {
+    if x.abs() < f32::MIN_POSITIVE { 0.0 } else { x }
 }
 
 /// `θ ← θ (1 − lr λ) − lr m̂ / (√v̂ + eps)` with the bias-corrected moments.
@@ -321,6 +339,37 @@ mod tests {
             // The test would pass on no-ops if nothing moved.
             assert_ne!(bits(&w2), bits(&var(0.0, (7, 5))));
         }
+        Ok(())
+    }
+
+    #[test]
+    fn moments_that_decay_into_the_subnormal_range_are_stored_as_zero() -> Result<()> {
+        // One gradient of 1e-30, then zeros: m starts at 1e-31, decays by 0.9 a step and passes
+        // f32's smallest normal number (1.18e-38) after about 150 steps; without the flush it
+        // would stay subnormal for about 150 more.
+        let m = Tensor::zeros((1, 2), candle_core::DType::F32, &Device::Cpu)?;
+        let moment = Moment {
+            beta: 0.9,
+            square: false,
+        };
+        let first = Tensor::new(&[[1e-30f32, 1.0]], &Device::Cpu)?;
+        m.inplace_op2(&first, &moment)?;
+        let zero = Tensor::zeros((1, 2), candle_core::DType::F32, &Device::Cpu)?;
+        for _ in 0..200 {
+            m.inplace_op2(&zero, &moment)?;
+            let values: Vec<f32> = m.flatten_all()?.to_vec1()?;
+            assert!(
+                values.iter().all(|v| *v == 0.0 || v.is_normal()),
+                "{values:?}"
+            );
+        }
+        let values: Vec<f32> = m.flatten_all()?.to_vec1()?;
+        assert_eq!(values[0], 0.0);
+        // A normal moment is untouched: 0.1 × 0.9^200, about 7e-11.
+        assert!((values[1] / (0.1 * 0.9f32.powi(200)) - 1.0).abs() < 1e-3);
+        assert_eq!(flush_subnormal(f32::MIN_POSITIVE), f32::MIN_POSITIVE);
+        assert_eq!(flush_subnormal(-f32::MIN_POSITIVE / 2.0), 0.0);
+        assert_eq!(flush_subnormal(-3.0), -3.0);
         Ok(())
     }
 
