@@ -11,7 +11,7 @@
 
 use crate::training;
 use anyhow::{Context, Result, bail};
-use bess_core::policy::{Algorithm, PolicyManifest};
+use bess_core::policy::{Algorithm, LearnedPolicy, PolicyManifest};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -118,6 +118,31 @@ pub struct IndexRow {
     pub training_steps: u64,
     pub wall_time_s: f64,
     pub steps_per_second: f64,
+}
+
+impl IndexRow {
+    /// Its files' common stem under the sweep's folder `dir`: `<stem>.json`, `.safetensors`,
+    /// `.curve.csv`.
+    pub fn stem(&self, dir: &Path) -> PathBuf {
+        dir.join(&self.path).join(self.piece.stem())
+    }
+
+    /// Its policy, ready to act, and its manifest.
+    pub fn load_policy(&self, dir: &Path) -> Result<(LearnedPolicy, PolicyManifest)> {
+        let file = self.stem(dir).display().to_string();
+        let manifest = std::fs::read_to_string(format!("{file}.json"))
+            .with_context(|| format!("cannot read {file}.json"))?;
+        let weights = std::fs::read(format!("{file}.safetensors"))
+            .with_context(|| format!("cannot read {file}.safetensors"))?;
+        Ok(LearnedPolicy::load(&manifest, &weights, &file)?)
+    }
+
+    /// Its learning curve.
+    pub fn curve(&self, dir: &Path) -> Result<Vec<crate::agent::CurvePoint>> {
+        let mut path = self.stem(dir).into_os_string();
+        path.push(".curve.csv");
+        training::read_curve(Path::new(&path))
+    }
 }
 
 /// Check that every piece of `plan` is in `out` (its three files, its manifest naming the same

@@ -42,8 +42,32 @@ pub struct CalendarRegion {
     battery_worth: BTreeMap<String, (usize, f64)>,
 }
 
+impl CalendarRegion {
+    pub fn name(&self) -> &str {
+        &self.region
+    }
+
+    /// `solver`'s mean gap over all test days (uniform noise), NaN when it did not run.
+    pub fn test_gap(&self, solver: Solver) -> f64 {
+        gap(&self.test_days, solver)
+    }
+
+    /// `solver`'s pooled gap over all test days (uniform noise).
+    pub fn test_pooled_gap(&self, solver: Solver) -> f64 {
+        pooled_gap(&self.test_days, solver)
+    }
+
+    /// `YYYY-MM` -> `solver`'s mean gap in that test month (uniform noise).
+    pub fn monthly_gaps(&self, solver: Solver) -> BTreeMap<String, f64> {
+        self.test_months
+            .iter()
+            .map(|(month, report)| (month.clone(), gap(report, solver)))
+            .collect()
+    }
+}
+
 /// The region's test days that the data folder holds.
-fn test_days(data: &Path, region: &str) -> Vec<(Date, Day)> {
+pub(super) fn test_days(data: &Path, region: &str) -> Vec<(Date, Day)> {
     let days = profiles::Days::new(data);
     Split::Test
         .days()

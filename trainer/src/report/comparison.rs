@@ -5,11 +5,11 @@
 
 use super::plots;
 use crate::evaluation::{EVALUATION_SEED_BASE, PairReport, clock};
-use crate::{profiles, sweep, training};
-use anyhow::{Context, Result};
+use crate::{profiles, sweep};
+use anyhow::Result;
 use bess_core::evaluation::score_against;
 use bess_core::metrics::DayMetrics;
-use bess_core::policy::{Algorithm, LearnedPolicy};
+use bess_core::policy::Algorithm;
 use bess_core::{Distribution, Evaluation, NoiseModel, Scenario, Solver, SystemConfig};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -69,13 +69,7 @@ pub fn comparison_rows(
             .and_then(|r| r.get(Solver::PriceRule))
             .map_or(f64::NAN, |s| s.summary.mean.gap_pct);
         for entry in index.iter().filter(|r| r.piece.region == *region) {
-            let stem = dir.join(&entry.path).join(entry.piece.stem());
-            let file = stem.display().to_string();
-            let manifest = std::fs::read_to_string(format!("{file}.json"))
-                .with_context(|| format!("cannot read {file}.json"))?;
-            let weights = std::fs::read(format!("{file}.safetensors"))
-                .with_context(|| format!("cannot read {file}.safetensors"))?;
-            let (mut policy, _) = LearnedPolicy::load(&manifest, &weights, &file)?;
+            let (mut policy, _) = entry.load_policy(&dir)?;
             let metrics: Vec<DayMetrics> = scenarios
                 .iter()
                 .map(|(s, best)| Ok(score_against(&mut policy, s, system, *best, &timer)?.metrics))
@@ -107,12 +101,12 @@ fn row(entry: &sweep::IndexRow, days: &[DayMetrics], rule: f64) -> ComparisonRow
     }
 }
 
-fn mean(values: impl Iterator<Item = f64>) -> f64 {
+pub(super) fn mean(values: impl Iterator<Item = f64>) -> f64 {
     let (sum, n) = values.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
     sum / n.max(1) as f64
 }
 
-fn spread(values: impl Iterator<Item = f64>) -> (f64, f64) {
+pub(super) fn spread(values: impl Iterator<Item = f64>) -> (f64, f64) {
     values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
         (lo.min(v), hi.max(v))
     })
@@ -140,7 +134,7 @@ pub fn comparison_section(
         .as_str()
         .unwrap_or("")
         .to_string();
-    let command = sweep_command(&recorded);
+    let command = sweep_command(&recorded, "policies");
     let algorithms: Vec<Algorithm> = Algorithm::ALL
         .into_iter()
         .filter(|a| rows.iter().any(|r| r.algorithm == *a))
@@ -229,14 +223,14 @@ fn across_seeds(
 
 /// A plot's curves and, under each, the seeds' range.
 #[derive(Default)]
-struct Panel {
-    curves: Vec<(String, Vec<(f64, f64)>)>,
-    bands: Vec<plots::Band>,
+pub(super) struct Panel {
+    pub(super) curves: Vec<(String, Vec<(f64, f64)>)>,
+    pub(super) bands: Vec<plots::Band>,
 }
 
 impl Panel {
     /// Add `label`'s mean curve of `y` against `x`, over the seeds' range of `y`.
-    fn add(
+    pub(super) fn add(
         &mut self,
         label: &str,
         curves: &[Vec<crate::agent::CurvePoint>],
@@ -280,10 +274,7 @@ fn learning_plots(
                 .iter()
                 .filter(|r| r.piece.region == region && r.piece.algorithm == a)
             {
-                let path = dir
-                    .join(&entry.path)
-                    .join(format!("{}.curve.csv", entry.piece.stem()));
-                curves.push(training::read_curve(&path)?);
+                curves.push(entry.curve(dir)?);
             }
             if curves.is_empty() {
                 continue;
@@ -335,8 +326,8 @@ fn learning_plots(
     Ok(())
 }
 
-/// A recorded shard's command as the sweep's own: without `--shard I/N`, into `policies`.
-fn sweep_command(recorded: &str) -> String {
+/// A recorded shard's command as the sweep's own: without `--shard I/N`, into `out`.
+pub(super) fn sweep_command(recorded: &str, out_dir: &str) -> String {
     let mut words = recorded.split_whitespace();
     let mut out = Vec::new();
     while let Some(word) = words.next() {
@@ -346,7 +337,7 @@ fn sweep_command(recorded: &str) -> String {
             }
             "--out" => {
                 words.next();
-                out.extend(["--out", "policies"]);
+                out.extend(["--out", out_dir]);
             }
             _ => out.push(word),
         }
@@ -405,11 +396,15 @@ pub fn verdict(rows: &[ComparisonRow]) -> String {
             by_algorithm.insert(a, mean(gaps.into_iter()));
         }
     }
-    let mut ranked: Vec<(Algorithm, f64)> = by_algorithm.into_iter().collect();
-    ranked.sort_by(|a, b| a.1.total_cmp(&b.1));
-    ranked
+    ranking(by_algorithm.into_iter().collect(), " %")
+}
+
+/// `scores` lowest first, as "A 1.00 % < B 2.00 %" (with `unit` " %").
+pub(super) fn ranking(mut scores: Vec<(Algorithm, f64)>, unit: &str) -> String {
+    scores.sort_by(|a, b| a.1.total_cmp(&b.1));
+    scores
         .iter()
-        .map(|(a, g)| format!("{} {g:.2} %", a.label()))
+        .map(|(a, v)| format!("{} {v:.2}{unit}", a.label()))
         .collect::<Vec<_>>()
         .join(" < ")
 }

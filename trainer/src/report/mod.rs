@@ -4,6 +4,7 @@
 //! data and its rendering.
 
 mod calendar;
+mod calendar_comparison;
 mod comparison;
 mod plots;
 
@@ -936,6 +937,7 @@ fn plots_section(md: &mut String) {
 struct ReportFile<'a> {
     adam: &'a [PairReport],
     calendar: &'a [calendar::CalendarRegion],
+    calendar_comparison: &'a [calendar_comparison::CalendarPiece],
     command: &'a str,
     comparison: &'a [comparison::ComparisonRow],
     git_commit: String,
@@ -967,6 +969,8 @@ pub fn write(
     let seeds = variant_rows(&inputs, "seeds")?;
     let mappings = variant_rows(&inputs, "mapping")?;
     let calendar = calendar::calendar_regions(data, policies, &inputs.system)?;
+    let calendar_comparison =
+        calendar_comparison::calendar_pieces(data, policies, &calendar, &inputs.system)?;
     let comparison = comparison::comparison_rows(
         data,
         date,
@@ -1003,6 +1007,7 @@ pub fn write(
     calendar::calendar_section(&mut md, &calendar, policies, plot_dir)?;
     comparison::comparison_section(&mut md, &comparison, settings.days, policies, plot_dir)?;
     comparison::entropy_section(&mut md, data, date, "NSW", settings.days, settings.envelope)?;
+    calendar_comparison::section(&mut md, &calendar_comparison, &calendar, policies, plot_dir)?;
     experiments_section(&mut md, policies)?;
     every_pair_section(&mut md, &held_out.reports);
     plots_section(&mut md);
@@ -1010,6 +1015,7 @@ pub fn write(
     let file = ReportFile {
         adam: &held_out.adam_reports,
         calendar: &calendar,
+        calendar_comparison: &calendar_comparison,
         command,
         comparison: &comparison,
         git_commit: training::git_commit(),
