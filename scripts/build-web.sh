@@ -28,11 +28,11 @@ done
 [ ${#names[@]} -gt 0 ] || echo "[build-web] no policies in policies/: the page runs without SAC"
 (IFS=,; echo "[${names[*]}]") > dist/policies/index.json
 if [ -d policies/adam ]; then cp -r policies/adam dist/policies/adam; fi
-# The algorithm comparison's seed-1 policies of DDPG, TD3, PPO and A2C (`trainer sweep`), as
-# <algo>/<REGION>_<dist>;
-# comparison/index.json lists them.
+# The algorithm comparisons' seed-1 policies of DDPG, TD3, PPO and A2C (`trainer sweep`): the
+# paper's day (policies/comparison, <algo>/<REGION>_<dist>) and the calendar
+# (policies/calendar/comparison, <algo>/ALL_mixed); comparison/index.json lists them.
 others=()
-for weights in policies/comparison/*/seed1/*.safetensors; do
+for weights in policies/comparison/*/seed1/*.safetensors policies/calendar/comparison/*/seed1/*.safetensors; do
   [ -e "$weights" ] || continue
   algo=$(basename "$(dirname "$(dirname "$weights")")")
   # SAC's own policies are the shipped ones above; the comparison's SAC would replace them.

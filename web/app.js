@@ -299,6 +299,19 @@ async function shippedPolicies() {
 // Fetch the policies that may act for the pair once: the first shipped one, by Rust's rule,
 // for the paper's setting and for any other day (Rust picks between them run by run); the
 // run after them includes SAC.
+// `url`'s body as `kind` ('text', 'json' or 'arrayBuffer'), or a rejection naming the HTTP status.
+const fetchBody = (url, kind) => fetch(url).then((r) => (r.ok ? r[kind]() : Promise.reject(new Error(`HTTP ${r.status}`))));
+
+// A policy's two files (`<stem>.json`, `<stem>.safetensors`) fetched and handed to Rust, which
+// checks them and names `stem` in any error.
+async function loadPolicy(stem) {
+  const [manifest, weights] = await Promise.all([
+    fetchBody(`${stem}.json`, 'text'),
+    fetchBody(`${stem}.safetensors`, 'arrayBuffer'),
+  ]);
+  await sim.load_policy(manifest, new Uint8Array(weights), stem);
+}
+
 async function ensurePolicy(region, distribution) {
   const stem = `${region}_${distribution}`;
   if (policyState.has(stem)) return;
@@ -310,11 +323,7 @@ async function ensurePolicy(region, distribution) {
     wanted.delete(undefined);
     if (wanted.size === 0) throw new Error('none shipped');
     await Promise.all([...wanted].filter((name) => !loadedPolicies.has(name)).map(async (name) => {
-      const [manifest, weights] = await Promise.all([
-        fetch(`policies/${name}.json`).then((r) => (r.ok ? r.text() : Promise.reject(new Error(`HTTP ${r.status}`)))),
-        fetch(`policies/${name}.safetensors`).then((r) => (r.ok ? r.arrayBuffer() : Promise.reject(new Error(`HTTP ${r.status}`)))),
-      ]);
-      await sim.load_policy(manifest, new Uint8Array(weights), `policies/${name}`);
+      await loadPolicy(`policies/${name}`);
       loadedPolicies.add(name);
     }));
     policyState.set(stem, 'loaded');
@@ -325,9 +334,10 @@ async function ensurePolicy(region, distribution) {
   } finally { done(); }
 }
 
-// The algorithm comparison's policies (dist/policies/comparison/index.json: `<algo>/<stem>`,
-// seed 1 of `trainer sweep`), fetched for a pair once when asked for; Rust scores them in the
-// paper's setting, where they were trained.
+// The algorithm comparisons' policies (dist/policies/comparison/index.json: `<algo>/<stem>`,
+// seed 1 of each `trainer sweep`: the paper's day per pair, and the calendar's pooled
+// `ALL_mixed`), fetched for a pair once when asked for; Rust picks the one for the run's
+// setting, the paper-day ones in that setting only.
 let comparisonIndex = null;
 const othersState = new Map();   // "NSW_uniform" -> 'loading' | 'loaded'
 async function ensureOthers(region, distribution) {
@@ -337,14 +347,11 @@ async function ensureOthers(region, distribution) {
   const done = loadStarted();
   try {
     comparisonIndex ??= fetch('policies/comparison/index.json').then((r) => (r.ok ? r.json() : []), () => []);
-    const names = (await comparisonIndex).filter((name) => name.endsWith(`/${stem}`));
-    await Promise.all(names.map(async (name) => {
-      const [manifest, weights] = await Promise.all([
-        fetch(`policies/comparison/${name}.json`).then((r) => (r.ok ? r.text() : Promise.reject(new Error(`HTTP ${r.status}`)))),
-        fetch(`policies/comparison/${name}.safetensors`).then((r) => (r.ok ? r.arrayBuffer() : Promise.reject(new Error(`HTTP ${r.status}`)))),
-      ]);
-      await sim.load_policy(manifest, new Uint8Array(weights), `policies/comparison/${name}`);
-    }));
+    // The pair's own (paper's day) and the pooled ones trained across the calendar; Rust
+    // picks which acts (`policy::pooled_policy_names`).
+    const wanted = [stem, `${region}_mixed`, `ALL_${distribution}`, 'ALL_mixed'];
+    const names = (await comparisonIndex).filter((name) => wanted.includes(name.split('/')[1]));
+    await Promise.all(names.map((name) => loadPolicy(`policies/comparison/${name}`)));
     othersState.set(stem, names.length ? 'loaded' : 'none');
     scheduleRun();
   } catch (e) {
@@ -363,7 +370,7 @@ async function ensureMonth(region, date) {
   months.set(key, 'loading');
   const done = loadStarted();
   try {
-    const text = await fetch(`calendar/${key}.csv`).then((r) => (r.ok ? r.text() : Promise.reject(new Error(`HTTP ${r.status}`))));
+    const text = await fetchBody(`calendar/${key}.csv`, 'text');
     await sim.load_month(region, date.slice(0, 7), text, `calendar/${key}.csv`);
     months.set(key, 'loaded');
     scheduleRun();
@@ -400,6 +407,7 @@ function renderNote() {
     const shown = last?.solvers.some((s) => ['ddpg', 'td3', 'ppo', 'a2c'].includes(s.solver));
     if (othersState.get(stem) === 'none') notes.push(`The algorithm comparison has no policies for ${$('region').value} / ${$('dist').value} (it trained on uniform noise).`);
     else if (!shown && othersState.get(stem) === 'loaded') notes.push('DDPG, TD3, PPO and A2C were trained on 13 June 2023 with its AEMO tariff and the default battery only: they are shown in that setting.');
+    else if (shown) notes.push('DDPG, TD3, PPO and A2C act with seed 1 of their comparison: in the paper\'s setting (13 June 2023, uniform noise) the policy trained on that day, anywhere else the one trained across the calendar, as published (no imitation term).');
   }
   $('note').textContent = notes.join(' ');
 }
@@ -549,7 +557,7 @@ function renderYear() {
 
 async function loadBatteryValues() {
   try {
-    batteryValues = await fetch('calendar/battery_value.json').then((r) => (r.ok ? r.json() : Promise.reject(new Error(`HTTP ${r.status}`))));
+    batteryValues = await fetchBody('calendar/battery_value.json', 'json');
     renderYear();
   } catch (e) {
     $('year-legend').textContent = `The year at a glance could not be loaded (${e.message ?? e}).`;

@@ -56,14 +56,24 @@ pub enum PolicySetting {
 pub fn policy_names_for(region: &str, distribution: &str, setting: PolicySetting) -> [String; 5] {
     let region = region.to_ascii_uppercase();
     let pair = format!("{region}_{distribution}");
-    let region_mixed = format!("{region}_{MIXED_NOISE}");
-    let all_pair = format!("{ALL_REGIONS}_{distribution}");
-    let all_mixed = format!("{ALL_REGIONS}_{MIXED_NOISE}");
     let fallback = format!("{region}_uniform");
+    let [region_mixed, all_pair, all_mixed] = pooled_policy_names(&region, distribution);
     match setting {
         PolicySetting::PaperDay => [pair, region_mixed, all_pair, all_mixed, fallback],
         PolicySetting::AnyDay => [region_mixed, all_pair, all_mixed, pair, fallback],
     }
+}
+
+/// The names of the policies that pool noise or regions, in the order they are preferred:
+/// the region's on mixed noise, every region's on that noise, every region's on mixed noise.
+/// Across the calendar these are the ones trained for any day.
+pub fn pooled_policy_names(region: &str, distribution: &str) -> [String; 3] {
+    let region = region.to_ascii_uppercase();
+    [
+        format!("{region}_{MIXED_NOISE}"),
+        format!("{ALL_REGIONS}_{distribution}"),
+        format!("{ALL_REGIONS}_{MIXED_NOISE}"),
+    ]
 }
 
 /// Whether the policy named `name` was trained on `distribution`'s noise (its own, or mixed).

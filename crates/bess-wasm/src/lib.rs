@@ -58,8 +58,8 @@ pub struct RunOptions {
     /// The user's own battery set points (kW, discharge > 0), scored like every solver.
     #[serde(default)]
     pub user_battery_kw: Option<Vec<f64>>,
-    /// Score the other algorithms' policies too (DDPG, TD3, PPO, A2C: `trainer sweep`'s), in
-    /// the paper's setting where they were trained, each loaded for the run's pair.
+    /// Score the other algorithms' policies too (DDPG, TD3, PPO, A2C: `trainer sweep`'s): the
+    /// paper-day comparison's in the paper's setting, the calendar comparison's anywhere else.
     #[serde(default)]
     pub other_algorithms: bool,
 }
@@ -263,23 +263,29 @@ impl Policies {
             .map(|(n, p)| (n.as_str(), p))
     }
 
-    /// The other algorithms' policies for exactly the run's pair, in the paper's setting only
-    /// (they were trained on its day), in `Algorithm::ALL`'s order.
+    /// The other algorithms' policies for the run, in `Algorithm::ALL`'s order, as SAC's are
+    /// found: in the paper's setting the comparison's policy for exactly the pair (trained on
+    /// that day) first; then, and anywhere else only, the calendar comparison's (trained across
+    /// the calendar, pooled as `policy::pooled_policy_names` names them). A paper-day policy
+    /// never acts off its day.
     fn other_algorithms(&self, options: &RunOptions) -> Vec<&LearnedPolicy> {
-        if !options.other_algorithms || !options.is_shipped_setting() {
+        if !options.other_algorithms {
             return Vec::new();
         }
-        let pair = format!(
-            "{}_{}",
-            options.region.to_ascii_uppercase(),
-            options.distribution.name()
-        );
+        let (region, distribution) = (&options.region, options.distribution.name());
+        let mut names = Vec::new();
+        if options.is_shipped_setting() {
+            names.push(format!("{}_{distribution}", region.to_ascii_uppercase()));
+        }
+        names.extend(bess_core::policy::pooled_policy_names(region, distribution));
         Algorithm::ALL
             .into_iter()
             .filter(|a| *a != Algorithm::Sac)
             .filter_map(|a| {
-                let name = format!("{}/{pair}", a.name());
-                self.loaded.iter().find(|(n, _)| *n == name).map(|(_, p)| p)
+                names.iter().find_map(|name| {
+                    let name = format!("{}/{name}", a.name());
+                    self.loaded.iter().find(|(n, _)| *n == name).map(|(_, p)| p)
+                })
             })
             .collect()
     }
