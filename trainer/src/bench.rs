@@ -75,6 +75,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if wanted(Section::Sac) {
         sac_training(&args, &profile)?;
         sac_ceiling(&args, &profile)?;
+        candle_op_costs()?;
     }
     if wanted(Section::Algorithms) {
         algorithms(&args, &profile)?;
@@ -270,6 +271,48 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
             100.0 * measured * flop / rate
         );
     }
+    Ok(())
+}
+
+/// What a step spends beside the matrix products: the time of one candle op at SAC's hidden
+/// layer shape (batch 256 × 64), each averaged over many calls. An update runs a few hundred
+/// such ops (forward, candle's backward, which starts every gradient as a zeros tensor and adds
+/// into it, and Adam), so microseconds here are what separates it from its FLOP ceiling.
+fn candle_op_costs() -> Result<()> {
+    use candle_core::{DType, Device, Tensor, Var};
+    let dev = &Device::Cpu;
+    let activations = Tensor::ones((256, 64), DType::F32, dev)?;
+    let weight = Tensor::ones((64, 64), DType::F32, dev)?;
+    let bias = Tensor::ones((1, 64), DType::F32, dev)?;
+    let per_call = |calls: u32, op: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
+        op()?;
+        let start = Instant::now();
+        for _ in 0..calls {
+            op()?;
+        }
+        Ok(start.elapsed().as_secs_f64() * 1e6 / f64::from(calls))
+    };
+    let add = per_call(20_000, &mut || {
+        black_box((&activations + &activations)?);
+        Ok(())
+    })?;
+    let zeros = per_call(20_000, &mut || {
+        black_box(activations.zeros_like()?);
+        Ok(())
+    })?;
+    let dense = per_call(5_000, &mut || {
+        black_box(crate::kernels::dense_relu(&activations, &weight, &bias)?);
+        Ok(())
+    })?;
+    let var = Var::from_tensor(&activations)?;
+    let graph = per_call(5_000, &mut || {
+        let loss = (var.as_tensor() * 2.0)?.sum_all()?;
+        black_box(loss.backward()?);
+        Ok(())
+    })?;
+    println!(
+        "candle ops at (256×64), one thread: add {add:.2} µs, zeros {zeros:.2} µs, fused dense+ReLU layer (·64×64) {dense:.2} µs, a two-op graph forward and backward (x·2, sum) {graph:.2} µs"
+    );
     Ok(())
 }
 
