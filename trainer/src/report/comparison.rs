@@ -326,7 +326,8 @@ fn learning_plots(
     Ok(())
 }
 
-/// A recorded shard's command as the sweep's own: without `--shard I/N`, into `out`.
+/// A recorded shard's command as the sweep's own: without `--shard I/N` and `--resume` (which
+/// change who trains a piece, not what it is), into `out`.
 pub(super) fn sweep_command(recorded: &str, out_dir: &str) -> String {
     let mut words = recorded.split_whitespace();
     let mut out = Vec::new();
@@ -335,6 +336,7 @@ pub(super) fn sweep_command(recorded: &str, out_dir: &str) -> String {
             "--shard" => {
                 words.next();
             }
+            "--resume" => {}
             "--out" => {
                 words.next();
                 out.extend(["--out", out_dir]);
@@ -460,4 +462,18 @@ pub fn entropy_section(
         "\nWhere they agree: the exponential noise, the most skewed, has the lowest entropy and the log-normal (σ 0.1, nearly symmetric) sits near the normal, so PV's exponential entropy is below its log-normal one, {order} ({exp:.2} against {log:.2} bits). Where they differ, and why: ours are two to three times the paper's and alike across the four variables. Each variable's 48 draws are independent and identically distributed and the ten bins span the day's own range, so the feature measures the shape of the noise distribution, the same for every variable, and is bounded by log2(10) = 3.32 bits; PV is no exception because its noise is drawn for every interval, night included. The paper's values differ between variables and lie far below that bound, so it binned something else — most likely the realised values rather than the draws (PV's night zeros would crowd one bin and lower PV's entropy most), or it used fixed bins or another logarithm; its text does not say. SPEC §2 defines the feature on the draws, as here.\n"
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sweep_command;
+
+    #[test]
+    fn a_shards_command_reads_as_the_sweeps_own() {
+        let recorded = "trainer sweep --region all --seeds 1..3 --out /tmp/x --shard 1/2 --resume --steps 60000";
+        assert_eq!(
+            sweep_command(recorded, "policies/calendar"),
+            "trainer sweep --region all --seeds 1..3 --out policies/calendar --steps 60000"
+        );
+    }
 }
