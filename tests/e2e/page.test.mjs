@@ -244,7 +244,7 @@ test('the paper\'s policy acts in the paper\'s setting, the calendar policy on a
   assert.ok('sac' in await kpi());
 });
 
-test('the other algorithms answer beside SAC in the paper\'s setting, as the native CLI scores them', async () => {
+test('the other algorithms answer beside SAC on the paper\'s day and off it, as the native CLI scores them', async () => {
   const choose = async (id, value) => {
     const n = await runs();
     await page.selectOption(id, value);
@@ -276,13 +276,21 @@ test('the other algorithms answer beside SAC in the paper\'s setting, as the nat
     assert.ok(close(shown[algo].cost, native[algo].cost), `${algo} cost: page ${shown[algo].cost} vs native ${native[algo].cost}`);
     assert.ok(close(shown[algo].gap_pct, native[algo].gap_pct), `${algo} gap`);
   }
-  // Off the paper's day they are not shown (they were trained on it only), and the note says why.
+  // Off the paper's day the calendar comparison's policies act (trained across the calendar):
+  // the same figures as the CLI with that folder, and the note says which policies act.
   n = await runs();
   await page.fill('#date', '2024-02-13');
   await page.press('#date', 'Tab');
   await settle(n);
-  await page.waitForFunction(() => document.getElementById('note').textContent.includes('shown in that setting'));
-  assert.ok(!('td3' in await kpi()));
+  await page.waitForFunction(() => document.getElementById('note').textContent.includes('the one trained across the calendar'));
+  await page.waitForFunction(() => ['ddpg', 'td3', 'ppo', 'a2c'].every((s) => document.querySelector(`#kpi tbody tr[data-solver="${s}"]`)));
+  const offDay = await kpi();
+  for (const algo of ['td3', 'ppo']) {
+    const native = nativeFigures(['--region', 'NSW', '--dist', 'uniform', '--date', '2024-02-13', '--seed-base', '1000000',
+      '--days', '1', '--policies', `policies/calendar/comparison/${algo}/seed1`]);
+    const close = (a, b) => Math.abs(a - b) <= 1e-9 * Math.max(1, Math.abs(b));
+    assert.ok(close(offDay[algo].cost, native[algo].cost), `${algo} off the paper's day: page ${offDay[algo].cost} vs native ${native[algo].cost}`);
+  }
   n = await runs();
   await page.uncheck('#others-on');
   await settle(n);

@@ -929,4 +929,45 @@ mod tests {
         options.system.capacity_kwh = 10_000.0;
         assert!(!solvers(&options).contains(&Solver::Adam));
     }
+
+    #[test]
+    fn other_algorithms_act_only_where_they_were_trained() {
+        let mut policies = Policies::default();
+        let load = |policies: &mut Policies, manifest: &str, weights: &[u8], file: &str| {
+            policies.load(manifest, weights, file).unwrap();
+        };
+        load(
+            &mut policies,
+            include_str!("../../../policies/comparison/td3/seed1/NSW_uniform.json"),
+            include_bytes!("../../../policies/comparison/td3/seed1/NSW_uniform.safetensors"),
+            "comparison/td3/NSW_uniform",
+        );
+        load(
+            &mut policies,
+            include_str!("../../../policies/calendar/comparison/td3/seed1/ALL_mixed.json"),
+            include_bytes!("../../../policies/calendar/comparison/td3/seed1/ALL_mixed.safetensors"),
+            "calendar/comparison/td3/ALL_mixed",
+        );
+        let acting = |options: &RunOptions| -> Vec<bess_core::ObsMode> {
+            policies
+                .other_algorithms(options)
+                .iter()
+                .map(|p| p.env.obs_mode)
+                .collect()
+        };
+        let mut options = parse_options(
+            r#"{"region": "NSW", "distribution": "uniform", "other_algorithms": true}"#,
+        )
+        .unwrap();
+        // The paper's setting: the policy trained on that day, for exactly its pair.
+        assert_eq!(acting(&options), [bess_core::ObsMode::Unc]);
+        // Its pair on another noise, or its day with another battery: the calendar's.
+        options.distribution = Distribution::Beta;
+        assert_eq!(acting(&options), [bess_core::ObsMode::Forecast]);
+        options.distribution = Distribution::Uniform;
+        options.system.capacity_kwh = 10_000.0;
+        assert_eq!(acting(&options), [bess_core::ObsMode::Forecast]);
+        options.other_algorithms = false;
+        assert!(acting(&options).is_empty());
+    }
 }
