@@ -102,7 +102,8 @@ struct TrainSacArgs {
     #[command(flatten)]
     day: DayArgs,
     /// Learning algorithm: sac (the shipped policies), ddpg, td3, ppo or a2c. The flags below
-    /// that only SAC has (--alpha, --demo-weight, --linear-lr-decay) are refused for the others.
+    /// that only SAC has (--alpha, --linear-lr-decay) are refused for the others, and
+    /// --demo-weight for DDPG and TD3.
     #[arg(long, default_value = "sac")]
     algo: String,
     /// Region (NSW, QLD, SA, TAS, VIC) or all.
@@ -170,9 +171,9 @@ struct TrainSacArgs {
     /// Widths of the two hidden layers of actor and critics (SPEC §4.1: 64,64).
     #[arg(long, value_delimiter = ',', default_values_t = SacConfig::default().hidden)]
     hidden: Vec<usize>,
-    /// Weight of the imitation term in the actor's loss: the squared distance of the
-    /// deterministic action from the forecast day's optimal action at the state visited
-    /// (0, the default, is SAC as published).
+    /// Weight of the imitation term in the actor's loss (SAC, PPO, A2C): the squared distance
+    /// of the deterministic action (PPO, A2C: the Gaussian's mean) from the forecast day's
+    /// optimal action at the state visited (0, the default, is the algorithm as published).
     #[arg(long, default_value_t = 0.0)]
     demo_weight: f64,
     /// Initial entropy temperature (learned from there on).
@@ -221,7 +222,8 @@ struct TrainSacArgs {
 #[derive(Args)]
 struct SweepArgs {
     /// Every training flag of `train-sac` applies to every piece (steps, environment, days);
-    /// SAC's own (--alpha, --demo-weight, --linear-lr-decay) to SAC's pieces only. --seed is
+    /// SAC's own (--alpha, --linear-lr-decay) to SAC's pieces only, --demo-weight to SAC's,
+    /// PPO's and A2C's. --seed is
     /// replaced by --seeds; the pieces go to <--out>/comparison/<algorithm>/seed<k>/.
     #[command(flatten)]
     train: TrainSacArgs,
@@ -798,17 +800,17 @@ impl TrainSacArgs {
     /// SAC's own flags are refused for the others when `strict`, and left to SAC's runs in a
     /// sweep.
     fn agent_config(&self, algorithm: Algorithm, seed: u64, strict: bool) -> Result<AgentConfig> {
+        // The imitation term exists for SAC and the on-policy two (each adds it to its policy
+        // loss); the temperature and the learning-rate decay for SAC alone.
+        let imitates = matches!(algorithm, Algorithm::Sac | Algorithm::Ppo | Algorithm::A2c);
         let sac_only = [
-            ("--alpha", self.alpha != SacConfig::default().alpha),
-            ("--demo-weight", self.demo_weight != 0.0),
-            ("--linear-lr-decay", self.linear_lr_decay),
+            ("--alpha", self.alpha != SacConfig::default().alpha, false),
+            ("--demo-weight", self.demo_weight != 0.0, imitates),
+            ("--linear-lr-decay", self.linear_lr_decay, false),
         ];
-        let refused = sac_only.iter().find(|(_, set)| *set);
-        if let (true, Some((flag, _))) = (strict && algorithm != Algorithm::Sac, refused) {
-            bail!(
-                "{flag} is a SAC setting; {} has no such setting",
-                algorithm.label()
-            );
+        let refused = sac_only.iter().find(|(_, set, allowed)| *set && !allowed);
+        if let (true, Some((flag, ..))) = (strict && algorithm != Algorithm::Sac, refused) {
+            bail!("{flag} is not a setting of {}", algorithm.label());
         }
         Ok(match AgentConfig::defaults(algorithm) {
             AgentConfig::Sac(_) => AgentConfig::Sac(self.sac_config(seed)),
@@ -826,6 +828,7 @@ impl TrainSacArgs {
                 seed,
                 gamma: self.gamma,
                 hidden: self.hidden.clone(),
+                demo_weight: self.demo_weight,
                 ..c
             }),
         })

@@ -58,6 +58,15 @@ pub struct OnPolicyConfig {
     pub log_std_init: f64,
     pub hidden: Vec<usize>,
     pub seed: u64,
+    /// Weight of the imitation term added to the policy loss, as `SacConfig::demo_weight`:
+    /// `W × mean((mean(s) − a*(s))²)`, `a*` the forecast day's optimal action at the state.
+    /// 0 (the default, left out of the manifest) is the algorithm as published.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub demo_weight: f64,
+}
+
+fn is_zero(w: &f64) -> bool {
+    *w == 0.0
 }
 
 impl OnPolicyConfig {
@@ -81,6 +90,7 @@ impl OnPolicyConfig {
             log_std_init: 0.0,
             hidden: vec![64, 64],
             seed: 1,
+            demo_weight: 0.0,
         }
     }
 
@@ -139,6 +149,9 @@ impl OnPolicyConfig {
         }
         if self.hidden.len() != ACTOR_HIDDEN_LAYERS.len() || self.hidden.contains(&0) {
             bail!("{label} setting hidden: the policy format has exactly two hidden layers");
+        }
+        if !(self.demo_weight.is_finite() && self.demo_weight >= 0.0) {
+            bail!("{label} setting demo_weight must be a number >= 0");
         }
         Ok(())
     }
@@ -223,6 +236,8 @@ struct Rollout {
     values: Vec<Vec<f64>>,
     rewards: Vec<Vec<f64>>,
     dones: Vec<Vec<bool>>,
+    /// The imitation targets (`demo_weight`); zeros when it is off.
+    demo_actions: Vec<Vec<Vec<f64>>>,
 }
 
 /// The agent: actor (mean network and log std), value network, optimiser, rollout, stream.
@@ -313,7 +328,7 @@ impl OnPolicy {
     }
 
     /// The rollout's rows `indices` (flat `step * num_envs + env`) as tensors.
-    fn minibatch(&self, indices: &[usize], targets: &[Vec<f64>; 2]) -> Result<[Tensor; 5]> {
+    fn minibatch(&self, indices: &[usize], targets: &[Vec<f64>; 2]) -> Result<[Tensor; 6]> {
         let n = self.config.num_envs;
         let pick = |i: usize| (i / n, i % n);
         let rows = |get: &dyn Fn(usize, usize) -> Vec<f64>| -> Vec<Vec<f64>> {
@@ -326,18 +341,21 @@ impl OnPolicy {
         let [advantages, returns] = targets;
         let adv = rows(&|t, e| vec![advantages[t * n + e]]);
         let ret = rows(&|t, e| vec![returns[t * n + e]]);
+        let demo = rows(&|t, e| r.demo_actions[t][e].clone());
         Ok([
             nn::batch(&obs, self.env_config.obs_len())?,
             nn::batch(&actions, self.action_len)?,
             nn::batch(&old_log_prob, 1)?,
             nn::batch(&adv, 1)?,
             nn::batch(&ret, 1)?,
+            nn::batch(&demo, self.action_len)?,
         ])
     }
 
-    /// One gradient step on a minibatch: policy loss, value loss, entropy bonus.
-    fn gradient_step(&mut self, batch: [Tensor; 5]) -> Result<(f64, f64)> {
-        let [obs, actions, old_log_prob, mut advantages, returns] = batch;
+    /// One gradient step on a minibatch: policy loss, value loss, entropy bonus (and the
+    /// imitation term when `demo_weight` is set).
+    fn gradient_step(&mut self, batch: [Tensor; 6]) -> Result<(f64, f64)> {
+        let [obs, actions, old_log_prob, mut advantages, returns, demo] = batch;
         if self.config.normalize_advantage && advantages.dim(0)? > 1 {
             let mean = advantages.mean_all()?;
             let centred = advantages.broadcast_sub(&mean)?;
@@ -346,13 +364,20 @@ impl OnPolicy {
             let std = (centred.sqr()?.sum_all()? / (n - 1.0))?.sqrt()?;
             advantages = centred.broadcast_div(&(std + 1e-8)?)?;
         }
-        let new_log_prob = self.log_prob(&self.mean(&obs)?, &actions)?;
-        let pg_loss = policy_loss(
+        let mean = self.mean(&obs)?;
+        let new_log_prob = self.log_prob(&mean, &actions)?;
+        let mut pg_loss = policy_loss(
             &new_log_prob,
             &old_log_prob,
             &advantages,
             self.config.clip_range,
         )?;
+        if self.config.demo_weight > 0.0 {
+            // The Gaussian's mean pulled toward the forecast day's optimal action, as SAC's
+            // `demo_weight` pulls its deterministic action (TD3+BC's term, the DP as oracle).
+            let imitation = (mean - demo)?.sqr()?.mean_all()?;
+            pg_loss = (pg_loss + (imitation * self.config.demo_weight)?)?;
+        }
         let v_loss = (self.value(&obs)? - returns)?.sqr()?.mean_all()?;
         let loss = ((&pg_loss + (&v_loss * self.config.vf_coef)?)?
             - (self.entropy()? * self.config.ent_coef)?)?;
@@ -456,6 +481,9 @@ impl Agent for OnPolicy {
         self.rollout
             .dones
             .push(transitions.iter().map(|t| t.terminated).collect());
+        self.rollout
+            .demo_actions
+            .push(transitions.iter().map(|t| t.demo_action.to_vec()).collect());
         Ok(())
     }
 
@@ -479,5 +507,9 @@ impl Agent for OnPolicy {
 
     fn hidden(&self) -> &[usize] {
         &self.config.hidden
+    }
+
+    fn wants_demonstrations(&self) -> bool {
+        self.config.demo_weight > 0.0
     }
 }
