@@ -341,3 +341,43 @@ fn gae_matches_a_hand_computation() {
         assert!((ret[t][0] - (a0[t] + values[t][0])).abs() < 1e-12);
     }
 }
+
+#[test]
+fn imitation_pulls_ppos_mean_toward_the_forecast_days_optimum() {
+    // With `demo_weight` PPO's policy loss carries the squared distance of the Gaussian's mean
+    // from the DP's action at the same state, as SAC's does (`tests/sac.rs`). Measured along
+    // the optimal path of the noise-free day, the mean trained with it must sit far closer to
+    // the optimum's actions than the same seed's without it, after the same short run.
+    use bess_core::optimum::{self, ValueFunctions};
+    let env = recipe_env();
+    let day = nsw_day();
+    let values = ValueFunctions::new(&env.system, &day).unwrap();
+    let path = optimum::solve(&env.system, &day).unwrap().energy_kwh;
+    let distance = |demo_weight: f64| {
+        let agent = AgentConfig::OnPolicy(OnPolicyConfig {
+            total_timesteps: 4096,
+            demo_weight,
+            ..OnPolicyConfig::ppo()
+        });
+        let net = train_on_the_deterministic_day(agent)
+            .agent
+            .policy_net()
+            .unwrap();
+        let scenario = Scenario::from_realised(day.clone());
+        let mut total = 0.0;
+        for (t, &energy) in path[..day.len()].iter().enumerate() {
+            let soc = energy / env.system.capacity_kwh;
+            let obs = bess_core::observation::observe(&env, &scenario, t, soc);
+            let target = env
+                .battery_action(values.best_step(t, energy).battery_kw)
+                .unwrap();
+            total += (net.act(obs.as_slice())[0] - target).powi(2);
+        }
+        total / day.len() as f64
+    };
+    let (plain, guided) = (distance(0.0), distance(5.0));
+    assert!(
+        guided < 0.5 * plain,
+        "mean squared distance from the optimum's actions: {guided} with imitation, {plain} without"
+    );
+}
