@@ -18,6 +18,8 @@ use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
 use std::path::Path;
 
+mod common;
+
 fn one_thread() {
     // SAFETY: tests in this file only read this variable; it is set before candle runs.
     unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
@@ -348,32 +350,15 @@ fn imitation_pulls_ppos_mean_toward_the_forecast_days_optimum() {
     // from the DP's action at the same state, as SAC's does (`tests/sac.rs`). Measured along
     // the optimal path of the noise-free day, the mean trained with it must sit far closer to
     // the optimum's actions than the same seed's without it, after the same short run.
-    use bess_core::optimum::{self, ValueFunctions};
-    let env = recipe_env();
-    let day = nsw_day();
-    let values = ValueFunctions::new(&env.system, &day).unwrap();
-    let path = optimum::solve(&env.system, &day).unwrap().energy_kwh;
+    let (env, day) = (recipe_env(), nsw_day());
     let distance = |demo_weight: f64| {
         let agent = AgentConfig::OnPolicy(OnPolicyConfig {
             total_timesteps: 4096,
             demo_weight,
             ..OnPolicyConfig::ppo()
         });
-        let net = train_on_the_deterministic_day(agent)
-            .agent
-            .policy_net()
-            .unwrap();
-        let scenario = Scenario::from_realised(day.clone());
-        let mut total = 0.0;
-        for (t, &energy) in path[..day.len()].iter().enumerate() {
-            let soc = energy / env.system.capacity_kwh;
-            let obs = bess_core::observation::observe(&env, &scenario, t, soc);
-            let target = env
-                .battery_action(values.best_step(t, energy).battery_kw)
-                .unwrap();
-            total += (net.act(obs.as_slice())[0] - target).powi(2);
-        }
-        total / day.len() as f64
+        let trained = train_on_the_deterministic_day(agent);
+        common::distance_from_optimum(&trained.agent.policy_net().unwrap(), &env, &day)
     };
     let (plain, guided) = (distance(0.0), distance(5.0));
     assert!(

@@ -2,7 +2,7 @@
 
 use bess_core::env::{ActionMode, EnvConfig, map_action};
 use bess_core::metrics::DayMetrics;
-use bess_core::optimum::{self, Optimum, ValueFunctions};
+use bess_core::optimum::Optimum;
 use bess_core::policy::{LearnedPolicy, PolicyError, PolicyManifest, PolicyNet, observation_names};
 use bess_core::solver::{Controller, DecisionContext, SetPoint, Solver, run_day};
 use bess_core::{Day, Distribution, NoiseModel, Scenario};
@@ -13,6 +13,8 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
 use std::path::Path;
+
+mod common;
 
 fn nsw() -> Day {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/2023-06-13/NSW.csv");
@@ -193,23 +195,9 @@ fn imitation_pulls_the_actor_toward_the_forecast_days_optimum() {
     // action from the DP's at the same state. Measured along the optimal path of the
     // noise-free day, the actor trained with it must sit far closer to the optimum's actions
     // than the same seed without it, after the same short run.
-    let env = EnvConfig::default();
-    let day = nsw();
-    let values = ValueFunctions::new(&env.system, &day).unwrap();
-    let path = optimum::solve(&env.system, &day).unwrap().energy_kwh;
+    let (env, day) = (EnvConfig::default(), nsw());
     let distance = |trained: &training::TrainedPolicy| {
-        let scenario = Scenario::from_realised(day.clone());
-        let net = trained.agent.policy_net().unwrap();
-        let mut total = 0.0;
-        for (t, &energy) in path[..day.len()].iter().enumerate() {
-            let soc = energy / env.system.capacity_kwh;
-            let obs = bess_core::observation::observe(&env, &scenario, t, soc);
-            let target = env
-                .battery_action(values.best_step(t, energy).battery_kw)
-                .unwrap();
-            total += (net.act(obs.as_slice())[0] - target).powi(2);
-        }
-        total / day.len() as f64
+        common::distance_from_optimum(&trained.agent.policy_net().unwrap(), &env, &day)
     };
     let plain = distance(&run_with(2, 1500, 1500, false, 0.0));
     let guided = distance(&run_with(2, 1500, 1500, false, 5.0));
