@@ -4,6 +4,7 @@ use bess_trainer::{adam, aemo, bench, evaluation, profiles, training};
 
 use anyhow::{Context, Result, bail};
 use bess_core::env::{ActionMode, EnvConfig, ObsMode, RewardConfig, RewardMode, SocGuard};
+use bess_core::forecast::ForecastSlots;
 use bess_core::policy::Algorithm;
 use bess_core::policy::PolicySetting;
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
@@ -122,6 +123,9 @@ struct TrainSacArgs {
     /// Observation mode: unc (P_unc) or entropy.
     #[arg(long, value_enum, default_value_t = ObsArg::Unc)]
     obs_mode: ObsArg,
+    /// Observation mode forecast: how the next 24 hours are cut into slots.
+    #[arg(long, value_enum, default_value_t = ForecastSlotsArg::Blocks)]
+    forecast_slots: ForecastSlotsArg,
     /// Action mode: battery (p_b only) or paper ([p_g, p_b]).
     #[arg(long, value_enum, default_value_t = ActionArg::Battery)]
     action_mode: ActionArg,
@@ -250,6 +254,14 @@ enum ObsArg {
     Entropy,
     /// "unc" plus the rest of the day's forecast and the time left (SPEC §3).
     Forecast,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum ForecastSlotsArg {
+    /// 8 half-hours, then 10 blocks of 2 hours.
+    Blocks,
+    /// 48 half-hours.
+    HalfHours,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -777,6 +789,10 @@ impl TrainSacArgs {
                 SocGuard::Off
             },
             time_left: self.time_left,
+            forecast_slots: match self.forecast_slots {
+                ForecastSlotsArg::Blocks => ForecastSlots::Blocks,
+                ForecastSlotsArg::HalfHours => ForecastSlots::HalfHours,
+            },
         })
     }
 

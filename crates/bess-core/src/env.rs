@@ -15,6 +15,7 @@ pub use crate::physics::{IntervalOutcome, simulate_interval};
 pub use crate::reward::{RewardConfig, RewardMode, RewardTerms};
 
 use crate::config::{ConfigError, SystemConfig};
+use crate::forecast::ForecastSlots;
 use crate::observation::observe_with_time;
 use crate::scenario::{Day, Scenario, ScenarioError};
 use crate::tariffs::TariffVariety;
@@ -49,6 +50,11 @@ pub struct EnvConfig {
     /// Pardo et al. (ICML 2018, "Time limits in reinforcement learning") add the remaining
     /// time for this. Off is SPEC §3 as written.
     pub time_left: bool,
+    /// How observation mode "forecast" cuts the next 24 hours (`forecast::ForecastSlots`).
+    /// Left out of a manifest at its default, so the policies trained before it read as they
+    /// were written.
+    #[serde(skip_serializing_if = "ForecastSlots::is_blocks")]
+    pub forecast_slots: ForecastSlots,
 }
 
 impl Default for EnvConfig {
@@ -62,15 +68,20 @@ impl Default for EnvConfig {
             action_headroom: 1.0,
             soc_guard: SocGuard::Off,
             time_left: false,
+            forecast_slots: ForecastSlots::Blocks,
         }
     }
 }
 
 impl EnvConfig {
     /// Numbers in the observation: the mode's, and one more with `time_left` (which the
-    /// forecast mode holds already).
+    /// forecast part holds already).
     pub fn obs_len(&self) -> usize {
-        self.obs_mode.obs_len() + usize::from(self.time_left && self.obs_mode != ObsMode::Forecast)
+        match self.obs_mode {
+            ObsMode::Unc => OBS_LEN_UNC + usize::from(self.time_left),
+            ObsMode::Entropy => OBS_LEN_ENTROPY + usize::from(self.time_left),
+            ObsMode::Forecast => OBS_LEN_UNC + self.forecast_slots.len(),
+        }
     }
 
     /// The system, the reward and the action mapping, each error naming its field.

@@ -2,13 +2,13 @@
 //! interval `t` — the day-ahead forecast of the rest of the day — in a fixed-size encoding, so
 //! one network reads a day of any tariff.
 //!
-//! Layout, appended to the "unc" observation (41 numbers):
+//! Layout, appended to the "unc" observation:
 //! - the share of the day left, `(T - t) / T`;
-//! - the forecast tariff, then the forecast net demand (demand less PV), each in 18 slots from
-//!   the start of interval `t` on: 8 half-hours (the next 4 hours, where timing matters most),
-//!   then 10 blocks of 2 hours (the next 20): 24 hours in all, whatever the day's resolution.
-//!   A slot holds the mean of the intervals starting in it, 0 past the day's end (the time
-//!   left says where that is);
+//! - the forecast tariff, then the forecast net demand (demand less PV), each in slots from
+//!   the start of interval `t` on, cut as `ForecastSlots` says: by default 8 half-hours (the
+//!   next 4 hours, where timing matters most), then 10 blocks of 2 hours (the next 20); or 48
+//!   half-hours. Either way 24 hours, whatever the day's resolution. A slot holds the mean of
+//!   the intervals starting in it, 0 past the day's end (the time left says where that is);
 //! - four summaries of the rest of the day's tariff: its minimum, maximum and mean, and the
 //!   share of the remaining intervals cheaper than the current one (the price rule's
 //!   percentile, which the network would otherwise have to learn to compute).
@@ -19,15 +19,87 @@
 
 use crate::observation::POWER_SCALE_KW;
 use crate::scenario::Day;
+use serde::{Deserialize, Serialize};
 
-/// Half-hour slots, then two-hour blocks.
-pub const NEAR_SLOTS: usize = 8;
-pub const FAR_SLOTS: usize = 10;
-const NEAR_HOURS: f64 = 0.5;
-const FAR_HOURS: f64 = 2.0;
-pub const SLOTS: usize = NEAR_SLOTS + FAR_SLOTS;
-/// Numbers the forecast part adds: time left, two series of slots, four summaries.
-pub const FORECAST_LEN: usize = 1 + 2 * SLOTS + 4;
+/// How the forecast part cuts the next 24 hours into slots.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ForecastSlots {
+    /// 8 half-hours, then 10 blocks of 2 hours (18 slots): what the first calendar policies
+    /// read. Beyond four hours a block's mean blurs the hour of a price spike.
+    #[default]
+    Blocks,
+    /// 48 half-hours (48 slots): every interval of a half-hourly day on its own, so the
+    /// network sees what the optimum it imitates sees, at 60 inputs more.
+    HalfHours,
+}
+
+const HALF_HOUR: f64 = 0.5;
+const BLOCK_HOURS: f64 = 2.0;
+
+impl ForecastSlots {
+    /// Half-hour slots first.
+    const fn near_slots(self) -> usize {
+        match self {
+            ForecastSlots::Blocks => 8,
+            ForecastSlots::HalfHours => 48,
+        }
+    }
+
+    /// Two-hour blocks after them.
+    const fn far_slots(self) -> usize {
+        match self {
+            ForecastSlots::Blocks => 10,
+            ForecastSlots::HalfHours => 0,
+        }
+    }
+
+    pub const fn slots(self) -> usize {
+        self.near_slots() + self.far_slots()
+    }
+
+    /// Numbers the forecast part adds: time left, two series of slots, four summaries.
+    pub const fn len(self) -> usize {
+        1 + 2 * self.slots() + 4
+    }
+
+    pub fn is_blocks(&self) -> bool {
+        *self == ForecastSlots::Blocks
+    }
+
+    /// The slot of an interval starting `hours` after the start of interval `t`, if any.
+    #[inline]
+    fn slot_of(self, hours: f64) -> Option<usize> {
+        let near_end = self.near_slots() as f64 * HALF_HOUR;
+        // A small tolerance: interval starts are multiples of dt, up to round-off.
+        let h = hours + 1e-9;
+        if h < near_end {
+            Some((h / HALF_HOUR) as usize)
+        } else {
+            let far = ((h - near_end) / BLOCK_HOURS) as usize;
+            (far < self.far_slots()).then_some(self.near_slots() + far)
+        }
+    }
+
+    /// The hours a slot covers, as the manifest names it.
+    fn slot_name(self, s: usize) -> String {
+        if s < self.near_slots() {
+            format!(
+                "+{:.1}h..+{:.1}h",
+                s as f64 * HALF_HOUR,
+                (s + 1) as f64 * HALF_HOUR
+            )
+        } else {
+            let start =
+                self.near_slots() as f64 * HALF_HOUR + (s - self.near_slots()) as f64 * BLOCK_HOURS;
+            format!("+{start:.0}h..+{:.0}h", start + BLOCK_HOURS)
+        }
+    }
+}
+
+/// The most slots any layout has, and the longest forecast part.
+pub const MAX_SLOTS: usize = ForecastSlots::HalfHours.slots();
+pub const FORECAST_MAX: usize = ForecastSlots::HalfHours.len();
 
 /// A price as the forecast part encodes it.
 #[inline]
@@ -35,37 +107,24 @@ pub fn price_feature(price: f64) -> f64 {
     libm::asinh(10.0 * price)
 }
 
-/// The slot of an interval starting `hours` after the start of interval `t`, if any.
-#[inline]
-fn slot_of(hours: f64) -> Option<usize> {
-    let near_end = NEAR_SLOTS as f64 * NEAR_HOURS;
-    // A small tolerance: interval starts are multiples of dt, up to round-off.
-    let h = hours + 1e-9;
-    if h < near_end {
-        Some((h / NEAR_HOURS) as usize)
-    } else {
-        let far = ((h - near_end) / FAR_HOURS) as usize;
-        (far < FAR_SLOTS).then_some(NEAR_SLOTS + far)
-    }
-}
-
 /// Write the forecast part for interval `t` of the nominal `day` into `out`
-/// (`FORECAST_LEN` numbers). At `t = T` (after the last step) only the time left, 0, is set.
-pub fn encode(day: &Day, t: usize, out: &mut [f64]) {
-    debug_assert_eq!(out.len(), FORECAST_LEN);
+/// (`layout.len()` numbers). At `t = T` (after the last step) only the time left, 0, is set.
+pub fn encode(day: &Day, t: usize, layout: ForecastSlots, out: &mut [f64]) {
+    debug_assert_eq!(out.len(), layout.len());
     out.fill(0.0);
     let len = day.len();
     out[0] = (len - t.min(len)) as f64 / len as f64;
     if t >= len {
         return;
     }
-    let (tariff, net) = out[1..1 + 2 * SLOTS].split_at_mut(SLOTS);
-    let mut counts = [0u32; SLOTS];
+    let slots = layout.slots();
+    let (tariff, net) = out[1..1 + 2 * slots].split_at_mut(slots);
+    let mut counts = [0u32; MAX_SLOTS];
     let (mut lo, mut hi, mut sum, mut cheaper) = (f64::INFINITY, f64::NEG_INFINITY, 0.0, 0usize);
     let now = day.tariff[t];
     for i in t..len {
         let price = day.tariff[i];
-        if let Some(s) = slot_of((i - t) as f64 * day.dt_h) {
+        if let Some(s) = layout.slot_of((i - t) as f64 * day.dt_h) {
             tariff[s] += price_feature(price);
             net[s] += day.required_kw(i) / POWER_SCALE_KW;
             counts[s] += 1;
@@ -75,36 +134,27 @@ pub fn encode(day: &Day, t: usize, out: &mut [f64]) {
         sum += price;
         cheaper += usize::from(price < now);
     }
-    for (s, &n) in counts.iter().enumerate() {
+    for (s, &n) in counts[..slots].iter().enumerate() {
         if n > 0 {
             tariff[s] /= f64::from(n);
             net[s] /= f64::from(n);
         }
     }
-    let summary = &mut out[1 + 2 * SLOTS..];
+    let summary = &mut out[1 + 2 * slots..];
     summary[0] = price_feature(lo);
     summary[1] = price_feature(hi);
     summary[2] = price_feature(sum / (len - t) as f64);
     summary[3] = cheaper as f64 / (len - t) as f64;
 }
 
-/// The names of the `FORECAST_LEN` numbers, for the policy manifest.
-pub fn names() -> Vec<String> {
+/// The names of the `layout.len()` numbers, for the policy manifest.
+pub fn names(layout: ForecastSlots) -> Vec<String> {
     let mut names = vec!["time left (T - t) / T".to_string()];
-    let slot = |s: usize| {
-        if s < NEAR_SLOTS {
-            format!(
-                "+{:.1}h..+{:.1}h",
-                s as f64 * NEAR_HOURS,
-                (s + 1) as f64 * NEAR_HOURS
-            )
-        } else {
-            let start = NEAR_SLOTS as f64 * NEAR_HOURS + (s - NEAR_SLOTS) as f64 * FAR_HOURS;
-            format!("+{start:.0}h..+{:.0}h", start + FAR_HOURS)
-        }
-    };
-    names.extend((0..SLOTS).map(|s| format!("forecast tariff {} [asinh(10 $/kWh)]", slot(s))));
-    names.extend((0..SLOTS).map(|s| format!("forecast net demand {} [MW]", slot(s))));
+    let slots = layout.slots();
+    names.extend(
+        (0..slots).map(|s| format!("forecast tariff {} [asinh(10 $/kWh)]", layout.slot_name(s))),
+    );
+    names.extend((0..slots).map(|s| format!("forecast net demand {} [MW]", layout.slot_name(s))));
     names.extend(
         [
             "rest-of-day tariff min [asinh(10 $/kWh)]",
@@ -118,14 +168,15 @@ pub fn names() -> Vec<String> {
 }
 
 /// Finite bounds of each number (the observation box).
-pub fn bounds() -> (Vec<f64>, Vec<f64>) {
+pub fn bounds(layout: ForecastSlots) -> (Vec<f64>, Vec<f64>) {
     let (price_lo, price_hi) = (price_feature(-2.0), price_feature(35.0));
+    let slots = layout.slots();
     let mut low = vec![0.0];
     let mut high = vec![1.0];
-    low.extend([price_lo; SLOTS]);
-    high.extend([price_hi; SLOTS]);
-    low.extend([-100.0; SLOTS]);
-    high.extend([100.0; SLOTS]);
+    low.extend(std::iter::repeat_n(price_lo, slots));
+    high.extend(std::iter::repeat_n(price_hi, slots));
+    low.extend(std::iter::repeat_n(-100.0, slots));
+    high.extend(std::iter::repeat_n(100.0, slots));
     low.extend([price_lo, price_lo, price_lo, 0.0]);
     high.extend([price_hi, price_hi, price_hi, 1.0]);
     (low, high)
@@ -134,6 +185,11 @@ pub fn bounds() -> (Vec<f64>, Vec<f64>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const BLOCKS: ForecastSlots = ForecastSlots::Blocks;
+    const NEAR_SLOTS: usize = BLOCKS.near_slots();
+    const SLOTS: usize = BLOCKS.slots();
+    const FORECAST_LEN: usize = BLOCKS.len();
 
     fn day(tariff: Vec<f64>) -> Day {
         let n = tariff.len();
@@ -153,7 +209,7 @@ mod tests {
         let tariff: Vec<f64> = (0..48).map(|i| i as f64 / 100.0).collect();
         let d = day(tariff.clone());
         let mut out = [0.0; FORECAST_LEN];
-        encode(&d, 10, &mut out);
+        encode(&d, 10, BLOCKS, &mut out);
         assert_eq!(out[0], 38.0 / 48.0);
         // Near slots: intervals 10..17 one by one.
         for k in 0..NEAR_SLOTS {
@@ -183,8 +239,8 @@ mod tests {
         let d48 = day(vec![0.1; 48]);
         let d96 = day(vec![0.1; 96]);
         let (mut a, mut b) = ([0.0; FORECAST_LEN], [0.0; FORECAST_LEN]);
-        encode(&d48, 24, &mut a);
-        encode(&d96, 48, &mut b);
+        encode(&d48, 24, BLOCKS, &mut a);
+        encode(&d96, 48, BLOCKS, &mut b);
         // Noon on either resolution sees the same rest of the day.
         for (k, (x, y)) in a.iter().zip(&b).enumerate() {
             assert!((x - y).abs() < 1e-12, "number {k}: {x} vs {y}");
@@ -195,10 +251,40 @@ mod tests {
     fn after_the_last_interval_only_the_time_left_remains() {
         let d = day(vec![0.3; 48]);
         let mut out = [1.0; FORECAST_LEN];
-        encode(&d, 48, &mut out);
+        encode(&d, 48, BLOCKS, &mut out);
         assert!(out.iter().all(|&x| x == 0.0));
-        assert_eq!(names().len(), FORECAST_LEN);
-        let (lo, hi) = bounds();
+        assert_eq!(names(BLOCKS).len(), FORECAST_LEN);
+        let (lo, hi) = bounds(BLOCKS);
         assert_eq!((lo.len(), hi.len()), (FORECAST_LEN, FORECAST_LEN));
+    }
+
+    #[test]
+    fn half_hour_slots_hold_every_interval_of_a_half_hourly_day() {
+        let layout = ForecastSlots::HalfHours;
+        let tariff: Vec<f64> = (0..48).map(|i| i as f64 / 100.0).collect();
+        let d = day(tariff.clone());
+        let mut out = vec![0.0; layout.len()];
+        encode(&d, 10, layout, &mut out);
+        assert_eq!(out.len(), 1 + 2 * 48 + 4);
+        for k in 0..38 {
+            assert!(
+                (out[1 + k] - price_feature(tariff[10 + k])).abs() < 1e-12,
+                "slot {k}"
+            );
+            assert_eq!(out[1 + 48 + k], 1.5, "net demand slot {k}");
+        }
+        // Past the day's end the slots are empty.
+        assert!(out[1 + 38..1 + 48].iter().all(|&x| x == 0.0));
+        // The summaries do not depend on the cut.
+        let mut blocks = [0.0; FORECAST_LEN];
+        encode(&d, 10, BLOCKS, &mut blocks);
+        assert_eq!(out[1 + 96..], blocks[1 + 2 * SLOTS..]);
+        assert_eq!(names(layout).len(), layout.len());
+        assert_eq!(
+            names(layout)[1],
+            "forecast tariff +0.0h..+0.5h [asinh(10 $/kWh)]"
+        );
+        let (lo, hi) = bounds(layout);
+        assert_eq!((lo.len(), hi.len()), (layout.len(), layout.len()));
     }
 }

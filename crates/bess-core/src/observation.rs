@@ -3,7 +3,7 @@
 //! left; in mode "forecast" also the rest of the day's forecast (`forecast.rs`).
 
 use crate::env::EnvConfig;
-use crate::forecast::{self, FORECAST_LEN};
+use crate::forecast::{self, FORECAST_MAX};
 use crate::scenario::Scenario;
 use serde::{Deserialize, Serialize};
 
@@ -13,10 +13,8 @@ pub const PRICE_SCALE: f64 = 10.0;
 /// Observation length per mode: 8 with `P_unc`, 11 with the four entropies.
 pub const OBS_LEN_UNC: usize = 8;
 pub const OBS_LEN_ENTROPY: usize = 11;
-/// Mode "forecast": the "unc" observation and the forecast part (which holds the time left).
-pub const OBS_LEN_FORECAST: usize = OBS_LEN_UNC + FORECAST_LEN;
-/// The longest observation.
-pub const OBS_MAX: usize = OBS_LEN_FORECAST;
+/// The longest observation: mode "forecast" with the finest cut of the forecast part.
+pub const OBS_MAX: usize = OBS_LEN_UNC + FORECAST_MAX;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -28,16 +26,6 @@ pub enum ObsMode {
     Entropy,
     /// "unc" plus the rest of the day's forecast and the time left (SPEC §3, `forecast.rs`).
     Forecast,
-}
-
-impl ObsMode {
-    pub fn obs_len(self) -> usize {
-        match self {
-            ObsMode::Unc => OBS_LEN_UNC,
-            ObsMode::Entropy => OBS_LEN_ENTROPY,
-            ObsMode::Forecast => OBS_LEN_FORECAST,
-        }
-    }
 }
 
 /// A fixed-capacity observation vector (no allocation per step).
@@ -101,8 +89,9 @@ pub(crate) fn observe_with_time(
         }
     };
     if config.obs_mode == ObsMode::Forecast {
-        forecast::encode(day, t, &mut values[len..len + FORECAST_LEN]);
-        len += FORECAST_LEN;
+        let layout = config.forecast_slots;
+        forecast::encode(day, t, layout, &mut values[len..len + layout.len()]);
+        len += layout.len();
     } else if config.time_left {
         values[len] = (scenario.len() - t.min(scenario.len())) as f64 / scenario.len() as f64;
         len += 1;
@@ -131,7 +120,7 @@ pub fn observation_bounds(config: &EnvConfig) -> (Vec<f64>, Vec<f64>) {
     low.extend([0.0, -1.0, -1.0]);
     high.extend([1.0, 1.0, 1.0]);
     if config.obs_mode == ObsMode::Forecast {
-        let (lo, hi) = forecast::bounds();
+        let (lo, hi) = forecast::bounds(config.forecast_slots);
         low.extend(lo);
         high.extend(hi);
     } else if config.time_left {

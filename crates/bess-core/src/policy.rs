@@ -636,7 +636,7 @@ pub fn observation_names(env: &EnvConfig) -> Vec<String> {
     }
     names.extend(["soc", "sin(2 pi t / T)", "cos(2 pi t / T)"].map(String::from));
     if env.obs_mode == ObsMode::Forecast {
-        names.extend(crate::forecast::names());
+        names.extend(crate::forecast::names(env.forecast_slots));
     } else if env.time_left {
         names.push("time left (T - t) / T".into());
     }
