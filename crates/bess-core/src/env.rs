@@ -80,7 +80,7 @@ impl EnvConfig {
         match self.obs_mode {
             ObsMode::Unc => OBS_LEN_UNC + usize::from(self.time_left),
             ObsMode::Entropy => OBS_LEN_ENTROPY + usize::from(self.time_left),
-            ObsMode::Forecast => OBS_LEN_UNC + self.forecast_slots.len(),
+            ObsMode::Forecast => OBS_LEN_UNC + self.forecast_slots.feature_len(),
         }
     }
 

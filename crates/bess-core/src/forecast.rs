@@ -59,7 +59,7 @@ impl ForecastSlots {
     }
 
     /// Numbers the forecast part adds: time left, two series of slots, four summaries.
-    pub const fn len(self) -> usize {
+    pub const fn feature_len(self) -> usize {
         1 + 2 * self.slots() + 4
     }
 
@@ -99,7 +99,7 @@ impl ForecastSlots {
 
 /// The most slots any layout has, and the longest forecast part.
 pub const MAX_SLOTS: usize = ForecastSlots::HalfHours.slots();
-pub const FORECAST_MAX: usize = ForecastSlots::HalfHours.len();
+pub const FORECAST_MAX: usize = ForecastSlots::HalfHours.feature_len();
 
 /// A price as the forecast part encodes it.
 #[inline]
@@ -108,9 +108,9 @@ pub fn price_feature(price: f64) -> f64 {
 }
 
 /// Write the forecast part for interval `t` of the nominal `day` into `out`
-/// (`layout.len()` numbers). At `t = T` (after the last step) only the time left, 0, is set.
+/// (`layout.feature_len()` numbers). At `t = T` (after the last step) only the time left, 0, is set.
 pub fn encode(day: &Day, t: usize, layout: ForecastSlots, out: &mut [f64]) {
-    debug_assert_eq!(out.len(), layout.len());
+    debug_assert_eq!(out.len(), layout.feature_len());
     out.fill(0.0);
     let len = day.len();
     out[0] = (len - t.min(len)) as f64 / len as f64;
@@ -147,7 +147,7 @@ pub fn encode(day: &Day, t: usize, layout: ForecastSlots, out: &mut [f64]) {
     summary[3] = cheaper as f64 / (len - t) as f64;
 }
 
-/// The names of the `layout.len()` numbers, for the policy manifest.
+/// The names of the `layout.feature_len()` numbers, for the policy manifest.
 pub fn names(layout: ForecastSlots) -> Vec<String> {
     let mut names = vec!["time left (T - t) / T".to_string()];
     let slots = layout.slots();
@@ -189,7 +189,7 @@ mod tests {
     const BLOCKS: ForecastSlots = ForecastSlots::Blocks;
     const NEAR_SLOTS: usize = BLOCKS.near_slots();
     const SLOTS: usize = BLOCKS.slots();
-    const FORECAST_LEN: usize = BLOCKS.len();
+    const FORECAST_LEN: usize = BLOCKS.feature_len();
 
     fn day(tariff: Vec<f64>) -> Day {
         let n = tariff.len();
@@ -263,7 +263,7 @@ mod tests {
         let layout = ForecastSlots::HalfHours;
         let tariff: Vec<f64> = (0..48).map(|i| i as f64 / 100.0).collect();
         let d = day(tariff.clone());
-        let mut out = vec![0.0; layout.len()];
+        let mut out = vec![0.0; layout.feature_len()];
         encode(&d, 10, layout, &mut out);
         assert_eq!(out.len(), 1 + 2 * 48 + 4);
         for k in 0..38 {
@@ -279,12 +279,15 @@ mod tests {
         let mut blocks = [0.0; FORECAST_LEN];
         encode(&d, 10, BLOCKS, &mut blocks);
         assert_eq!(out[1 + 96..], blocks[1 + 2 * SLOTS..]);
-        assert_eq!(names(layout).len(), layout.len());
+        assert_eq!(names(layout).len(), layout.feature_len());
         assert_eq!(
             names(layout)[1],
             "forecast tariff +0.0h..+0.5h [asinh(10 $/kWh)]"
         );
         let (lo, hi) = bounds(layout);
-        assert_eq!((lo.len(), hi.len()), (layout.len(), layout.len()));
+        assert_eq!(
+            (lo.len(), hi.len()),
+            (layout.feature_len(), layout.feature_len())
+        );
     }
 }

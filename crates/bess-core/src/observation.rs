@@ -90,8 +90,8 @@ pub(crate) fn observe_with_time(
     };
     if config.obs_mode == ObsMode::Forecast {
         let layout = config.forecast_slots;
-        forecast::encode(day, t, layout, &mut values[len..len + layout.len()]);
-        len += layout.len();
+        forecast::encode(day, t, layout, &mut values[len..len + layout.feature_len()]);
+        len += layout.feature_len();
     } else if config.time_left {
         values[len] = (scenario.len() - t.min(scenario.len())) as f64 / scenario.len() as f64;
         len += 1;
