@@ -404,11 +404,14 @@ impl ReplayBuffer {
     pub fn sample(&self, batch: usize, rng: &mut ChaCha8Rng) -> Result<[Tensor; 6]> {
         let (o, a) = (self.obs_len, self.action_len);
         let picks: Vec<usize> = (0..batch).map(|_| rng.random_range(0..self.len)).collect();
+        // Row by row with `extend_from_slice` (a memcpy each): gathering through
+        // `flat_map(..).collect()` was 5 % of a SAC step.
         let gather = |source: &[f32], width: usize| -> Vec<f32> {
-            picks
-                .iter()
-                .flat_map(|&i| source[i * width..(i + 1) * width].iter().copied())
-                .collect()
+            let mut rows = Vec::with_capacity(batch * width);
+            for &i in &picks {
+                rows.extend_from_slice(&source[i * width..(i + 1) * width]);
+            }
+            rows
         };
         let dev = &Device::Cpu;
         Ok([

@@ -227,6 +227,7 @@ pub fn calendar_section(
     training_table(md, policies)?;
     test_month_table(md, regions);
     region_summary_table(md, regions);
+    dollar_gap_table(md, regions);
     other_noise_table(md, regions);
     tariff_family_table(md, regions);
     seeds_table(md, regions);
@@ -339,6 +340,39 @@ fn region_summary_table(md: &mut String, regions: &[CalendarRegion]) {
             gap(t, Solver::Mpc),
             gap(t, Solver::DayAhead),
         );
+    }
+    md.push('\n');
+}
+
+/// The test months in dollars: what the mean of per-day gaps hides. The gap divides by the
+/// optimum's cost, which on a sunny day with cheap or negative prices nets out near zero, so a
+/// few dollars there weigh as much in the month's mean as hundreds on every other day.
+fn dollar_gap_table(md: &mut String, regions: &[CalendarRegion]) {
+    let _ = writeln!(
+        md,
+        "### The test months in dollars (uniform noise)\n\nThe gap is taken on `|optimum|` (SPEC §5), and some test days' optimum nets out near zero: rooftop PV sold at midday pays for the evening's imports, or prices go negative. On such a day a few dollars are hundreds of per cent, and that one day moves its month's mean by several points. So beside the mean gap: the worst day's gap, the mean without that one day, each solver's mean cost above the optimum in $/day (adjusted for the end target as the gap is), and the share of the battery's worth it earns (grid-only cost less the solver's, over grid-only less the optimum's, on the month's totals). These figures are diagnostics, not the goal: the goal's figure is the mean gap.\n\n| region | month | optimum $/day | SAC gap % | SAC worst day % | SAC gap % without that day | $/day above the optimum: SAC / MPC / price rule | battery's worth earned: SAC / MPC / price rule % |\n|---|---|---|---|---|---|---|---|"
+    );
+    for r in regions {
+        for (month, report) in &r.test_months {
+            let summary = |s: Solver| report.get(s).map(|s| &s.summary);
+            let adjusted = |s: Solver| summary(s).map_or(f64::NAN, |s| s.mean.adjusted_cost);
+            let optimum = adjusted(Solver::Optimum);
+            let grid = adjusted(Solver::GridOnly);
+            let solvers = [Solver::Sac, Solver::Mpc, Solver::PriceRule];
+            let above = solvers.map(|s| format!("{:.1}", adjusted(s) - optimum));
+            let earned =
+                solvers.map(|s| format!("{:.1}", 100.0 * (grid - adjusted(s)) / (grid - optimum)));
+            let (n, mean) = (report.dates.len() as f64, gap(report, Solver::Sac));
+            let worst = summary(Solver::Sac).map_or(f64::NAN, |s| s.worst.gap_pct);
+            let without = (mean * n - worst) / (n - 1.0);
+            let _ = writeln!(
+                md,
+                "| {} | {month} | {optimum:.0} | {mean:.2} | {worst:.2} | {without:.2} | {} | {} |",
+                r.region,
+                above.join(" / "),
+                earned.join(" / "),
+            );
+        }
     }
     md.push('\n');
 }
