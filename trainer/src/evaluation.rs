@@ -33,6 +33,10 @@ pub struct PairReport {
     /// The forecast days scored (`evaluate --dates`); empty for one day's seeds.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub dates: Vec<String>,
+    /// The generated tariff laid over the days (`evaluate --tariff-family`); none for the
+    /// days' own tariffs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tariff_family: Option<String>,
     pub solvers: Vec<SolverSummary>,
 }
 
@@ -76,6 +80,7 @@ pub fn score_pair(
         envelope: noise.envelope(),
         seeds: seeds.to_vec(),
         dates: Vec::new(),
+        tariff_family: None,
         solvers: tally.summaries(),
     })
 }
@@ -115,6 +120,7 @@ pub fn score_dates(
         envelope: noise.envelope(),
         seeds: seeds.clone(),
         dates,
+        tariff_family: None,
         solvers: tally.summaries(),
     };
     let dates = |month: Option<&str>| -> Vec<String> {
@@ -153,6 +159,61 @@ pub fn lay_tariffs(
         family.apply(day, &mut rng);
     }
     Ok(())
+}
+
+/// `evaluate --tariff-family all`: SAC's, the price rule's and MPC's mean gap % by region and
+/// tariff family, and each family's mean over the regions; the last column is the mean over
+/// the families, the one figure to choose a recipe for every tariff by.
+pub fn format_families(reports: &[PairReport]) -> String {
+    use bess_core::Solver;
+    let mut families: Vec<&str> = Vec::new();
+    let mut rows: Vec<String> = Vec::new();
+    for r in reports {
+        let family = r.tariff_family.as_deref().unwrap_or("real");
+        if !families.contains(&family) {
+            families.push(family);
+        }
+        let row = format!("{} {}", r.region, r.distribution);
+        if !rows.contains(&row) {
+            rows.push(row);
+        }
+    }
+    let gap = |r: &PairReport, s: Solver| r.get(s).map_or(f64::NAN, |s| s.summary.mean.gap_pct);
+    let solvers = [Solver::Sac, Solver::PriceRule, Solver::Mpc];
+    let mut out = format!(
+        "mean gap % by tariff family, SAC / price rule / MPC\n{:<16}{}{:>22}\n",
+        "",
+        families
+            .iter()
+            .map(|f| format!("{f:>22}"))
+            .collect::<String>(),
+        "mean of families"
+    );
+    let cell = |g: [f64; 3]| format!("{:>22}", format!("{:.2} / {:.2} / {:.2}", g[0], g[1], g[2]));
+    let mut line = |label: &str, picked: &dyn Fn(&PairReport) -> bool| {
+        let mut total = [0.0; 3];
+        let mut cells = String::new();
+        for family in &families {
+            let chosen: Vec<&PairReport> = reports
+                .iter()
+                .filter(|r| r.tariff_family.as_deref().unwrap_or("real") == *family && picked(r))
+                .collect();
+            let g = solvers
+                .map(|s| chosen.iter().map(|r| gap(r, s)).sum::<f64>() / chosen.len() as f64);
+            total = [0, 1, 2].map(|i| total[i] + g[i] / families.len() as f64);
+            cells += &cell(g);
+        }
+        out += &format!("{label:<16}{cells}{}\n", cell(total));
+    };
+    for row in &rows {
+        line(row, &|r: &PairReport| {
+            format!("{} {}", r.region, r.distribution) == *row
+        });
+    }
+    if rows.len() > 1 {
+        line("all", &|_: &PairReport| true);
+    }
+    out
 }
 
 /// Per month: the optimum's cost a day and every other solver's mean gap, one row a month.
@@ -228,6 +289,7 @@ pub fn evaluate_day_file(
         envelope: 0.0,
         seeds: vec![],
         dates: Vec::new(),
+        tariff_family: None,
         solvers: tally.summaries(),
     })
 }

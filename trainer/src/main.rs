@@ -7,6 +7,7 @@ use bess_core::env::{ActionMode, EnvConfig, ObsMode, RewardConfig, RewardMode, S
 use bess_core::forecast::ForecastSlots;
 use bess_core::policy::Algorithm;
 use bess_core::policy::PolicySetting;
+use bess_core::tariffs::TariffFamily;
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
 use bess_trainer::agent::AgentConfig;
 use bess_trainer::sac::SacConfig;
@@ -433,7 +434,8 @@ struct EvaluateArgs {
     #[arg(long, default_value_t = 100)]
     days: u64,
     /// With --dates: lay a tariff of this family over every day before noise (real, flat,
-    /// two-level, three-level, spike, negative, scaled), drawn per date from --seed-base.
+    /// two-level, three-level, spike, negative, scaled), drawn per date from --seed-base; or
+    /// all: each family in turn, then a table of the mean gaps by family.
     #[arg(long)]
     tariff_family: Option<String>,
     /// First evaluation seed; training never uses seeds at or above the default.
@@ -685,7 +687,8 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
 }
 
 /// `evaluate --dates`: every day of the range, each pair; a table per pair and one per month
-/// (with `--tariff-family`, each day's tariff replaced by one of that family).
+/// (with `--tariff-family`, each day's tariff replaced by one of that family; with `all`, each
+/// family in turn and a table of them at the end).
 fn evaluate_dates(
     args: &EvaluateArgs,
     range: &str,
@@ -693,45 +696,58 @@ fn evaluate_dates(
 ) -> Result<Vec<evaluation::PairReport>> {
     let dates = profiles::dates(range)?;
     let pairs = pairs(&args.region, &args.dist)?;
+    let families: Vec<Option<&str>> = match args.tariff_family.as_deref() {
+        Some("all") => TariffFamily::ALL.iter().map(|f| Some(f.name())).collect(),
+        family => vec![family],
+    };
     let days = profiles::Days::new(&args.day_args.data);
     let bar = progress_bar(
-        pairs.len() as u64 * dates.len() as u64 * args.draws,
+        (families.len() * pairs.len() * dates.len()) as u64 * args.draws,
         "{prefix:>12} [{bar:30}] {pos}/{len} days, {per_sec}, eta {eta}",
     );
     let mut reports = Vec::new();
-    for (region, dist) in pairs {
-        bar.set_prefix(format!("{region}/{}", dist.name()));
-        let mut forecasts = dates
-            .iter()
-            .map(|d| Ok((*d, args.day_args.profile_on(&days, region, &d.to_string())?)))
-            .collect::<Result<Vec<_>>>()?;
-        if let Some(family) = &args.tariff_family {
-            evaluation::lay_tariffs(&mut forecasts, family, args.seed_base)?;
+    for family in &families {
+        for &(region, dist) in &pairs {
+            bar.set_prefix(format!("{region}/{}", dist.name()));
+            let mut forecasts = dates
+                .iter()
+                .map(|d| Ok((*d, args.day_args.profile_on(&days, region, &d.to_string())?)))
+                .collect::<Result<Vec<_>>>()?;
+            if let Some(family) = family {
+                evaluation::lay_tariffs(&mut forecasts, family, args.seed_base)?;
+            }
+            // Calendar days: the policies trained across the calendar act first.
+            let mut evaluation = evaluation::pair_evaluation(
+                &args.policies,
+                (region, dist),
+                PolicySetting::AnyDay,
+                system,
+                args.with_adam,
+            )?;
+            let (mut report, months) = evaluation::score_dates(
+                &mut evaluation,
+                (region, dist),
+                &forecasts,
+                &noise(dist, args.day_args.envelope)?,
+                (args.seed_base, args.draws),
+                system,
+                &mut || bar.inc(1),
+            )?;
+            report.tariff_family = family.map(String::from);
+            bar.suspend(|| {
+                if let Some(family) = family {
+                    emit(&format!("tariff family {family}\n"));
+                }
+                emit(&evaluation::format_table(&report));
+                emit(&evaluation::format_months(&months));
+            });
+            reports.push(report);
         }
-        // Calendar days: the policies trained across the calendar act first.
-        let mut evaluation = evaluation::pair_evaluation(
-            &args.policies,
-            (region, dist),
-            PolicySetting::AnyDay,
-            system,
-            args.with_adam,
-        )?;
-        let (report, months) = evaluation::score_dates(
-            &mut evaluation,
-            (region, dist),
-            &forecasts,
-            &noise(dist, args.day_args.envelope)?,
-            (args.seed_base, args.draws),
-            system,
-            &mut || bar.inc(1),
-        )?;
-        bar.suspend(|| {
-            emit(&evaluation::format_table(&report));
-            emit(&evaluation::format_months(&months));
-        });
-        reports.push(report);
     }
     bar.finish_and_clear();
+    if families.len() > 1 {
+        emit(&evaluation::format_families(&reports));
+    }
     Ok(reports)
 }
 

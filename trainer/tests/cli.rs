@@ -400,3 +400,80 @@ fn a_calendar_policy_is_trained_recorded_and_found() {
     let table = String::from_utf8_lossy(&eval.stdout);
     assert!(table.lines().any(|l| l.starts_with("sac ")), "{table}");
 }
+
+#[test]
+fn every_tariff_family_is_scored_and_tabled() {
+    let dir = temp_dir("families");
+    let json = dir.join("families.json");
+    let out = trainer(&[
+        "evaluate",
+        "--region",
+        "TAS",
+        "--dates",
+        "2022-03-01..2022-03-02",
+        "--tariff-family",
+        "all",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let reports = file["reports"].as_array().unwrap();
+    let families: Vec<&str> = reports
+        .iter()
+        .map(|r| r["tariff_family"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        families,
+        [
+            "real",
+            "flat",
+            "two-level",
+            "three-level",
+            "spike",
+            "negative",
+            "scaled"
+        ]
+    );
+    // The table's last cell is the mean over the families of each solver's mean gap.
+    let mean_gap = |solver: &str| {
+        reports
+            .iter()
+            .map(|r| {
+                let s = r["solvers"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .find(|s| s["solver"] == solver)
+                    .unwrap();
+                s["summary"]["mean"]["gap_pct"].as_f64().unwrap()
+            })
+            .sum::<f64>()
+            / reports.len() as f64
+    };
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let row = stdout
+        .lines()
+        .skip_while(|l| !l.starts_with("mean gap % by tariff family"))
+        .find(|l| l.starts_with("TAS uniform"))
+        .unwrap_or_else(|| panic!("no family table in {stdout}"));
+    let last: Vec<f64> = row
+        .rsplit("   ")
+        .next()
+        .unwrap()
+        .split(" / ")
+        .map(|x| x.trim().parse().unwrap())
+        .collect();
+    let expected = [mean_gap("sac"), mean_gap("price-rule"), mean_gap("mpc")];
+    for (got, want) in last.iter().zip(expected) {
+        assert!(
+            (got - want).abs() < 0.006,
+            "{row}: {last:?} against {expected:?}"
+        );
+    }
+    assert!(
+        expected[1] > expected[2],
+        "the price rule trails MPC: {expected:?}"
+    );
+}

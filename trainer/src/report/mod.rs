@@ -187,6 +187,7 @@ fn evaluate_pair(
         },
     )?;
     let adam = (adam_days > 0).then(|| PairReport {
+        tariff_family: None,
         solvers: [Solver::Adam, Solver::Optimum, Solver::Sac]
             .into_iter()
             .filter_map(|s| adam_rows.get(&s).map(|days| SolverSummary::over(s, days)))
