@@ -835,12 +835,13 @@ impl TrainSacArgs {
         // The imitation term exists for SAC and the on-policy two (each adds it to its policy
         // loss); the temperature and the learning-rate decay for SAC alone.
         let imitates = matches!(algorithm, Algorithm::Sac | Algorithm::Ppo | Algorithm::A2c);
-        let sac_only = [
+        // (flag, whether it was given, whether this algorithm has the setting)
+        let restricted = [
             ("--alpha", self.alpha != SacConfig::default().alpha, false),
             ("--demo-weight", self.demo_weight != 0.0, imitates),
             ("--linear-lr-decay", self.linear_lr_decay, false),
         ];
-        let refused = sac_only.iter().find(|(_, set, allowed)| *set && !allowed);
+        let refused = restricted.iter().find(|(_, given, has)| *given && !has);
         if let (true, Some((flag, ..))) = (strict && algorithm != Algorithm::Sac, refused) {
             bail!("{flag} is not a setting of {}", algorithm.label());
         }
