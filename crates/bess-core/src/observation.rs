@@ -3,9 +3,10 @@
 //! left; in mode "forecast" also the rest of the day's forecast (`forecast.rs`).
 
 use crate::env::EnvConfig;
-use crate::forecast::{self, FORECAST_MAX};
+use crate::forecast::{self, ForecastSlots};
 use crate::scenario::Scenario;
 use serde::{Deserialize, Serialize};
+use smallvec::SmallVec;
 
 /// Powers enter the observation in MW (kW / 1000), prices in $/kWh × 10 (SPEC §3).
 pub const POWER_SCALE_KW: f64 = 1000.0;
@@ -13,8 +14,10 @@ pub const PRICE_SCALE: f64 = 10.0;
 /// Observation length per mode: 8 with `P_unc`, 11 with the four entropies.
 pub const OBS_LEN_UNC: usize = 8;
 pub const OBS_LEN_ENTROPY: usize = 11;
-/// The longest observation: mode "forecast" with the finest cut of the forecast part.
-pub const OBS_MAX: usize = OBS_LEN_UNC + FORECAST_MAX;
+/// The longest observation held without allocating: mode "forecast" with the default cut of
+/// the forecast part. Longer layouts (`ForecastSlots::HalfHours`, an experiment) spill to the
+/// heap, so that every other mode's step zeroes and copies no more than it reads.
+pub const OBS_INLINE: usize = OBS_LEN_UNC + ForecastSlots::Blocks.feature_len();
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -28,16 +31,15 @@ pub enum ObsMode {
     Forecast,
 }
 
-/// A fixed-capacity observation vector (no allocation per step).
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// An observation vector, inline up to `OBS_INLINE` numbers (no allocation per step).
+#[derive(Clone, Debug, PartialEq)]
 pub struct Observation {
-    values: [f64; OBS_MAX],
-    len: usize,
+    values: SmallVec<[f64; OBS_INLINE]>,
 }
 
 impl Observation {
     pub fn as_slice(&self) -> &[f64] {
-        &self.values[..self.len]
+        &self.values
     }
 }
 
@@ -67,7 +69,7 @@ pub(crate) fn observe_with_time(
 ) -> Observation {
     let i = t.min(scenario.len() - 1);
     let day = &scenario.nominal;
-    let mut values = [0.0; OBS_MAX];
+    let mut values = SmallVec::from_elem(0.0, config.obs_len());
     values[0] = day.pv_kw[i] / POWER_SCALE_KW;
     values[1] = day.demand_kw[i] / POWER_SCALE_KW;
     values[2] = day.tariff[i] * PRICE_SCALE;
@@ -96,7 +98,8 @@ pub(crate) fn observe_with_time(
         values[len] = (scenario.len() - t.min(scenario.len())) as f64 / scenario.len() as f64;
         len += 1;
     }
-    Observation { values, len }
+    debug_assert_eq!(len, values.len());
+    Observation { values }
 }
 
 /// Finite bounds of the observation box, per component. Prices span AEMO's floor
