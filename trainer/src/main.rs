@@ -706,24 +706,26 @@ fn evaluate_dates(
         "{prefix:>12} [{bar:30}] {pos}/{len} days, {per_sec}, eta {eta}",
     );
     let mut reports = Vec::new();
-    for family in &families {
-        for &(region, dist) in &pairs {
-            bar.set_prefix(format!("{region}/{}", dist.name()));
-            let mut forecasts = dates
-                .iter()
-                .map(|d| Ok((*d, args.day_args.profile_on(&days, region, &d.to_string())?)))
-                .collect::<Result<Vec<_>>>()?;
+    for &(region, dist) in &pairs {
+        bar.set_prefix(format!("{region}/{}", dist.name()));
+        let real = dates
+            .iter()
+            .map(|d| Ok((*d, args.day_args.profile_on(&days, region, &d.to_string())?)))
+            .collect::<Result<Vec<_>>>()?;
+        // Calendar days: the policies trained across the calendar act first. Loaded once a
+        // pair; every family is scored by the same solvers.
+        let mut evaluation = evaluation::pair_evaluation(
+            &args.policies,
+            (region, dist),
+            PolicySetting::AnyDay,
+            system,
+            args.with_adam,
+        )?;
+        for family in &families {
+            let mut forecasts = real.clone();
             if let Some(family) = family {
                 evaluation::lay_tariffs(&mut forecasts, family, args.seed_base)?;
             }
-            // Calendar days: the policies trained across the calendar act first.
-            let mut evaluation = evaluation::pair_evaluation(
-                &args.policies,
-                (region, dist),
-                PolicySetting::AnyDay,
-                system,
-                args.with_adam,
-            )?;
             let (mut report, months) = evaluation::score_dates(
                 &mut evaluation,
                 (region, dist),
