@@ -358,8 +358,13 @@ impl Environment {
     }
 
     fn current_observation(&self) -> Observation {
-        let (sin, cos) = self.time[self.t];
-        observe_with_time(&self.config, &self.scenario, self.t, self.soc, sin, cos)
+        observe_with_time(
+            &self.config,
+            &self.scenario,
+            self.t,
+            self.soc,
+            self.time[self.t],
+        )
     }
 
     pub fn step(&mut self, action: &[f64]) -> Result<Step, EnvError> {

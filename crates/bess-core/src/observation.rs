@@ -6,7 +6,6 @@ use crate::env::EnvConfig;
 use crate::forecast::{self, ForecastSlots};
 use crate::scenario::Scenario;
 use serde::{Deserialize, Serialize};
-use smallvec::SmallVec;
 
 /// Powers enter the observation in MW (kW / 1000), prices in $/kWh × 10 (SPEC §3).
 pub const POWER_SCALE_KW: f64 = 1000.0;
@@ -31,15 +30,28 @@ pub enum ObsMode {
     Forecast,
 }
 
-/// An observation vector, inline up to `OBS_INLINE` numbers (no allocation per step).
+/// An observation vector: inline up to `OBS_INLINE` numbers (no allocation per step), on the
+/// heap beyond.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Observation {
-    values: SmallVec<[f64; OBS_INLINE]>,
+pub struct Observation(Values);
+
+// The inline variant is the point: boxing it would allocate at every step.
+#[allow(clippy::large_enum_variant)]
+#[derive(Clone, Debug, PartialEq)]
+enum Values {
+    Inline {
+        values: [f64; OBS_INLINE],
+        len: usize,
+    },
+    Heap(Vec<f64>),
 }
 
 impl Observation {
     pub fn as_slice(&self) -> &[f64] {
-        &self.values
+        match &self.0 {
+            Values::Inline { values, len } => &values[..*len],
+            Values::Heap(values) => values,
+        }
     }
 }
 
@@ -54,8 +66,7 @@ pub fn time_features(t: usize, len: usize) -> (f64, f64) {
 /// At `t = len` (after the last step) the exogenous part repeats the last interval's values;
 /// only SOC and time move on.
 pub fn observe(config: &EnvConfig, scenario: &Scenario, t: usize, soc: f64) -> Observation {
-    let (sin, cos) = time_features(t, scenario.len());
-    observe_with_time(config, scenario, t, soc, sin, cos)
+    observe_with_time(config, scenario, t, soc, time_features(t, scenario.len()))
 }
 
 #[inline]
@@ -64,42 +75,57 @@ pub(crate) fn observe_with_time(
     scenario: &Scenario,
     t: usize,
     soc: f64,
-    sin: f64,
-    cos: f64,
+    time: (f64, f64),
 ) -> Observation {
+    let len = config.obs_len();
+    if len <= OBS_INLINE {
+        let mut values = [0.0; OBS_INLINE];
+        fill(config, scenario, t, soc, time, &mut values[..len]);
+        Observation(Values::Inline { values, len })
+    } else {
+        let mut values = vec![0.0; len];
+        fill(config, scenario, t, soc, time, &mut values);
+        Observation(Values::Heap(values))
+    }
+}
+
+/// Writes the observation into `out`, exactly `config.obs_len()` numbers long.
+#[inline]
+fn fill(
+    config: &EnvConfig,
+    scenario: &Scenario,
+    t: usize,
+    soc: f64,
+    (sin, cos): (f64, f64),
+    out: &mut [f64],
+) {
     let i = t.min(scenario.len() - 1);
     let day = &scenario.nominal;
-    let mut values = SmallVec::from_elem(0.0, config.obs_len());
-    values[0] = day.pv_kw[i] / POWER_SCALE_KW;
-    values[1] = day.demand_kw[i] / POWER_SCALE_KW;
-    values[2] = day.tariff[i] * PRICE_SCALE;
-    values[3] = day.battery_cost[i] * PRICE_SCALE;
-    let mut len = match config.obs_mode {
+    out[0] = day.pv_kw[i] / POWER_SCALE_KW;
+    out[1] = day.demand_kw[i] / POWER_SCALE_KW;
+    out[2] = day.tariff[i] * PRICE_SCALE;
+    out[3] = day.battery_cost[i] * PRICE_SCALE;
+    let len = match config.obs_mode {
         ObsMode::Unc | ObsMode::Forecast => {
-            values[4] = scenario.p_unc_kw(i) / POWER_SCALE_KW;
-            values[5] = soc;
-            values[6] = sin;
-            values[7] = cos;
+            out[4] = scenario.p_unc_kw(i) / POWER_SCALE_KW;
+            out[5] = soc;
+            out[6] = sin;
+            out[7] = cos;
             OBS_LEN_UNC
         }
         ObsMode::Entropy => {
-            values[4..8].copy_from_slice(&scenario.entropy_bits);
-            values[8] = soc;
-            values[9] = sin;
-            values[10] = cos;
+            out[4..8].copy_from_slice(&scenario.entropy_bits);
+            out[8] = soc;
+            out[9] = sin;
+            out[10] = cos;
             OBS_LEN_ENTROPY
         }
     };
     if config.obs_mode == ObsMode::Forecast {
-        let layout = config.forecast_slots;
-        forecast::encode(day, t, layout, &mut values[len..len + layout.feature_len()]);
-        len += layout.feature_len();
+        forecast::encode(day, t, config.forecast_slots, &mut out[len..]);
     } else if config.time_left {
-        values[len] = (scenario.len() - t.min(scenario.len())) as f64 / scenario.len() as f64;
-        len += 1;
+        out[len] = (scenario.len() - t.min(scenario.len())) as f64 / scenario.len() as f64;
     }
-    debug_assert_eq!(len, values.len());
-    Observation { values }
 }
 
 /// Finite bounds of the observation box, per component. Prices span AEMO's floor
