@@ -222,6 +222,11 @@ struct TrainSacArgs {
     /// a generated one (flat, two- and three-level time of use, spike, negative, scaled).
     #[arg(long, default_value_t = 1.0)]
     real_tariff_share: f64,
+    /// With --calendar: lay the tariff families (real, flat, two- and three-level time of use,
+    /// spike, negative, scaled) over the validation days in turn, so the checkpoint is kept on
+    /// every family; `--validation-days 140` gives each family 20 days.
+    #[arg(long)]
+    validation_tariff_families: bool,
 }
 
 #[derive(Args)]
@@ -991,6 +996,7 @@ fn train_run(
         agent,
         eval_every: args.eval_every,
         validation_days: args.validation_days,
+        validation_tariff_families: args.validation_tariff_families,
         select_best_checkpoint: !args.keep_last,
         select_on_pooled_gap: args.select_on_pooled_gap,
         command: command.to_string(),

@@ -29,8 +29,17 @@ pub struct Validation {
 
 impl Validation {
     /// `days` days with seeds `VALIDATION_SEED_BASE + k`, their forecasts spread evenly over
-    /// `nominals` (in order: seasons and regions alike), cycling when there are fewer.
-    pub fn new(nominals: &[Day], noise: &NoiseModel, days: u64, env: &EnvConfig) -> Result<Self> {
+    /// `nominals` (in order: seasons and regions alike), cycling when there are fewer. With
+    /// `tariff_families`, day `k` carries a tariff of family `TariffFamily::ALL[k % 7]` drawn
+    /// with the day's seed (family 0 is the real tariff), so a checkpoint is kept on every
+    /// family a user may lay over a day, as recipes are chosen.
+    pub fn new(
+        nominals: &[Day],
+        noise: &NoiseModel,
+        days: u64,
+        tariff_families: bool,
+        env: &EnvConfig,
+    ) -> Result<Self> {
         anyhow::ensure!(!nominals.is_empty(), "no validation days");
         let n = nominals.len();
         let scenarios: Vec<Scenario> = (0..days)
@@ -41,8 +50,15 @@ impl Validation {
                 } else {
                     k_usize % n
                 };
-                let nominal = &nominals[index];
-                Scenario::sample(nominal, noise, VALIDATION_SEED_BASE + k)
+                let seed = VALIDATION_SEED_BASE + k;
+                if !tariff_families {
+                    return Scenario::sample(&nominals[index], noise, seed);
+                }
+                let families = &bess_core::tariffs::TariffFamily::ALL;
+                let mut nominal = nominals[index].clone();
+                let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
+                families[k_usize % families.len()].apply(&mut nominal, &mut rng);
+                Scenario::sample(&nominal, noise, seed)
             })
             .collect();
         // Each day's optimum once; every checkpoint is then scored against it.
@@ -212,6 +228,8 @@ pub struct TrainRequest<'a> {
     pub agent: AgentConfig,
     pub eval_every: u64,
     pub validation_days: u64,
+    /// Lay the tariff families over the validation days in turn (`Validation::new`).
+    pub validation_tariff_families: bool,
     /// Ship the checkpoint with the lowest validation gap among those meeting the end target
     /// on at least 95 % of validation days, rather than the last one.
     pub select_best_checkpoint: bool,
@@ -245,6 +263,7 @@ pub fn train(
         &request.validation_nominals,
         &request.validation_noise,
         request.validation_days,
+        request.validation_tariff_families,
         &request.env,
     )?;
     let start = std::time::Instant::now();
@@ -324,6 +343,7 @@ pub fn train(
             mean_gap_pct: selected.eval_gap_pct,
             share_meeting_end_target: selected.eval_end_target_share,
             step: selected_step,
+            tariff_families: request.validation_tariff_families,
             validation_days: request.validation_days,
         },
     };

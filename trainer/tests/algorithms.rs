@@ -85,6 +85,7 @@ fn train_on_the_deterministic_day(agent: AgentConfig) -> training::TrainedPolicy
         agent,
         eval_every: 1000,
         validation_days: 1,
+        validation_tariff_families: false,
         select_best_checkpoint: true,
         select_on_pooled_gap: false,
         command: "test".into(),

@@ -127,6 +127,7 @@ fn run_with(
         }),
         eval_every,
         validation_days: 4,
+        validation_tariff_families: false,
         select_best_checkpoint: select,
         select_on_pooled_gap: false,
         command: "test".into(),
@@ -158,7 +159,7 @@ fn kept_checkpoint_is_the_best_validated_one() {
     assert_eq!(evaluation.mean_gap_pct, best.eval_gap_pct);
     // The weights handed back are that checkpoint's: re-scoring them gives its figures exactly.
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
-    let validation = Validation::new(&[nsw()], &noise, 4, &EnvConfig::default()).unwrap();
+    let validation = Validation::new(&[nsw()], &noise, 4, false, &EnvConfig::default()).unwrap();
     let (cost, gap, share) = validation.evaluate(&*trained.agent).unwrap();
     assert_eq!(
         (cost, gap, share),
@@ -382,5 +383,47 @@ fn flop_count_matches_the_hand_count() {
     assert_eq!(
         bess_trainer::sac::flop_per_update(8, &[64, 64], 1, 256),
         expected
+    );
+}
+
+#[test]
+fn validation_days_carry_the_tariff_families_in_turn() {
+    use bess_core::tariffs::TariffFamily;
+    let noise = NoiseModel::new(Distribution::None, 0.1).unwrap();
+    let day = nsw();
+    let env = EnvConfig::default();
+    let plain = Validation::new(std::slice::from_ref(&day), &noise, 14, false, &env).unwrap();
+    let mixed = Validation::new(std::slice::from_ref(&day), &noise, 14, true, &env).unwrap();
+    for (k, (p, m)) in plain.scenarios.iter().zip(&mixed.scenarios).enumerate() {
+        assert_eq!(
+            p.nominal.tariff, day.tariff,
+            "day {k} without families keeps its tariff"
+        );
+        let family = TariffFamily::ALL[k % 7];
+        if family == TariffFamily::Real {
+            assert_eq!(m.nominal.tariff, day.tariff, "day {k}");
+        } else {
+            assert_ne!(
+                m.nominal.tariff,
+                day.tariff,
+                "day {k}: {} laid over",
+                family.name()
+            );
+        }
+        if family == TariffFamily::Flat {
+            let first = m.nominal.tariff[0];
+            assert!(
+                m.nominal.tariff.iter().all(|&p| p == first),
+                "day {k} is flat"
+            );
+        }
+        // Everything but the tariff is the day's own.
+        assert_eq!(m.nominal.pv_kw, day.pv_kw);
+        assert_eq!(m.nominal.demand_kw, day.demand_kw);
+    }
+    // The same family on days 1 and 8, drawn with each day's seed: two different flat levels.
+    assert_ne!(
+        mixed.scenarios[1].nominal.tariff,
+        mixed.scenarios[8].nominal.tariff
     );
 }

@@ -300,6 +300,9 @@ pub struct ValidationRecord {
     pub share_meeting_end_target: f64,
     /// The environment step of the kept checkpoint.
     pub step: u64,
+    /// Validation day `k` carried a tariff of family `TariffFamily::ALL[k % 7]` (real first).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub tariff_families: bool,
     pub validation_days: u64,
 }
 
