@@ -224,7 +224,8 @@ struct TrainSacArgs {
     real_tariff_share: f64,
     /// With --calendar: lay the tariff families (real, flat, two- and three-level time of use,
     /// spike, negative, scaled) over the validation days in turn, so the checkpoint is kept on
-    /// every family; `--validation-days 140` gives each family 20 days.
+    /// every family; `--validation-days 140` gives each family 20 days. With
+    /// --select-on-pooled-gap the checkpoint's figure is the mean of the families' pooled gaps.
     #[arg(long)]
     validation_tariff_families: bool,
 }

@@ -25,6 +25,8 @@ pub const VALIDATION_SEED_BASE: u64 = 900_000;
 pub struct Validation {
     pub scenarios: Vec<Scenario>,
     pub optimum_costs: Vec<f64>,
+    /// How many tariff families the days cycle through (1: every day keeps its tariff).
+    families: usize,
 }
 
 impl Validation {
@@ -67,9 +69,15 @@ impl Validation {
             .iter()
             .map(|s| Ok(optimum.score(s, &env.system, &|| 0.0)?.optimum_cost))
             .collect::<Result<_>>()?;
+        let families = if tariff_families {
+            bess_core::tariffs::TariffFamily::ALL.len()
+        } else {
+            1
+        };
         Ok(Self {
             scenarios,
             optimum_costs,
+            families,
         })
     }
 
@@ -94,15 +102,37 @@ impl Validation {
         let mut policy = LearnedPolicy::new(agent.policy_net()?, env.clone(), agent.algorithm());
         let days = self.score(&mut policy, env)?;
         let n = days.len().max(1) as f64;
-        let adjusted: f64 = days.iter().map(|d| d.adjusted_cost).sum();
-        let optimum: f64 = self.optimum_costs.iter().sum();
         Ok(ValidationFigures {
             mean_cost: days.iter().map(|d| d.cost).sum::<f64>() / n,
             mean_gap_pct: days.iter().map(|d| d.gap_pct).sum::<f64>() / n,
-            pooled_gap_pct: 100.0 * (adjusted - optimum) / optimum.abs().max(1e-9),
+            pooled_gap_pct: self.pooled_gap_pct(&days),
             end_target_share: days.iter().filter(|d| d.meets_end_target).count() as f64 / n,
         })
     }
+
+    /// `family_pooled_gap_pct` of the days.
+    fn pooled_gap_pct(&self, days: &[DayMetrics]) -> f64 {
+        let adjusted: Vec<f64> = days.iter().map(|d| d.adjusted_cost).collect();
+        family_pooled_gap_pct(&adjusted, &self.optimum_costs, self.families)
+    }
+}
+
+/// The days' adjusted cost in total over their optimum's, less one, in %. With `families` > 1
+/// day `k` belongs to family `k % families`: the figure per family, then their mean, so that
+/// each family weighs the same (pooled over all days, the costliest family's dollars decide).
+pub fn family_pooled_gap_pct(adjusted: &[f64], optimum: &[f64], families: usize) -> f64 {
+    let family_gap = |family: usize| {
+        let (mut total, mut best) = (0.0, 0.0);
+        for (k, (a, o)) in adjusted.iter().zip(optimum).enumerate() {
+            if k % families == family {
+                total += a;
+                best += o;
+            }
+        }
+        100.0 * (total - best) / f64::abs(best).max(1e-9)
+    };
+    let present = families.min(adjusted.len()).max(1);
+    (0..present).map(family_gap).sum::<f64>() / present as f64
 }
 
 /// A checkpoint on the validation days.
@@ -111,8 +141,9 @@ pub struct ValidationFigures {
     pub mean_cost: f64,
     /// The mean of per-day gaps (SPEC §5's figure).
     pub mean_gap_pct: f64,
-    /// The days' adjusted cost in total over their optimum's, less one: on the calendar,
-    /// where a cheap day's few dollars are many percent, the steadier yardstick.
+    /// The days' adjusted cost in total over their optimum's, less one (with tariff families,
+    /// the mean of that figure per family): on the calendar, where a cheap day's few dollars
+    /// are many percent, the steadier yardstick.
     pub pooled_gap_pct: f64,
     pub end_target_share: f64,
 }

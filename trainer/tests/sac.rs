@@ -427,3 +427,18 @@ fn validation_days_carry_the_tariff_families_in_turn() {
         mixed.scenarios[8].nominal.tariff
     );
 }
+
+#[test]
+fn the_family_pooled_gap_weighs_each_family_the_same() {
+    use bess_trainer::training::family_pooled_gap_pct;
+    // Days 0 and 2 are family 0, days 1 and 3 family 1.
+    let adjusted = [110.0, 1_050.0, 220.0, 1_050.0];
+    let optimum = [100.0, 1_000.0, 200.0, 1_000.0];
+    // Family 0: 330 / 300 → 10 %; family 1: 2,100 / 2,000 → 5 %; mean 7.5 %.
+    assert!((family_pooled_gap_pct(&adjusted, &optimum, 2) - 7.5).abs() < 1e-12);
+    // Pooled over every day: 2,430 / 2,300 → 5.652… %, the costly family's figure nearly.
+    let pooled = 100.0 * 130.0 / 2_300.0;
+    assert!((family_pooled_gap_pct(&adjusted, &optimum, 1) - pooled).abs() < 1e-12);
+    // A negative optimum (a day the battery earns on) divides by its size.
+    assert!((family_pooled_gap_pct(&[-90.0], &[-100.0], 1) - 10.0).abs() < 1e-12);
+}
