@@ -8,7 +8,7 @@
 
 pub use crate::action::{ACTION_HEADROOM_MAX, ActionMode, ChargeReach, SocGuard, map_action};
 pub use crate::observation::{
-    OBS_INLINE, OBS_LEN_ENTROPY, OBS_LEN_UNC, ObsMode, Observation, POWER_SCALE_KW, PRICE_SCALE,
+    OBS_LEN_ENTROPY, OBS_LEN_UNC, OBS_MAX, ObsMode, Observation, POWER_SCALE_KW, PRICE_SCALE,
     observation_bounds, observe, time_features,
 };
 pub use crate::physics::{IntervalOutcome, simulate_interval};
@@ -137,7 +137,7 @@ pub struct StepInfo {
     pub reward_terms: RewardTerms,
 }
 
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Step {
     pub obs: Observation,
     pub reward: f64,
@@ -358,13 +358,8 @@ impl Environment {
     }
 
     fn current_observation(&self) -> Observation {
-        observe_with_time(
-            &self.config,
-            &self.scenario,
-            self.t,
-            self.soc,
-            self.time[self.t],
-        )
+        let (sin, cos) = self.time[self.t];
+        observe_with_time(&self.config, &self.scenario, self.t, self.soc, sin, cos)
     }
 
     pub fn step(&mut self, action: &[f64]) -> Result<Step, EnvError> {
@@ -522,7 +517,7 @@ mod tests {
         let (ob, _) = b.reset(Some(3));
         assert_eq!(ob.as_slice(), [oa.as_slice(), &[1.0]].concat());
         // The cyclic features at t = 0 and at the terminal t = T are the same; time left is not.
-        let mut last = (oa.clone(), ob);
+        let mut last = (oa, ob);
         for t in 1..=4 {
             let (sa, sb) = (a.step(&[0.3]).unwrap(), b.step(&[0.3]).unwrap());
             assert_eq!(sb.obs.as_slice()[..OBS_LEN_UNC], *sa.obs.as_slice());

@@ -97,8 +97,9 @@ impl ForecastSlots {
     }
 }
 
-/// The most slots any layout has.
+/// The most slots any layout has, and the longest forecast part.
 pub const MAX_SLOTS: usize = ForecastSlots::HalfHours.slots();
+pub const FORECAST_MAX: usize = ForecastSlots::HalfHours.feature_len();
 
 /// A price as the forecast part encodes it.
 #[inline]

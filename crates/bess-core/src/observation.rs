@@ -3,7 +3,7 @@
 //! left; in mode "forecast" also the rest of the day's forecast (`forecast.rs`).
 
 use crate::env::EnvConfig;
-use crate::forecast::{self, ForecastSlots};
+use crate::forecast::{self, FORECAST_MAX};
 use crate::scenario::Scenario;
 use serde::{Deserialize, Serialize};
 
@@ -13,10 +13,8 @@ pub const PRICE_SCALE: f64 = 10.0;
 /// Observation length per mode: 8 with `P_unc`, 11 with the four entropies.
 pub const OBS_LEN_UNC: usize = 8;
 pub const OBS_LEN_ENTROPY: usize = 11;
-/// The longest observation held without allocating: mode "forecast" with the default cut of
-/// the forecast part. Longer layouts (`ForecastSlots::HalfHours`, an experiment) spill to the
-/// heap, so that every other mode's step zeroes and copies no more than it reads.
-pub const OBS_INLINE: usize = OBS_LEN_UNC + ForecastSlots::Blocks.feature_len();
+/// The longest observation: mode "forecast" with the finest cut of the forecast part.
+pub const OBS_MAX: usize = OBS_LEN_UNC + FORECAST_MAX;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -30,28 +28,16 @@ pub enum ObsMode {
     Forecast,
 }
 
-/// An observation vector: inline up to `OBS_INLINE` numbers (no allocation per step), on the
-/// heap beyond.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Observation(Values);
-
-// The inline variant is the point: boxing it would allocate at every step.
-#[allow(clippy::large_enum_variant)]
-#[derive(Clone, Debug, PartialEq)]
-enum Values {
-    Inline {
-        values: [f64; OBS_INLINE],
-        len: usize,
-    },
-    Heap(Vec<f64>),
+/// A fixed-capacity observation vector (no allocation per step).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Observation {
+    values: [f64; OBS_MAX],
+    len: usize,
 }
 
 impl Observation {
     pub fn as_slice(&self) -> &[f64] {
-        match &self.0 {
-            Values::Inline { values, len } => &values[..*len],
-            Values::Heap(values) => values,
-        }
+        &self.values[..self.len]
     }
 }
 
@@ -66,7 +52,8 @@ pub fn time_features(t: usize, len: usize) -> (f64, f64) {
 /// At `t = len` (after the last step) the exogenous part repeats the last interval's values;
 /// only SOC and time move on.
 pub fn observe(config: &EnvConfig, scenario: &Scenario, t: usize, soc: f64) -> Observation {
-    observe_with_time(config, scenario, t, soc, time_features(t, scenario.len()))
+    let (sin, cos) = time_features(t, scenario.len());
+    observe_with_time(config, scenario, t, soc, sin, cos)
 }
 
 #[inline]
@@ -75,57 +62,41 @@ pub(crate) fn observe_with_time(
     scenario: &Scenario,
     t: usize,
     soc: f64,
-    time: (f64, f64),
+    sin: f64,
+    cos: f64,
 ) -> Observation {
-    let len = config.obs_len();
-    if len <= OBS_INLINE {
-        let mut values = [0.0; OBS_INLINE];
-        fill(config, scenario, t, soc, time, &mut values[..len]);
-        Observation(Values::Inline { values, len })
-    } else {
-        let mut values = vec![0.0; len];
-        fill(config, scenario, t, soc, time, &mut values);
-        Observation(Values::Heap(values))
-    }
-}
-
-/// Writes the observation into `out`, exactly `config.obs_len()` numbers long.
-#[inline]
-fn fill(
-    config: &EnvConfig,
-    scenario: &Scenario,
-    t: usize,
-    soc: f64,
-    (sin, cos): (f64, f64),
-    out: &mut [f64],
-) {
     let i = t.min(scenario.len() - 1);
     let day = &scenario.nominal;
-    out[0] = day.pv_kw[i] / POWER_SCALE_KW;
-    out[1] = day.demand_kw[i] / POWER_SCALE_KW;
-    out[2] = day.tariff[i] * PRICE_SCALE;
-    out[3] = day.battery_cost[i] * PRICE_SCALE;
-    let len = match config.obs_mode {
+    let mut values = [0.0; OBS_MAX];
+    values[0] = day.pv_kw[i] / POWER_SCALE_KW;
+    values[1] = day.demand_kw[i] / POWER_SCALE_KW;
+    values[2] = day.tariff[i] * PRICE_SCALE;
+    values[3] = day.battery_cost[i] * PRICE_SCALE;
+    let mut len = match config.obs_mode {
         ObsMode::Unc | ObsMode::Forecast => {
-            out[4] = scenario.p_unc_kw(i) / POWER_SCALE_KW;
-            out[5] = soc;
-            out[6] = sin;
-            out[7] = cos;
+            values[4] = scenario.p_unc_kw(i) / POWER_SCALE_KW;
+            values[5] = soc;
+            values[6] = sin;
+            values[7] = cos;
             OBS_LEN_UNC
         }
         ObsMode::Entropy => {
-            out[4..8].copy_from_slice(&scenario.entropy_bits);
-            out[8] = soc;
-            out[9] = sin;
-            out[10] = cos;
+            values[4..8].copy_from_slice(&scenario.entropy_bits);
+            values[8] = soc;
+            values[9] = sin;
+            values[10] = cos;
             OBS_LEN_ENTROPY
         }
     };
     if config.obs_mode == ObsMode::Forecast {
-        forecast::encode(day, t, config.forecast_slots, &mut out[len..]);
+        let layout = config.forecast_slots;
+        forecast::encode(day, t, layout, &mut values[len..len + layout.feature_len()]);
+        len += layout.feature_len();
     } else if config.time_left {
-        out[len] = (scenario.len() - t.min(scenario.len())) as f64 / scenario.len() as f64;
+        values[len] = (scenario.len() - t.min(scenario.len())) as f64 / scenario.len() as f64;
+        len += 1;
     }
+    Observation { values, len }
 }
 
 /// Finite bounds of the observation box, per component. Prices span AEMO's floor
