@@ -145,7 +145,6 @@ pub fn lay_tariffs(
     family: &str,
     seed_base: u64,
 ) -> Result<()> {
-    use rand::SeedableRng;
     let names = || {
         bess_core::tariffs::TariffFamily::ALL
             .map(|f| f.name())
@@ -155,8 +154,7 @@ pub fn lay_tariffs(
         .with_context(|| format!("--tariff-family `{family}`: not one of {}", names()))?;
     for (date, day) in forecasts {
         let index = (*date - bess_core::calendar::FIRST_DAY).get_days();
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed_base + index as u64);
-        family.apply(day, &mut rng);
+        family.apply_seeded(day, seed_base + index as u64);
     }
     Ok(())
 }

@@ -43,6 +43,12 @@ impl Validation {
         env: &EnvConfig,
     ) -> Result<Self> {
         anyhow::ensure!(!nominals.is_empty(), "no validation days");
+        use bess_core::tariffs::TariffFamily;
+        let families = if tariff_families {
+            TariffFamily::ALL.len()
+        } else {
+            1
+        };
         let n = nominals.len();
         let scenarios: Vec<Scenario> = (0..days)
             .map(|k| {
@@ -53,13 +59,11 @@ impl Validation {
                     k_usize % n
                 };
                 let seed = VALIDATION_SEED_BASE + k;
-                if !tariff_families {
+                if families == 1 {
                     return Scenario::sample(&nominals[index], noise, seed);
                 }
-                let families = &bess_core::tariffs::TariffFamily::ALL;
                 let mut nominal = nominals[index].clone();
-                let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
-                families[k_usize % families.len()].apply(&mut nominal, &mut rng);
+                TariffFamily::ALL[k_usize % families].apply_seeded(&mut nominal, seed);
                 Scenario::sample(&nominal, noise, seed)
             })
             .collect();
@@ -69,11 +73,6 @@ impl Validation {
             .iter()
             .map(|s| Ok(optimum.score(s, &env.system, &|| 0.0)?.optimum_cost))
             .collect::<Result<_>>()?;
-        let families = if tariff_families {
-            bess_core::tariffs::TariffFamily::ALL.len()
-        } else {
-            1
-        };
         Ok(Self {
             scenarios,
             optimum_costs,

@@ -56,6 +56,13 @@ impl TariffFamily {
         Self::ALL.into_iter().find(|f| f.name() == name)
     }
 
+    /// Lay a tariff of this family over `day`'s forecast, drawn from its own stream `seed`
+    /// (how the evaluation and the training's validation days draw theirs).
+    pub fn apply_seeded(self, day: &mut Day, seed: u64) {
+        use rand::SeedableRng;
+        self.apply(day, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
+    }
+
     /// Lay a tariff of this family, drawn from `rng`, over `day`'s forecast.
     pub fn apply<R: Rng + ?Sized>(self, day: &mut Day, rng: &mut R) {
         let n = day.len();
