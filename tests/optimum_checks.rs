@@ -153,6 +153,68 @@ fn value_functions_answer_from_states_off_the_optimal_path() {
 }
 
 #[test]
+fn cost_to_go_is_the_move_then_the_optimal_tail() {
+    // `ValueFunctions::cost_to_go(t, e, b)`: interval t's cost at battery power b, plus the
+    // grid DP's optimum of the rest of the day from the state it leads to — for every power on
+    // the 1 kWh grid whose next state some schedule reaches; never below `best_step`'s cost,
+    // equal at its power; and a power beyond what the state allows costs the nearest allowed
+    // move. This is the regret table SAC's `regret_weight` term learns from.
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let system = tiny_system(1.0);
+    let p = system.battery_power_kw;
+    for case in 0..6 {
+        let mut day = random_tiny_day(&mut rng, 6, case % 2 == 1, p);
+        day.dt_h = 1.0;
+        let values = optimum::ValueFunctions::new(&system, &day).unwrap();
+        for t0 in 1..=4 {
+            let tail = |v: &[f64]| v[t0 + 1..].to_vec();
+            let rest = Day::new(
+                1.0,
+                tail(&day.demand_kw),
+                tail(&day.pv_kw),
+                tail(&day.tariff),
+                tail(&day.battery_cost),
+                "tail",
+            )
+            .unwrap();
+            let (lo, hi) = values.domain(t0);
+            let (next_lo, next_hi) = values.domain(t0 + 1);
+            for k in 0..=3 {
+                let energy = (lo + (hi - lo) * f64::from(k) / 3.0).round();
+                let best = values.best_step(t0, energy);
+                assert!((values.cost_to_go(t0, energy, best.battery_kw) - best.cost).abs() < 1e-6);
+                let mut allowed = Vec::new();
+                // Integer powers; efficiency 1 and one-hour intervals: e' = e - b.
+                for b in (-p as i32)..=(p as i32) {
+                    let (b, next) = (f64::from(b), energy - f64::from(b));
+                    if next < next_lo - 1e-9 || next > next_hi + 1e-9 {
+                        continue;
+                    }
+                    allowed.push(b);
+                    let stage = day.required_kw(t0) - b;
+                    let stage_cost = stage * day.tariff[t0] + b.abs() * day.battery_cost[t0];
+                    let from_next = SystemConfig {
+                        soc_initial: next / system.capacity_kwh,
+                        ..system.clone()
+                    };
+                    let expected = stage_cost + dp_optimum(&from_next, &rest, 100);
+                    let q = values.cost_to_go(t0, energy, b);
+                    assert!(
+                        (q - expected).abs() < 1e-6,
+                        "case {case}, t {t0}, {energy} kWh, {b} kW: Q {q} vs {expected}"
+                    );
+                    assert!(q >= best.cost - 1e-6, "Q {q} below V {}", best.cost);
+                }
+                let (&most_charge, &most_discharge) = (allowed.first().unwrap(), allowed.last().unwrap());
+                let q = |b| values.cost_to_go(t0, energy, b);
+                assert!((q(10.0 * p) - q(most_discharge)).abs() < 1e-9, "clipped discharge");
+                assert!((q(-10.0 * p) - q(most_charge)).abs() < 1e-9, "clipped charge");
+            }
+        }
+    }
+}
+
+#[test]
 fn optimum_equals_the_physics_dp_on_curtailment_unserved_and_spike_days() {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let system = SystemConfig {

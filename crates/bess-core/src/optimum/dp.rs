@@ -154,6 +154,50 @@ pub fn best_step(
     best.expect("V_t is finite at e, so some move attains it")
 }
 
+/// `Q_t(e, b)`: the cost of moving at `battery_kw` (discharge > 0) from `e` in interval `t`,
+/// given `V_{t+1}` (`next`), and optimally after. A power no move of the interval allows is
+/// clipped to the nearest energy move that is (the safety layer and the soft window clip it
+/// in the environment); where the interval forces the battery, the forced move is what
+/// happens whatever is asked. `best_step`'s cost is the least of these over `battery_kw`.
+pub fn cost_of_power(
+    system: &SystemConfig,
+    day: &Day,
+    moves: &Moves,
+    next: &Pwl,
+    e: f64,
+    battery_kw: f64,
+) -> f64 {
+    let dt = day.dt_h;
+    let asked = if battery_kw < 0.0 {
+        -battery_kw * dt * system.eta_charge
+    } else {
+        -battery_kw * dt / system.eta_discharge
+    };
+    let (from, to) = next.domain();
+    let balanced = moves
+        .pieces
+        .iter()
+        .filter_map(|piece| {
+            let (lo, hi) = (piece.from.max(from - e), piece.to.min(to - e));
+            if lo > hi + X_TOLERANCE {
+                return None;
+            }
+            let d = asked.clamp(lo, hi.max(lo));
+            let v = next.eval(e + d)?;
+            // (how far the move is from the one asked for, its cost)
+            Some(((d - asked).abs(), piece.base + piece.slope * d + v))
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    let forced = moves
+        .forced_at(e)
+        .and_then(|f| Some(f.cost(e) + next.eval(f.next(e))?));
+    match (balanced, forced) {
+        (Some((_, cost)), None) => cost,
+        (_, Some(cost)) => cost,
+        (None, None) => unreachable!("V_t is finite at e, so some move reaches V_t+1's domain"),
+    }
+}
+
 /// Energy moves worth trying on `piece` from `e`: its ends and every breakpoint of `next`
 /// between them, within `next`'s domain.
 fn candidates(piece: &Piece, next: &Pwl, e: f64) -> Vec<f64> {

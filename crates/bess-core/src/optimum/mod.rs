@@ -95,6 +95,25 @@ impl ValueFunctions {
         )
     }
 
+    /// `Q_t(e, b)`, the cost to the day's end of moving at `battery_kw` (discharge > 0) from
+    /// `energy_kwh` in interval `t` and optimally after, $; a power the interval does not allow
+    /// is clipped to the nearest move it does, as the environment clips it. Never below
+    /// `best_step(t, e).cost`, equal at its power: the difference is what a policy's move
+    /// costs against the optimum's (the regret SAC's `regret_weight` term is trained on).
+    /// The state is taken as `best_step` takes it.
+    pub fn cost_to_go(&self, t: usize, energy_kwh: f64, battery_kw: f64) -> f64 {
+        let (lo, hi) = self.values[t].domain();
+        let e = energy_kwh.clamp(lo, hi);
+        dp::cost_of_power(
+            &self.system,
+            &self.day,
+            &self.moves[t],
+            &self.values[t + 1],
+            e,
+            battery_kw,
+        )
+    }
+
     /// The stored energies `V_t` is defined on (kWh): the states schedules of this day reach at
     /// boundary `t` inside the soft window (and, at the end, the target).
     pub fn domain(&self, t: usize) -> (f64, f64) {
