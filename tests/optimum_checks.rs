@@ -205,10 +205,17 @@ fn cost_to_go_is_the_move_then_the_optimal_tail() {
                     );
                     assert!(q >= best.cost - 1e-6, "Q {q} below V {}", best.cost);
                 }
-                let (&most_charge, &most_discharge) = (allowed.first().unwrap(), allowed.last().unwrap());
+                let (&most_charge, &most_discharge) =
+                    (allowed.first().unwrap(), allowed.last().unwrap());
                 let q = |b| values.cost_to_go(t0, energy, b);
-                assert!((q(10.0 * p) - q(most_discharge)).abs() < 1e-9, "clipped discharge");
-                assert!((q(-10.0 * p) - q(most_charge)).abs() < 1e-9, "clipped charge");
+                assert!(
+                    (q(10.0 * p) - q(most_discharge)).abs() < 1e-9,
+                    "clipped discharge"
+                );
+                assert!(
+                    (q(-10.0 * p) - q(most_charge)).abs() < 1e-9,
+                    "clipped charge"
+                );
             }
         }
     }

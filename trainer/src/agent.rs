@@ -8,7 +8,7 @@
 //! `eval_every` steps and writes the learning curve. The environment is the core's: nothing
 //! here simulates.
 
-use crate::nn::{Params, Transition};
+use crate::nn::{self, Params, Transition};
 use crate::{ppo, sac, td3};
 use anyhow::{Context, Result, bail};
 use bess_core::env::{EnvConfig, Environment};
@@ -59,6 +59,11 @@ pub trait Agent {
     /// Whether the imitation target of `SacConfig::demo_weight` should be computed.
     fn wants_demonstrations(&self) -> bool {
         false
+    }
+    /// How many regrets (`nn::REGRET_ACTIONS`, or 0) each transition should carry
+    /// (`SacConfig::regret_weight`).
+    fn regret_grid_len(&self) -> usize {
+        0
     }
 
     fn network_shape(&self) -> NetworkShape {
@@ -259,7 +264,7 @@ pub fn train(
         .collect();
     let mut demos = envs
         .iter()
-        .map(|env| Demonstrator::new(agent.wants_demonstrations(), env))
+        .map(|env| Demonstrator::new(agent.wants_demonstrations(), agent.regret_grid_len(), env))
         .collect::<Result<Vec<_>>>()?;
     let (start, mut curve, mut tally) = (std::time::Instant::now(), Vec::new(), Tally::default());
     let mut episode_returns = vec![0.0; n];
@@ -268,6 +273,8 @@ pub fn train(
         let actions = agent.explore(&obs, step)?;
         let demo_actions: Vec<Vec<f64>> =
             demos.iter().zip(&envs).map(|(d, e)| d.action(e)).collect();
+        let demo_regrets: Vec<Vec<f64>> =
+            demos.iter().zip(&envs).map(|(d, e)| d.regrets(e)).collect();
         let mut outcomes = Vec::with_capacity(n);
         for (env, action) in envs.iter_mut().zip(&actions) {
             outcomes.push(env.step(action)?);
@@ -277,6 +284,7 @@ pub fn train(
                 obs: &obs[i],
                 action: &actions[i],
                 demo_action: &demo_actions[i],
+                demo_regrets: &demo_regrets[i],
                 reward: outcomes[i].reward,
                 next_obs: outcomes[i].obs.as_slice(),
                 terminated: outcomes[i].terminated,
@@ -320,17 +328,20 @@ struct Demonstrator {
     values: Option<ValueFunctions>,
     enabled: bool,
     action_len: usize,
+    /// Regrets tabulated a state (`nn::REGRET_ACTIONS` or 0).
+    regret_len: usize,
 }
 
 impl Demonstrator {
-    fn new(enabled: bool, env: &Environment) -> Result<Self> {
+    fn new(enabled: bool, regret_len: usize, env: &Environment) -> Result<Self> {
         if enabled && env.config().battery_action(0.0).is_none() {
-            bail!("SAC setting demo_weight needs the battery action mode");
+            bail!("SAC settings demo_weight and regret_weight need the battery action mode");
         }
         let mut demo = Self {
             values: None,
             enabled,
             action_len: env.action_len(),
+            regret_len,
         };
         demo.begin_day(env)?;
         Ok(demo)
@@ -356,5 +367,24 @@ impl Demonstrator {
         let energy = env.soc() * config.system.capacity_kwh;
         let step = values.best_step(env.t(), energy);
         vec![config.battery_action(step.battery_kw).unwrap_or(0.0)]
+    }
+
+    /// What each action of the `nn::REGRET_ACTIONS` grid costs against the optimal move, in
+    /// the reward's units: the forecast day's `Q*_t(e, b) - V*_t(e)` of the battery power the
+    /// environment would map it to from here (guard included), over `cost_scale`.
+    fn regrets(&self, env: &Environment) -> Vec<f64> {
+        let Some(values) = self.values.as_ref().filter(|_| self.regret_len > 0) else {
+            return Vec::new();
+        };
+        let config = env.config();
+        let energy = env.soc() * config.system.capacity_kwh;
+        let best = values.best_step(env.t(), energy).cost;
+        (0..self.regret_len)
+            .map(|k| {
+                let battery_kw = env.battery_set_point(&[nn::regret_action(k)]);
+                let regret = values.cost_to_go(env.t(), energy, battery_kw) - best;
+                regret.max(0.0) / config.reward.cost_scale
+            })
+            .collect()
     }
 }

@@ -181,6 +181,11 @@ struct TrainSacArgs {
     /// optimal action at the state visited (0, the default, is the algorithm as published).
     #[arg(long, default_value_t = 0.0)]
     demo_weight: f64,
+    /// Weight of the regret term in SAC's actor loss: what the deterministic action costs
+    /// against the forecast day's optimal move from the state visited (the DP's
+    /// `Q* - V*`, in the reward's units), AggreVaTe's cost-sensitive imitation (0: off).
+    #[arg(long, default_value_t = 0.0)]
+    regret_weight: f64,
     /// Initial entropy temperature (learned from there on).
     #[arg(long, default_value_t = SacConfig::default().alpha)]
     alpha: f64,
@@ -233,7 +238,7 @@ struct TrainSacArgs {
 #[derive(Args)]
 struct SweepArgs {
     /// Every training flag of `train-sac` applies to every piece (steps, environment, days);
-    /// SAC's own (--alpha, --linear-lr-decay) to SAC's pieces only, --demo-weight to SAC's,
+    /// SAC's own (--alpha, --linear-lr-decay, --regret-weight) to SAC's pieces only, --demo-weight to SAC's,
     /// PPO's and A2C's. --seed is
     /// replaced by --seeds; the pieces go to <--out>/comparison/<algorithm>/seed<k>/.
     #[command(flatten)]
@@ -831,6 +836,7 @@ impl TrainSacArgs {
             buffer_size: self.buffer_size,
             hidden: self.hidden.clone(),
             demo_weight: self.demo_weight,
+            regret_weight: self.regret_weight,
             ..SacConfig::default()
         }
     }
@@ -847,6 +853,7 @@ impl TrainSacArgs {
         let restricted = [
             ("--alpha", self.alpha != SacConfig::default().alpha, false),
             ("--demo-weight", self.demo_weight != 0.0, imitates),
+            ("--regret-weight", self.regret_weight != 0.0, false),
             ("--linear-lr-decay", self.linear_lr_decay, false),
         ];
         let refused = restricted.iter().find(|(_, given, has)| *given && !has);

@@ -340,6 +340,9 @@ pub struct Transition<'a> {
     pub action: &'a [f64],
     /// The forecast day's optimal action at `obs`'s state (zeros when nobody asked for it).
     pub demo_action: &'a [f64],
+    /// What each action of `REGRET_ACTIONS` would cost against that optimal one, in the
+    /// reward's units (empty when nobody asked for it).
+    pub demo_regrets: &'a [f64],
     pub reward: f64,
     pub next_obs: &'a [f64],
     /// The next state is the day's end: nothing to bootstrap past it. (The environment never
@@ -357,6 +360,9 @@ pub struct ReplayBuffer {
     actions: Vec<f32>,
     /// The imitation target of `SacConfig::demo_weight`; zeros when it is off.
     demo_actions: Vec<f32>,
+    /// `Transition::demo_regrets`, `regret_len` a row (0 when `SacConfig::regret_weight` is off).
+    demo_regrets: Vec<f32>,
+    regret_len: usize,
     rewards: Vec<f32>,
     /// 1 where the next state is terminal (the day's end): no bootstrap past it.
     terminations: Vec<f32>,
@@ -365,7 +371,7 @@ pub struct ReplayBuffer {
 }
 
 impl ReplayBuffer {
-    pub fn new(capacity: usize, obs_len: usize, action_len: usize) -> Self {
+    pub fn new(capacity: usize, obs_len: usize, action_len: usize, regret_len: usize) -> Self {
         Self {
             obs_len,
             action_len,
@@ -374,6 +380,8 @@ impl ReplayBuffer {
             next_obs: vec![0.0; capacity * obs_len],
             actions: vec![0.0; capacity * action_len],
             demo_actions: vec![0.0; capacity * action_len],
+            demo_regrets: vec![0.0; capacity * regret_len],
+            regret_len,
             rewards: vec![0.0; capacity],
             terminations: vec![0.0; capacity],
             len: 0,
@@ -393,15 +401,16 @@ impl ReplayBuffer {
         copy(&mut self.next_obs[i * o..(i + 1) * o], t.next_obs);
         copy(&mut self.actions[i * a..(i + 1) * a], t.action);
         copy(&mut self.demo_actions[i * a..(i + 1) * a], t.demo_action);
+        let r = self.regret_len;
+        copy(&mut self.demo_regrets[i * r..(i + 1) * r], t.demo_regrets);
         self.rewards[i] = t.reward as f32;
         self.terminations[i] = f32::from(u8::from(t.terminated));
         self.cursor = (self.cursor + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
 
-    /// `(obs, actions, rewards, next_obs, terminations, demo_actions)` of `batch` transitions
-    /// drawn uniformly.
-    pub fn sample(&self, batch: usize, rng: &mut ChaCha8Rng) -> Result<[Tensor; 6]> {
+    /// `batch` transitions drawn uniformly.
+    pub fn sample(&self, batch: usize, rng: &mut ChaCha8Rng) -> Result<Batch> {
         let (o, a) = (self.obs_len, self.action_len);
         let picks: Vec<usize> = (0..batch).map(|_| rng.random_range(0..self.len)).collect();
         // Row by row with `extend_from_slice` (a memcpy each): gathering through
@@ -414,15 +423,59 @@ impl ReplayBuffer {
             rows
         };
         let dev = &Device::Cpu;
-        Ok([
-            Tensor::from_vec(gather(&self.obs, o), (batch, o), dev)?,
-            Tensor::from_vec(gather(&self.actions, a), (batch, a), dev)?,
-            Tensor::from_vec(gather(&self.rewards, 1), (batch, 1), dev)?,
-            Tensor::from_vec(gather(&self.next_obs, o), (batch, o), dev)?,
-            Tensor::from_vec(gather(&self.terminations, 1), (batch, 1), dev)?,
-            Tensor::from_vec(gather(&self.demo_actions, a), (batch, a), dev)?,
-        ])
+        let r = self.regret_len;
+        Ok(Batch {
+            obs: Tensor::from_vec(gather(&self.obs, o), (batch, o), dev)?,
+            actions: Tensor::from_vec(gather(&self.actions, a), (batch, a), dev)?,
+            rewards: Tensor::from_vec(gather(&self.rewards, 1), (batch, 1), dev)?,
+            next_obs: Tensor::from_vec(gather(&self.next_obs, o), (batch, o), dev)?,
+            terminations: Tensor::from_vec(gather(&self.terminations, 1), (batch, 1), dev)?,
+            demo_actions: Tensor::from_vec(gather(&self.demo_actions, a), (batch, a), dev)?,
+            demo_regrets: (r > 0)
+                .then(|| Tensor::from_vec(gather(&self.demo_regrets, r), (batch, r), dev))
+                .transpose()?,
+        })
     }
+}
+
+/// Transitions drawn from a `ReplayBuffer`, one row each.
+pub struct Batch {
+    pub obs: Tensor,
+    pub actions: Tensor,
+    pub rewards: Tensor,
+    pub next_obs: Tensor,
+    pub terminations: Tensor,
+    pub demo_actions: Tensor,
+    /// `Transition::demo_regrets`, when the buffer keeps them.
+    pub demo_regrets: Option<Tensor>,
+}
+
+/// The battery actions (the agent's units, `[-1, 1]`) whose regrets a demonstration tabulates:
+/// a grid fine enough (0.05, 60 kW at the shipped headroom) that the interpolated regret's
+/// minimum sits beside the optimum's own action.
+pub const REGRET_ACTIONS: usize = 41;
+
+/// The `k`-th of the `REGRET_ACTIONS` grid.
+pub fn regret_action(k: usize) -> f64 {
+    -1.0 + 2.0 * k as f64 / (REGRET_ACTIONS - 1) as f64
+}
+
+/// The regret at each row's `action` (`(batch, 1)`, in `[-1, 1]`) read off its table
+/// (`(batch, REGRET_ACTIONS)`) by linear interpolation between grid actions: differentiable
+/// in `action`, its slope the money a unit of action costs there.
+pub fn interpolate_regret(action: &Tensor, regrets: &Tensor) -> Result<Tensor> {
+    let grid: Vec<f32> = (0..REGRET_ACTIONS)
+        .map(|k| regret_action(k) as f32)
+        .collect();
+    let grid = Tensor::from_vec(grid, (1, REGRET_ACTIONS), action.device())?;
+    let spacing = 2.0 / (REGRET_ACTIONS - 1) as f64;
+    // Hat functions: 1 at their grid action, 0 a spacing away; they sum to 1 on [-1, 1].
+    let hats = action
+        .broadcast_sub(&grid)?
+        .abs()?
+        .affine(-1.0 / spacing, 1.0)?
+        .relu()?;
+    Ok((hats * regrets)?.sum_keepdim(1)?)
 }
 
 /// The safetensors crate writes the header's metadata from a `HashMap`, so two identical

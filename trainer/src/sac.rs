@@ -37,11 +37,13 @@ fn validate(config: &SacConfig) -> Result<()> {
             bail!("SAC setting {field} = {value} must be a positive number");
         }
     }
-    if !(config.demo_weight.is_finite() && config.demo_weight >= 0.0) {
-        bail!(
-            "SAC setting demo_weight = {} must be a number >= 0",
-            config.demo_weight
-        );
+    for (field, value) in [
+        ("demo_weight", config.demo_weight),
+        ("regret_weight", config.regret_weight),
+    ] {
+        if !(value.is_finite() && value >= 0.0) {
+            bail!("SAC setting {field} = {value} must be a number >= 0");
+        }
     }
     if !(0.0..=1.0).contains(&config.gamma) || config.tau > 1.0 {
         bail!(
@@ -64,6 +66,15 @@ fn validate(config: &SacConfig) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// How many regrets a transition keeps: the grid's when the regret term is on.
+fn regret_grid_len(config: &SacConfig) -> usize {
+    if config.regret_weight > 0.0 {
+        nn::REGRET_ACTIONS
+    } else {
+        0
+    }
 }
 
 /// Tanh-squashed Gaussian policy.
@@ -200,7 +211,12 @@ impl Sac {
         let q_optimizer = Adam::plain(q_vars, lr)?;
         let actor_optimizer = Adam::plain(params.with_prefix("actor."), lr)?;
         let alpha_optimizer = Adam::plain(vec![log_alpha.clone()], lr)?;
-        let buffer = ReplayBuffer::new(config.buffer_size, obs_len, action_len);
+        let buffer = ReplayBuffer::new(
+            config.buffer_size,
+            obs_len,
+            action_len,
+            regret_grid_len(&config),
+        );
         Ok(Self {
             target_entropy: -(action_len as f64),
             config,
@@ -234,8 +250,15 @@ impl Sac {
 
     /// One gradient step on critics, actor and temperature, then the Polyak update.
     fn gradient_step(&mut self) -> Result<UpdateStats> {
-        let [obs, actions, rewards, next_obs, terminations, demo_actions] =
-            self.buffer.sample(self.config.batch_size, &mut self.rng)?;
+        let nn::Batch {
+            obs,
+            actions,
+            rewards,
+            next_obs,
+            terminations,
+            demo_actions,
+            demo_regrets,
+        } = self.buffer.sample(self.config.batch_size, &mut self.rng)?;
         let batch = self.config.batch_size;
         let alpha = self.log_alpha.as_tensor().exp()?.detach();
 
@@ -271,9 +294,17 @@ impl Sac {
         // Imitation of the forecast day's optimum (off by default): the deterministic action
         // tanh(mean) pulled toward the DP's action at the same state, as in TD3+BC's
         // behaviour-cloning term (Fujimoto & Gu, 2021) with an oracle for the behaviour.
+        let deterministic = mean.tanh()?;
         if self.config.demo_weight > 0.0 {
-            let imitation = (mean.tanh()? - demo_actions)?.sqr()?.mean_all()?;
+            let imitation = (&deterministic - demo_actions)?.sqr()?.mean_all()?;
             actor_loss = (actor_loss + (imitation * self.config.demo_weight)?)?;
+        }
+        // The same oracle's price of each mistake (off by default): the regret of the
+        // deterministic action, Q*(s, a) - V*(s), as AggreVaTe minimises it (Ross & Bagnell,
+        // 2014), read off the table the demonstration stored.
+        if let Some(regrets) = &demo_regrets {
+            let regret = nn::interpolate_regret(&deterministic, regrets)?.mean_all()?;
+            actor_loss = (actor_loss + (regret * self.config.regret_weight)?)?;
         }
         self.actor_optimizer.backward_step(&actor_loss)?;
 
@@ -382,6 +413,10 @@ impl Agent for Sac {
     }
 
     fn wants_demonstrations(&self) -> bool {
-        self.config.demo_weight > 0.0
+        self.config.demo_weight > 0.0 || self.config.regret_weight > 0.0
+    }
+
+    fn regret_grid_len(&self) -> usize {
+        regret_grid_len(&self.config)
     }
 }

@@ -241,7 +241,7 @@ impl Td3 {
         let q_optimizer = Adam::plain(q_vars, config.learning_rate)?;
         let actor_optimizer = Adam::plain(params.with_prefix("actor."), config.learning_rate)?;
         Ok(Self {
-            buffer: ReplayBuffer::new(config.buffer_size, obs_len, action_len),
+            buffer: ReplayBuffer::new(config.buffer_size, obs_len, action_len, 0),
             config,
             env_config,
             action_len,
@@ -262,8 +262,14 @@ impl Td3 {
     /// One critic step and, every `policy_delay`-th, an actor step and the Polyak updates.
     fn gradient_step(&mut self) -> Result<Losses> {
         let c = &self.config;
-        let [obs, actions, rewards, next_obs, terminations, _] =
-            self.buffer.sample(c.batch_size, &mut self.rng)?;
+        let nn::Batch {
+            obs,
+            actions,
+            rewards,
+            next_obs,
+            terminations,
+            ..
+        } = self.buffer.sample(c.batch_size, &mut self.rng)?;
 
         // Target: r + gamma (1 - d) min_i Q_targ_i(s', clip(mu_targ(s') + clip(eps, -c, c))).
         let eps = nn::standard_normal(&mut self.rng, c.batch_size, self.action_len)?;

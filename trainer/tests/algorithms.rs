@@ -256,6 +256,7 @@ fn td3_updates_actor_and_targets_every_second_critic_update() {
                 obs: &pair[0],
                 action: &action,
                 demo_action: &[0.0],
+                demo_regrets: &[],
                 reward: rng.random_range(-1.0..1.0),
                 next_obs: &pair[1],
                 terminated: false,

@@ -2,7 +2,7 @@
 
 use bess_core::env::{ActionMode, EnvConfig, map_action};
 use bess_core::metrics::DayMetrics;
-use bess_core::optimum::Optimum;
+use bess_core::optimum::{self, Optimum, ValueFunctions};
 use bess_core::policy::{LearnedPolicy, PolicyError, PolicyManifest, PolicyNet, observation_names};
 use bess_core::solver::{Controller, DecisionContext, SetPoint, Solver, run_day};
 use bess_core::{Day, Distribution, NoiseModel, Scenario};
@@ -96,7 +96,7 @@ fn short_run(seed: u64, steps: u64) -> training::TrainedPolicy {
 }
 
 fn run(seed: u64, steps: u64, eval_every: u64, select: bool) -> training::TrainedPolicy {
-    run_with(seed, steps, eval_every, select, 0.0)
+    run_with(seed, steps, eval_every, select, (0.0, 0.0))
 }
 
 fn run_with(
@@ -104,7 +104,7 @@ fn run_with(
     steps: u64,
     eval_every: u64,
     select: bool,
-    demo_weight: f64,
+    (demo_weight, regret_weight): (f64, f64),
 ) -> training::TrainedPolicy {
     one_thread();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
@@ -123,6 +123,7 @@ fn run_with(
             total_timesteps: steps,
             seed,
             demo_weight,
+            regret_weight,
             ..SacConfig::default()
         }),
         eval_every,
@@ -200,12 +201,56 @@ fn imitation_pulls_the_actor_toward_the_forecast_days_optimum() {
     let distance = |trained: &training::TrainedPolicy| {
         common::distance_from_optimum(&trained.agent.policy_net().unwrap(), &env, &day)
     };
-    let plain = distance(&run_with(2, 1500, 1500, false, 0.0));
-    let guided = distance(&run_with(2, 1500, 1500, false, 5.0));
+    let plain = distance(&run_with(2, 1500, 1500, false, (0.0, 0.0)));
+    let guided = distance(&run_with(2, 1500, 1500, false, (5.0, 0.0)));
     assert!(
         guided < 0.5 * plain && guided < 0.1,
         "mean squared distance from the optimum's actions: {guided} with imitation, {plain} without"
     );
+}
+
+#[test]
+fn the_regret_term_makes_the_actors_mistakes_cheaper() {
+    // With `regret_weight` (and no `demo_weight`) the actor's loss is what its deterministic
+    // action costs against the DP's move, read off the stored table. Along the optimal path of
+    // the noise-free day, what the actor's moves would cost must fall far below the same
+    // seed's without it, after the same short run.
+    let (env, day) = (EnvConfig::default(), nsw());
+    let regret = |trained: &training::TrainedPolicy| {
+        regret_along_optimum(&trained.agent.policy_net().unwrap(), &env, &day)
+    };
+    let plain = regret(&run_with(2, 1500, 1500, false, (0.0, 0.0)));
+    let guided = regret(&run_with(2, 1500, 1500, false, (0.0, 5.0)));
+    assert!(
+        guided < 0.5 * plain,
+        "mean regret of the actor's moves, $: {guided} with the regret term, {plain} without"
+    );
+}
+
+/// What the actor's moves cost against the optimum's, $ a decision: the mean over the
+/// noise-free day's optimal path of `Q*_t(e, b) - V*_t(e)` at the battery power `b` its action
+/// maps to (no guard, as `EnvConfig::default()` has none).
+fn regret_along_optimum(net: &PolicyNet, env: &EnvConfig, day: &Day) -> f64 {
+    let values = ValueFunctions::new(&env.system, day).unwrap();
+    let path = optimum::solve(&env.system, day).unwrap().energy_kwh;
+    let scenario = Scenario::from_realised(day.clone());
+    let p = env.system.battery_power_kw;
+    let mut total = 0.0;
+    for (t, &energy) in path[..day.len()].iter().enumerate() {
+        let soc = energy / env.system.capacity_kwh;
+        let obs = bess_core::observation::observe(env, &scenario, t, soc);
+        let action = net.act(obs.as_slice());
+        let (_, battery_kw) = bess_core::action::map_action(
+            env.action_mode,
+            &env.system,
+            day.required_kw(t),
+            &action,
+            env.action_headroom,
+            (-p, p),
+        );
+        total += values.cost_to_go(t, energy, battery_kw) - values.best_step(t, energy).cost;
+    }
+    total / day.len() as f64
 }
 
 /// Uniformly random battery actions, the reference a learner must clearly beat.
@@ -441,4 +486,42 @@ fn the_family_pooled_gap_weighs_each_family_the_same() {
     assert!((family_pooled_gap_pct(&adjusted, &optimum, 1) - pooled).abs() < 1e-12);
     // A negative optimum (a day the battery earns on) divides by its size.
     assert!((family_pooled_gap_pct(&[-90.0], &[-100.0], 1) - 10.0).abs() < 1e-12);
+}
+
+#[test]
+fn the_regret_table_is_read_by_linear_interpolation() {
+    // At a grid action the table's own entry; between two, the straight line; and the slope
+    // candle differentiates is that line's, the money a unit of action costs there (checked
+    // between grid actions: at one, the slope is a kink's).
+    use bess_trainer::nn::{REGRET_ACTIONS, interpolate_regret, regret_action};
+    use candle_core::{Device, Tensor, Var};
+    let table: Vec<f32> = (0..REGRET_ACTIONS)
+        .map(|k| (k as f32 - 10.0).abs())
+        .collect();
+    let rows = 3;
+    let regrets =
+        Tensor::from_vec(table.repeat(rows), (rows, REGRET_ACTIONS), &Device::Cpu).unwrap();
+    let half = (regret_action(1) - regret_action(0)) / 2.0;
+    let at = [
+        regret_action(4) + half / 2.0,
+        regret_action(12) + half,
+        regret_action(10),
+    ];
+    let action = Var::from_vec(at.map(|a| a as f32).to_vec(), (rows, 1), &Device::Cpu).unwrap();
+    let read = interpolate_regret(action.as_tensor(), &regrets).unwrap();
+    let values: Vec<f32> = read.flatten_all().unwrap().to_vec1().unwrap();
+    for (got, expected) in values.iter().zip([5.75, 2.5, 0.0]) {
+        assert!((got - expected).abs() < 1e-5, "{values:?}");
+    }
+    let grads = read.sum_all().unwrap().backward().unwrap();
+    let slope: Vec<f32> = grads
+        .get(action.as_tensor())
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
+    let per_unit = (1.0 / (2.0 * half)) as f32;
+    assert!((slope[0] + per_unit).abs() < 1e-3, "{slope:?}");
+    assert!((slope[1] - per_unit).abs() < 1e-3, "{slope:?}");
 }

@@ -362,6 +362,16 @@ impl Environment {
         observe_with_time(&self.config, &self.scenario, self.t, self.soc, sin, cos)
     }
 
+    /// The battery set point (kW, discharge > 0) `action` would be mapped to now, before the
+    /// physics: what `step` would ask the battery for. (An imitation target prices the
+    /// actions the agent might take from here.)
+    pub fn battery_set_point(&self, action: &[f64]) -> f64 {
+        let t = self.t.min(self.scenario.len() - 1);
+        self.config
+            .set_points(&self.scenario, &self.reach, t, self.soc, action)
+            .1
+    }
+
     pub fn step(&mut self, action: &[f64]) -> Result<Step, EnvError> {
         if !self.started {
             return Err(EnvError::NotReset);

@@ -216,6 +216,14 @@ pub struct SacConfig {
     /// (`optimum::ValueFunctions`). 0, the SAC paper, leaves it out.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub demo_weight: f64,
+    /// Weight of the regret term in the actor's loss: what the deterministic action costs
+    /// against the forecast day's optimal one from the state visited,
+    /// `Q*_t(s, a) - V*_t(s)` (`ValueFunctions::cost_to_go`) in the reward's units
+    /// ($ / `cost_scale`) — AggreVaTe's cost-sensitive imitation (Ross & Bagnell, 2014), which
+    /// weighs each mistake by the money it loses where `demo_weight` weighs every one alike.
+    /// 0 leaves it out.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub regret_weight: f64,
 }
 
 fn is_zero(x: &f64) -> bool {
@@ -238,6 +246,7 @@ impl Default for SacConfig {
             hidden: vec![64, 64],
             seed: 1,
             demo_weight: 0.0,
+            regret_weight: 0.0,
         }
     }
 }
