@@ -6,7 +6,7 @@ use crate::sac::{self, SacConfig};
 use crate::{profiles, training};
 
 use anyhow::Result;
-use bess_core::env::{ActionMode, EnvConfig, Environment, ObsMode, RewardMode};
+use bess_core::env::{ActionMode, EnvConfig, Environment, ObsMode, RewardMode, SocGuard};
 use bess_core::optimum;
 use bess_core::{Day, Distribution, NoiseModel, SystemConfig};
 use clap::Args;
@@ -75,6 +75,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if wanted(Section::Sac) {
         sac_training(&args, &profile)?;
         sac_ceiling(&args, &profile)?;
+        sac_imitation(&args, &profile)?;
         candle_op_costs()?;
     }
     if wanted(Section::Algorithms) {
@@ -274,6 +275,32 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
     Ok(())
 }
 
+/// What the imitation terms cost a step, in the calendar policy's environment (forecast
+/// observation, headroom 1.2, SOC guard): SAC alone, with the DP's action (`demo_weight`:
+/// one DP a day, one lookup a step), and with its regret table as well (`regret_weight`:
+/// `nn::REGRET_ACTIONS` Q lookups a step, a wider replay row, a few ops in the actor's loss).
+fn sac_imitation(args: &BenchArgs, profile: &Day) -> Result<()> {
+    let env_config = EnvConfig {
+        obs_mode: ObsMode::Forecast,
+        action_headroom: 1.2,
+        soc_guard: SocGuard::WindowAndTarget,
+        ..EnvConfig::default()
+    };
+    for (demo_weight, regret_weight) in [(0.0, 0.0), (1.0, 0.0), (1.0, 5.0)] {
+        let sac = SacConfig {
+            demo_weight,
+            regret_weight,
+            ..SacConfig::default()
+        };
+        let measured = sac_steps_per_second_with(args, profile, &env_config, sac)?;
+        println!(
+            "SAC with imitation, calendar environment ({} inputs), demo_weight {demo_weight}, regret_weight {regret_weight}: {measured:.0} env steps/s",
+            env_config.obs_len()
+        );
+    }
+    Ok(())
+}
+
 /// What a step spends beside the matrix products: the time of one candle op at SAC's hidden
 /// layer shape (batch 256 × 64), each averaged over many calls. An update runs a few hundred
 /// such ops (forward, candle's backward, which starts every gradient as a zeros tensor and adds
@@ -407,9 +434,19 @@ fn uniform_noise_env<'a>(
 
 /// `train-sac`'s loop alone (no validation days) for `--sac-steps` steps: env steps per second.
 fn sac_steps_per_second(args: &BenchArgs, profile: &Day, env_config: &EnvConfig) -> Result<f64> {
+    sac_steps_per_second_with(args, profile, env_config, SacConfig::default())
+}
+
+/// `sac_steps_per_second` with `sac`'s settings (its step count replaced by `--sac-steps`).
+fn sac_steps_per_second_with(
+    args: &BenchArgs,
+    profile: &Day,
+    env_config: &EnvConfig,
+    sac: SacConfig,
+) -> Result<f64> {
     let sac = SacConfig {
         total_timesteps: args.sac_steps,
-        ..SacConfig::default()
+        ..sac
     };
     let make_env = uniform_noise_env(env_config, profile)?;
     let start = Instant::now();
