@@ -22,6 +22,20 @@ fn tiny_system(eta: f64) -> SystemConfig {
     }
 }
 
+/// `day` from interval `t` on, as a day of its own (one-hour intervals).
+fn rest_of_day(day: &Day, t: usize) -> Day {
+    let tail = |v: &[f64]| v[t..].to_vec();
+    Day::new(
+        1.0,
+        tail(&day.demand_kw),
+        tail(&day.pv_kw),
+        tail(&day.tariff),
+        tail(&day.battery_cost),
+        "tail",
+    )
+    .unwrap()
+}
+
 /// `min_required_kw`: the least `demand - pv` of any interval.
 fn random_tiny_day(
     rng: &mut ChaCha8Rng,
@@ -112,16 +126,7 @@ fn value_functions_answer_from_states_off_the_optimal_path() {
         day.dt_h = 1.0;
         let values = optimum::ValueFunctions::new(&system, &day).unwrap();
         for t0 in 1..=4 {
-            let tail = |v: &[f64]| v[t0..].to_vec();
-            let rest = Day::new(
-                1.0,
-                tail(&day.demand_kw),
-                tail(&day.pv_kw),
-                tail(&day.tariff),
-                tail(&day.battery_cost),
-                "tail",
-            )
-            .unwrap();
+            let rest = rest_of_day(&day, t0);
             // Every state some schedule of the day reaches, on whole kWh (where the grid DP is
             // exact): the path from 80 % passes through few of them.
             let (lo, hi) = values.domain(t0);
@@ -167,16 +172,7 @@ fn cost_to_go_is_the_move_then_the_optimal_tail() {
         day.dt_h = 1.0;
         let values = optimum::ValueFunctions::new(&system, &day).unwrap();
         for t0 in 1..=4 {
-            let tail = |v: &[f64]| v[t0 + 1..].to_vec();
-            let rest = Day::new(
-                1.0,
-                tail(&day.demand_kw),
-                tail(&day.pv_kw),
-                tail(&day.tariff),
-                tail(&day.battery_cost),
-                "tail",
-            )
-            .unwrap();
+            let rest = rest_of_day(&day, t0 + 1);
             let (lo, hi) = values.domain(t0);
             let (next_lo, next_hi) = values.domain(t0 + 1);
             for k in 0..=3 {

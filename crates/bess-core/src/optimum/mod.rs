@@ -83,8 +83,7 @@ impl ValueFunctions {
     /// initial state) is answered from the nearest one that is: with noise, the realised day
     /// can reach states its forecast cannot.
     pub fn best_step(&self, t: usize, energy_kwh: f64) -> Step {
-        let (lo, hi) = self.values[t].domain();
-        let e = energy_kwh.clamp(lo, hi);
+        let e = self.reachable(t, energy_kwh);
         dp::best_step(
             &self.system,
             &self.day,
@@ -102,8 +101,7 @@ impl ValueFunctions {
     /// costs against the optimum's (the regret SAC's `regret_weight` term is trained on).
     /// The state is taken as `best_step` takes it.
     pub fn cost_to_go(&self, t: usize, energy_kwh: f64, battery_kw: f64) -> f64 {
-        let (lo, hi) = self.values[t].domain();
-        let e = energy_kwh.clamp(lo, hi);
+        let e = self.reachable(t, energy_kwh);
         dp::cost_of_power(
             &self.system,
             &self.day,
@@ -112,6 +110,13 @@ impl ValueFunctions {
             e,
             battery_kw,
         )
+    }
+
+    /// The state of `domain(t)` nearest `energy_kwh`: where a state the forecast cannot
+    /// reach is answered from.
+    fn reachable(&self, t: usize, energy_kwh: f64) -> f64 {
+        let (lo, hi) = self.values[t].domain();
+        energy_kwh.clamp(lo, hi)
     }
 
     /// The stored energies `V_t` is defined on (kWh): the states schedules of this day reach at
