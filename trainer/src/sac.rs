@@ -294,16 +294,21 @@ impl Sac {
         // Imitation of the forecast day's optimum (off by default): the deterministic action
         // tanh(mean) pulled toward the DP's action at the same state, as in TD3+BC's
         // behaviour-cloning term (Fujimoto & Gu, 2021) with an oracle for the behaviour.
-        let deterministic = mean.tanh()?;
-        if self.config.demo_weight > 0.0 {
-            let imitation = (&deterministic - demo_actions)?.sqr()?.mean_all()?;
+        // The deterministic action, only for the imitation terms (plain SAC does not need it).
+        let imitates = self.config.demo_weight > 0.0 || demo_regrets.is_some();
+        let deterministic = imitates.then(|| mean.tanh()).transpose()?;
+        if let Some(action) = deterministic
+            .as_ref()
+            .filter(|_| self.config.demo_weight > 0.0)
+        {
+            let imitation = (action - demo_actions)?.sqr()?.mean_all()?;
             actor_loss = (actor_loss + (imitation * self.config.demo_weight)?)?;
         }
         // The same oracle's price of each mistake (off by default): the regret of the
         // deterministic action, Q*(s, a) - V*(s), as AggreVaTe minimises it (Ross & Bagnell,
         // 2014), read off the table the demonstration stored.
-        if let Some(regrets) = &demo_regrets {
-            let regret = nn::interpolate_regret(&deterministic, regrets)?.mean_all()?;
+        if let (Some(action), Some(regrets)) = (&deterministic, &demo_regrets) {
+            let regret = nn::interpolate_regret(action, regrets)?.mean_all()?;
             actor_loss = (actor_loss + (regret * self.config.regret_weight)?)?;
         }
         self.actor_optimizer.backward_step(&actor_loss)?;
