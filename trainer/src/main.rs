@@ -7,7 +7,7 @@ use bess_core::env::{ActionMode, EnvConfig, ObsMode, RewardConfig, RewardMode, S
 use bess_core::forecast::ForecastSlots;
 use bess_core::policy::Algorithm;
 use bess_core::policy::PolicySetting;
-use bess_core::tariffs::TariffFamily;
+use bess_core::tariffs::{TariffFamily, TariffVariety};
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
 use bess_trainer::agent::AgentConfig;
 use bess_trainer::sac::SacConfig;
@@ -227,6 +227,10 @@ struct TrainSacArgs {
     /// a generated one (flat, two- and three-level time of use, spike, negative, scaled).
     #[arg(long, default_value_t = 1.0)]
     real_tariff_share: f64,
+    /// With --calendar: weigh a generated family up or down among the generated days, as
+    /// FAMILY=WEIGHT (repeatable; every family weighs 1 unless named), e.g. `negative=3`.
+    #[arg(long, value_name = "FAMILY=WEIGHT")]
+    tariff_family_weight: Vec<String>,
     /// With --calendar: lay the tariff families (real, flat, two- and three-level time of use,
     /// spike, negative, scaled) over the validation days in turn, so the checkpoint is kept on
     /// every family; `--validation-days 140` gives each family 20 days. With
@@ -784,6 +788,38 @@ fn progress_bar(len: u64, template: &str) -> ProgressBar {
 }
 
 impl TrainSacArgs {
+    /// The training days' tariffs: `--real-tariff-share` and `--tariff-family-weight`.
+    fn tariff_variety(&self) -> Result<TariffVariety> {
+        let share = self.real_tariff_share;
+        anyhow::ensure!(
+            (0.0..=1.0).contains(&share),
+            "--real-tariff-share must be within 0..=1, not {share}"
+        );
+        let mut variety = TariffVariety::with_real_share(share);
+        for arg in &self.tariff_family_weight {
+            let bad = |why: String| anyhow::anyhow!("--tariff-family-weight `{arg}`: {why}");
+            let (name, weight) = arg
+                .split_once('=')
+                .ok_or_else(|| bad("expected FAMILY=WEIGHT".to_string()))?;
+            let family = TariffFamily::from_name(name.trim()).ok_or_else(|| {
+                bad(format!(
+                    "unknown family `{name}` (one of {})",
+                    TariffFamily::ALL[1..]
+                        .iter()
+                        .map(|f| f.name())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ))
+            })?;
+            let weight: f64 = weight
+                .trim()
+                .parse()
+                .map_err(|_| bad(format!("`{weight}` is not a number")))?;
+            variety.weigh(family, weight).map_err(bad)?;
+        }
+        Ok(variety)
+    }
+
     /// The environment the flags describe.
     fn env_config(&self) -> Result<EnvConfig> {
         Ok(EnvConfig {
@@ -987,9 +1023,7 @@ fn train_run(
             &run.regions,
             dates,
             &args.validation_dates,
-            bess_core::tariffs::TariffVariety {
-                real_share: args.real_tariff_share,
-            },
+            args.tariff_variety()?,
             run.noises.clone(),
         )?,
     };

@@ -181,11 +181,7 @@ pub fn calendar_days(
         train.len(),
         regions.join(", "),
         train_dates,
-        if variety == TariffVariety::NONE {
-            "real".to_string()
-        } else {
-            format!("real (share {}) or generated", variety.real_share)
-        },
+        describe_variety(&variety),
         noises.len(),
         agent::ENV_SEED_OFFSET
     );
@@ -195,6 +191,24 @@ pub fn calendar_days(
         variety,
     };
     Ok((TrainingDays::Calendar { pool, description }, validation))
+}
+
+/// The training days' tariffs in words, for the manifest's description of its days.
+fn describe_variety(variety: &TariffVariety) -> String {
+    if *variety == TariffVariety::NONE {
+        return "real".to_string();
+    }
+    let mut out = format!("real (share {}) or generated", variety.real_share);
+    let generated = &bess_core::tariffs::TariffFamily::ALL[1..];
+    if variety.generated_weights != TariffVariety::with_real_share(0.0).generated_weights {
+        let weights: Vec<String> = generated
+            .iter()
+            .zip(&variety.generated_weights)
+            .map(|(f, w)| format!("{} {w}", f.name()))
+            .collect();
+        out += &format!(" (family weights {})", weights.join(", "));
+    }
+    out
 }
 
 /// The commit this trainer was built from (`-dirty` when the tree differed), recorded by

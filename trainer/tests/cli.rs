@@ -192,6 +192,42 @@ fn bad_input_is_a_clear_error() {
         stderr(&out)
     );
 
+    for (flag, value, says) in [
+        (
+            "--tariff-family-weight",
+            "negative",
+            "expected FAMILY=WEIGHT",
+        ),
+        (
+            "--tariff-family-weight",
+            "storm=2",
+            "unknown family `storm`",
+        ),
+        ("--tariff-family-weight", "spike=-1", "must be ≥ 0"),
+        (
+            "--real-tariff-share",
+            "1.5",
+            "--real-tariff-share must be within",
+        ),
+    ] {
+        let out = trainer(&[
+            "train-sac",
+            "--calendar",
+            "2022-01",
+            "--steps",
+            "10",
+            flag,
+            value,
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert!(
+            !out.status.success() && stderr(&out).contains(says),
+            "{flag} {value}: {}",
+            stderr(&out)
+        );
+    }
+
     let out = trainer(&["evaluate", "--date", "2031-01-01", "--days", "1"]);
     assert!(
         !out.status.success() && stderr(&out).contains("2031-01-01"),
@@ -359,6 +395,8 @@ fn a_calendar_policy_is_trained_recorded_and_found() {
         "forecast",
         "--real-tariff-share",
         "0.5",
+        "--tariff-family-weight",
+        "negative=3",
         "--per-day-reward-scale",
         "--steps",
         "1200",
@@ -383,6 +421,12 @@ fn a_calendar_policy_is_trained_recorded_and_found() {
         "{days}"
     );
     assert!(days.contains("6 noise models"), "{days}");
+    assert!(
+        days.contains(
+            "(family weights flat 1, two-level 1, three-level 1, spike 1, negative 3, scaled 1)"
+        ),
+        "{days}"
+    );
     let eval = trainer(&[
         "evaluate",
         "--region",

@@ -113,23 +113,77 @@ impl TariffFamily {
 }
 
 /// How often each family is drawn for a training day: `real_share` of days keep their AEMO
-/// tariff, the rest spread evenly over the generated families.
+/// tariff, the rest go to the generated families in proportion to `generated_weights` (in the
+/// order of `TariffFamily::ALL[1..]`; equal unless a recipe weighs one family up).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TariffVariety {
     pub real_share: f64,
+    #[serde(default = "equal_weights")]
+    pub generated_weights: [f64; GENERATED],
+}
+
+/// The number of generated families (every family but `Real`).
+pub const GENERATED: usize = TariffFamily::ALL.len() - 1;
+
+const fn equal_weights() -> [f64; GENERATED] {
+    [1.0; GENERATED]
 }
 
 impl TariffVariety {
     /// Only real tariffs.
-    pub const NONE: TariffVariety = TariffVariety { real_share: 1.0 };
+    pub const NONE: TariffVariety = TariffVariety::with_real_share(1.0);
+
+    /// `real_share` real days, the generated families alike.
+    pub const fn with_real_share(real_share: f64) -> Self {
+        TariffVariety {
+            real_share,
+            generated_weights: equal_weights(),
+        }
+    }
+
+    /// Give the generated `family` relative weight `weight` (1 for every family by default).
+    pub fn weigh(&mut self, family: TariffFamily, weight: f64) -> Result<(), String> {
+        let i = TariffFamily::ALL[1..]
+            .iter()
+            .position(|&f| f == family)
+            .ok_or_else(|| format!("`{}` is not a generated family", family.name()))?;
+        if !(weight.is_finite() && weight >= 0.0) {
+            return Err(format!(
+                "the weight of `{}` must be ≥ 0, not {weight}",
+                family.name()
+            ));
+        }
+        let mut weights = self.generated_weights;
+        weights[i] = weight;
+        if weights.iter().sum::<f64>() <= 0.0 {
+            return Err("the generated families' weights are all 0".to_string());
+        }
+        self.generated_weights = weights;
+        Ok(())
+    }
 
     pub fn draw<R: Rng + ?Sized>(&self, rng: &mut R) -> TariffFamily {
         if rng.random_range(0.0..1.0) < self.real_share {
             return TariffFamily::Real;
         }
         let generated = &TariffFamily::ALL[1..];
-        generated[rng.random_range(0..generated.len())]
+        if self.generated_weights == equal_weights() {
+            // One integer draw, as before the weights existed: equal weights keep every
+            // recorded training's stream, and so its weights, unchanged.
+            return generated[rng.random_range(0..generated.len())];
+        }
+        let total: f64 = self.generated_weights.iter().sum();
+        let mut u = rng.random_range(0.0..total);
+        for (&family, &w) in generated.iter().zip(&self.generated_weights) {
+            if u < w {
+                return family;
+            }
+            u -= w;
+        }
+        // Round-off past the last positive weight: that family.
+        let last = self.generated_weights.iter().rposition(|&w| w > 0.0);
+        generated[last.unwrap_or(GENERATED - 1)]
     }
 }
 
@@ -187,11 +241,58 @@ mod tests {
     #[test]
     fn the_variety_draws_real_days_at_its_share() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let variety = TariffVariety { real_share: 0.4 };
+        let variety = TariffVariety::with_real_share(0.4);
         let real = (0..10_000)
             .filter(|_| variety.draw(&mut rng) == TariffFamily::Real)
             .count();
         assert!((3700..4300).contains(&real), "{real}");
         assert!((0..100).all(|_| TariffVariety::NONE.draw(&mut rng) == TariffFamily::Real));
+    }
+
+    #[test]
+    fn a_weighted_family_is_drawn_at_its_share_and_a_zero_weight_never() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut variety = TariffVariety::with_real_share(0.0);
+        variety.weigh(TariffFamily::Negative, 5.0).unwrap();
+        variety.weigh(TariffFamily::Flat, 0.0).unwrap();
+        // Weights 0, 1, 1, 1, 5, 1 of 9: negative 5/9 of draws, flat none.
+        let draws: Vec<TariffFamily> = (0..9_000).map(|_| variety.draw(&mut rng)).collect();
+        let count = |f| draws.iter().filter(|&&d| d == f).count();
+        assert!((4700..5300).contains(&count(TariffFamily::Negative)));
+        assert_eq!(count(TariffFamily::Flat), 0);
+        assert!((800..1200).contains(&count(TariffFamily::Spike)));
+        assert_eq!(count(TariffFamily::Real), 0);
+    }
+
+    #[test]
+    fn equal_weights_draw_the_stream_the_recorded_trainings_drew() {
+        // The recorded recipes (weights all 1) must draw what they drew before weights existed:
+        // one uniform draw for the share, one integer draw for the family.
+        let variety = TariffVariety::with_real_share(0.6);
+        let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(6), ChaCha8Rng::seed_from_u64(6));
+        for _ in 0..1000 {
+            let old = if b.random_range(0.0..1.0) < 0.6 {
+                TariffFamily::Real
+            } else {
+                TariffFamily::ALL[1..][b.random_range(0..GENERATED)]
+            };
+            assert_eq!(variety.draw(&mut a), old);
+        }
+    }
+
+    #[test]
+    fn bad_weights_are_refused_by_name() {
+        let mut variety = TariffVariety::with_real_share(0.6);
+        let err = variety.weigh(TariffFamily::Real, 2.0).unwrap_err();
+        assert!(err.contains("`real` is not a generated family"), "{err}");
+        let err = variety.weigh(TariffFamily::Spike, f64::NAN).unwrap_err();
+        assert!(err.contains("`spike` must be ≥ 0"), "{err}");
+        for f in &TariffFamily::ALL[1..GENERATED] {
+            variety.weigh(*f, 0.0).unwrap();
+        }
+        let err = variety.weigh(TariffFamily::Scaled, 0.0).unwrap_err();
+        assert!(err.contains("all 0"), "{err}");
+        // A refused weight leaves the variety as it was.
+        assert_eq!(variety.generated_weights, [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
     }
 }
