@@ -200,7 +200,7 @@ fn describe_variety(variety: &TariffVariety) -> String {
     }
     let mut out = format!("real (share {}) or generated", variety.real_share);
     let generated = &bess_core::tariffs::TariffFamily::ALL[1..];
-    if variety.generated_weights != TariffVariety::with_real_share(0.0).generated_weights {
+    if !variety.has_equal_weights() {
         let weights: Vec<String> = generated
             .iter()
             .zip(&variety.generated_weights)

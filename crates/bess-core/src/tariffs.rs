@@ -163,12 +163,17 @@ impl TariffVariety {
         Ok(())
     }
 
+    /// Every generated family at weight 1, as before weights existed.
+    pub fn has_equal_weights(&self) -> bool {
+        self.generated_weights == equal_weights()
+    }
+
     pub fn draw<R: Rng + ?Sized>(&self, rng: &mut R) -> TariffFamily {
         if rng.random_range(0.0..1.0) < self.real_share {
             return TariffFamily::Real;
         }
         let generated = &TariffFamily::ALL[1..];
-        if self.generated_weights == equal_weights() {
+        if self.has_equal_weights() {
             // One integer draw, as before the weights existed: equal weights keep every
             // recorded training's stream, and so its weights, unchanged.
             return generated[rng.random_range(0..generated.len())];
