@@ -217,25 +217,25 @@ struct TrainSacArgs {
     #[arg(long)]
     select_on_pooled_gap: bool,
     /// With --calendar: the days checkpoints are chosen on (never test days).
-    #[arg(long, default_value = "validation")]
+    #[arg(long, default_value = "validation", requires = "calendar")]
     validation_dates: String,
     /// With --calendar: one policy on the days of every region of --region (named ALL when
     /// that is all five), instead of one per region.
-    #[arg(long)]
+    #[arg(long, requires = "calendar")]
     pool_regions: bool,
     /// With --calendar: the share of training days that keep their AEMO tariff; the rest get
     /// a generated one (flat, two- and three-level time of use, spike, negative, scaled).
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, requires = "calendar")]
     real_tariff_share: f64,
     /// With --calendar: weigh a generated family up or down among the generated days, as
     /// FAMILY=WEIGHT (repeatable; every family weighs 1 unless named), e.g. `negative=3`.
-    #[arg(long, value_name = "FAMILY=WEIGHT")]
+    #[arg(long, value_name = "FAMILY=WEIGHT", requires = "calendar")]
     tariff_family_weight: Vec<String>,
     /// With --calendar: lay the tariff families (real, flat, two- and three-level time of use,
     /// spike, negative, scaled) over the validation days in turn, so the checkpoint is kept on
     /// every family; `--validation-days 140` gives each family 20 days. With
     /// --select-on-pooled-gap the checkpoint's figure is the mean of the families' pooled gaps.
-    #[arg(long)]
+    #[arg(long, requires = "calendar")]
     validation_tariff_families: bool,
 }
 

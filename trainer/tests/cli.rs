@@ -228,6 +228,23 @@ fn bad_input_is_a_clear_error() {
         );
     }
 
+    // The calendar's own flags are refused without --calendar rather than silently ignored.
+    for args in [
+        &["--real-tariff-share", "0.6"][..],
+        &["--tariff-family-weight", "negative=6"],
+        &["--pool-regions"],
+        &["--validation-dates", "validation"],
+        &["--validation-tariff-families"],
+    ] {
+        let out_dir = dir.to_str().unwrap();
+        let out = trainer(&[&["train-sac", "--steps", "10", "--out", out_dir], args].concat());
+        assert!(
+            !out.status.success() && stderr(&out).contains("--calendar"),
+            "{args:?}: {}",
+            stderr(&out)
+        );
+    }
+
     let out = trainer(&["evaluate", "--date", "2031-01-01", "--days", "1"]);
     assert!(
         !out.status.success() && stderr(&out).contains("2031-01-01"),
