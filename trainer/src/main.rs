@@ -116,7 +116,7 @@ struct TrainSacArgs {
     #[arg(long, default_value = "uniform")]
     dist: String,
     /// Environment steps (warm-up included).
-    #[arg(long, default_value_t = SacConfig::default().total_timesteps)]
+    #[arg(long, default_value_t = SacConfig::default().total_timesteps, value_parser = clap::value_parser!(u64).range(1..))]
     steps: u64,
     /// Seed of weights, warm-up, replay sampling, policy noise and training days.
     #[arg(long, default_value_t = SacConfig::default().seed)]
@@ -197,10 +197,10 @@ struct TrainSacArgs {
     #[arg(long, default_value_t = SacConfig::default().buffer_size)]
     buffer_size: usize,
     /// Evaluate on the validation days every this many steps.
-    #[arg(long, default_value_t = 5_000)]
+    #[arg(long, default_value_t = 5_000, value_parser = clap::value_parser!(u64).range(1..))]
     eval_every: u64,
     /// Fixed validation days (seeds 900,000 on) scored during training.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..))]
     validation_days: u64,
     /// Ship the last checkpoint instead of the best one on the validation days.
     #[arg(long)]

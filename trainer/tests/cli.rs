@@ -245,6 +245,24 @@ fn bad_input_is_a_clear_error() {
         );
     }
 
+    // Counts that cannot be zero and margins past the SOC range are refused by name (a zero
+    // --eval-every used to validate after every step; --steps 0 wrote an untrained policy).
+    for (flag, value, says) in [
+        ("--steps", "0", "--steps"),
+        ("--eval-every", "0", "--eval-every"),
+        ("--validation-days", "0", "--validation-days"),
+        ("--soc-window-margin", "0.9", "reward.soc_window_margin"),
+        ("--end-target-margin", "2", "reward.end_target_margin"),
+    ] {
+        let out_dir = dir.to_str().unwrap();
+        let out = trainer(&["train-sac", flag, value, "--out", out_dir]);
+        assert!(
+            !out.status.success() && stderr(&out).contains(says),
+            "{flag} {value}: {}",
+            stderr(&out)
+        );
+    }
+
     let out = trainer(&["evaluate", "--date", "2031-01-01", "--days", "1"]);
     assert!(
         !out.status.success() && stderr(&out).contains("2031-01-01"),

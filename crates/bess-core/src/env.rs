@@ -603,6 +603,20 @@ mod tests {
                 },
                 "reward.end_target_margin",
             ),
+            (
+                RewardConfig {
+                    end_target_margin: 1.5,
+                    ..Default::default()
+                },
+                "reward.end_target_margin",
+            ),
+            (
+                RewardConfig {
+                    soc_window_margin: 0.6,
+                    ..Default::default()
+                },
+                "reward.soc_window_margin",
+            ),
         ] {
             let config = EnvConfig {
                 reward,

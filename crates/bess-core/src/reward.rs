@@ -137,6 +137,30 @@ impl RewardConfig {
                 });
             }
         }
+        // The margins are shares of the SOC range: past these bounds no battery's target or
+        // window is left (a window margin above 0.5 inverts every window).
+        for (field, value, max, reason) in [
+            (
+                "reward.end_target_margin",
+                self.end_target_margin,
+                1.0,
+                "must be at most 1 (the end target plus it is an SOC)",
+            ),
+            (
+                "reward.soc_window_margin",
+                self.soc_window_margin,
+                0.5,
+                "must be at most 0.5 (it narrows the window from both sides)",
+            ),
+        ] {
+            if value > max {
+                return Err(ConfigError {
+                    field,
+                    value,
+                    reason,
+                });
+            }
+        }
         Ok(())
     }
 }
