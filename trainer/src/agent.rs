@@ -252,7 +252,8 @@ pub fn train(
     on_progress: &mut dyn FnMut(u64, &CurvePoint),
 ) -> Result<Vec<CurvePoint>> {
     let total = agent.total_timesteps();
-    let (every, n) = (eval_every.max(1), agent.num_envs());
+    anyhow::ensure!(eval_every > 0, "eval_every must be at least 1 step");
+    let (every, n) = (eval_every, agent.num_envs());
     let mut envs = (0..n).map(|_| make_env()).collect::<Result<Vec<_>>>()?;
     let mut obs: Vec<Vec<f64>> = envs
         .iter_mut()
