@@ -127,6 +127,10 @@ struct TrainSacArgs {
     /// Observation mode forecast: how the next 24 hours are cut into slots.
     #[arg(long, value_enum, default_value_t = ForecastSlotsArg::Blocks)]
     forecast_slots: ForecastSlotsArg,
+    /// Observation mode forecast: add the rest of the day's price curve (the price of the
+    /// cheapest and the dearest 0.5–12 hours still to come).
+    #[arg(long)]
+    forecast_price_curve: bool,
     /// Action mode: battery (p_b only) or paper ([p_g, p_b]).
     #[arg(long, value_enum, default_value_t = ActionArg::Battery)]
     action_mode: ActionArg,
@@ -822,6 +826,9 @@ impl TrainSacArgs {
 
     /// The environment the flags describe.
     fn env_config(&self) -> Result<EnvConfig> {
+        if self.forecast_price_curve && !matches!(self.obs_mode, ObsArg::Forecast) {
+            bail!("--forecast-price-curve is part of --obs-mode forecast's observation");
+        }
         Ok(EnvConfig {
             system: system_config(&self.day.system)?,
             obs_mode: match self.obs_mode {
@@ -858,6 +865,7 @@ impl TrainSacArgs {
                 ForecastSlotsArg::Blocks => ForecastSlots::Blocks,
                 ForecastSlotsArg::HalfHours => ForecastSlots::HalfHours,
             },
+            forecast_price_curve: self.forecast_price_curve,
         })
     }
 

@@ -15,7 +15,7 @@ pub use crate::physics::{IntervalOutcome, simulate_interval};
 pub use crate::reward::{RewardConfig, RewardMode, RewardTerms};
 
 use crate::config::{ConfigError, SystemConfig};
-use crate::forecast::ForecastSlots;
+use crate::forecast::{ForecastSlots, PRICE_CURVE_LEN};
 use crate::observation::observe_with_time;
 use crate::scenario::{Day, Scenario, ScenarioError};
 use crate::tariffs::TariffVariety;
@@ -55,6 +55,10 @@ pub struct EnvConfig {
     /// were written.
     #[serde(skip_serializing_if = "ForecastSlots::is_blocks")]
     pub forecast_slots: ForecastSlots,
+    /// Observation mode "forecast" only: append the rest of the day's price curve
+    /// (`forecast::encode_price_curve`). Left out of a manifest when off, as `forecast_slots`.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub forecast_price_curve: bool,
 }
 
 impl Default for EnvConfig {
@@ -69,6 +73,7 @@ impl Default for EnvConfig {
             soc_guard: SocGuard::Off,
             time_left: false,
             forecast_slots: ForecastSlots::Blocks,
+            forecast_price_curve: false,
         }
     }
 }
@@ -80,7 +85,15 @@ impl EnvConfig {
         match self.obs_mode {
             ObsMode::Unc => OBS_LEN_UNC + usize::from(self.time_left),
             ObsMode::Entropy => OBS_LEN_ENTROPY + usize::from(self.time_left),
-            ObsMode::Forecast => OBS_LEN_UNC + self.forecast_slots.feature_len(),
+            ObsMode::Forecast => {
+                OBS_LEN_UNC
+                    + self.forecast_slots.feature_len()
+                    + if self.forecast_price_curve {
+                        PRICE_CURVE_LEN
+                    } else {
+                        0
+                    }
+            }
         }
     }
 

@@ -99,7 +99,7 @@ impl ForecastSlots {
 
 /// The most slots any layout has, and the longest forecast part.
 pub const MAX_SLOTS: usize = ForecastSlots::HalfHours.slots();
-pub const FORECAST_MAX: usize = ForecastSlots::HalfHours.feature_len();
+pub const FORECAST_MAX: usize = ForecastSlots::HalfHours.feature_len() + PRICE_CURVE_LEN;
 
 /// A price as the forecast part encodes it.
 #[inline]
@@ -180,6 +180,58 @@ pub fn bounds(layout: ForecastSlots) -> (Vec<f64>, Vec<f64>) {
     low.extend([price_lo, price_lo, price_lo, 0.0]);
     high.extend([price_hi, price_hi, price_hi, 1.0]);
     (low, high)
+}
+
+/// The rest of the day's price curve (`EnvConfig::forecast_price_curve`): the price of the
+/// cheapest `h` hours still to come, and of the dearest, at these durations. A battery with
+/// room for `h` hours of charging at full power would, ignoring when they come, charge in the
+/// `h` cheapest hours, so the price at that rank is what the energy it takes in now displaces —
+/// the threshold of the price rule with the battery's state in it. The network gets it read off
+/// instead of having to sort the slots itself: a window of negative prices that exactly fills
+/// the battery's room shows as "the cheapest 3.5 hours are all below zero".
+/// 12 hours at full power is more than the soft window's 12 MWh of the SPEC's battery.
+pub const PRICE_CURVE_HOURS: [f64; 9] = [0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0];
+/// Numbers the price curve adds: the cheap side, then the dear side.
+pub const PRICE_CURVE_LEN: usize = 2 * PRICE_CURVE_HOURS.len();
+
+/// Write the price curve of the rest of `day` from interval `t` into `out`
+/// (`PRICE_CURVE_LEN` numbers, `price_feature`s). A duration past what is left of the day
+/// takes the last price of its side; at `t = T` everything is 0.
+pub fn encode_price_curve(day: &Day, t: usize, out: &mut [f64]) {
+    debug_assert_eq!(out.len(), PRICE_CURVE_LEN);
+    out.fill(0.0);
+    if t >= day.len() {
+        return;
+    }
+    // One small sort a step (at most a day of intervals); the step's own work is of this size.
+    let mut rest = day.tariff[t..].to_vec();
+    rest.sort_by(f64::total_cmp);
+    let (cheap, dear) = out.split_at_mut(PRICE_CURVE_HOURS.len());
+    for (k, &hours) in PRICE_CURVE_HOURS.iter().enumerate() {
+        // The interval at cumulative duration `hours`, counted from either end.
+        let rank = ((hours / day.dt_h - 1e-9).ceil() as usize).clamp(1, rest.len()) - 1;
+        cheap[k] = price_feature(rest[rank]);
+        dear[k] = price_feature(rest[rest.len() - 1 - rank]);
+    }
+}
+
+/// The names of the price curve's numbers, for the policy manifest.
+pub fn price_curve_names() -> Vec<String> {
+    let side = |which: &str| {
+        PRICE_CURVE_HOURS.map(|h| format!("rest-of-day tariff, {which} {h} h [asinh(10 $/kWh)]"))
+    };
+    side("cheapest")
+        .into_iter()
+        .chain(side("dearest"))
+        .collect()
+}
+
+/// Finite bounds of the price curve's numbers.
+pub fn price_curve_bounds() -> (Vec<f64>, Vec<f64>) {
+    (
+        vec![price_feature(-2.0); PRICE_CURVE_LEN],
+        vec![price_feature(35.0); PRICE_CURVE_LEN],
+    )
 }
 
 #[cfg(test)]
@@ -289,5 +341,47 @@ mod tests {
             (lo.len(), hi.len()),
             (layout.feature_len(), layout.feature_len())
         );
+    }
+
+    #[test]
+    fn the_price_curve_reads_the_rest_of_the_day_sorted_by_price() {
+        // A day at 0.2 $/kWh with three hours at -0.5 from 10:00 and one at 3.0 at 18:00.
+        let mut tariff = vec![0.2; 48];
+        tariff[20..26].fill(-0.5);
+        tariff[36..38].fill(3.0);
+        let d = day(tariff);
+        let mut out = [0.0; PRICE_CURVE_LEN];
+        encode_price_curve(&d, 4, &mut out);
+        let (cheap, dear) = out.split_at(PRICE_CURVE_HOURS.len());
+        // Cheapest 0.5..3 h: the negative window; 4 h and beyond: the day's 0.2.
+        assert_eq!(&cheap[..5], &[price_feature(-0.5); 5]);
+        assert_eq!(&cheap[5..], &[price_feature(0.2); 4]);
+        // Dearest 0.5 and 1 h: the spike; then 0.2.
+        assert_eq!(&dear[..2], &[price_feature(3.0); 2]);
+        assert_eq!(dear[2], price_feature(0.2));
+        // After the window has passed, the cheapest hour is the 0.2 of the rest.
+        encode_price_curve(&d, 26, &mut out);
+        assert_eq!(out[0], price_feature(0.2));
+        // 5.5 hours left: 6 h and beyond take each side's last price.
+        encode_price_curve(&d, 37, &mut out);
+        let (cheap, dear) = out.split_at(PRICE_CURVE_HOURS.len());
+        assert_eq!(&cheap[..6], &[price_feature(0.2); 6]);
+        assert_eq!(&cheap[6..], &[price_feature(3.0); 3]);
+        assert_eq!(dear[0], price_feature(3.0));
+        assert_eq!(&dear[6..], &[price_feature(0.2); 3]);
+        encode_price_curve(&d, 48, &mut out);
+        assert!(out.iter().all(|&x| x == 0.0));
+        assert_eq!(price_curve_names().len(), PRICE_CURVE_LEN);
+        assert_eq!(price_curve_bounds().0.len(), PRICE_CURVE_LEN);
+    }
+
+    #[test]
+    fn the_price_curve_counts_hours_whatever_the_resolution() {
+        let tariff48: Vec<f64> = (0..48).map(|i| (i % 7) as f64 / 10.0).collect();
+        let tariff96: Vec<f64> = tariff48.iter().flat_map(|&p| [p, p]).collect();
+        let (mut a, mut b) = ([0.0; PRICE_CURVE_LEN], [0.0; PRICE_CURVE_LEN]);
+        encode_price_curve(&day(tariff48), 10, &mut a);
+        encode_price_curve(&day(tariff96), 20, &mut b);
+        assert_eq!(a, b);
     }
 }

@@ -1,6 +1,7 @@
 //! The observation of SPEC §3: the forecast of the current interval, the uncertainty feature
 //! (`P_unc` or the day's entropies), SOC and the time of day; optionally the share of the day
-//! left; in mode "forecast" also the rest of the day's forecast (`forecast.rs`).
+//! left; in mode "forecast" also the rest of the day's forecast and, optionally, its price
+//! curve (`forecast.rs`).
 
 use crate::env::EnvConfig;
 use crate::forecast::{self, FORECAST_MAX};
@@ -92,6 +93,11 @@ pub(crate) fn observe_with_time(
         let layout = config.forecast_slots;
         forecast::encode(day, t, layout, &mut values[len..len + layout.feature_len()]);
         len += layout.feature_len();
+        if config.forecast_price_curve {
+            let curve = &mut values[len..len + forecast::PRICE_CURVE_LEN];
+            forecast::encode_price_curve(day, t, curve);
+            len += forecast::PRICE_CURVE_LEN;
+        }
     } else if config.time_left {
         values[len] = (scenario.len() - t.min(scenario.len())) as f64 / scenario.len() as f64;
         len += 1;
@@ -123,6 +129,11 @@ pub fn observation_bounds(config: &EnvConfig) -> (Vec<f64>, Vec<f64>) {
         let (lo, hi) = forecast::bounds(config.forecast_slots);
         low.extend(lo);
         high.extend(hi);
+        if config.forecast_price_curve {
+            let (lo, hi) = forecast::price_curve_bounds();
+            low.extend(lo);
+            high.extend(hi);
+        }
     } else if config.time_left {
         low.push(0.0);
         high.push(1.0);
