@@ -228,6 +228,15 @@ fn bad_input_is_a_clear_error() {
         );
     }
 
+    // The price curve is part of the forecast observation; without it the flag is refused.
+    let out_dir = dir.to_str().unwrap();
+    let out = trainer(&["train-sac", "--forecast-price-curve", "--out", out_dir]);
+    assert!(
+        !out.status.success() && stderr(&out).contains("--obs-mode forecast"),
+        "{}",
+        stderr(&out)
+    );
+
     // The calendar's own flags are refused without --calendar rather than silently ignored.
     for args in [
         &["--real-tariff-share", "0.6"][..],

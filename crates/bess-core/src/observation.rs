@@ -140,3 +140,55 @@ pub fn observation_bounds(config: &EnvConfig) -> (Vec<f64>, Vec<f64>) {
     }
     (low, high)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::forecast::{ForecastSlots, PRICE_CURVE_LEN};
+    use crate::policy::observation_names;
+    use crate::scenario::Day;
+
+    #[test]
+    fn every_forecast_layout_fills_its_length_names_and_box() {
+        let tariff: Vec<f64> = (0..48).map(|i| if i < 10 { -0.9 } else { 0.15 }).collect();
+        let day = Day::new(
+            0.5,
+            vec![1500.0; 48],
+            vec![400.0; 48],
+            tariff,
+            vec![0.02; 48],
+            "d",
+        )
+        .unwrap();
+        let scenario = Scenario::from_realised(day);
+        for slots in [ForecastSlots::Blocks, ForecastSlots::HalfHours] {
+            for price_curve in [false, true] {
+                let config = EnvConfig {
+                    obs_mode: ObsMode::Forecast,
+                    forecast_slots: slots,
+                    forecast_price_curve: price_curve,
+                    ..EnvConfig::default()
+                };
+                let extra = if price_curve { PRICE_CURVE_LEN } else { 0 };
+                assert_eq!(config.obs_len(), OBS_LEN_UNC + slots.feature_len() + extra);
+                assert_eq!(observation_names(&config).len(), config.obs_len());
+                let (lo, hi) = observation_bounds(&config);
+                for t in 0..=48 {
+                    let obs = observe(&config, &scenario, t, 0.5);
+                    assert_eq!(obs.as_slice().len(), config.obs_len(), "t = {t}");
+                    for (k, &x) in obs.as_slice().iter().enumerate() {
+                        assert!(lo[k] <= x && x <= hi[k], "t = {t}, number {k} = {x}");
+                    }
+                }
+                if price_curve {
+                    // At 04:00 one negative hour is left: the cheapest 0.5 and 1 h, then 0.15.
+                    let obs = observe(&config, &scenario, 8, 0.5);
+                    let curve = &obs.as_slice()[config.obs_len() - PRICE_CURVE_LEN..];
+                    assert_eq!(curve[0], forecast::price_feature(-0.9));
+                    assert_eq!(curve[1], forecast::price_feature(-0.9));
+                    assert_eq!(curve[2], forecast::price_feature(0.15));
+                }
+            }
+        }
+    }
+}
