@@ -11,7 +11,10 @@
 //!   the intervals starting in it, 0 past the day's end (the time left says where that is);
 //! - four summaries of the rest of the day's tariff: its minimum, maximum and mean, and the
 //!   share of the remaining intervals cheaper than the current one (the price rule's
-//!   percentile, which the network would otherwise have to learn to compute).
+//!   percentile, which the network would otherwise have to learn to compute);
+//! - optionally (`EnvConfig::forecast_price_curve`) the rest of the day's price curve: the
+//!   price of the cheapest and of the dearest 0.5, 1, 1.5, 2, 3, 4, 6, 8 and 12 hours still to
+//!   come (`encode_price_curve` says why).
 //!
 //! Prices enter as `asinh(10 p)`: linear near zero like SPEC §3's `10 p`, logarithmic beyond,
 //! so the market's cap (17.5 $/kWh, 5.9) and floor (−1, −3.0) stay in the range a network
