@@ -238,7 +238,7 @@ pub fn price_curve_bounds() -> (Vec<f64>, Vec<f64>) {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     const BLOCKS: ForecastSlots = ForecastSlots::Blocks;
@@ -246,7 +246,8 @@ mod tests {
     const SLOTS: usize = BLOCKS.slots();
     const FORECAST_LEN: usize = BLOCKS.feature_len();
 
-    fn day(tariff: Vec<f64>) -> Day {
+    /// A day of `tariff`'s length over 24 hours: demand 2 MW, PV 0.5 MW.
+    pub(crate) fn day(tariff: Vec<f64>) -> Day {
         let n = tariff.len();
         Day::new(
             24.0 / n as f64,

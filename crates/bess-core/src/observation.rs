@@ -146,20 +146,11 @@ mod tests {
     use super::*;
     use crate::forecast::{ForecastSlots, PRICE_CURVE_LEN};
     use crate::policy::observation_names;
-    use crate::scenario::Day;
 
     #[test]
     fn every_forecast_layout_fills_its_length_names_and_box() {
         let tariff: Vec<f64> = (0..48).map(|i| if i < 10 { -0.9 } else { 0.15 }).collect();
-        let day = Day::new(
-            0.5,
-            vec![1500.0; 48],
-            vec![400.0; 48],
-            tariff,
-            vec![0.02; 48],
-            "d",
-        )
-        .unwrap();
+        let day = crate::forecast::tests::day(tariff);
         let scenario = Scenario::from_realised(day);
         for slots in [ForecastSlots::Blocks, ForecastSlots::HalfHours] {
             for price_curve in [false, true] {
