@@ -243,7 +243,7 @@ fn matmul_rate(rows: usize, inner: usize, cols: usize) -> Result<f64> {
 }
 
 /// SAC's compute ceiling beside its measured speed, for the paper's 8-input observation and
-/// the forecast observation (49): FLOP per update (`sac::flop_per_update`) over the matmul
+/// the forecast observation (49, and 67 with its price curve): FLOP per update (`sac::flop_per_update`) over the matmul
 /// rate at the hidden layer's shape, measured here, is the most updates a second one core
 /// can do; the measured env steps/s (one update each) as a share of it.
 fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
@@ -257,9 +257,16 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
         first / 1e9,
         h = hidden[0]
     );
-    for obs_mode in [ObsMode::Unc, ObsMode::Forecast] {
+    // The paper's 8 inputs, the forecast observation's 49, and the shipped calendar policy's 67
+    // (the forecast with its price curve).
+    for (obs_mode, forecast_price_curve) in [
+        (ObsMode::Unc, false),
+        (ObsMode::Forecast, false),
+        (ObsMode::Forecast, true),
+    ] {
         let env_config = EnvConfig {
             obs_mode,
+            forecast_price_curve,
             ..EnvConfig::default()
         };
         let flop = sac::flop_per_update(env_config.obs_len(), &hidden, 1, batch);
