@@ -826,9 +826,6 @@ impl TrainSacArgs {
 
     /// The environment the flags describe.
     fn env_config(&self) -> Result<EnvConfig> {
-        if self.forecast_price_curve && !matches!(self.obs_mode, ObsArg::Forecast) {
-            bail!("--forecast-price-curve is part of --obs-mode forecast's observation");
-        }
         Ok(EnvConfig {
             system: system_config(&self.day.system)?,
             obs_mode: match self.obs_mode {

@@ -232,7 +232,7 @@ fn bad_input_is_a_clear_error() {
     let out_dir = dir.to_str().unwrap();
     let out = trainer(&["train-sac", "--forecast-price-curve", "--out", out_dir]);
     assert!(
-        !out.status.success() && stderr(&out).contains("--obs-mode forecast"),
+        !out.status.success() && stderr(&out).contains("forecast_price_curve"),
         "{}",
         stderr(&out)
     );

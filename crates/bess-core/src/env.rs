@@ -15,7 +15,7 @@ pub use crate::physics::{IntervalOutcome, simulate_interval};
 pub use crate::reward::{RewardConfig, RewardMode, RewardTerms};
 
 use crate::config::{ConfigError, SystemConfig};
-use crate::forecast::{ForecastSlots, PRICE_CURVE_LEN};
+use crate::forecast::{ForecastLayout, ForecastSlots};
 use crate::observation::observe_with_time;
 use crate::scenario::{Day, Scenario, ScenarioError};
 use crate::tariffs::TariffVariety;
@@ -85,15 +85,15 @@ impl EnvConfig {
         match self.obs_mode {
             ObsMode::Unc => OBS_LEN_UNC + usize::from(self.time_left),
             ObsMode::Entropy => OBS_LEN_ENTROPY + usize::from(self.time_left),
-            ObsMode::Forecast => {
-                OBS_LEN_UNC
-                    + self.forecast_slots.feature_len()
-                    + if self.forecast_price_curve {
-                        PRICE_CURVE_LEN
-                    } else {
-                        0
-                    }
-            }
+            ObsMode::Forecast => OBS_LEN_UNC + self.forecast_layout().feature_len(),
+        }
+    }
+
+    /// The shape of observation mode "forecast"'s forecast part.
+    pub fn forecast_layout(&self) -> ForecastLayout {
+        ForecastLayout {
+            slots: self.forecast_slots,
+            price_curve: self.forecast_price_curve,
         }
     }
 
@@ -107,6 +107,13 @@ impl EnvConfig {
                 field: "action_headroom",
                 value: h,
                 reason: "must be a finite number in [1, 2]",
+            });
+        }
+        if self.forecast_price_curve && self.obs_mode != ObsMode::Forecast {
+            return Err(ConfigError {
+                field: "forecast_price_curve",
+                value: 1.0,
+                reason: "the price curve is part of observation mode \"forecast\"",
             });
         }
         Ok(())
@@ -590,6 +597,15 @@ mod tests {
         assert!(err.to_string().contains(field), "{err}");
         let scenario = Scenario::from_realised(tiny_day());
         assert!(Environment::with_scenario(config, scenario).is_err());
+    }
+
+    #[test]
+    fn a_price_curve_outside_the_forecast_mode_is_rejected_by_name() {
+        let config = EnvConfig {
+            forecast_price_curve: true,
+            ..EnvConfig::default()
+        };
+        assert_rejected_by_name(config, "forecast_price_curve");
     }
 
     #[test]

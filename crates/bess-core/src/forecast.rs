@@ -185,6 +185,52 @@ pub fn bounds(layout: ForecastSlots) -> (Vec<f64>, Vec<f64>) {
     (low, high)
 }
 
+/// The forecast part's whole shape, as `EnvConfig::forecast_layout` reads it off the
+/// settings: the slots, and whether the price curve follows them. The observation, its box,
+/// the manifest's names and the length all go through it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ForecastLayout {
+    pub slots: ForecastSlots,
+    pub price_curve: bool,
+}
+
+impl ForecastLayout {
+    /// Numbers the forecast part adds to the "unc" observation.
+    pub const fn feature_len(self) -> usize {
+        self.slots.feature_len() + if self.price_curve { PRICE_CURVE_LEN } else { 0 }
+    }
+
+    /// Write the forecast part for interval `t` of the nominal `day` into `out`
+    /// (`feature_len()` numbers).
+    pub fn encode(self, day: &Day, t: usize, out: &mut [f64]) {
+        let (slots, curve) = out.split_at_mut(self.slots.feature_len());
+        encode(day, t, self.slots, slots);
+        if self.price_curve {
+            encode_price_curve(day, t, curve);
+        }
+    }
+
+    /// The names of the `feature_len()` numbers, for the policy manifest.
+    pub fn names(self) -> Vec<String> {
+        let mut names = names(self.slots);
+        if self.price_curve {
+            names.extend(price_curve_names());
+        }
+        names
+    }
+
+    /// Finite bounds of each number (the observation box).
+    pub fn bounds(self) -> (Vec<f64>, Vec<f64>) {
+        let (mut low, mut high) = bounds(self.slots);
+        if self.price_curve {
+            let (lo, hi) = price_curve_bounds();
+            low.extend(lo);
+            high.extend(hi);
+        }
+        (low, high)
+    }
+}
+
 /// The rest of the day's price curve (`EnvConfig::forecast_price_curve`): the price of the
 /// cheapest `h` hours still to come, and of the dearest, at these durations. A battery with
 /// room for `h` hours of charging at full power would, ignoring when they come, charge in the
@@ -200,7 +246,7 @@ pub const PRICE_CURVE_LEN: usize = 2 * PRICE_CURVE_HOURS.len();
 /// Write the price curve of the rest of `day` from interval `t` into `out`
 /// (`PRICE_CURVE_LEN` numbers, `price_feature`s). A duration past what is left of the day
 /// takes the last price of its side; at `t = T` everything is 0.
-pub fn encode_price_curve(day: &Day, t: usize, out: &mut [f64]) {
+fn encode_price_curve(day: &Day, t: usize, out: &mut [f64]) {
     debug_assert_eq!(out.len(), PRICE_CURVE_LEN);
     out.fill(0.0);
     if t >= day.len() {
@@ -219,7 +265,7 @@ pub fn encode_price_curve(day: &Day, t: usize, out: &mut [f64]) {
 }
 
 /// The names of the price curve's numbers, for the policy manifest.
-pub fn price_curve_names() -> Vec<String> {
+fn price_curve_names() -> Vec<String> {
     let side = |which: &str| {
         PRICE_CURVE_HOURS.map(|h| format!("rest-of-day tariff, {which} {h} h [asinh(10 $/kWh)]"))
     };
@@ -230,7 +276,7 @@ pub fn price_curve_names() -> Vec<String> {
 }
 
 /// Finite bounds of the price curve's numbers.
-pub fn price_curve_bounds() -> (Vec<f64>, Vec<f64>) {
+fn price_curve_bounds() -> (Vec<f64>, Vec<f64>) {
     (
         vec![price_feature(-2.0); PRICE_CURVE_LEN],
         vec![price_feature(35.0); PRICE_CURVE_LEN],

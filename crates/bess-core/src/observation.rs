@@ -4,7 +4,7 @@
 //! curve (`forecast.rs`).
 
 use crate::env::EnvConfig;
-use crate::forecast::{self, FORECAST_MAX};
+use crate::forecast::FORECAST_MAX;
 use crate::scenario::Scenario;
 use serde::{Deserialize, Serialize};
 
@@ -90,14 +90,9 @@ pub(crate) fn observe_with_time(
         }
     };
     if config.obs_mode == ObsMode::Forecast {
-        let layout = config.forecast_slots;
-        forecast::encode(day, t, layout, &mut values[len..len + layout.feature_len()]);
+        let layout = config.forecast_layout();
+        layout.encode(day, t, &mut values[len..len + layout.feature_len()]);
         len += layout.feature_len();
-        if config.forecast_price_curve {
-            let curve = &mut values[len..len + forecast::PRICE_CURVE_LEN];
-            forecast::encode_price_curve(day, t, curve);
-            len += forecast::PRICE_CURVE_LEN;
-        }
     } else if config.time_left {
         values[len] = (scenario.len() - t.min(scenario.len())) as f64 / scenario.len() as f64;
         len += 1;
@@ -126,14 +121,9 @@ pub fn observation_bounds(config: &EnvConfig) -> (Vec<f64>, Vec<f64>) {
     low.extend([0.0, -1.0, -1.0]);
     high.extend([1.0, 1.0, 1.0]);
     if config.obs_mode == ObsMode::Forecast {
-        let (lo, hi) = forecast::bounds(config.forecast_slots);
+        let (lo, hi) = config.forecast_layout().bounds();
         low.extend(lo);
         high.extend(hi);
-        if config.forecast_price_curve {
-            let (lo, hi) = forecast::price_curve_bounds();
-            low.extend(lo);
-            high.extend(hi);
-        }
     } else if config.time_left {
         low.push(0.0);
         high.push(1.0);
@@ -175,9 +165,9 @@ mod tests {
                     // At 04:00 one negative hour is left: the cheapest 0.5 and 1 h, then 0.15.
                     let obs = observe(&config, &scenario, 8, 0.5);
                     let curve = &obs.as_slice()[config.obs_len() - PRICE_CURVE_LEN..];
-                    assert_eq!(curve[0], forecast::price_feature(-0.9));
-                    assert_eq!(curve[1], forecast::price_feature(-0.9));
-                    assert_eq!(curve[2], forecast::price_feature(0.15));
+                    assert_eq!(curve[0], crate::forecast::price_feature(-0.9));
+                    assert_eq!(curve[1], crate::forecast::price_feature(-0.9));
+                    assert_eq!(curve[2], crate::forecast::price_feature(0.15));
                 }
             }
         }

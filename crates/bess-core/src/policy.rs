@@ -648,10 +648,7 @@ pub fn observation_names(env: &EnvConfig) -> Vec<String> {
     }
     names.extend(["soc", "sin(2 pi t / T)", "cos(2 pi t / T)"].map(String::from));
     if env.obs_mode == ObsMode::Forecast {
-        names.extend(crate::forecast::names(env.forecast_slots));
-        if env.forecast_price_curve {
-            names.extend(crate::forecast::price_curve_names());
-        }
+        names.extend(env.forecast_layout().names());
     } else if env.time_left {
         names.push("time left (T - t) / T".into());
     }
