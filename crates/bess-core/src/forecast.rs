@@ -104,6 +104,12 @@ impl ForecastSlots {
 pub const MAX_SLOTS: usize = ForecastSlots::HalfHours.slots();
 pub const FORECAST_MAX: usize = ForecastSlots::HalfHours.feature_len() + PRICE_CURVE_LEN;
 
+/// The box of a price feature: twice the market's floor (−1 $/kWh) to twice its cap
+/// (17.5), room for noise, as `observation_bounds` takes prices.
+fn price_feature_bounds() -> (f64, f64) {
+    (price_feature(-2.0), price_feature(35.0))
+}
+
 /// A price as the forecast part encodes it.
 #[inline]
 pub fn price_feature(price: f64) -> f64 {
@@ -172,7 +178,7 @@ pub fn names(layout: ForecastSlots) -> Vec<String> {
 
 /// Finite bounds of each number (the observation box).
 pub fn bounds(layout: ForecastSlots) -> (Vec<f64>, Vec<f64>) {
-    let (price_lo, price_hi) = (price_feature(-2.0), price_feature(35.0));
+    let (price_lo, price_hi) = price_feature_bounds();
     let slots = layout.slots();
     let mut low = vec![0.0];
     let mut high = vec![1.0];
@@ -277,10 +283,8 @@ fn price_curve_names() -> Vec<String> {
 
 /// Finite bounds of the price curve's numbers.
 fn price_curve_bounds() -> (Vec<f64>, Vec<f64>) {
-    (
-        vec![price_feature(-2.0); PRICE_CURVE_LEN],
-        vec![price_feature(35.0); PRICE_CURVE_LEN],
-    )
+    let (lo, hi) = price_feature_bounds();
+    (vec![lo; PRICE_CURVE_LEN], vec![hi; PRICE_CURVE_LEN])
 }
 
 #[cfg(test)]
