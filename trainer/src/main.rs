@@ -131,6 +131,11 @@ struct TrainSacArgs {
     /// cheapest and the dearest 0.5–12 hours still to come).
     #[arg(long)]
     forecast_price_curve: bool,
+    /// Append the soft window's room, in hours of charging and of discharging at full power,
+    /// to the observation (any mode): the switch at one interval from the top becomes steep
+    /// in the inputs instead of a 2.4 % step of SOC.
+    #[arg(long)]
+    soc_room: bool,
     /// Action mode: battery (p_b only) or paper ([p_g, p_b]).
     #[arg(long, value_enum, default_value_t = ActionArg::Battery)]
     action_mode: ActionArg,
@@ -863,6 +868,7 @@ impl TrainSacArgs {
                 ForecastSlotsArg::HalfHours => ForecastSlots::HalfHours,
             },
             forecast_price_curve: self.forecast_price_curve,
+            soc_room: self.soc_room,
         })
     }
 

@@ -9,7 +9,7 @@
 pub use crate::action::{ACTION_HEADROOM_MAX, ActionMode, ChargeReach, SocGuard, map_action};
 pub use crate::observation::{
     OBS_LEN_ENTROPY, OBS_LEN_UNC, OBS_MAX, ObsMode, Observation, POWER_SCALE_KW, PRICE_SCALE,
-    observation_bounds, observe, time_features,
+    SOC_ROOM_LEN, observation_bounds, observe, soc_room_hours, time_features,
 };
 pub use crate::physics::{IntervalOutcome, simulate_interval};
 pub use crate::reward::{RewardConfig, RewardMode, RewardTerms};
@@ -59,6 +59,11 @@ pub struct EnvConfig {
     /// (`forecast::encode_price_curve`). Left out of a manifest when off, as `forecast_slots`.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub forecast_price_curve: bool,
+    /// Append the soft window's room, in hours at full power, to charge and to discharge
+    /// (`observation::soc_room_hours`), in any observation mode. Left out of a manifest when
+    /// off, as `forecast_slots`.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub soc_room: bool,
 }
 
 impl Default for EnvConfig {
@@ -74,19 +79,21 @@ impl Default for EnvConfig {
             time_left: false,
             forecast_slots: ForecastSlots::Blocks,
             forecast_price_curve: false,
+            soc_room: false,
         }
     }
 }
 
 impl EnvConfig {
-    /// Numbers in the observation: the mode's, and one more with `time_left` (which the
-    /// forecast part holds already).
+    /// Numbers in the observation: the mode's, one more with `time_left` (which the
+    /// forecast part holds already), and the soft window's room.
     pub fn obs_len(&self) -> usize {
-        match self.obs_mode {
+        let mode_len = match self.obs_mode {
             ObsMode::Unc => OBS_LEN_UNC + usize::from(self.time_left),
             ObsMode::Entropy => OBS_LEN_ENTROPY + usize::from(self.time_left),
             ObsMode::Forecast => OBS_LEN_UNC + self.forecast_layout().feature_len(),
-        }
+        };
+        mode_len + if self.soc_room { SOC_ROOM_LEN } else { 0 }
     }
 
     /// The shape of observation mode "forecast"'s forecast part.

@@ -1,8 +1,10 @@
 //! The observation of SPEC §3: the forecast of the current interval, the uncertainty feature
 //! (`P_unc` or the day's entropies), SOC and the time of day; optionally the share of the day
 //! left; in mode "forecast" also the rest of the day's forecast and, optionally, its price
-//! curve (`forecast.rs`).
+//! curve (`forecast.rs`); optionally, last, the soft window's room in hours at full power
+//! (`soc_room_hours`).
 
+use crate::config::SystemConfig;
 use crate::env::EnvConfig;
 use crate::forecast::FORECAST_MAX;
 use crate::scenario::Scenario;
@@ -14,8 +16,14 @@ pub const PRICE_SCALE: f64 = 10.0;
 /// Observation length per mode: 8 with `P_unc`, 11 with the four entropies.
 pub const OBS_LEN_UNC: usize = 8;
 pub const OBS_LEN_ENTROPY: usize = 11;
-/// The longest observation: mode "forecast" with the finest cut of the forecast part.
-pub const OBS_MAX: usize = OBS_LEN_UNC + FORECAST_MAX;
+/// Numbers `EnvConfig::soc_room` appends: the room to charge, then to discharge.
+pub const SOC_ROOM_LEN: usize = 2;
+/// The room is capped at 12 hours, the price curve's longest duration (`forecast.rs`): beyond
+/// it SOC itself says where the battery stands.
+pub const SOC_ROOM_MAX_H: f64 = 12.0;
+/// The longest observation: mode "forecast" with the finest cut of the forecast part, and the
+/// soft window's room.
+pub const OBS_MAX: usize = OBS_LEN_UNC + FORECAST_MAX + SOC_ROOM_LEN;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -97,7 +105,25 @@ pub(crate) fn observe_with_time(
         values[len] = (scenario.len() - t.min(scenario.len())) as f64 / scenario.len() as f64;
         len += 1;
     }
+    if config.soc_room {
+        values[len..len + SOC_ROOM_LEN].copy_from_slice(&soc_room_hours(&config.system, soc));
+        len += SOC_ROOM_LEN;
+    }
     Observation { values, len }
+}
+
+/// `EnvConfig::soc_room`: the hours of charging at full power left below the soft window's top,
+/// and of discharging left above its bottom, each in `[0, SOC_ROOM_MAX_H]`. SOC holds the same
+/// information, but the decisions that cost most sit at one interval from an edge (in a window
+/// of negative prices the optimum alternates a full discharge and a full charge at the top):
+/// on SPEC §1's battery a half-hour at full power is 0.024 of SOC, and 0.5 here, so the switch
+/// a small tanh network must make is twenty times less steep.
+pub fn soc_room_hours(system: &SystemConfig, soc: f64) -> [f64; SOC_ROOM_LEN] {
+    let charge_h = (system.soc_soft_max - soc) * system.capacity_kwh
+        / (system.eta_charge * system.battery_power_kw);
+    let discharge_h = (soc - system.soc_soft_min) * system.capacity_kwh * system.eta_discharge
+        / system.battery_power_kw;
+    [charge_h, discharge_h].map(|h| h.clamp(0.0, SOC_ROOM_MAX_H))
 }
 
 /// Finite bounds of the observation box, per component. Prices span AEMO's floor
@@ -127,6 +153,10 @@ pub fn observation_bounds(config: &EnvConfig) -> (Vec<f64>, Vec<f64>) {
     } else if config.time_left {
         low.push(0.0);
         high.push(1.0);
+    }
+    if config.soc_room {
+        low.extend([0.0; SOC_ROOM_LEN]);
+        high.extend([SOC_ROOM_MAX_H; SOC_ROOM_LEN]);
     }
     (low, high)
 }
@@ -168,6 +198,58 @@ mod tests {
                     assert_eq!(curve[0], crate::forecast::price_feature(-0.9));
                     assert_eq!(curve[1], crate::forecast::price_feature(-0.9));
                     assert_eq!(curve[2], crate::forecast::price_feature(0.15));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_soc_room_counts_hours_at_full_power_to_each_soft_edge() {
+        let system = SystemConfig::default();
+        // SPEC §1: 20 MWh, 1 MW, 0.95 each way, window [0.2, 0.8]. At the top no room to
+        // charge, and 0.6 × 20,000 × 0.95 / 1,000 = 11.4 h of discharging.
+        let [charge, discharge] = soc_room_hours(&system, 0.8);
+        assert_eq!(charge, 0.0);
+        assert!((discharge - 11.4).abs() < 1e-12);
+        // Where a half-hour of charging at full power reaches the top (`next_soc` itself),
+        // the room is 0.5 h.
+        let below = 0.8 - 0.5 * 0.95 * 1_000.0 / 20_000.0;
+        assert!((system.next_soc(below, -system.battery_power_kw, 0.5) - 0.8).abs() < 1e-12);
+        let [charge, _] = soc_room_hours(&system, below);
+        assert!((charge - 0.5).abs() < 1e-12, "{charge}");
+        // Outside the window the room is 0 on that side and capped at 12 h on the other.
+        assert_eq!(soc_room_hours(&system, 0.1)[1], 0.0);
+        assert_eq!(soc_room_hours(&system, 0.0)[0], SOC_ROOM_MAX_H);
+    }
+
+    #[test]
+    fn the_soc_room_comes_last_in_every_mode_with_its_names_and_box() {
+        let day = crate::forecast::tests::day(vec![0.1; 48]);
+        let scenario = Scenario::from_realised(day);
+        for obs_mode in [ObsMode::Unc, ObsMode::Entropy, ObsMode::Forecast] {
+            let without = EnvConfig {
+                obs_mode,
+                forecast_price_curve: obs_mode == ObsMode::Forecast,
+                ..EnvConfig::default()
+            };
+            let with = EnvConfig {
+                soc_room: true,
+                ..without.clone()
+            };
+            assert_eq!(with.obs_len(), without.obs_len() + SOC_ROOM_LEN);
+            let names = observation_names(&with);
+            assert_eq!(names.len(), with.obs_len());
+            assert!(names[with.obs_len() - 2].starts_with("room to charge"));
+            let (lo, hi) = observation_bounds(&with);
+            assert_eq!((lo.len(), hi.len()), (with.obs_len(), with.obs_len()));
+            for soc in [0.0, 0.3, 0.79, 0.8, 1.0] {
+                let a = observe(&without, &scenario, 5, soc);
+                let b = observe(&with, &scenario, 5, soc);
+                assert_eq!(&b.as_slice()[..without.obs_len()], a.as_slice());
+                let room = &b.as_slice()[without.obs_len()..];
+                assert_eq!(room, soc_room_hours(&with.system, soc));
+                for (k, &x) in b.as_slice().iter().enumerate() {
+                    assert!(lo[k] <= x && x <= hi[k], "{obs_mode:?}, number {k} = {x}");
                 }
             }
         }

@@ -652,6 +652,15 @@ pub fn observation_names(env: &EnvConfig) -> Vec<String> {
     } else if env.time_left {
         names.push("time left (T - t) / T".into());
     }
+    if env.soc_room {
+        names.extend(
+            [
+                "room to charge to the soft top [h at full power]",
+                "room to discharge to the soft bottom [h at full power]",
+            ]
+            .map(String::from),
+        );
+    }
     names
 }
 
