@@ -283,12 +283,13 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
 }
 
 /// What the imitation terms cost a step, in the calendar policy's environment (forecast
-/// observation, headroom 1.2, SOC guard): SAC alone, with the DP's action (`demo_weight`:
+/// observation with its price curve, headroom 1.2, SOC guard): SAC alone, with the DP's action (`demo_weight`:
 /// one DP a day, one lookup a step), and with its regret table as well (`regret_weight`:
 /// `nn::REGRET_ACTIONS` Q lookups a step, a wider replay row, a few ops in the actor's loss).
 fn sac_imitation(args: &BenchArgs, profile: &Day) -> Result<()> {
     let env_config = EnvConfig {
         obs_mode: ObsMode::Forecast,
+        forecast_price_curve: true,
         action_headroom: 1.2,
         soc_guard: SocGuard::WindowAndTarget,
         ..EnvConfig::default()

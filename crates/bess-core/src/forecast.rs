@@ -21,7 +21,10 @@
 //! trained mostly on 0–0.5 $/kWh handles. Net demand enters in MW, as the other powers.
 
 use crate::observation::POWER_SCALE_KW;
-use crate::scenario::Day;
+use crate::scenario::{DAY_CSV_INTERVALS, Day};
+
+/// The most intervals a day file holds (5-minute days).
+const DAY_CSV_INTERVALS_MAX: usize = DAY_CSV_INTERVALS[DAY_CSV_INTERVALS.len() - 1];
 use serde::{Deserialize, Serialize};
 
 /// How the forecast part cuts the next 24 hours into slots.
@@ -258,9 +261,20 @@ fn encode_price_curve(day: &Day, t: usize, out: &mut [f64]) {
     if t >= day.len() {
         return;
     }
-    // One small sort a step (at most a day of intervals); the step's own work is of this size.
-    let mut rest = day.tariff[t..].to_vec();
-    rest.sort_by(f64::total_cmp);
+    // One small sort a step, of at most a day of intervals, on the stack for the day files'
+    // resolutions (a longer day, built in code, falls back to the heap). Unstable is exact
+    // here: values equal under `total_cmp` are the same bits.
+    let tail = &day.tariff[t..];
+    let mut stack = [0.0; DAY_CSV_INTERVALS_MAX];
+    let mut heap = Vec::new();
+    let rest: &mut [f64] = if tail.len() <= DAY_CSV_INTERVALS_MAX {
+        &mut stack[..tail.len()]
+    } else {
+        heap.resize(tail.len(), 0.0);
+        &mut heap
+    };
+    rest.copy_from_slice(tail);
+    rest.sort_unstable_by(f64::total_cmp);
     let (cheap, dear) = out.split_at_mut(PRICE_CURVE_HOURS.len());
     for (k, &hours) in PRICE_CURVE_HOURS.iter().enumerate() {
         // The interval at cumulative duration `hours`, counted from either end.
