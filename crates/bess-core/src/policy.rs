@@ -591,6 +591,14 @@ impl LearnedPolicy {
     }
 }
 
+impl LearnedPolicy {
+    /// The observation on the day's system, not the manifest's: the SOC room
+    /// (`EnvConfig::soc_room`) counts hours at the full power of the battery that acts.
+    fn observe(&self, ctx: &DecisionContext<'_>) -> crate::env::Observation {
+        observe(&self.day.0, ctx.scenario, ctx.t, ctx.soc)
+    }
+}
+
 impl Controller for LearnedPolicy {
     fn solver(&self) -> Solver {
         Solver::learned(self.algorithm)
@@ -611,7 +619,7 @@ impl Controller for LearnedPolicy {
     }
 
     fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
-        let obs = observe(&self.env, ctx.scenario, ctx.t, ctx.soc);
+        let obs = self.observe(ctx);
         let action = self.net.act(obs.as_slice());
         let (mapping, reach) = &self.day;
         let (grid_kw, battery_kw) =
@@ -680,5 +688,39 @@ mod tests {
         );
         assert!(trained_for("SA_mixed", "none") && trained_for("ALL_beta", "beta"));
         assert!(!trained_for("SA_uniform", "none"));
+    }
+
+    #[test]
+    fn a_learned_policy_reads_the_soc_room_of_the_battery_that_acts() {
+        let env = EnvConfig {
+            soc_room: true,
+            ..EnvConfig::default()
+        };
+        let dense = |rows: usize, cols: usize| Dense {
+            weight: DMatrix::zeros(rows, cols),
+            bias: DVector::zeros(rows),
+        };
+        let net = PolicyNet {
+            hidden: vec![dense(4, env.obs_len()), dense(4, 4)],
+            mean: dense(1, 4),
+            clip: false,
+        };
+        let mut policy = LearnedPolicy::new(net, env.clone(), Algorithm::Sac);
+        let smaller = SystemConfig {
+            capacity_kwh: 10_000.0,
+            ..SystemConfig::default()
+        };
+        let scenario = Scenario::from_realised(crate::forecast::tests::day(vec![0.1; 48]));
+        policy.begin_day(&scenario, &smaller).unwrap();
+        let ctx = DecisionContext {
+            t: 3,
+            soc: 0.7,
+            scenario: &scenario,
+            system: &smaller,
+        };
+        let obs = policy.observe(&ctx);
+        let room = &obs.as_slice()[env.obs_len() - crate::env::SOC_ROOM_LEN..];
+        assert_eq!(room, crate::env::soc_room_hours(&smaller, 0.7));
+        assert_ne!(room, crate::env::soc_room_hours(&env.system, 0.7));
     }
 }
