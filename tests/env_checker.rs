@@ -15,8 +15,8 @@ fn all_configs() -> Vec<EnvConfig> {
     for obs_mode in [ObsMode::Unc, ObsMode::Entropy, ObsMode::Forecast] {
         for action_mode in [ActionMode::Paper, ActionMode::Battery] {
             for reward_mode in [RewardMode::Paper, RewardMode::Linear, RewardMode::Savings] {
-                // The two optional features together (each adds numbers at the end): every
-                // mode with neither and with both, at no more runs.
+                // The optional features together (each adds numbers at the end): every mode
+                // with none and with all, at no more runs.
                 for extras in [false, true] {
                     configs.push(EnvConfig {
                         obs_mode,
@@ -24,6 +24,7 @@ fn all_configs() -> Vec<EnvConfig> {
                         reward_mode,
                         time_left: extras,
                         soc_room: extras,
+                        end_room: extras,
                         ..EnvConfig::default()
                     });
                 }
@@ -66,12 +67,11 @@ fn every_mode_is_deterministic_bounded_and_terminates() {
                 let noise = NoiseModel::new(dist, 0.1).unwrap();
                 let mut env = Environment::new(config.clone(), profile(region), noise).unwrap();
                 let label = format!(
-                    "{region}/{dist:?}/{:?}/{:?}/{:?}/time left {}/SOC room {}",
+                    "{region}/{dist:?}/{:?}/{:?}/{:?}/time left, SOC and end room {}",
                     config.obs_mode,
                     config.action_mode,
                     config.reward_mode,
-                    config.time_left,
-                    config.soc_room
+                    config.time_left
                 );
 
                 // Same seed, same actions: identical observations, rewards and info.

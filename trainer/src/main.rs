@@ -136,6 +136,10 @@ struct TrainSacArgs {
     /// in the inputs instead of a 2.4 % step of SOC.
     #[arg(long)]
     soc_room: bool,
+    /// Append the hours of discharging at full power left above the SOC guard's floor (the
+    /// end target less what charging after this interval can add), after the SOC room.
+    #[arg(long)]
+    end_room: bool,
     /// Action mode: battery (p_b only) or paper ([p_g, p_b]).
     #[arg(long, value_enum, default_value_t = ActionArg::Battery)]
     action_mode: ActionArg,
@@ -869,6 +873,7 @@ impl TrainSacArgs {
             },
             forecast_price_curve: self.forecast_price_curve,
             soc_room: self.soc_room,
+            end_room: self.end_room,
         })
     }
 

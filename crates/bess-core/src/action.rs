@@ -113,10 +113,24 @@ impl ChargeReach {
         let len = forecast.len();
         let mut after = vec![0.0; len];
         for t in (0..len.saturating_sub(1)).rev() {
-            after[t] =
-                system.charge_reach(forecast.dt_h, forecast.required_kw(t + 1)) + after[t + 1];
+            after[t] = Self::interval(system, forecast, t + 1) + after[t + 1];
         }
         Self { after }
+    }
+
+    /// `after(t)` of the day without the table: summed in the table's order (from the day's
+    /// end), so the two agree to the bit. For the observation (`EnvConfig::end_room`), which
+    /// has no table at hand; at most a day of intervals a step.
+    pub fn after_without_table(system: &SystemConfig, forecast: &Day, t: usize) -> f64 {
+        (t + 1..forecast.len())
+            .rev()
+            .fold(0.0, |after, k| Self::interval(system, forecast, k) + after)
+    }
+
+    /// The SOC full-power charging adds in interval `k` at the forecast demand.
+    #[inline]
+    fn interval(system: &SystemConfig, forecast: &Day, k: usize) -> f64 {
+        system.charge_reach(forecast.dt_h, forecast.required_kw(k))
     }
 
     /// The SOC that full-power charging in the intervals after `t` can add.

@@ -250,7 +250,7 @@ impl SystemConfig {
     /// hold (SOC below the reach floor, say, after a start outside the window) the end target
     /// wins, and the range forces a charge.
     pub fn guarded_battery_range(&self, soc: f64, dt_h: f64, reach_after: f64) -> (f64, f64) {
-        let floor = (self.soc_end_target - reach_after).max(self.soc_soft_min);
+        let floor = self.guard_floor(reach_after);
         let p = self.battery_power_kw;
         let hi = self.battery_kw_to_reach(soc, floor, dt_h).clamp(-p, p);
         let lo = self
@@ -258,6 +258,13 @@ impl SystemConfig {
             .clamp(-p, p)
             .min(hi);
         (lo, hi)
+    }
+
+    /// The lowest SOC the guard lets an interval end at (`guarded_battery_range`): the soft
+    /// window's bottom, or the end target less `reach_after` where that is higher.
+    #[inline]
+    pub fn guard_floor(&self, reach_after: f64) -> f64 {
+        (self.soc_end_target - reach_after).max(self.soc_soft_min)
     }
 
     /// Largest discharge (kW, >= 0) the hard SOC floor 0 allows this interval, within the power limit.

@@ -9,7 +9,7 @@
 pub use crate::action::{ACTION_HEADROOM_MAX, ActionMode, ChargeReach, SocGuard, map_action};
 pub use crate::observation::{
     OBS_LEN_ENTROPY, OBS_LEN_UNC, OBS_MAX, ObsMode, Observation, POWER_SCALE_KW, PRICE_SCALE,
-    SOC_ROOM_LEN, observation_bounds, observe, soc_room_hours, time_features,
+    SOC_ROOM_LEN, end_room_hours, observation_bounds, observe, soc_room_hours, time_features,
 };
 pub use crate::physics::{IntervalOutcome, simulate_interval};
 pub use crate::reward::{RewardConfig, RewardMode, RewardTerms};
@@ -64,6 +64,11 @@ pub struct EnvConfig {
     /// off, as `forecast_slots`.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub soc_room: bool,
+    /// Append the hours of discharging at full power left above the SOC guard's floor, the
+    /// end target's reach (`observation::end_room_hours`), in any observation mode, after the
+    /// SOC room. Left out of a manifest when off, as `forecast_slots`.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub end_room: bool,
 }
 
 impl Default for EnvConfig {
@@ -80,20 +85,21 @@ impl Default for EnvConfig {
             forecast_slots: ForecastSlots::Blocks,
             forecast_price_curve: false,
             soc_room: false,
+            end_room: false,
         }
     }
 }
 
 impl EnvConfig {
     /// Numbers in the observation: the mode's, one more with `time_left` (which the
-    /// forecast part holds already), and the soft window's room.
+    /// forecast part holds already), the soft window's room and the end target's.
     pub fn obs_len(&self) -> usize {
         let mode_len = match self.obs_mode {
             ObsMode::Unc => OBS_LEN_UNC + usize::from(self.time_left),
             ObsMode::Entropy => OBS_LEN_ENTROPY + usize::from(self.time_left),
             ObsMode::Forecast => OBS_LEN_UNC + self.forecast_layout().feature_len(),
         };
-        mode_len + if self.soc_room { SOC_ROOM_LEN } else { 0 }
+        mode_len + if self.soc_room { SOC_ROOM_LEN } else { 0 } + usize::from(self.end_room)
     }
 
     /// The shape of observation mode "forecast"'s forecast part.

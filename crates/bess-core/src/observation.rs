@@ -2,8 +2,9 @@
 //! (`P_unc` or the day's entropies), SOC and the time of day; optionally the share of the day
 //! left; in mode "forecast" also the rest of the day's forecast and, optionally, its price
 //! curve (`forecast.rs`); optionally, last, the soft window's room in hours at full power
-//! (`soc_room_hours`).
+//! (`soc_room_hours`), and the room above the end target's reach (`end_room_hours`).
 
+use crate::action::ChargeReach;
 use crate::config::SystemConfig;
 use crate::env::EnvConfig;
 use crate::forecast::FORECAST_MAX;
@@ -23,7 +24,7 @@ pub const SOC_ROOM_LEN: usize = 2;
 pub const SOC_ROOM_MAX_H: f64 = 12.0;
 /// The longest observation: mode "forecast" with the finest cut of the forecast part, and the
 /// soft window's room.
-pub const OBS_MAX: usize = OBS_LEN_UNC + FORECAST_MAX + SOC_ROOM_LEN;
+pub const OBS_MAX: usize = OBS_LEN_UNC + FORECAST_MAX + SOC_ROOM_LEN + 1;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -109,6 +110,11 @@ pub(crate) fn observe_with_time(
         values[len..len + SOC_ROOM_LEN].copy_from_slice(&soc_room_hours(&config.system, soc));
         len += SOC_ROOM_LEN;
     }
+    if config.end_room {
+        let reach_after = ChargeReach::after_without_table(&config.system, day, i);
+        values[len] = end_room_hours(&config.system, soc, reach_after);
+        len += 1;
+    }
     Observation { values, len }
 }
 
@@ -124,6 +130,17 @@ pub fn soc_room_hours(system: &SystemConfig, soc: f64) -> [f64; SOC_ROOM_LEN] {
     let discharge_h = (soc - system.soc_soft_min) * system.capacity_kwh * system.eta_discharge
         / system.battery_power_kw;
     [charge_h, discharge_h].map(|h| h.clamp(0.0, SOC_ROOM_MAX_H))
+}
+
+/// `EnvConfig::end_room`: the hours of discharging at full power left above the SOC guard's
+/// floor (`SystemConfig::guard_floor`): the soft window's bottom early in the day, then the
+/// end target less what charging at full power in the intervals after this one can add
+/// (`reach_after`). In `[0, SOC_ROOM_MAX_H]`. It is where the evening's discharge has to stop
+/// for the battery still to reach the target by midnight, in the steep unit of `soc_room_hours`.
+pub fn end_room_hours(system: &SystemConfig, soc: f64, reach_after: f64) -> f64 {
+    let floor = system.guard_floor(reach_after);
+    ((soc - floor) * system.capacity_kwh * system.eta_discharge / system.battery_power_kw)
+        .clamp(0.0, SOC_ROOM_MAX_H)
 }
 
 /// Finite bounds of the observation box, per component. Prices span AEMO's floor
@@ -157,6 +174,10 @@ pub fn observation_bounds(config: &EnvConfig) -> (Vec<f64>, Vec<f64>) {
     if config.soc_room {
         low.extend([0.0; SOC_ROOM_LEN]);
         high.extend([SOC_ROOM_MAX_H; SOC_ROOM_LEN]);
+    }
+    if config.end_room {
+        low.push(0.0);
+        high.push(SOC_ROOM_MAX_H);
     }
     (low, high)
 }
@@ -253,5 +274,57 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_end_room_is_the_discharge_left_above_the_guards_floor() {
+        let system = SystemConfig::default();
+        // Demand 2 MW less PV 0.5 MW: the grid leaves the battery its full 1 MW, so each
+        // half-hour after this one can add 0.02375 of SOC.
+        let day = crate::forecast::tests::day(vec![0.1; 48]);
+        let table = ChargeReach::new(&system, &day);
+        for t in 0..48 {
+            // The table and the sum without it agree to the bit.
+            assert_eq!(
+                ChargeReach::after_without_table(&system, &day, t),
+                table.after(t)
+            );
+        }
+        let step = 0.5 * 0.95 * 1_000.0 / 20_000.0;
+        assert!((table.after(40) - 7.0 * step).abs() < 1e-12);
+        // Early in the day the floor is the soft bottom: the SOC room's discharge side.
+        assert_eq!(
+            end_room_hours(&system, 0.6, table.after(0)),
+            soc_room_hours(&system, 0.6)[1]
+        );
+        // At interval 40 the floor is 0.5 less seven half-hours of charging; at the last
+        // interval it is the target itself, and below it there is no room.
+        let floor = 0.5 - 7.0 * step;
+        let expected = (0.6 - floor) * 20_000.0 * 0.95 / 1_000.0;
+        assert!((end_room_hours(&system, 0.6, table.after(40)) - expected).abs() < 1e-9);
+        assert!((end_room_hours(&system, 0.6, 0.0) - 0.1 * 19.0).abs() < 1e-9);
+        assert_eq!(end_room_hours(&system, 0.45, 0.0), 0.0);
+
+        let config = EnvConfig {
+            obs_mode: ObsMode::Forecast,
+            soc_room: true,
+            end_room: true,
+            ..EnvConfig::default()
+        };
+        let scenario = Scenario::from_realised(day);
+        assert_eq!(observation_names(&config).len(), config.obs_len());
+        assert_eq!(observation_bounds(&config).0.len(), config.obs_len());
+        let obs = observe(&config, &scenario, 40, 0.6);
+        assert_eq!(obs.as_slice().len(), config.obs_len());
+        assert_eq!(
+            obs.as_slice()[config.obs_len() - 1],
+            end_room_hours(&system, 0.6, table.after(40))
+        );
+        // After the last step the floor is the end target.
+        let last = observe(&config, &scenario, 48, 0.6);
+        assert_eq!(
+            last.as_slice()[config.obs_len() - 1],
+            end_room_hours(&system, 0.6, 0.0)
+        );
     }
 }

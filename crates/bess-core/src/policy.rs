@@ -669,6 +669,9 @@ pub fn observation_names(env: &EnvConfig) -> Vec<String> {
             .map(String::from),
         );
     }
+    if env.end_room {
+        names.push("room to discharge above the end target's reach [h at full power]".into());
+    }
     names
 }
 

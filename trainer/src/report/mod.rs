@@ -99,7 +99,7 @@ fn training_rows(policies: &Path) -> Result<Vec<TrainingRow>> {
 }
 
 /// What sets a policy's recipe apart: the action headroom, the SOC guard, the discount, the
-/// reward's end-target margin, and the time-left and SOC-room features.
+/// reward's end-target margin, and the time-left, SOC-room and end-room features.
 fn recipe_label(manifest: &PolicyManifest) -> String {
     let env = &manifest.env;
     let guard = match env.soc_guard {
@@ -107,12 +107,13 @@ fn recipe_label(manifest: &PolicyManifest) -> String {
         bess_core::env::SocGuard::WindowAndTarget => "on",
     };
     format!(
-        "headroom {}, guard {guard}, γ {}, end margin {}{}{}",
+        "headroom {}, guard {guard}, γ {}, end margin {}{}{}{}",
         env.action_headroom,
         manifest.training.setting("gamma").unwrap_or(f64::NAN),
         env.reward.end_target_margin,
         if env.time_left { ", time left" } else { "" },
-        if env.soc_room { ", SOC room" } else { "" }
+        if env.soc_room { ", SOC room" } else { "" },
+        if env.end_room { ", end room" } else { "" }
     )
 }
 
