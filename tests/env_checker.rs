@@ -68,10 +68,7 @@ fn every_mode_is_deterministic_bounded_and_terminates() {
                 let mut env = Environment::new(config.clone(), profile(region), noise).unwrap();
                 let label = format!(
                     "{region}/{dist:?}/{:?}/{:?}/{:?}/time left, SOC and end room {}",
-                    config.obs_mode,
-                    config.action_mode,
-                    config.reward_mode,
-                    config.time_left
+                    config.obs_mode, config.action_mode, config.reward_mode, config.time_left
                 );
 
                 // Same seed, same actions: identical observations, rewards and info.
