@@ -243,7 +243,7 @@ fn matmul_rate(rows: usize, inner: usize, cols: usize) -> Result<f64> {
 }
 
 /// SAC's compute ceiling beside its measured speed, for the paper's 8-input observation and
-/// the forecast observation (49, and 69 with its price curve and the SOC room): FLOP per update (`sac::flop_per_update`) over the matmul
+/// the forecast observation (49, and 70 with its price curve and the two rooms): FLOP per update (`sac::flop_per_update`) over the matmul
 /// rate at the hidden layer's shape, measured here, is the most updates a second one core
 /// can do; the measured env steps/s (one update each) as a share of it.
 fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
@@ -257,8 +257,8 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
         first / 1e9,
         h = hidden[0]
     );
-    // The paper's 8 inputs, the forecast observation's 49, and the shipped calendar policy's 69
-    // (the forecast with its price curve, and the SOC room).
+    // The paper's 8 inputs, the forecast observation's 49, and the shipped calendar policy's 70
+    // (the forecast with its price curve, the SOC room and the end room).
     for (obs_mode, calendar_extras) in [
         (ObsMode::Unc, false),
         (ObsMode::Forecast, false),
@@ -268,6 +268,7 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
             obs_mode,
             forecast_price_curve: calendar_extras,
             soc_room: calendar_extras,
+            end_room: calendar_extras,
             ..EnvConfig::default()
         };
         let flop = sac::flop_per_update(env_config.obs_len(), &hidden, 1, batch);
@@ -284,7 +285,7 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
 }
 
 /// What the imitation terms cost a step, in the calendar policy's environment (forecast
-/// observation with its price curve, the SOC room, headroom 1.2, SOC guard): SAC alone, with the DP's action (`demo_weight`:
+/// observation with its price curve, the two rooms, headroom 1.2, SOC guard): SAC alone, with the DP's action (`demo_weight`:
 /// one DP a day, one lookup a step), and with its regret table as well (`regret_weight`:
 /// `nn::REGRET_ACTIONS` Q lookups a step, a wider replay row, a few ops in the actor's loss).
 fn sac_imitation(args: &BenchArgs, profile: &Day) -> Result<()> {
@@ -292,6 +293,7 @@ fn sac_imitation(args: &BenchArgs, profile: &Day) -> Result<()> {
         obs_mode: ObsMode::Forecast,
         forecast_price_curve: true,
         soc_room: true,
+        end_room: true,
         action_headroom: 1.2,
         soc_guard: SocGuard::WindowAndTarget,
         ..EnvConfig::default()
