@@ -22,8 +22,8 @@ pub const SOC_ROOM_LEN: usize = 2;
 /// The room is capped at 12 hours, the price curve's longest duration (`forecast.rs`): beyond
 /// it SOC itself says where the battery stands.
 pub const SOC_ROOM_MAX_H: f64 = 12.0;
-/// The longest observation: mode "forecast" with the finest cut of the forecast part, and the
-/// soft window's room.
+/// The longest observation: mode "forecast" with the finest cut of the forecast part, the
+/// soft window's room and the end room (one number).
 pub const OBS_MAX: usize = OBS_LEN_UNC + FORECAST_MAX + SOC_ROOM_LEN + 1;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
