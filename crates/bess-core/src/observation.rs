@@ -127,9 +127,14 @@ pub(crate) fn observe_with_time(
 pub fn soc_room_hours(system: &SystemConfig, soc: f64) -> [f64; SOC_ROOM_LEN] {
     let charge_h = (system.soc_soft_max - soc) * system.capacity_kwh
         / (system.eta_charge * system.battery_power_kw);
-    let discharge_h = (soc - system.soc_soft_min) * system.capacity_kwh * system.eta_discharge
-        / system.battery_power_kw;
+    let discharge_h = discharge_hours_above(system, soc, system.soc_soft_min);
     [charge_h, discharge_h].map(|h| h.clamp(0.0, SOC_ROOM_MAX_H))
+}
+
+/// Hours of discharging at full power from `soc` down to `floor` (negative below it).
+#[inline]
+fn discharge_hours_above(system: &SystemConfig, soc: f64, floor: f64) -> f64 {
+    (soc - floor) * system.capacity_kwh * system.eta_discharge / system.battery_power_kw
 }
 
 /// `EnvConfig::end_room`: the hours of discharging at full power left above the SOC guard's
@@ -138,9 +143,7 @@ pub fn soc_room_hours(system: &SystemConfig, soc: f64) -> [f64; SOC_ROOM_LEN] {
 /// (`reach_after`). In `[0, SOC_ROOM_MAX_H]`. It is where the evening's discharge has to stop
 /// for the battery still to reach the target by midnight, in the steep unit of `soc_room_hours`.
 pub fn end_room_hours(system: &SystemConfig, soc: f64, reach_after: f64) -> f64 {
-    let floor = system.guard_floor(reach_after);
-    ((soc - floor) * system.capacity_kwh * system.eta_discharge / system.battery_power_kw)
-        .clamp(0.0, SOC_ROOM_MAX_H)
+    discharge_hours_above(system, soc, system.guard_floor(reach_after)).clamp(0.0, SOC_ROOM_MAX_H)
 }
 
 /// Finite bounds of the observation box, per component. Prices span AEMO's floor

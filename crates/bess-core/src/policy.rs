@@ -565,6 +565,12 @@ pub struct LearnedPolicy {
 }
 
 impl LearnedPolicy {
+    /// The observation on the day's system, not the manifest's: the SOC and end rooms
+    /// (`EnvConfig::soc_room`, `end_room`) count hours at the full power of the battery that acts.
+    fn observe(&self, ctx: &DecisionContext<'_>) -> crate::env::Observation {
+        observe(&self.day.0, ctx.scenario, ctx.t, ctx.soc)
+    }
+
     pub fn new(net: PolicyNet, env: EnvConfig, algorithm: Algorithm) -> Self {
         Self {
             net,
@@ -588,14 +594,6 @@ impl LearnedPolicy {
         )?;
         let policy = Self::new(net, manifest.env.clone(), manifest.algorithm);
         Ok((policy, manifest))
-    }
-}
-
-impl LearnedPolicy {
-    /// The observation on the day's system, not the manifest's: the SOC room
-    /// (`EnvConfig::soc_room`) counts hours at the full power of the battery that acts.
-    fn observe(&self, ctx: &DecisionContext<'_>) -> crate::env::Observation {
-        observe(&self.day.0, ctx.scenario, ctx.t, ctx.soc)
     }
 }
 
