@@ -243,26 +243,30 @@ fn matmul_rate(rows: usize, inner: usize, cols: usize) -> Result<f64> {
 }
 
 /// SAC's compute ceiling beside its measured speed, for the paper's 8-input observation and
-/// the forecast observation (49, and 70 with its price curve and the two rooms): FLOP per update (`sac::flop_per_update`) over the matmul
-/// rate at the hidden layer's shape, measured here, is the most updates a second one core
-/// can do; the measured env steps/s (one update each) as a share of it.
+/// the forecast observation (49, and 70 with its price curve and the two rooms), at 2 × 64 and,
+/// for the 70 inputs, at 2 × 128: FLOP per update (`sac::flop_per_update`) over the matmul rate
+/// at the hidden layer's shape, measured here, is the most updates a second one core can do;
+/// the measured env steps/s (one update each) as a share of it.
 fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
-    let sac = SacConfig::default();
-    let (batch, hidden) = (sac.batch_size, sac.hidden.clone());
-    let rate = matmul_rate(batch, hidden[0], hidden[1])?;
-    let first = matmul_rate(batch, 49, hidden[0])?;
-    println!(
-        "f32 matmul, one thread: {:.1} GFLOP/s at ({batch}×{h})·({h}×{h}), {:.1} GFLOP/s at ({batch}×49)·(49×{h})",
-        rate / 1e9,
-        first / 1e9,
-        h = hidden[0]
-    );
+    let batch = SacConfig::default().batch_size;
+    let mut rates = std::collections::BTreeMap::new();
+    for width in [64, 128] {
+        let rate = matmul_rate(batch, width, width)?;
+        let first = matmul_rate(batch, 70, width)?;
+        println!(
+            "f32 matmul, one thread: {:.1} GFLOP/s at ({batch}×{width})·({width}×{width}), {:.1} GFLOP/s at ({batch}×70)·(70×{width})",
+            rate / 1e9,
+            first / 1e9,
+        );
+        rates.insert(width, rate);
+    }
     // The paper's 8 inputs, the forecast observation's 49, and the shipped calendar policy's 70
     // (the forecast with its price curve, the SOC room and the end room).
-    for (obs_mode, calendar_extras) in [
-        (ObsMode::Unc, false),
-        (ObsMode::Forecast, false),
-        (ObsMode::Forecast, true),
+    for (obs_mode, calendar_extras, width) in [
+        (ObsMode::Unc, false, 64),
+        (ObsMode::Forecast, false, 64),
+        (ObsMode::Forecast, true, 64),
+        (ObsMode::Forecast, true, 128),
     ] {
         let env_config = EnvConfig {
             obs_mode,
@@ -271,8 +275,14 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
             end_room: calendar_extras,
             ..EnvConfig::default()
         };
-        let flop = sac::flop_per_update(env_config.obs_len(), &hidden, 1, batch);
-        let measured = sac_steps_per_second(args, profile, &env_config)?;
+        let sac = SacConfig {
+            hidden: vec![width, width],
+            ..SacConfig::default()
+        };
+        let flop = sac::flop_per_update(env_config.obs_len(), &sac.hidden, 1, batch);
+        let rate = rates[&width];
+        let hidden = sac.hidden.clone();
+        let measured = sac_steps_per_second_with(args, profile, &env_config, sac)?;
         println!(
             "SAC ceiling, {} inputs, {hidden:?}, batch {batch}: {:.1} MFLOP per update, {:.0} updates/s at that rate; measured {measured:.0} env steps/s, {:.0} % of the ceiling",
             env_config.obs_len(),
