@@ -290,8 +290,67 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
             rate / flop,
             100.0 * measured * flop / rate
         );
+        products_alone(env_config.obs_len(), &hidden, batch, measured, flop / rate)?;
     }
     Ok(())
+}
+
+/// The update's matrix products alone (`sac::update_products`), each shape timed on its own
+/// with its operands laid out as the update lays them: how much of a measured step they take,
+/// and the share of the ceiling a step would reach if nothing else cost anything.
+fn products_alone(
+    obs_len: usize,
+    hidden: &[usize],
+    batch: usize,
+    measured_steps_per_second: f64,
+    ceiling_seconds: f64,
+) -> Result<()> {
+    let products = sac::update_products(obs_len, hidden, 1, batch);
+    let mut seconds_of = std::collections::BTreeMap::new();
+    for product in &products {
+        if !seconds_of.contains_key(product) {
+            seconds_of.insert(*product, product_seconds(product)?);
+        }
+    }
+    let seconds: f64 = products.iter().map(|p| seconds_of[p]).sum();
+    let step = 1.0 / measured_steps_per_second;
+    println!(
+        "SAC's update as products alone, {obs_len} inputs, {hidden:?}: {} products ({} shapes) take {:.0} µs, {:.0} % of a measured step ({:.0} µs); a step of products alone would be {:.0} % of the ceiling",
+        products.len(),
+        seconds_of.len(),
+        seconds * 1e6,
+        100.0 * seconds / step,
+        step * 1e6,
+        100.0 * ceiling_seconds / seconds
+    );
+    Ok(())
+}
+
+/// Seconds per call of one product, candle's `matmul` on operands laid out as `kind` says.
+fn product_seconds(product: &sac::Product) -> Result<f64> {
+    use candle_core::{DType, Device, Tensor};
+    use sac::ProductKind;
+    let sac::Product {
+        kind,
+        rows,
+        inner,
+        cols,
+    } = *product;
+    let ones = |shape: (usize, usize)| Tensor::ones(shape, DType::F32, &Device::Cpu);
+    let (lhs, rhs) = match kind {
+        ProductKind::Forward => (ones((rows, inner))?, ones((cols, inner))?.t()?),
+        ProductKind::InputGradient | ProductKind::BiasGradient => {
+            (ones((rows, inner))?, ones((inner, cols))?)
+        }
+        ProductKind::WeightGradient => (ones((inner, rows))?.t()?, ones((inner, cols))?),
+    };
+    let calls = (5e7 / product.flop()).clamp(200.0, 100_000.0) as u32;
+    black_box(lhs.matmul(&rhs)?);
+    let start = Instant::now();
+    for _ in 0..calls {
+        black_box(lhs.matmul(&rhs)?);
+    }
+    Ok(start.elapsed().as_secs_f64() / f64::from(calls))
 }
 
 /// What the imitation terms cost a step, in the calendar policy's environment (forecast

@@ -157,6 +157,88 @@ pub fn flop_per_update(obs_len: usize, hidden: &[usize], action_len: usize, batc
     target + critic_loss + actor_loss
 }
 
+/// How one matrix product of the update reads its operands, as `kernels::Dense` and its
+/// backward run them; gemm's speed depends on which operand is a transposed view.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum ProductKind {
+    /// `x · Wᵀ`: a layer's output, the weight (stored `(out, in)`) a transposed view.
+    Forward,
+    /// `g · W`, both contiguous: the gradient of a layer's input.
+    InputGradient,
+    /// `gᵀ · x`, the upstream gradient a transposed view: the gradient of a layer's weight.
+    WeightGradient,
+    /// `1ᵀ · g`, a row of ones: the gradient of a layer's bias (not in `flop_per_update`).
+    BiasGradient,
+}
+
+/// One matrix product, `(rows × inner) · (inner × cols)`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Product {
+    pub kind: ProductKind,
+    pub rows: usize,
+    pub inner: usize,
+    pub cols: usize,
+}
+
+impl Product {
+    pub fn flop(&self) -> f64 {
+        2.0 * (self.rows * self.inner * self.cols) as f64
+    }
+}
+
+/// Every matrix product one `Sac::update` runs, in the order of `flop_per_update`'s comment
+/// (the actor's two heads as two products of width `action_len`): what `bench` times shape by
+/// shape to see how much of a step the products alone take.
+pub fn update_products(
+    obs_len: usize,
+    hidden: &[usize],
+    action_len: usize,
+    batch: usize,
+) -> Vec<Product> {
+    let layers = |widths: Vec<usize>| -> Vec<(usize, usize)> {
+        widths.windows(2).map(|w| (w[0], w[1])).collect()
+    };
+    let mut actor = layers(nn::widths(obs_len, hidden, action_len));
+    actor.push(*actor.last().expect("a network has layers")); // the log-std head
+    let critic = layers(nn::widths(obs_len + action_len, hidden, 1));
+    let mut products = Vec::new();
+    // `weights`: the backward computes the weights' and biases' gradients; `first_input`: and
+    // the first layer's input gradient (every later layer's input gradient is always needed).
+    let mut pass = |net: &[(usize, usize)], backward: Option<(bool, bool)>| {
+        for (i, &(inputs, outputs)) in net.iter().enumerate() {
+            let product = |kind, rows, inner, cols| Product {
+                kind,
+                rows,
+                inner,
+                cols,
+            };
+            products.push(product(ProductKind::Forward, batch, inputs, outputs));
+            let Some((weights, first_input)) = backward else {
+                continue;
+            };
+            if i > 0 || first_input {
+                products.push(product(ProductKind::InputGradient, batch, outputs, inputs));
+            }
+            if weights {
+                products.push(product(ProductKind::WeightGradient, outputs, batch, inputs));
+                products.push(product(ProductKind::BiasGradient, 1, batch, outputs));
+            }
+        }
+    };
+    // The target: forward only.
+    pass(&actor, None);
+    pass(&critic, None);
+    pass(&critic, None);
+    // The critics' loss: their weights; their input is the replay buffer's.
+    pass(&critic, Some((true, false)));
+    pass(&critic, Some((true, false)));
+    // The actor's loss: its weights; the frozen critics through to the action at their input.
+    pass(&actor, Some((true, false)));
+    pass(&critic, Some((false, true)));
+    pass(&critic, Some((false, true)));
+    products
+}
+
 /// Losses of one update, for the learning curve (CleanRL's metric names).
 #[derive(Clone, Copy, Debug, Default, Serialize)]
 pub struct UpdateStats {

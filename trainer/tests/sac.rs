@@ -432,6 +432,29 @@ fn flop_count_matches_the_hand_count() {
 }
 
 #[test]
+fn the_update_products_add_up_to_the_flop_count() {
+    use bess_trainer::sac::{ProductKind, flop_per_update, update_products};
+    for (obs, hidden) in [(8, [64, 64]), (70, [128, 128]), (70, [64, 32])] {
+        let products = update_products(obs, &hidden, 1, 256);
+        let counted: f64 = products
+            .iter()
+            .filter(|p| p.kind != ProductKind::BiasGradient)
+            .map(|p| p.flop())
+            .sum();
+        assert_eq!(
+            counted,
+            flop_per_update(obs, &hidden, 1, 256),
+            "{obs} {hidden:?}"
+        );
+        // One bias gradient per layer trained: 3 per critic twice, 4 for the actor.
+        let biases = products
+            .iter()
+            .filter(|p| p.kind == ProductKind::BiasGradient);
+        assert_eq!(biases.count(), 10);
+    }
+}
+
+#[test]
 fn validation_days_carry_the_tariff_families_in_turn() {
     use bess_core::tariffs::TariffFamily;
     let noise = NoiseModel::new(Distribution::None, 0.1).unwrap();
