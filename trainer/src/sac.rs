@@ -137,24 +137,17 @@ impl Actor {
     }
 }
 
-/// Floating-point operations of one `Sac::update`'s matrix products at this shape (the dense
-/// layers; element-wise work is a few per cent more), counted as `2 m k n` per product:
-/// - the target: actor and both target critics forward on the next observations;
-/// - the critics' loss: both forward, then backward for their weights and for the inputs of
-///   every layer but the first;
-/// - the actor's loss: actor and both critics forward, the critics backward for their inputs
-///   only (their weights are frozen; the first layer's input holds the action), the actor
-///   backward for its weights and its inner layers' inputs.
+/// Floating-point operations of one `Sac::update`'s matrix products at this shape
+/// (`update_products`, `2 m k n` each; the bias gradients' products with a row of ones and the
+/// element-wise work, a few per cent more, are not counted).
 ///
 /// 2 × 64 with 8 inputs at batch 256 is 38 MFLOP, the "about 39".
 pub fn flop_per_update(obs_len: usize, hidden: &[usize], action_len: usize, batch: usize) -> f64 {
-    // The actor's two heads (mean, log std) as one product of width 2 × action_len.
-    let actor = nn::MlpFlop::new(&nn::widths(obs_len, hidden, 2 * action_len), batch);
-    let critic = nn::MlpFlop::new(&nn::widths(obs_len + action_len, hidden, 1), batch);
-    let target = actor.forward + 2.0 * critic.forward;
-    let critic_loss = 2.0 * critic.train();
-    let actor_loss = actor.train() + 2.0 * critic.through();
-    target + critic_loss + actor_loss
+    update_products(obs_len, hidden, action_len, batch)
+        .iter()
+        .filter(|p| p.kind != ProductKind::BiasGradient)
+        .map(Product::flop)
+        .sum()
 }
 
 /// How one matrix product of the update reads its operands, as `kernels::Dense` and its
@@ -186,9 +179,17 @@ impl Product {
     }
 }
 
-/// Every matrix product one `Sac::update` runs, in the order of `flop_per_update`'s comment
-/// (the actor's two heads as two products of width `action_len`): what `bench` times shape by
-/// shape to see how much of a step the products alone take.
+/// Every matrix product one `Sac::update` runs, at batch `batch`:
+/// - the target: actor and both target critics forward on the next observations;
+/// - the critics' loss: both forward, then backward for their weights and for the inputs of
+///   every layer but the first;
+/// - the actor's loss: actor and both critics forward, the critics backward for their inputs
+///   only (their weights are frozen; the first layer's input holds the action), the actor
+///   backward for its weights and its inner layers' inputs (its two heads, mean and log std,
+///   are two products each way).
+///
+/// `flop_per_update` sums them; `bench` times them shape by shape, to see how much of a step
+/// the products alone take.
 pub fn update_products(
     obs_len: usize,
     hidden: &[usize],

@@ -432,25 +432,34 @@ fn flop_count_matches_the_hand_count() {
 }
 
 #[test]
-fn the_update_products_add_up_to_the_flop_count() {
-    use bess_trainer::sac::{ProductKind, flop_per_update, update_products};
-    for (obs, hidden) in [(8, [64, 64]), (70, [128, 128]), (70, [64, 32])] {
+fn the_update_products_are_every_layer_s_products() {
+    use bess_trainer::sac::{ProductKind, update_products};
+    let count = |products: &[bess_trainer::sac::Product], kind| {
+        products.iter().filter(|p| p.kind == kind).count()
+    };
+    for (obs, hidden) in [(8, [64, 64]), (70, [128, 128])] {
         let products = update_products(obs, &hidden, 1, 256);
-        let counted: f64 = products
+        // Layers: the actor 4 (two hidden, two heads), a critic 3. Forward: the target's actor
+        // and two critics, the critics' loss's two, the actor's loss's actor and two critics.
+        assert_eq!(count(&products, ProductKind::Forward), 2 * 4 + 6 * 3);
+        // Inputs: the critics' loss 2 · 2, the actor 3 (not its first), the frozen critics 2 · 3.
+        assert_eq!(count(&products, ProductKind::InputGradient), 4 + 3 + 6);
+        // Weights and biases: the critics' loss 2 · 3, the actor 4.
+        assert_eq!(count(&products, ProductKind::WeightGradient), 10);
+        assert_eq!(count(&products, ProductKind::BiasGradient), 10);
+        let weight_gradient = products
             .iter()
-            .filter(|p| p.kind != ProductKind::BiasGradient)
-            .map(|p| p.flop())
-            .sum();
+            .find(|p| p.kind == ProductKind::WeightGradient)
+            .unwrap();
+        // `gᵀ · x` of the first critic's first layer: (64 × 256) · (256 × (obs + 1)).
         assert_eq!(
-            counted,
-            flop_per_update(obs, &hidden, 1, 256),
-            "{obs} {hidden:?}"
+            (
+                weight_gradient.rows,
+                weight_gradient.inner,
+                weight_gradient.cols
+            ),
+            (hidden[0], 256, obs + 1)
         );
-        // One bias gradient per layer trained: 3 per critic twice, 4 for the actor.
-        let biases = products
-            .iter()
-            .filter(|p| p.kind == ProductKind::BiasGradient);
-        assert_eq!(biases.count(), 10);
     }
 }
 
