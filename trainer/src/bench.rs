@@ -232,14 +232,23 @@ fn matmul_rate(rows: usize, inner: usize, cols: usize) -> Result<f64> {
     use candle_core::{Device, Tensor};
     let x = Tensor::ones((rows, inner), candle_core::DType::F32, &Device::Cpu)?;
     let w = Tensor::ones((inner, cols), candle_core::DType::F32, &Device::Cpu)?;
-    let repeats = (2e9 / (2.0 * (rows * inner * cols) as f64)).ceil() as usize;
-    black_box(x.matmul(&w)?);
+    let flop = 2.0 * (rows * inner * cols) as f64;
+    let calls = (2e9 / flop).ceil() as u32;
+    Ok(flop / seconds_per_product(&x, &w, calls)?)
+}
+
+/// Seconds per call of `lhs.matmul(rhs)`, averaged over `calls` after one warm-up call.
+fn seconds_per_product(
+    lhs: &candle_core::Tensor,
+    rhs: &candle_core::Tensor,
+    calls: u32,
+) -> Result<f64> {
+    black_box(lhs.matmul(rhs)?);
     let start = Instant::now();
-    for _ in 0..repeats {
-        black_box(x.matmul(&w)?);
+    for _ in 0..calls {
+        black_box(lhs.matmul(rhs)?);
     }
-    let seconds = start.elapsed().as_secs_f64();
-    Ok(repeats as f64 * 2.0 * (rows * inner * cols) as f64 / seconds)
+    Ok(start.elapsed().as_secs_f64() / f64::from(calls))
 }
 
 /// SAC's compute ceiling beside its measured speed, for the paper's 8-input observation and
@@ -345,12 +354,7 @@ fn product_seconds(product: &sac::Product) -> Result<f64> {
         ProductKind::WeightGradient => (ones((inner, rows))?.t()?, ones((inner, cols))?),
     };
     let calls = (5e7 / product.flop()).clamp(200.0, 100_000.0) as u32;
-    black_box(lhs.matmul(&rhs)?);
-    let start = Instant::now();
-    for _ in 0..calls {
-        black_box(lhs.matmul(&rhs)?);
-    }
-    Ok(start.elapsed().as_secs_f64() / f64::from(calls))
+    seconds_per_product(&lhs, &rhs, calls)
 }
 
 /// What the imitation terms cost a step, in the calendar policy's environment (forecast
