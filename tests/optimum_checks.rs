@@ -569,3 +569,38 @@ fn optimum_at_the_market_floor_is_executable_and_beats_a_grid_search() {
         }
     }
 }
+
+/// The DP's regrets along a path (`ValueFunctions::regrets_along`) add up to that path's cost
+/// less the optimum's, and none is negative: on noise-free calendar days the price rule (which
+/// keeps the soft window and the end target's reach, as the SOC guard does) loses exactly the
+/// sum of what its moves lose against the optimal move from where it stands, and the optimum's
+/// own path loses nothing anywhere.
+#[test]
+fn regrets_along_a_path_add_up_to_its_dollars_above_the_optimum() {
+    let system = SystemConfig::default();
+    for region in REGIONS {
+        for (date, day) in calendar_days(region).into_iter().step_by(20) {
+            let values = optimum::ValueFunctions::new(&system, &day).unwrap();
+            let scenario = Scenario::from_realised(day);
+            let best = run_day(&mut Optimum::default(), &scenario, &system).unwrap();
+            for r in values.regrets_along(&best) {
+                assert!(
+                    r.abs() < 1e-6,
+                    "{region} {date}: the optimum's move lost {r} $"
+                );
+            }
+            let rule = run_day(&mut PriceRule::default(), &scenario, &system).unwrap();
+            let regrets = values.regrets_along(&rule);
+            assert!(
+                regrets.iter().all(|&r| r > -1e-6),
+                "{region} {date}: {regrets:?}"
+            );
+            let above = rule.total_cost() - best.total_cost();
+            let summed: f64 = regrets.iter().sum();
+            assert!(
+                (summed - above).abs() < 1e-6 * (1.0 + above.abs()),
+                "{region} {date}: regrets sum to {summed} $, the rule is {above} $ above the optimum"
+            );
+        }
+    }
+}

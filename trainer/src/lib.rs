@@ -11,6 +11,7 @@ pub mod kernels;
 pub mod nn;
 pub mod optim;
 pub mod ppo;
+pub mod priorities;
 pub mod profiles;
 pub mod report;
 pub mod sac;

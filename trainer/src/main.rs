@@ -199,6 +199,11 @@ struct TrainSacArgs {
     /// `Q* - V*`, in the reward's units), AggreVaTe's cost-sensitive imitation (0: off).
     #[arg(long, default_value_t = 0.0)]
     regret_weight: f64,
+    /// Share of each of SAC's replay batches drawn in proportion to the square root of the
+    /// regret term's regret at the row's state when last replayed (prioritised replay); the
+    /// rest uniform (0: all uniform). Needs --regret-weight.
+    #[arg(long, default_value_t = 0.0)]
+    regret_replay: f64,
     /// Initial entropy temperature (learned from there on).
     #[arg(long, default_value_t = SacConfig::default().alpha)]
     alpha: f64,
@@ -889,6 +894,7 @@ impl TrainSacArgs {
             hidden: self.hidden.clone(),
             demo_weight: self.demo_weight,
             regret_weight: self.regret_weight,
+            regret_replay: self.regret_replay,
             ..SacConfig::default()
         }
     }
@@ -906,6 +912,7 @@ impl TrainSacArgs {
             ("--alpha", self.alpha != SacConfig::default().alpha, false),
             ("--demo-weight", self.demo_weight != 0.0, imitates),
             ("--regret-weight", self.regret_weight != 0.0, false),
+            ("--regret-replay", self.regret_replay != 0.0, false),
             ("--linear-lr-decay", self.linear_lr_decay, false),
         ];
         let refused = restricted.iter().find(|(_, given, has)| *given && !has);

@@ -389,7 +389,8 @@ impl ReplayBuffer {
         }
     }
 
-    pub fn add(&mut self, t: &Transition<'_>) {
+    /// Store `t`, over the oldest row once the buffer is full; returns the row it went to.
+    pub fn add(&mut self, t: &Transition<'_>) -> usize {
         let i = self.cursor;
         let (o, a) = (self.obs_len, self.action_len);
         let copy = |dst: &mut [f32], src: &[f64]| {
@@ -407,17 +408,37 @@ impl ReplayBuffer {
         self.terminations[i] = f32::from(u8::from(t.terminated));
         self.cursor = (self.cursor + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
+        i
+    }
+
+    /// Rows stored so far (at most the capacity).
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
     }
 
     /// `batch` transitions drawn uniformly.
     pub fn sample(&self, batch: usize, rng: &mut ChaCha8Rng) -> Result<Batch> {
-        let (o, a) = (self.obs_len, self.action_len);
-        let picks: Vec<usize> = (0..batch).map(|_| rng.random_range(0..self.len)).collect();
+        let picks = self.uniform_rows(batch, rng);
+        self.gather(&picks)
+    }
+
+    /// `count` rows drawn uniformly from those stored.
+    pub fn uniform_rows(&self, count: usize, rng: &mut ChaCha8Rng) -> Vec<usize> {
+        (0..count).map(|_| rng.random_range(0..self.len)).collect()
+    }
+
+    /// The transitions of rows `picks`, in that order.
+    pub fn gather(&self, picks: &[usize]) -> Result<Batch> {
+        let (o, a, batch) = (self.obs_len, self.action_len, picks.len());
         // Row by row with `extend_from_slice` (a memcpy each): gathering through
         // `flat_map(..).collect()` was 5 % of a SAC step.
         let gather = |source: &[f32], width: usize| -> Vec<f32> {
             let mut rows = Vec::with_capacity(batch * width);
-            for &i in &picks {
+            for &i in picks {
                 rows.extend_from_slice(&source[i * width..(i + 1) * width]);
             }
             rows

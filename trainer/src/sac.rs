@@ -9,6 +9,7 @@
 use crate::agent::{Agent, Losses};
 use crate::nn::{self, Dense, Params, QNetwork, ReplayBuffer, Transition};
 use crate::optim::{self, Adam};
+use crate::priorities::Priorities;
 use anyhow::{Result, bail};
 use bess_core::env::EnvConfig;
 use bess_core::policy::{ACTOR_HIDDEN_LAYERS, ACTOR_LOG_STD_LAYER, ACTOR_MEAN_LAYER, Algorithm};
@@ -44,6 +45,15 @@ fn validate(config: &SacConfig) -> Result<()> {
         if !(value.is_finite() && value >= 0.0) {
             bail!("SAC setting {field} = {value} must be a number >= 0");
         }
+    }
+    if !(0.0..=1.0).contains(&config.regret_replay) {
+        bail!(
+            "SAC setting regret_replay = {} must be a share in [0, 1]",
+            config.regret_replay
+        );
+    }
+    if config.regret_replay > 0.0 && config.regret_weight == 0.0 {
+        bail!("SAC setting regret_replay needs regret_weight: the priority is that term's regret");
     }
     if !(0.0..=1.0).contains(&config.gamma) || config.tau > 1.0 {
         bail!(
@@ -269,6 +279,8 @@ pub struct Sac {
     /// `(target, critic)` variable pairs for the Polyak average.
     polyak_pairs: Vec<(Var, Var)>,
     buffer: ReplayBuffer,
+    /// The buffer's rows weighed by the actor's regret there (`SacConfig::regret_replay`).
+    priorities: Option<Priorities>,
     rng: ChaCha8Rng,
 }
 
@@ -300,7 +312,9 @@ impl Sac {
             action_len,
             regret_grid_len(&config),
         );
+        let priorities = (config.regret_replay > 0.0).then(|| Priorities::new(config.buffer_size));
         Ok(Self {
+            priorities,
             target_entropy: -(action_len as f64),
             config,
             env_config,
@@ -331,8 +345,35 @@ impl Sac {
         self.alpha_optimizer.set_learning_rate(lr);
     }
 
+    /// The batch's rows: uniform, or with `regret_replay`'s share drawn by priority.
+    fn batch_rows(&mut self) -> Vec<usize> {
+        let batch = self.config.batch_size;
+        let Some(priorities) = &self.priorities else {
+            return self.buffer.uniform_rows(batch, &mut self.rng);
+        };
+        let by_priority = (self.config.regret_replay * batch as f64).round() as usize;
+        let mut rows = self.buffer.uniform_rows(batch - by_priority, &mut self.rng);
+        for _ in 0..by_priority {
+            let row = priorities.draw(&mut self.rng);
+            rows.push(row.unwrap_or_else(|| self.buffer.uniform_rows(1, &mut self.rng)[0]));
+        }
+        rows
+    }
+
+    /// Each row's new priority: the square root of the regret its state's deterministic
+    /// action has now (PER's exponent 0.5 damps the few very dear states).
+    fn reprioritise(&mut self, rows: &[usize], regrets: &Tensor) -> Result<()> {
+        if let Some(priorities) = &mut self.priorities {
+            for (&row, regret) in rows.iter().zip(regrets.flatten_all()?.to_vec1::<f32>()?) {
+                priorities.set(row, f64::from(regret).max(0.0).sqrt());
+            }
+        }
+        Ok(())
+    }
+
     /// One gradient step on critics, actor and temperature, then the Polyak update.
     fn gradient_step(&mut self) -> Result<UpdateStats> {
+        let rows = self.batch_rows();
         let nn::Batch {
             obs,
             actions,
@@ -341,7 +382,7 @@ impl Sac {
             terminations,
             demo_actions,
             demo_regrets,
-        } = self.buffer.sample(self.config.batch_size, &mut self.rng)?;
+        } = self.buffer.gather(&rows)?;
         let batch = self.config.batch_size;
         let alpha = self.log_alpha.as_tensor().exp()?.detach();
 
@@ -391,7 +432,9 @@ impl Sac {
         // deterministic action, Q*(s, a) - V*(s), as AggreVaTe minimises it (Ross & Bagnell,
         // 2014), read off the table the demonstration stored.
         if let (Some(action), Some(regrets)) = (&deterministic, &demo_regrets) {
-            let regret = nn::interpolate_regret(action, regrets)?.mean_all()?;
+            let per_row = nn::interpolate_regret(action, regrets)?;
+            self.reprioritise(&rows, &per_row)?;
+            let regret = per_row.mean_all()?;
             actor_loss = (actor_loss + (regret * self.config.regret_weight)?)?;
         }
         self.actor_optimizer.backward_step(&actor_loss)?;
@@ -464,7 +507,11 @@ impl Agent for Sac {
 
     fn observe(&mut self, transitions: &[Transition<'_>]) -> Result<()> {
         for t in transitions {
-            self.buffer.add(t);
+            let row = self.buffer.add(t);
+            if let Some(priorities) = &mut self.priorities {
+                // Unknown until the row is first in a batch: drawn as often as a typical row.
+                priorities.set(row, priorities.mean());
+            }
         }
         Ok(())
     }

@@ -96,7 +96,17 @@ fn short_run(seed: u64, steps: u64) -> training::TrainedPolicy {
 }
 
 fn run(seed: u64, steps: u64, eval_every: u64, select: bool) -> training::TrainedPolicy {
-    run_with(seed, steps, eval_every, select, (0.0, 0.0))
+    run_with(seed, steps, eval_every, select, SacConfig::default())
+}
+
+/// SAC's defaults with these imitation settings: `demo_weight`, `regret_weight`, `regret_replay`.
+fn imitation(demo_weight: f64, regret_weight: f64, regret_replay: f64) -> SacConfig {
+    SacConfig {
+        demo_weight,
+        regret_weight,
+        regret_replay,
+        ..SacConfig::default()
+    }
 }
 
 fn run_with(
@@ -104,7 +114,7 @@ fn run_with(
     steps: u64,
     eval_every: u64,
     select: bool,
-    (demo_weight, regret_weight): (f64, f64),
+    settings: SacConfig,
 ) -> training::TrainedPolicy {
     one_thread();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
@@ -122,9 +132,7 @@ fn run_with(
         agent: AgentConfig::Sac(SacConfig {
             total_timesteps: steps,
             seed,
-            demo_weight,
-            regret_weight,
-            ..SacConfig::default()
+            ..settings
         }),
         eval_every,
         validation_days: 4,
@@ -201,8 +209,8 @@ fn imitation_pulls_the_actor_toward_the_forecast_days_optimum() {
     let distance = |trained: &training::TrainedPolicy| {
         common::distance_from_optimum(&trained.agent.policy_net().unwrap(), &env, &day)
     };
-    let plain = distance(&run_with(2, 1500, 1500, false, (0.0, 0.0)));
-    let guided = distance(&run_with(2, 1500, 1500, false, (5.0, 0.0)));
+    let plain = distance(&run_with(2, 1500, 1500, false, imitation(0.0, 0.0, 0.0)));
+    let guided = distance(&run_with(2, 1500, 1500, false, imitation(5.0, 0.0, 0.0)));
     assert!(
         guided < 0.5 * plain && guided < 0.1,
         "mean squared distance from the optimum's actions: {guided} with imitation, {plain} without"
@@ -219,11 +227,19 @@ fn the_regret_term_makes_the_actors_mistakes_cheaper() {
     let regret = |trained: &training::TrainedPolicy| {
         regret_along_optimum(&trained.agent.policy_net().unwrap(), &env, &day)
     };
-    let plain = regret(&run_with(2, 1500, 1500, false, (0.0, 0.0)));
-    let guided = regret(&run_with(2, 1500, 1500, false, (0.0, 5.0)));
+    let plain = regret(&run_with(2, 1500, 1500, false, imitation(0.0, 0.0, 0.0)));
+    let guided = regret(&run_with(2, 1500, 1500, false, imitation(0.0, 5.0, 0.0)));
     assert!(
         guided < 0.5 * plain,
         "mean regret of the actor's moves, $: {guided} with the regret term, {plain} without"
+    );
+    // Half of each batch drawn by the regret at the row's state (`regret_replay`) changes
+    // which rows the actor learns from, not what it learns: most of the gain must stay (in
+    // this short run it keeps three quarters of it: 2.7 $ against 1.9 without, 5.4 plain).
+    let replayed = regret(&run_with(2, 1500, 1500, false, imitation(0.0, 5.0, 0.5)));
+    assert!(
+        replayed < 0.6 * plain,
+        "mean regret of the actor's moves, $: {replayed} with the regret term and regret replay, {plain} without"
     );
 }
 
@@ -556,4 +572,17 @@ fn the_regret_table_is_read_by_linear_interpolation() {
     let per_unit = (1.0 / (2.0 * half)) as f32;
     assert!((slope[0] + per_unit).abs() < 1e-3, "{slope:?}");
     assert!((slope[1] - per_unit).abs() < 1e-3, "{slope:?}");
+}
+
+#[test]
+fn regret_replay_is_refused_without_its_regret_or_outside_a_share() {
+    let env = EnvConfig::default();
+    let err = bess_trainer::sac::Sac::new(imitation(1.0, 0.0, 0.5), env.clone())
+        .err()
+        .expect("regret_replay without regret_weight");
+    assert!(err.to_string().contains("regret_weight"), "{err}");
+    let err = bess_trainer::sac::Sac::new(imitation(0.0, 5.0, 1.5), env)
+        .err()
+        .expect("regret_replay above 1");
+    assert!(err.to_string().contains("regret_replay = 1.5"), "{err}");
 }

@@ -224,6 +224,14 @@ pub struct SacConfig {
     /// 0 leaves it out.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub regret_weight: f64,
+    /// Share of each replay batch drawn in proportion to the square root of the regret the
+    /// deterministic action had at the row's state when the row was last in a batch (proportional
+    /// prioritised replay, Schaul et al. 2016, with the imitation's regret as the priority);
+    /// the rest is drawn uniformly. It puts the actor's updates where its mistakes cost money:
+    /// on the validation days a hundredth of the intervals hold two fifths of the policy's
+    /// dollars above the optimum (EXPERIMENTS.md). Needs `regret_weight`; 0 (uniform) leaves it out.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub regret_replay: f64,
 }
 
 fn is_zero(x: &f64) -> bool {
@@ -247,6 +255,7 @@ impl Default for SacConfig {
             seed: 1,
             demo_weight: 0.0,
             regret_weight: 0.0,
+            regret_replay: 0.0,
         }
     }
 }

@@ -16,7 +16,8 @@ pub mod pwl;
 use crate::config::SystemConfig;
 use crate::scenario::{Day, Scenario};
 use crate::solver::{
-    Controller, DecisionContext, PlanReport, Schedule, SetPoint, Solver, SolverError, SolverStatus,
+    Controller, DayTrace, DecisionContext, PlanReport, Schedule, SetPoint, Solver, SolverError,
+    SolverStatus,
 };
 pub use dp::Step;
 use moves::Moves;
@@ -110,6 +111,27 @@ impl ValueFunctions {
             e,
             battery_kw,
         )
+    }
+
+    /// What moving at `battery_kw` from `energy_kwh` in interval `t` loses against the
+    /// optimal move, $: `Q_t(e, b) - V_t(e)`, at least 0 up to rounding.
+    pub fn regret(&self, t: usize, energy_kwh: f64, battery_kw: f64) -> f64 {
+        self.cost_to_go(t, energy_kwh, battery_kw) - self.best_step(t, energy_kwh).cost
+    }
+
+    /// Every interval's `regret` along a day as executed (`trace`, on the day these value
+    /// functions solve), $. Where the path stays inside the DP's domains (a solver that keeps
+    /// the soft window and can still reach the end target, as the SOC guard and the price
+    /// rule do) they add up to the trace's cost less the optimum's: `V_0` of the start less
+    /// the end's, interval by interval. So they say which decisions a solver's dollars above
+    /// the optimum were lost in.
+    pub fn regrets_along(&self, trace: &DayTrace) -> Vec<f64> {
+        let capacity = self.system.capacity_kwh;
+        trace
+            .intervals
+            .iter()
+            .map(|i| self.regret(i.t, i.soc_before * capacity, i.safety.battery_kw))
+            .collect()
     }
 
     /// The state of `domain(t)` nearest `energy_kwh`: where a state the forecast cannot
