@@ -7,6 +7,7 @@ mod calendar;
 mod calendar_comparison;
 mod comparison;
 mod plots;
+mod regret;
 
 use crate::adam::AdamReference;
 use crate::evaluation::{self, EVALUATION_SEED_BASE, PairReport, clock, score_pair};
@@ -941,6 +942,7 @@ struct ReportFile<'a> {
     adam: &'a [PairReport],
     calendar: &'a [calendar::CalendarRegion],
     calendar_comparison: &'a [calendar_comparison::CalendarPiece],
+    calendar_regrets: &'a [regret::RegretRegion],
     command: &'a str,
     comparison: &'a [comparison::ComparisonRow],
     git_commit: String,
@@ -972,6 +974,7 @@ pub fn write(
     let seeds = variant_rows(&inputs, "seeds")?;
     let mappings = variant_rows(&inputs, "mapping")?;
     let calendar = calendar::calendar_regions(data, policies, &inputs.system)?;
+    let calendar_regrets = regret::regret_regions(data, policies, &inputs.system)?;
     let calendar_comparison =
         calendar_comparison::calendar_pieces(data, policies, &calendar, &inputs.system)?;
     let comparison = comparison::comparison_rows(
@@ -1008,6 +1011,7 @@ pub fn write(
     reward_modes_section(&mut md, &ablation);
     adam_section(&mut md, &held_out, &trained, settings);
     calendar::calendar_section(&mut md, &calendar, policies, plot_dir)?;
+    regret::section(&mut md, &calendar_regrets);
     comparison::comparison_section(&mut md, &comparison, settings.days, policies, plot_dir)?;
     comparison::entropy_section(&mut md, data, date, "NSW", settings.days, settings.envelope)?;
     calendar_comparison::section(&mut md, &calendar_comparison, &calendar, policies, plot_dir)?;
@@ -1019,6 +1023,7 @@ pub fn write(
         adam: &held_out.adam_reports,
         calendar: &calendar,
         calendar_comparison: &calendar_comparison,
+        calendar_regrets: &calendar_regrets,
         command,
         comparison: &comparison,
         git_commit: training::git_commit(),
