@@ -411,15 +411,6 @@ impl ReplayBuffer {
         i
     }
 
-    /// Rows stored so far (at most the capacity).
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
-
     /// `batch` transitions drawn uniformly.
     pub fn sample(&self, batch: usize, rng: &mut ChaCha8Rng) -> Result<Batch> {
         let picks = self.uniform_rows(batch, rng);

@@ -26,9 +26,14 @@ impl Priorities {
         }
     }
 
-    /// Give `row` the weight `weight` (clamped to >= 0; NaN counts as 0).
+    /// Give `row` the weight `weight` (negative, NaN or infinite counts as 0, so the total
+    /// stays a finite sum).
     pub fn set(&mut self, row: usize, weight: f64) {
-        let weight = if weight > 0.0 { weight } else { 0.0 };
+        let weight = if weight.is_finite() && weight > 0.0 {
+            weight
+        } else {
+            0.0
+        };
         // The buffer fills its rows in order, so the rows in use are those below the highest set.
         self.set = self.set.max(row + 1);
         let delta = weight - self.weights[row];
@@ -63,7 +68,7 @@ impl Priorities {
     /// One row, drawn with probability weight / total; `None` when every weight is 0.
     pub fn draw(&self, rng: &mut ChaCha8Rng) -> Option<usize> {
         let total = self.total();
-        if !(total > 0.0) {
+        if total <= 0.0 {
             return None;
         }
         let mut target = rng.random_range(0.0..total);
@@ -127,6 +132,7 @@ mod tests {
             assert_eq!(p.draw(&mut rng), Some(4));
         }
         p.set(4, f64::NAN);
+        p.set(3, f64::INFINITY);
         assert_eq!(p.total(), 0.0);
         assert_eq!(p.draw(&mut rng), None);
     }
