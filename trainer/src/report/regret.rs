@@ -62,12 +62,8 @@ pub fn regret_regions(
     }
     let mut regions = Vec::new();
     for (region, _) in crate::aemo::REGIONS {
-        let found = training::load_policy(
-            policies,
-            region,
-            Distribution::None,
-            PolicySetting::AnyDay,
-        )?;
+        let found =
+            training::load_policy(policies, region, Distribution::None, PolicySetting::AnyDay)?;
         if let Some((policy, manifest)) = found {
             let name = format!("{}_{}", manifest.region, manifest.distribution);
             regions.push(regret_region(data, region, policy, &name, system)?);
@@ -162,7 +158,9 @@ pub fn section(md: &mut String, regions: &[RegretRegion]) {
         md,
         "| region | policy | days | $/day above the optimum | sum of regrets, $/day | dearest 1 % of intervals hold | dearest 10 % hold | {} |\n\
          |---|---|---|---|---|---|---|---|---|---|---|",
-        MOVE_KINDS.map(|kind| format!("$/day lost where the optimum's move is {kind}")).join(" | ")
+        MOVE_KINDS
+            .map(|kind| format!("$/day lost where the optimum's move is {kind}"))
+            .join(" | ")
     );
     for r in regions {
         let m = r.by_optimal_move;
@@ -194,14 +192,7 @@ pub fn section(md: &mut String, regions: &[RegretRegion]) {
             let _ = writeln!(
                 md,
                 "| {} | {} | {} | {:.3} | {:.3} | {:.0} | {:.0} | {:.2} |",
-                r.region,
-                l.date,
-                l.ends,
-                l.tariff,
-                l.soc,
-                l.optimum_kw,
-                l.policy_kw,
-                l.dollars
+                r.region, l.date, l.ends, l.tariff, l.soc, l.optimum_kw, l.policy_kw, l.dollars
             );
         }
     }
