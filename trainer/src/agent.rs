@@ -8,6 +8,7 @@
 //! `eval_every` steps and writes the learning curve. The environment is the core's: nothing
 //! here simulates.
 
+use crate::day_replay::DayReplay;
 use crate::nn::{self, Params, Transition};
 use crate::{ppo, sac, td3};
 use anyhow::{Context, Result, bail};
@@ -64,6 +65,10 @@ pub trait Agent {
     /// (`SacConfig::regret_weight`).
     fn regret_grid_len(&self) -> usize {
         0
+    }
+    /// Share of the episodes that replay a day kept for its regret (`SacConfig::day_replay`).
+    fn day_replay(&self) -> f64 {
+        0.0
     }
 
     fn network_shape(&self) -> NetworkShape {
@@ -263,12 +268,17 @@ pub fn train(
             first.as_slice().to_vec()
         })
         .collect();
+    // Replaying dear days needs each day's optimum to price the moves made on it.
+    let mut replay =
+        (agent.day_replay() > 0.0).then(|| DayReplay::new(agent.day_replay(), seed, n));
+    let solves = agent.wants_demonstrations() || replay.is_some();
     let mut demos = envs
         .iter()
-        .map(|env| Demonstrator::new(agent.wants_demonstrations(), agent.regret_grid_len(), env))
+        .map(|env| Demonstrator::new(solves, agent.regret_grid_len(), env))
         .collect::<Result<Vec<_>>>()?;
     let (start, mut curve, mut tally) = (std::time::Instant::now(), Vec::new(), Tally::default());
     let mut episode_returns = vec![0.0; n];
+    let mut episode_regrets = vec![0.0; n];
     let mut step = 0u64;
     while step < total {
         let actions = agent.explore(&obs, step)?;
@@ -276,6 +286,11 @@ pub fn train(
             demos.iter().zip(&envs).map(|(d, e)| d.action(e)).collect();
         let demo_regrets: Vec<Vec<f64>> =
             demos.iter().zip(&envs).map(|(d, e)| d.regrets(e)).collect();
+        if replay.is_some() {
+            for i in 0..n {
+                episode_regrets[i] += demos[i].regret_of(&envs[i], &actions[i]);
+            }
+        }
         let mut outcomes = Vec::with_capacity(n);
         for (env, action) in envs.iter_mut().zip(&actions) {
             outcomes.push(env.step(action)?);
@@ -297,7 +312,15 @@ pub fn train(
             obs[i] = if outcomes[i].terminated || outcomes[i].truncated {
                 tally.returns.push(std::mem::take(&mut episode_returns[i]));
                 tally.episodes += 1;
-                let first = envs[i].reset(None).0.as_slice().to_vec();
+                let first = match &mut replay {
+                    Some(replay) => {
+                        let regret = std::mem::take(&mut episode_regrets[i]);
+                        replay.finish(i, regret, demos[i].optimum, &envs[i]);
+                        replay.reset(i, &mut envs[i])?
+                    }
+                    None => envs[i].reset(None).0,
+                };
+                let first = first.as_slice().to_vec();
                 demos[i].begin_day(&envs[i])?;
                 first
             } else {
@@ -318,6 +341,17 @@ pub fn train(
             on_progress(step, curve.last().unwrap_or(&CurvePoint::default()));
         }
     }
+    if let Some(replay) = &replay {
+        let kept = replay.kept_regrets();
+        eprintln!(
+            "day replay: {} of {} episodes started a kept day again; the {} kept days' gaps {:.1}–{:.1} %",
+            replay.replays,
+            tally.episodes,
+            kept.len(),
+            100.0 * kept.last().copied().unwrap_or(0.0),
+            100.0 * kept.first().copied().unwrap_or(0.0),
+        );
+    }
     Ok(curve)
 }
 
@@ -331,18 +365,23 @@ struct Demonstrator {
     action_len: usize,
     /// Regrets tabulated a state (`nn::REGRET_ACTIONS` or 0).
     regret_len: usize,
+    /// The forecast day's optimal cost from its first interval, $ (0 when not enabled).
+    optimum: f64,
 }
 
 impl Demonstrator {
     fn new(enabled: bool, regret_len: usize, env: &Environment) -> Result<Self> {
         if enabled && env.config().battery_action(0.0).is_none() {
-            bail!("SAC settings demo_weight and regret_weight need the battery action mode");
+            bail!(
+                "SAC settings demo_weight, regret_weight and day_replay need the battery action mode"
+            );
         }
         let mut demo = Self {
             values: None,
             enabled,
             action_len: env.action_len(),
             regret_len,
+            optimum: 0.0,
         };
         demo.begin_day(env)?;
         Ok(demo)
@@ -352,10 +391,10 @@ impl Demonstrator {
     fn begin_day(&mut self, env: &Environment) -> Result<()> {
         if self.enabled {
             let system = &env.config().system;
-            self.values = Some(
-                ValueFunctions::new(system, &env.scenario().nominal)
-                    .context("the imitation target's optimum")?,
-            );
+            let values = ValueFunctions::new(system, &env.scenario().nominal)
+                .context("the imitation target's optimum")?;
+            self.optimum = Here::new(&values, env).best;
+            self.values = Some(values);
         }
         Ok(())
     }
@@ -377,15 +416,39 @@ impl Demonstrator {
         let Some(values) = self.values.as_ref().filter(|_| self.regret_len > 0) else {
             return Vec::new();
         };
-        let config = env.config();
-        let energy = env.soc() * config.system.capacity_kwh;
-        let best = values.best_step(env.t(), energy).cost;
+        let scale = env.config().reward.cost_scale;
+        let here = Here::new(values, env);
         (0..self.regret_len)
-            .map(|k| {
-                let battery_kw = env.battery_set_point(&[nn::regret_action(k)]);
-                let regret = values.cost_to_go(env.t(), energy, battery_kw) - best;
-                regret.max(0.0) / config.reward.cost_scale
-            })
+            .map(|k| here.regret(values, env, &[nn::regret_action(k)]) / scale)
             .collect()
+    }
+
+    /// What `action` costs against the optimal move from here, $ (0 without the optimum).
+    fn regret_of(&self, env: &Environment, action: &[f64]) -> f64 {
+        self.values.as_ref().map_or(0.0, |values| {
+            Here::new(values, env).regret(values, env, action)
+        })
+    }
+}
+
+/// The state `env` is in, as the DP prices moves from it.
+struct Here {
+    energy: f64,
+    /// `V*_t(e)`: the optimal move's cost to go.
+    best: f64,
+}
+
+impl Here {
+    fn new(values: &ValueFunctions, env: &Environment) -> Self {
+        let energy = env.soc() * env.config().system.capacity_kwh;
+        let best = values.best_step(env.t(), energy).cost;
+        Self { energy, best }
+    }
+
+    /// The forecast day's `Q*_t(e, b) - V*_t(e)`, $, of the battery power `action` maps to
+    /// (guard included).
+    fn regret(&self, values: &ValueFunctions, env: &Environment, action: &[f64]) -> f64 {
+        let battery_kw = env.battery_set_point(action);
+        (values.cost_to_go(env.t(), self.energy, battery_kw) - self.best).max(0.0)
     }
 }

@@ -6,6 +6,7 @@ pub mod aemo;
 pub mod agent;
 pub mod battery_value;
 pub mod bench;
+pub mod day_replay;
 pub mod evaluation;
 pub mod kernels;
 pub mod nn;

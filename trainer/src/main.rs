@@ -204,6 +204,11 @@ struct TrainSacArgs {
     /// rest uniform (0: all uniform). Needs --regret-weight.
     #[arg(long, default_value_t = 0.0)]
     regret_replay: f64,
+    /// Share of SAC's training episodes that start again one of the 256 days on which its
+    /// moves made the largest gaps to the optimum, with fresh noise (prioritised level
+    /// replay; 0: off).
+    #[arg(long, default_value_t = 0.0)]
+    day_replay: f64,
     /// Initial entropy temperature (learned from there on).
     #[arg(long, default_value_t = SacConfig::default().alpha)]
     alpha: f64,
@@ -895,6 +900,7 @@ impl TrainSacArgs {
             demo_weight: self.demo_weight,
             regret_weight: self.regret_weight,
             regret_replay: self.regret_replay,
+            day_replay: self.day_replay,
             ..SacConfig::default()
         }
     }
@@ -913,6 +919,7 @@ impl TrainSacArgs {
             ("--demo-weight", self.demo_weight != 0.0, imitates),
             ("--regret-weight", self.regret_weight != 0.0, false),
             ("--regret-replay", self.regret_replay != 0.0, false),
+            ("--day-replay", self.day_replay != 0.0, false),
             ("--linear-lr-decay", self.linear_lr_decay, false),
         ];
         let refused = restricted.iter().find(|(_, given, has)| *given && !has);

@@ -52,6 +52,12 @@ fn validate(config: &SacConfig) -> Result<()> {
             config.regret_replay
         );
     }
+    if !(0.0..=1.0).contains(&config.day_replay) {
+        bail!(
+            "SAC setting day_replay = {} must be a share in [0, 1]",
+            config.day_replay
+        );
+    }
     if config.regret_replay > 0.0 && config.regret_weight == 0.0 {
         bail!("SAC setting regret_replay needs regret_weight: the priority is that term's regret");
     }
@@ -549,6 +555,10 @@ impl Agent for Sac {
 
     fn wants_demonstrations(&self) -> bool {
         self.config.demo_weight > 0.0 || self.config.regret_weight > 0.0
+    }
+
+    fn day_replay(&self) -> f64 {
+        self.config.day_replay
     }
 
     fn regret_grid_len(&self) -> usize {

@@ -586,3 +586,15 @@ fn regret_replay_is_refused_without_its_regret_or_outside_a_share() {
         .expect("regret_replay above 1");
     assert!(err.to_string().contains("regret_replay = 1.5"), "{err}");
 }
+
+#[test]
+fn day_replay_outside_a_share_is_refused_by_name() {
+    let config = SacConfig {
+        day_replay: -0.25,
+        ..SacConfig::default()
+    };
+    let err = bess_trainer::sac::Sac::new(config, EnvConfig::default())
+        .err()
+        .expect("day_replay below 0");
+    assert!(err.to_string().contains("day_replay = -0.25"), "{err}");
+}

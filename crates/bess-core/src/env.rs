@@ -153,6 +153,10 @@ pub enum EnvError {
     NotReset,
     #[error("a day pool needs at least one day and one noise model")]
     EmptyPool,
+    #[error("only an environment drawing from a day pool can be reset to one of its forecasts")]
+    NotAPool,
+    #[error("a replayed forecast has {got} intervals, the pool's days {expected}")]
+    ForecastLength { expected: usize, got: usize },
     #[error("pool day {index} has {len} intervals, the first has {first}: one length per pool")]
     MixedLengths {
         first: usize,
@@ -377,6 +381,35 @@ impl Environment {
             }
             DaySource::Fixed => {}
         }
+        self.start_day()
+    }
+
+    /// Start a day on `forecast` (a forecast this pool drew before, its tariff laid over it)
+    /// with a fresh noise draw from one of the pool's noise models, from the running stream: a
+    /// trainer's replay of a day its policy found dear. Only a pool environment has such days.
+    pub fn reset_to_forecast(
+        &mut self,
+        forecast: &Day,
+    ) -> Result<(Observation, ResetInfo), EnvError> {
+        let DaySource::Pool { pool, rng, nominal } = &mut self.source else {
+            return Err(EnvError::NotAPool);
+        };
+        if forecast.len() != nominal.len() {
+            return Err(EnvError::ForecastLength {
+                expected: nominal.len(),
+                got: forecast.len(),
+            });
+        }
+        forecast.validate("replayed forecast")?;
+        nominal.clone_from(forecast);
+        let noise = &pool.noises[rng.random_range(0..pool.noises.len())];
+        self.scenario.resample_with(nominal, noise, rng, None);
+        self.reach = ChargeReach::new(&self.config.system, &self.scenario.nominal);
+        Ok(self.start_day())
+    }
+
+    /// The part of a reset that follows the day's draw.
+    fn start_day(&mut self) -> (Observation, ResetInfo) {
         self.tariff_max = self.realised_tariff_max();
         self.reward_scale =
             crate::reward::day_scale(&self.config.reward, &self.scenario.nominal.tariff);
@@ -508,6 +541,45 @@ mod tests {
         assert_eq!(
             Environment::from_pool(config, empty).err(),
             Some(EnvError::EmptyPool)
+        );
+    }
+
+    #[test]
+    fn a_pool_replays_a_forecast_it_is_given_and_refuses_a_wrong_one() {
+        let mut dear = tiny_day();
+        dear.tariff = vec![0.5, 0.4, 0.3, 0.2];
+        let pool = DayPool {
+            days: vec![tiny_day()],
+            noises: vec![NoiseModel::new(Distribution::Uniform, 0.1).unwrap()],
+            variety: TariffVariety::NONE,
+        };
+        let mut env = Environment::from_pool(EnvConfig::default(), pool).unwrap();
+        env.reset(Some(3));
+        env.step(&[1.0]).unwrap();
+        let (obs, _) = env.reset_to_forecast(&dear).unwrap();
+        assert_eq!(env.scenario().nominal.tariff, dear.tariff);
+        assert_eq!(env.t(), 0);
+        assert_eq!(env.soc(), env.config().system.soc_initial);
+        assert_eq!(obs.as_slice()[2], dear.tariff[0] * PRICE_SCALE);
+        // Fresh noise on the given forecast: the realised tariff moved off it.
+        assert_ne!(env.scenario().realised.tariff, dear.tariff);
+        let mut short = dear.clone();
+        short.tariff.pop();
+        short.pv_kw.pop();
+        short.demand_kw.pop();
+        short.battery_cost.pop();
+        assert_eq!(
+            env.reset_to_forecast(&short).err(),
+            Some(EnvError::ForecastLength {
+                expected: 4,
+                got: 3
+            })
+        );
+        let noise = NoiseModel::new(Distribution::None, 0.1).unwrap();
+        let mut fixed = Environment::new(EnvConfig::default(), tiny_day(), noise).unwrap();
+        assert_eq!(
+            fixed.reset_to_forecast(&dear).err(),
+            Some(EnvError::NotAPool)
         );
     }
 

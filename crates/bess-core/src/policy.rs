@@ -232,6 +232,12 @@ pub struct SacConfig {
     /// dollars above the optimum (EXPERIMENTS.md). Needs `regret_weight`; 0 (uniform) leaves it out.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub regret_replay: f64,
+    /// Share of the training episodes that start again a day kept for its regret: the 256
+    /// forecasts on which the policy's moves, priced by the DP, made the largest gaps
+    /// (prioritised level replay, Jiang et al. 2021; `day_replay.rs` in the trainer), with
+    /// fresh noise. 0 leaves it out.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub day_replay: f64,
 }
 
 fn is_zero(x: &f64) -> bool {
@@ -256,6 +262,7 @@ impl Default for SacConfig {
             demo_weight: 0.0,
             regret_weight: 0.0,
             regret_replay: 0.0,
+            day_replay: 0.0,
         }
     }
 }
