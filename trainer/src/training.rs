@@ -4,7 +4,7 @@
 
 use crate::agent::{self, Agent, AgentConfig, CurvePoint};
 use crate::evaluation;
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use bess_core::env::{DayPool, EnvConfig, Environment};
 use bess_core::evaluation::{Evaluation, score_against};
 use bess_core::metrics::DayMetrics;
@@ -314,6 +314,11 @@ pub fn train(
     // (validation gap, step, weights) of the best selectable checkpoint so far.
     let mut best: Option<(f64, u64, Vec<u8>)> = None;
     let mut agent = request.agent.build(request.env.clone())?;
+    if agent.day_replay() > 0.0 && matches!(request.days, TrainingDays::Profile { .. }) {
+        bail!(
+            "day_replay replays the calendar's drawn days: it needs --calendar, not one profile day"
+        );
+    }
     let curve = agent::train(
         agent.as_mut(),
         request.agent.seed(),

@@ -116,6 +116,16 @@ fn run_with(
     select: bool,
     settings: SacConfig,
 ) -> training::TrainedPolicy {
+    try_run_with(seed, steps, eval_every, select, settings).unwrap()
+}
+
+fn try_run_with(
+    seed: u64,
+    steps: u64,
+    eval_every: u64,
+    select: bool,
+    settings: SacConfig,
+) -> anyhow::Result<training::TrainedPolicy> {
     one_thread();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
     let request = TrainRequest {
@@ -141,7 +151,7 @@ fn run_with(
         select_on_pooled_gap: false,
         command: "test".into(),
     };
-    training::train(request, &mut |_, _| {}).unwrap()
+    training::train(request, &mut |_, _| {})
 }
 
 #[test]
@@ -597,4 +607,65 @@ fn day_replay_outside_a_share_is_refused_by_name() {
         .err()
         .expect("day_replay below 0");
     assert!(err.to_string().contains("day_replay = -0.25"), "{err}");
+}
+
+/// A short run on a pool of NSW's day under drawn tariffs, as the calendar trains.
+fn pool_run(seed: u64, day_replay: f64) -> anyhow::Result<training::TrainedPolicy> {
+    one_thread();
+    let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
+    let pool = bess_core::env::DayPool {
+        days: vec![nsw()],
+        noises: vec![noise],
+        variety: bess_core::tariffs::TariffVariety::with_real_share(0.2),
+    };
+    let request = TrainRequest {
+        region: "NSW",
+        distribution: "uniform".into(),
+        envelope: 0.1,
+        days: training::TrainingDays::Calendar {
+            pool,
+            description: "test pool".into(),
+        },
+        validation_nominals: vec![nsw()],
+        validation_noise: noise,
+        env: EnvConfig::default(),
+        agent: AgentConfig::Sac(SacConfig {
+            total_timesteps: 1_500,
+            seed,
+            day_replay,
+            ..imitation(1.0, 5.0, 0.0)
+        }),
+        eval_every: 1_500,
+        validation_days: 2,
+        validation_tariff_families: false,
+        select_best_checkpoint: false,
+        select_on_pooled_gap: false,
+        command: "test".into(),
+    };
+    training::train(request, &mut |_, _| {})
+}
+
+#[test]
+fn day_replay_is_reproducible_changes_the_run_and_needs_a_pool() {
+    let a = pool_run(5, 0.5).unwrap();
+    let b = pool_run(5, 0.5).unwrap();
+    let off = pool_run(5, 0.0).unwrap();
+    assert!(
+        a.agent.weights_equal(&*b.agent).unwrap(),
+        "same seed, same replays"
+    );
+    assert!(
+        !a.agent.weights_equal(&*off.agent).unwrap(),
+        "replayed days are other experience"
+    );
+    assert_eq!(a.manifest.training.sac.as_ref().unwrap().day_replay, 0.5);
+    // On the paper's one day there is nothing to replay: refused, not ignored.
+    let settings = SacConfig {
+        day_replay: 0.5,
+        ..imitation(1.0, 0.0, 0.0)
+    };
+    let err = try_run_with(5, 600, 600, false, settings)
+        .err()
+        .expect("a profile day has no pool to replay from");
+    assert!(err.to_string().contains("--calendar"), "{err}");
 }
