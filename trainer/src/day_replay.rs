@@ -69,11 +69,11 @@ impl DayReplay {
     /// `optimum` $: renew its score if it was a replay, else keep it if it is among the dearest.
     pub fn finish(&mut self, i: usize, regret: f64, optimum: f64, env: &Environment) {
         let regret = regret / optimum.abs().max(OPTIMUM_FLOOR);
-        if let Some(id) = self.replaying[i].take() {
-            if let Some(day) = self.kept.iter_mut().find(|d| d.id == id) {
-                day.regret = regret;
-                return;
-            }
+        if let Some(id) = self.replaying[i].take()
+            && let Some(day) = self.kept.iter_mut().find(|d| d.id == id)
+        {
+            day.regret = regret;
+            return;
         }
         let slot = if self.kept.len() < KEPT_DAYS {
             self.kept.len()
