@@ -278,7 +278,6 @@ pub fn train(
         .collect::<Result<Vec<_>>>()?;
     let (start, mut curve, mut tally) = (std::time::Instant::now(), Vec::new(), Tally::default());
     let mut episode_returns = vec![0.0; n];
-    let mut episode_regrets = vec![0.0; n];
     let mut step = 0u64;
     while step < total {
         let actions = agent.explore(&obs, step)?;
@@ -286,9 +285,9 @@ pub fn train(
             demos.iter().zip(&envs).map(|(d, e)| d.action(e)).collect();
         let demo_regrets: Vec<Vec<f64>> =
             demos.iter().zip(&envs).map(|(d, e)| d.regrets(e)).collect();
-        if replay.is_some() {
+        if let Some(replay) = &mut replay {
             for i in 0..n {
-                episode_regrets[i] += demos[i].regret_of(&envs[i], &actions[i]);
+                replay.record(i, demos[i].regret_of(&envs[i], &actions[i]));
             }
         }
         let mut outcomes = Vec::with_capacity(n);
@@ -313,11 +312,7 @@ pub fn train(
                 tally.returns.push(std::mem::take(&mut episode_returns[i]));
                 tally.episodes += 1;
                 let first = match &mut replay {
-                    Some(replay) => {
-                        let regret = std::mem::take(&mut episode_regrets[i]);
-                        replay.finish(i, regret, demos[i].optimum, &envs[i]);
-                        replay.reset(i, &mut envs[i])?
-                    }
+                    Some(replay) => replay.next_day(i, demos[i].optimum, &mut envs[i])?,
                     None => envs[i].reset(None).0,
                 };
                 let first = first.as_slice().to_vec();
@@ -342,15 +337,7 @@ pub fn train(
         }
     }
     if let Some(replay) = &replay {
-        let kept = replay.kept_regrets();
-        eprintln!(
-            "day replay: {} of {} episodes started a kept day again; the {} kept days' gaps {:.1}–{:.1} %",
-            replay.replays,
-            tally.episodes,
-            kept.len(),
-            100.0 * kept.last().copied().unwrap_or(0.0),
-            100.0 * kept.first().copied().unwrap_or(0.0),
-        );
+        eprintln!("{}", replay.summary(tally.episodes));
     }
     Ok(curve)
 }

@@ -48,6 +48,8 @@ pub struct DayReplay {
     next_id: u64,
     /// Per environment, the id of the kept day it is replaying, if it is.
     replaying: Vec<Option<u64>>,
+    /// Per environment, the regret of the day so far, $.
+    day_regrets: Vec<f64>,
     /// Episodes started from a kept day.
     pub replays: u64,
 }
@@ -61,8 +63,39 @@ impl DayReplay {
             kept: Vec::with_capacity(KEPT_DAYS),
             next_id: 0,
             replaying: vec![None; envs],
+            day_regrets: vec![0.0; envs],
             replays: 0,
         }
+    }
+
+    /// Environment `i` made a move that lost `regret` $ against the optimal one.
+    pub fn record(&mut self, i: usize, regret: f64) {
+        self.day_regrets[i] += regret;
+    }
+
+    /// Environment `i` finished its day, whose optimum is `optimum` $: score it, then start
+    /// the next.
+    pub fn next_day(
+        &mut self,
+        i: usize,
+        optimum: f64,
+        env: &mut Environment,
+    ) -> Result<Observation> {
+        let regret = std::mem::take(&mut self.day_regrets[i]);
+        self.finish(i, regret, optimum, env);
+        self.reset(i, env)
+    }
+
+    /// What the run's replay did, for its log.
+    pub fn summary(&self, episodes: u64) -> String {
+        let kept = self.kept_regrets();
+        format!(
+            "day replay: {} of {episodes} episodes started a kept day again; the {} kept days' gaps {:.1}–{:.1} %",
+            self.replays,
+            kept.len(),
+            100.0 * kept.last().copied().unwrap_or(0.0),
+            100.0 * kept.first().copied().unwrap_or(0.0),
+        )
     }
 
     /// Environment `i` finished a day whose moves lost `regret` $ against the optimum's

@@ -299,6 +299,24 @@ fn selection_rule(request: &TrainRequest<'_>) -> &'static str {
     }
 }
 
+/// Load the kept checkpoint's weights (`Some((step, weights))`) into `agent`, and say which
+/// step and curve point the policy is: the kept one, or the last without one.
+fn restore_checkpoint(
+    agent: &mut dyn Agent,
+    best: Option<(u64, Vec<u8>)>,
+    curve: &[CurvePoint],
+) -> Result<(u64, CurvePoint)> {
+    let last = curve.last().cloned().unwrap_or_default();
+    Ok(match best {
+        Some((step, weights)) => {
+            agent.load_safetensors(&weights, "best checkpoint")?;
+            let point = curve.iter().find(|p| p.step == step).cloned();
+            (step, point.unwrap_or(last))
+        }
+        None => (last.step, last),
+    })
+}
+
 pub fn train(
     request: TrainRequest<'_>,
     on_progress: &mut dyn FnMut(u64, &CurvePoint),
@@ -341,14 +359,8 @@ pub fn train(
     )?;
     let wall_time_s = start.elapsed().as_secs_f64();
     let last = curve.last().cloned().unwrap_or_default();
-    let (selected_step, selected) = match &best {
-        Some((_, step, weights)) => {
-            agent.load_safetensors(weights, "best checkpoint")?;
-            let point = curve.iter().find(|p| p.step == *step).cloned();
-            (*step, point.unwrap_or_else(|| last.clone()))
-        }
-        None => (last.step, last.clone()),
-    };
+    let best = best.map(|(_, step, weights)| (step, weights));
+    let (selected_step, selected) = restore_checkpoint(agent.as_mut(), best, &curve)?;
     let algorithm = request.agent.algorithm();
     let (sac, settings) = match &request.agent {
         AgentConfig::Sac(config) => (Some(config.clone()), None),
