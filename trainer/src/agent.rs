@@ -413,12 +413,15 @@ impl Demonstrator {
     /// What `action` costs against the optimal move from here, $ (0 without the optimum).
     fn regret_of(&self, env: &Environment, action: &[f64]) -> f64 {
         self.values.as_ref().map_or(0.0, |values| {
-            Here::new(values, env).regret(values, env, action)
+            let energy = env.soc() * env.config().system.capacity_kwh;
+            let battery_kw = env.battery_set_point(action);
+            values.regret(env.t(), energy, battery_kw).max(0.0)
         })
     }
 }
 
-/// The state `env` is in, as the DP prices moves from it.
+/// The state `env` is in, as the DP prices moves from it: `ValueFunctions::regret` with
+/// `V*_t(e)` looked up once for a whole grid of moves.
 struct Here {
     energy: f64,
     /// `V*_t(e)`: the optimal move's cost to go.
