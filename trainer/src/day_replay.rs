@@ -147,7 +147,7 @@ impl DayReplay {
         Ok(env.reset(None).0)
     }
 
-    /// The kept days' regrets, dearest first (for tests and the manifest).
+    /// The kept days' scores, dearest first (for the run's log and the tests).
     pub fn kept_regrets(&self) -> Vec<f64> {
         let mut regrets: Vec<f64> = self.kept.iter().map(|d| d.regret).collect();
         regrets.sort_by(|a, b| b.total_cmp(a));

@@ -228,6 +228,11 @@ impl DayPool {
         let day = &self.days[rng.random_range(0..self.days.len())];
         nominal.clone_from(day);
         self.variety.draw(rng).apply(nominal, rng);
+        self.draw_noise(rng)
+    }
+
+    /// One of the noise models, drawn.
+    fn draw_noise<'a>(&'a self, rng: &mut ChaCha8Rng) -> &'a NoiseModel {
         &self.noises[rng.random_range(0..self.noises.len())]
     }
 }
@@ -402,7 +407,7 @@ impl Environment {
         }
         forecast.validate("replayed forecast")?;
         nominal.clone_from(forecast);
-        let noise = &pool.noises[rng.random_range(0..pool.noises.len())];
+        let noise = pool.draw_noise(rng);
         self.scenario.resample_with(nominal, noise, rng, None);
         self.reach = ChargeReach::new(&self.config.system, &self.scenario.nominal);
         Ok(self.start_day())
