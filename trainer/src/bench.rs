@@ -291,13 +291,19 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
         let flop = sac::flop_per_update(env_config.obs_len(), &sac.hidden, 1, batch);
         let rate = rates[&width];
         let hidden = sac.hidden.clone();
+        let hand = SacConfig {
+            hand_written_update: true,
+            ..sac.clone()
+        };
         let measured = sac_steps_per_second_with(args, profile, &env_config, sac)?;
+        let hand = sac_steps_per_second_with(args, profile, &env_config, hand)?;
         println!(
-            "SAC ceiling, {} inputs, {hidden:?}, batch {batch}: {:.1} MFLOP per update, {:.0} updates/s at that rate; measured {measured:.0} env steps/s, {:.0} % of the ceiling",
+            "SAC ceiling, {} inputs, {hidden:?}, batch {batch}: {:.1} MFLOP per update, {:.0} updates/s at that rate; measured {measured:.0} env steps/s, {:.0} % of the ceiling; the hand-written update {hand:.0} env steps/s, {:.0} %",
             env_config.obs_len(),
             flop / 1e6,
             rate / flop,
-            100.0 * measured * flop / rate
+            100.0 * measured * flop / rate,
+            100.0 * hand * flop / rate
         );
         products_alone(env_config.obs_len(), &hidden, batch, measured, flop / rate)?;
     }

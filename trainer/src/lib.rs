@@ -16,6 +16,7 @@ pub mod priorities;
 pub mod profiles;
 pub mod report;
 pub mod sac;
+pub mod sac_hand;
 pub mod sweep;
 pub mod td3;
 pub mod training;

@@ -209,6 +209,11 @@ struct TrainSacArgs {
     /// replay; 0: off).
     #[arg(long, default_value_t = 0.0)]
     day_replay: f64,
+    /// SAC's update written out by hand on plain buffers instead of through candle's
+    /// autograd: the same update, faster; its weights equal the autograd update's to rounding,
+    /// not to the bit. Plain SAC only (refused with the imitation terms).
+    #[arg(long)]
+    hand_written_update: bool,
     /// Initial entropy temperature (learned from there on).
     #[arg(long, default_value_t = SacConfig::default().alpha)]
     alpha: f64,
@@ -901,6 +906,7 @@ impl TrainSacArgs {
             regret_weight: self.regret_weight,
             regret_replay: self.regret_replay,
             day_replay: self.day_replay,
+            hand_written_update: self.hand_written_update,
             ..SacConfig::default()
         }
     }
@@ -920,6 +926,7 @@ impl TrainSacArgs {
             ("--regret-weight", self.regret_weight != 0.0, false),
             ("--regret-replay", self.regret_replay != 0.0, false),
             ("--day-replay", self.day_replay != 0.0, false),
+            ("--hand-written-update", self.hand_written_update, false),
             ("--linear-lr-decay", self.linear_lr_decay, false),
         ];
         let refused = restricted.iter().find(|(_, given, has)| *given && !has);

@@ -305,10 +305,15 @@ pub fn widths(obs_len: usize, hidden: &[usize], outputs: usize) -> Vec<usize> {
 
 /// A `(rows, cols)` tensor of standard normal draws from `rng`.
 pub fn standard_normal(rng: &mut ChaCha8Rng, rows: usize, cols: usize) -> Result<Tensor> {
-    let values: Vec<f32> = (0..rows * cols)
-        .map(|_| StandardNormal.sample(&mut *rng))
-        .collect();
+    let values = standard_normal_values(rng, rows * cols);
     Ok(Tensor::from_vec(values, (rows, cols), &Device::Cpu)?)
+}
+
+/// `count` standard normal draws from `rng`, as `standard_normal` draws them.
+pub fn standard_normal_values(rng: &mut ChaCha8Rng, count: usize) -> Vec<f32> {
+    (0..count)
+        .map(|_| StandardNormal.sample(&mut *rng))
+        .collect()
 }
 
 /// `rows` actions drawn uniformly from [-1, 1]^cols, row by row: the off-policy agents'
@@ -425,29 +430,55 @@ impl ReplayBuffer {
     /// The transitions of rows `picks`, in that order.
     pub fn gather(&self, picks: &[usize]) -> Result<Batch> {
         let (o, a, batch) = (self.obs_len, self.action_len, picks.len());
+        let values = self.gather_values(picks);
+        let dev = &Device::Cpu;
+        let r = self.regret_len;
+        Ok(Batch {
+            obs: Tensor::from_vec(values.obs, (batch, o), dev)?,
+            actions: Tensor::from_vec(values.actions, (batch, a), dev)?,
+            rewards: Tensor::from_vec(values.rewards, (batch, 1), dev)?,
+            next_obs: Tensor::from_vec(values.next_obs, (batch, o), dev)?,
+            terminations: Tensor::from_vec(values.terminations, (batch, 1), dev)?,
+            demo_actions: Tensor::from_vec(values.demo_actions, (batch, a), dev)?,
+            demo_regrets: (r > 0)
+                .then(|| Tensor::from_vec(values.demo_regrets, (batch, r), dev))
+                .transpose()?,
+        })
+    }
+
+    /// `gather`'s rows as plain row-major values (the hand-written SAC update's input).
+    pub fn gather_values(&self, picks: &[usize]) -> BatchValues {
         // Row by row with `extend_from_slice` (a memcpy each): gathering through
         // `flat_map(..).collect()` was 5 % of a SAC step.
         let gather = |source: &[f32], width: usize| -> Vec<f32> {
-            let mut rows = Vec::with_capacity(batch * width);
+            let mut rows = Vec::with_capacity(picks.len() * width);
             for &i in picks {
                 rows.extend_from_slice(&source[i * width..(i + 1) * width]);
             }
             rows
         };
-        let dev = &Device::Cpu;
-        let r = self.regret_len;
-        Ok(Batch {
-            obs: Tensor::from_vec(gather(&self.obs, o), (batch, o), dev)?,
-            actions: Tensor::from_vec(gather(&self.actions, a), (batch, a), dev)?,
-            rewards: Tensor::from_vec(gather(&self.rewards, 1), (batch, 1), dev)?,
-            next_obs: Tensor::from_vec(gather(&self.next_obs, o), (batch, o), dev)?,
-            terminations: Tensor::from_vec(gather(&self.terminations, 1), (batch, 1), dev)?,
-            demo_actions: Tensor::from_vec(gather(&self.demo_actions, a), (batch, a), dev)?,
-            demo_regrets: (r > 0)
-                .then(|| Tensor::from_vec(gather(&self.demo_regrets, r), (batch, r), dev))
-                .transpose()?,
-        })
+        let (o, a) = (self.obs_len, self.action_len);
+        BatchValues {
+            obs: gather(&self.obs, o),
+            actions: gather(&self.actions, a),
+            rewards: gather(&self.rewards, 1),
+            next_obs: gather(&self.next_obs, o),
+            terminations: gather(&self.terminations, 1),
+            demo_actions: gather(&self.demo_actions, a),
+            demo_regrets: gather(&self.demo_regrets, self.regret_len),
+        }
     }
+}
+
+/// A `Batch` as row-major f32 values (`demo_regrets` empty when the buffer keeps none).
+pub struct BatchValues {
+    pub obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub rewards: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    pub terminations: Vec<f32>,
+    pub demo_actions: Vec<f32>,
+    pub demo_regrets: Vec<f32>,
 }
 
 /// Transitions drawn from a `ReplayBuffer`, one row each.

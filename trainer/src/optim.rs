@@ -26,16 +26,51 @@ impl Adam {
     /// Plain Adam at `lr` with the usual settings (β 0.9 / 0.999, ε 1e-8, no weight decay), as
     /// SAC and the paper's Adam reference use it.
     pub fn plain(vars: Vec<Var>, lr: f64) -> Result<Self> {
-        <Self as Optimizer>::new(
-            vars,
-            ParamsAdamW {
-                lr,
-                beta1: 0.9,
-                beta2: 0.999,
-                eps: 1e-8,
-                weight_decay: 0.0,
-            },
-        )
+        <Self as Optimizer>::new(vars, plain_settings(lr))
+    }
+}
+
+/// Adam's usual settings at `lr`: β 0.9 / 0.999, ε 1e-8, no weight decay.
+fn plain_settings(lr: f64) -> ParamsAdamW {
+    ParamsAdamW {
+        lr,
+        beta1: 0.9,
+        beta2: 0.999,
+        eps: 1e-8,
+        weight_decay: 0.0,
+    }
+}
+
+/// [`Adam::plain`] over one flat buffer of parameters (the hand-written SAC update keeps each
+/// network in one), element by element the same arithmetic.
+pub struct SliceAdam {
+    m: Vec<f32>,
+    v: Vec<f32>,
+    step_t: usize,
+    params: ParamsAdamW,
+}
+
+impl SliceAdam {
+    pub fn plain(len: usize, lr: f64) -> Self {
+        Self {
+            m: vec![0.0; len],
+            v: vec![0.0; len],
+            step_t: 0,
+            params: plain_settings(lr),
+        }
+    }
+
+    /// One step of `theta` along its gradient `g` (both `len` long).
+    pub fn step(&mut self, theta: &mut [f32], g: &[f32]) {
+        assert_eq!((theta.len(), g.len()), (self.m.len(), self.m.len()));
+        self.step_t += 1;
+        adam_moment(&mut self.m, g, self.params.beta1, false);
+        adam_moment(&mut self.v, g, self.params.beta2, true);
+        Update::at(&self.params, self.step_t).apply(theta, &self.m, &self.v);
+    }
+
+    pub fn set_learning_rate(&mut self, lr: f64) {
+        self.params.lr = lr;
     }
 }
 
@@ -62,13 +97,7 @@ impl Optimizer for Adam {
     fn step(&mut self, grads: &GradStore) -> Result<()> {
         self.step_t += 1;
         let p = &self.params;
-        let update = Update {
-            scale_m: 1.0 / (1.0 - p.beta1.powi(self.step_t as i32)),
-            scale_v: 1.0 / (1.0 - p.beta2.powi(self.step_t as i32)),
-            decay: 1.0 - p.lr * p.weight_decay,
-            lr: p.lr,
-            eps: p.eps,
-        };
+        let update = Update::at(p, self.step_t);
         for (theta, m, v) in &self.vars {
             if let Some(g) = grads.get(theta) {
                 let g = g.contiguous()?;
@@ -203,13 +232,18 @@ impl InplaceOp2 for Moment {
         let m = contiguous_f32_mut(m, ml, self.name())?;
         let g = contiguous_f32(g, gl, self.name())?;
         same_len(self.name(), m.len(), g.len())?;
-        let (beta, rest) = (self.beta as f32, (1.0 - self.beta) as f32);
-        for (m, &g) in m.iter_mut().zip(g) {
-            let g = if self.square { g * g } else { g };
-            let next = (*m * beta + 0.0) + (g * rest + 0.0);
-            *m = flush_subnormal(next);
-        }
+        adam_moment(m, g, self.beta, self.square);
         Ok(())
+    }
+}
+
+/// `Moment` on plain slices (the hand-written SAC update calls it too).
+pub(crate) fn adam_moment(m: &mut [f32], g: &[f32], beta: f64, square: bool) {
+    let (beta, rest) = (beta as f32, (1.0 - beta) as f32);
+    for (m, &g) in m.iter_mut().zip(g) {
+        let g = if square { g * g } else { g };
+        let next = (*m * beta + 0.0) + (g * rest + 0.0);
+        *m = flush_subnormal(next);
     }
 }
 
@@ -246,6 +280,24 @@ impl InplaceOp3 for Update {
         let v = contiguous_f32(v, vl, self.name())?;
         same_len(self.name(), theta.len(), m.len())?;
         same_len(self.name(), theta.len(), v.len())?;
+        self.apply(theta, m, v);
+        Ok(())
+    }
+}
+
+impl Update {
+    /// The bias corrections and step size of Adam's step number `step_t` (from 1).
+    fn at(p: &ParamsAdamW, step_t: usize) -> Self {
+        Self {
+            scale_m: 1.0 / (1.0 - p.beta1.powi(step_t as i32)),
+            scale_v: 1.0 / (1.0 - p.beta2.powi(step_t as i32)),
+            decay: 1.0 - p.lr * p.weight_decay,
+            lr: p.lr,
+            eps: p.eps,
+        }
+    }
+
+    fn apply(&self, theta: &mut [f32], m: &[f32], v: &[f32]) {
         let (scale_m, scale_v) = (self.scale_m as f32, self.scale_v as f32);
         let (decay, lr, eps) = (self.decay as f32, self.lr as f32, self.eps as f32);
         for ((theta, &m), &v) in theta.iter_mut().zip(m).zip(v) {
@@ -254,7 +306,6 @@ impl InplaceOp3 for Update {
             let step = (m_hat / (v_hat.sqrt() * 1.0 + eps)) * lr + 0.0;
             *theta = (*theta * decay + 0.0) - step;
         }
-        Ok(())
     }
 }
 
@@ -271,11 +322,16 @@ impl InplaceOp2 for Polyak {
         let t = contiguous_f32_mut(t, tl, self.name())?;
         let s = contiguous_f32(s, sl, self.name())?;
         same_len(self.name(), t.len(), s.len())?;
-        let (tau, keep) = (self.tau as f32, (1.0 - self.tau) as f32);
-        for (t, &s) in t.iter_mut().zip(s) {
-            *t = (s * tau + 0.0) + (*t * keep + 0.0);
-        }
+        polyak(t, s, self.tau);
         Ok(())
+    }
+}
+
+/// `polyak_update` on plain slices (the hand-written SAC update calls it too).
+pub(crate) fn polyak(target: &mut [f32], source: &[f32], tau: f64) {
+    let (tau, keep) = (tau as f32, (1.0 - tau) as f32);
+    for (t, &s) in target.iter_mut().zip(source) {
+        *t = (s * tau + 0.0) + (*t * keep + 0.0);
     }
 }
 

@@ -10,7 +10,8 @@ use crate::agent::{Agent, Losses};
 use crate::nn::{self, Dense, Params, QNetwork, ReplayBuffer, Transition};
 use crate::optim::{self, Adam};
 use crate::priorities::Priorities;
-use anyhow::{Result, bail};
+use crate::sac_hand::HandUpdate;
+use anyhow::{Context, Result, bail};
 use bess_core::env::EnvConfig;
 use bess_core::policy::{ACTOR_HIDDEN_LAYERS, ACTOR_LOG_STD_LAYER, ACTOR_MEAN_LAYER, Algorithm};
 use candle_core::{Device, Tensor, Var};
@@ -20,9 +21,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 /// Bounds of the actor's log standard deviation (CleanRL, SB3).
-const LOG_STD_MIN: f64 = -5.0;
-const LOG_STD_MAX: f64 = 2.0;
-const LN_2PI: f64 = 1.837_877_066_409_345_5;
+pub(crate) const LOG_STD_MIN: f64 = -5.0;
+pub(crate) const LOG_STD_MAX: f64 = 2.0;
+pub(crate) const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
 pub use bess_core::policy::SacConfig;
 
@@ -74,6 +75,17 @@ fn validate(config: &SacConfig) -> Result<()> {
             config.batch_size,
             config.buffer_size
         );
+    }
+    if config.hand_written_update {
+        for (field, on) in [
+            ("demo_weight", config.demo_weight > 0.0),
+            ("regret_weight", config.regret_weight > 0.0),
+            ("regret_replay", config.regret_replay > 0.0),
+        ] {
+            if on {
+                bail!("SAC setting {field}: the hand-written update runs plain SAC only");
+            }
+        }
     }
     if config.hidden.len() != ACTOR_HIDDEN_LAYERS.len() || config.hidden.contains(&0) {
         bail!(
@@ -287,6 +299,9 @@ pub struct Sac {
     buffer: ReplayBuffer,
     /// The buffer's rows weighed by the actor's regret there (`SacConfig::regret_replay`).
     priorities: Option<Priorities>,
+    /// `SacConfig::hand_written_update`: the networks live here, `params` is written from
+    /// them whenever someone reads it.
+    hand: Option<HandUpdate>,
     rng: ChaCha8Rng,
 }
 
@@ -319,8 +334,13 @@ impl Sac {
             regret_grid_len(&config),
         );
         let priorities = (config.regret_replay > 0.0).then(|| Priorities::new(config.buffer_size));
+        let hand = config
+            .hand_written_update
+            .then(|| HandUpdate::new(&params, &config, obs_len, action_len))
+            .transpose()?;
         Ok(Self {
             priorities,
+            hand,
             target_entropy: -(action_len as f64),
             config,
             env_config,
@@ -349,6 +369,21 @@ impl Sac {
         self.q_optimizer.set_learning_rate(lr);
         self.actor_optimizer.set_learning_rate(lr);
         self.alpha_optimizer.set_learning_rate(lr);
+        if let Some(hand) = &mut self.hand {
+            hand.set_learning_rate(lr);
+        }
+    }
+
+    /// `gradient_step` by the hand-written update: the same rows and noise, drawn in the
+    /// same order.
+    fn hand_gradient_step(&mut self) -> Result<UpdateStats> {
+        let rows = self.batch_rows();
+        let batch = self.buffer.gather_values(&rows);
+        let draws = self.config.batch_size * self.action_len;
+        let eps_next = nn::standard_normal_values(&mut self.rng, draws);
+        let eps_pi = nn::standard_normal_values(&mut self.rng, draws);
+        let hand = self.hand.as_mut().context("no hand-written update")?;
+        Ok(hand.gradient_step(&batch, &eps_next, &eps_pi))
     }
 
     /// The batch's rows: uniform, or with `regret_replay`'s share drawn by priority.
@@ -377,8 +412,57 @@ impl Sac {
         Ok(())
     }
 
+    /// Both critics' mean squared TD errors against the soft Bellman target
+    /// `r + gamma (1 - terminated) (min_i Q_targ_i(s', a') - alpha log pi(a'|s'))`, the next
+    /// actions drawn with the noise `eps`. `transitions`: obs, actions, rewards, next obs,
+    /// terminations.
+    fn critic_losses(
+        &self,
+        transitions: (&Tensor, &Tensor, &Tensor, &Tensor, &Tensor),
+        alpha: &Tensor,
+        eps: &Tensor,
+    ) -> Result<(Tensor, Tensor)> {
+        let (obs, actions, rewards, next_obs, terminations) = transitions;
+        let (next_action, next_log_prob) = self.actor.sample(next_obs, eps)?;
+        let min_q_next = self
+            .qf1_target
+            .forward(next_obs, &next_action)?
+            .minimum(&self.qf2_target.forward(next_obs, &next_action)?)?;
+        let soft_value = (min_q_next - alpha.broadcast_mul(&next_log_prob)?)?;
+        let not_done = terminations.affine(-1.0, 1.0)?;
+        let target = (rewards + (not_done * soft_value)?.affine(self.config.gamma, 0.0)?)?.detach();
+        let qf1_loss = (self.qf1.forward(obs, actions)? - &target)?
+            .sqr()?
+            .mean_all()?;
+        let qf2_loss = (self.qf2.forward(obs, actions)? - &target)?
+            .sqr()?
+            .mean_all()?;
+        Ok((qf1_loss, qf2_loss))
+    }
+
+    /// The actor's loss `E[alpha log pi(a|s) - min_i Q_i(s, a)]`, `a` reparameterised with the
+    /// noise `eps` (the critics held fixed), with the policy's mean and the log-probabilities.
+    fn actor_loss(
+        &self,
+        obs: &Tensor,
+        alpha: &Tensor,
+        eps: &Tensor,
+    ) -> Result<(Tensor, Tensor, Tensor)> {
+        let (mean, log_std) = self.actor.forward(obs)?;
+        let (pi, log_prob) = Actor::squashed_sample(&mean, &log_std, eps)?;
+        let min_q_pi = self
+            .qf1
+            .forward_frozen(obs, &pi)?
+            .minimum(&self.qf2.forward_frozen(obs, &pi)?)?;
+        let loss = (alpha.broadcast_mul(&log_prob)? - min_q_pi)?.mean_all()?;
+        Ok((loss, mean, log_prob))
+    }
+
     /// One gradient step on critics, actor and temperature, then the Polyak update.
     fn gradient_step(&mut self) -> Result<UpdateStats> {
+        if self.hand.is_some() {
+            return self.hand_gradient_step();
+        }
         let rows = self.batch_rows();
         let nn::Batch {
             obs,
@@ -392,35 +476,13 @@ impl Sac {
         let batch = self.config.batch_size;
         let alpha = self.log_alpha.as_tensor().exp()?.detach();
 
-        // Soft Bellman target: r + gamma (1 - terminated) (min_i Q_targ_i(s', a') - alpha log pi(a'|s')).
         let eps = self.normal(batch)?;
-        let (next_action, next_log_prob) = self.actor.sample(&next_obs, &eps)?;
-        let min_q_next = self
-            .qf1_target
-            .forward(&next_obs, &next_action)?
-            .minimum(&self.qf2_target.forward(&next_obs, &next_action)?)?;
-        let soft_value = (min_q_next - alpha.broadcast_mul(&next_log_prob)?)?;
-        let not_done = terminations.affine(-1.0, 1.0)?;
-        let target = (rewards + (not_done * soft_value)?.affine(self.config.gamma, 0.0)?)?.detach();
-
-        // Critic loss: mean squared TD error of both critics.
-        let qf1_loss = (self.qf1.forward(&obs, &actions)? - &target)?
-            .sqr()?
-            .mean_all()?;
-        let qf2_loss = (self.qf2.forward(&obs, &actions)? - &target)?
-            .sqr()?
-            .mean_all()?;
+        let transitions = (&obs, &actions, &rewards, &next_obs, &terminations);
+        let (qf1_loss, qf2_loss) = self.critic_losses(transitions, &alpha, &eps)?;
         self.q_optimizer.backward_step(&(&qf1_loss + &qf2_loss)?)?;
 
-        // Actor loss: E[alpha log pi(a|s) - min_i Q_i(s, a)], a reparameterised.
         let eps = self.normal(batch)?;
-        let (mean, log_std) = self.actor.forward(&obs)?;
-        let (pi, log_prob) = Actor::squashed_sample(&mean, &log_std, &eps)?;
-        let min_q_pi = self
-            .qf1
-            .forward_frozen(&obs, &pi)?
-            .minimum(&self.qf2.forward_frozen(&obs, &pi)?)?;
-        let mut actor_loss = (alpha.broadcast_mul(&log_prob)? - min_q_pi)?.mean_all()?;
+        let (mut actor_loss, mean, log_prob) = self.actor_loss(&obs, &alpha, &eps)?;
         // Imitation of the forecast day's optimum (off by default): the deterministic action
         // tanh(mean) pulled toward the DP's action at the same state, as in TD3+BC's
         // behaviour-cloning term (Fujimoto & Gu, 2021) with an oracle for the behaviour.
@@ -474,6 +536,15 @@ impl Sac {
         })
     }
 
+    /// With the hand-written update, its weights into `params`' tensors (what candle's actor,
+    /// saving and checking read).
+    fn write_hand_params(&self) -> Result<()> {
+        match &self.hand {
+            Some(hand) => hand.write_params(&self.params),
+            None => Ok(()),
+        }
+    }
+
     pub fn parameter_count(&self) -> usize {
         self.params.parameter_count()
     }
@@ -504,6 +575,15 @@ impl Agent for Sac {
                 obs.len(),
                 self.action_len,
             ));
+        }
+        if let Some(hand) = &self.hand {
+            let eps = nn::standard_normal_values(&mut self.rng, obs.len() * self.action_len);
+            let flat = obs.iter().flatten().map(|&x| x as f32).collect();
+            let action = hand.act(flat, Some(&eps));
+            let rows = action.chunks_exact(self.action_len);
+            return Ok(rows
+                .map(|r| r.iter().map(|&a| f64::from(a)).collect())
+                .collect());
         }
         let eps = self.normal(obs.len())?;
         let obs = nn::batch(obs, self.env_config.obs_len())?;
@@ -541,12 +621,23 @@ impl Agent for Sac {
 
     /// candle's deterministic action `tanh(mean)`, for checking the inference side against.
     fn deterministic_actions(&self, obs: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
+        self.write_hand_params()?;
         let batch = nn::batch(obs, self.env_config.obs_len())?;
         Ok(self.actor.deterministic(&batch)?.to_vec2::<f32>()?)
     }
 
     fn params(&self) -> &Params {
+        self.write_hand_params()
+            .expect("the hand-written update's buffers have the tensors' shapes");
         &self.params
+    }
+
+    fn load_safetensors(&mut self, bytes: &[u8], file: &str) -> Result<()> {
+        self.params.load_safetensors(bytes, file)?;
+        match &mut self.hand {
+            Some(hand) => hand.read_params(&self.params),
+            None => Ok(()),
+        }
     }
 
     fn hidden(&self) -> &[usize] {
@@ -563,5 +654,217 @@ impl Agent for Sac {
 
     fn regret_grid_len(&self) -> usize {
         regret_grid_len(&self.config)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::RngExt;
+
+    /// A SAC agent at 8 inputs, 2 × 64, whose buffer holds 400 random transitions (a tenth of
+    /// them terminal), the critics moved off their targets so the two differ.
+    fn filled(hand_written_update: bool) -> Sac {
+        let config = SacConfig {
+            hand_written_update,
+            ..SacConfig::default()
+        };
+        let mut sac = Sac::new(config, EnvConfig::default()).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let obs_len = sac.env_config.obs_len();
+        let mut row =
+            |n: usize| -> Vec<f64> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        for i in 0..400 {
+            let (obs, action, next_obs) = (row(obs_len), row(1), row(obs_len));
+            let reward = row(1)[0] * 3.0;
+            sac.buffer.add(&Transition {
+                obs: &obs,
+                action: &action,
+                demo_action: &[0.0],
+                demo_regrets: &[],
+                reward,
+                next_obs: &next_obs,
+                terminated: i % 10 == 9,
+            });
+        }
+        for var in sac.params.with_prefix("qf1.") {
+            let moved = (var.as_tensor() * 1.1).unwrap();
+            var.set(&moved).unwrap();
+        }
+        if let Some(hand) = &mut sac.hand {
+            hand.read_params(&sac.params).unwrap();
+        }
+        sac
+    }
+
+    /// Every tensor of net `k` (0 the actor, 1 and 2 the critics) in `hand`'s gradient `grad`
+    /// against candle's gradient of the same tensor: equal to f32 rounding.
+    fn assert_gradients_agree(
+        sac: &Sac,
+        k: usize,
+        grad: &[f32],
+        grads: &candle_core::backprop::GradStore,
+    ) {
+        let hand = sac.hand.as_ref().unwrap();
+        let (_, slots) = hand.slots().into_iter().find(|(net, _)| *net == k).unwrap();
+        for (name, range) in slots {
+            let candle: Vec<f32> = grads
+                .get(&sac.params.vars[&name])
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let scale = candle.iter().fold(1e-3f32, |m, g| m.max(g.abs()));
+            for (i, (a, b)) in grad[range].iter().zip(&candle).enumerate() {
+                assert!(
+                    (a - b).abs() <= 2e-5 * scale,
+                    "{name}[{i}]: hand {a}, candle {b} (largest {scale})"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn hand_written_gradients_equal_candles_autograd() {
+        let mut sac = filled(true);
+        let rows = sac.buffer.uniform_rows(256, &mut sac.rng);
+        let batch = sac.buffer.gather(&rows).unwrap();
+        let values = sac.buffer.gather_values(&rows);
+        let eps_values = [0, 1].map(|_| nn::standard_normal_values(&mut sac.rng, 256));
+        let eps = eps_values
+            .each_ref()
+            .map(|e| Tensor::from_slice(e, (256, 1), &Device::Cpu).unwrap());
+        let alpha = sac.log_alpha.as_tensor().exp().unwrap().detach();
+        let alpha_value = alpha.flatten_all().unwrap().to_vec1::<f32>().unwrap()[0];
+        let hand = sac.hand.as_ref().unwrap();
+
+        let transitions = (
+            &batch.obs,
+            &batch.actions,
+            &batch.rewards,
+            &batch.next_obs,
+            &batch.terminations,
+        );
+        let (qf1_loss, qf2_loss) = sac.critic_losses(transitions, &alpha, &eps[0]).unwrap();
+        let grads = (&qf1_loss + &qf2_loss).unwrap().backward().unwrap();
+        let target = hand.target(&values, &eps_values[0], alpha_value);
+        let critics = hand.critic_gradients(&values, &target);
+        for (k, loss) in [(0, &qf1_loss), (1, &qf2_loss)] {
+            let candle = loss.to_scalar::<f32>().unwrap();
+            assert!(
+                (critics.losses[k] - candle).abs() <= 1e-5 * candle.abs(),
+                "critic {k}"
+            );
+            assert_gradients_agree(&sac, k + 1, &critics.grads[k], &grads);
+        }
+
+        let (actor_loss, _, log_prob) = sac.actor_loss(&batch.obs, &alpha, &eps[1]).unwrap();
+        let grads = actor_loss.backward().unwrap();
+        let actor = hand.actor_gradient(&values.obs, &eps_values[1], alpha_value);
+        let candle = actor_loss.to_scalar::<f32>().unwrap();
+        assert!((actor.loss - candle).abs() <= 1e-5 * candle.abs().max(1.0));
+        for (a, b) in actor
+            .log_prob
+            .iter()
+            .zip(log_prob.flatten_all().unwrap().to_vec1::<f32>().unwrap())
+        {
+            assert!(
+                (a - b).abs() <= 1e-5 * b.abs().max(1.0),
+                "log prob {a} vs {b}"
+            );
+        }
+        assert_gradients_agree(&sac, 0, &actor.grad, &grads);
+    }
+
+    #[test]
+    fn hand_written_steps_follow_the_autograd_steps() {
+        // Ten whole updates from the same state, rows and noise: the losses agree to rounding
+        // and the weights stay within a few Adam steps' rounding of each other.
+        let (mut hand, mut autograd) = (filled(true), filled(false));
+        for _ in 0..10 {
+            let (a, b) = (
+                hand.gradient_step().unwrap(),
+                autograd.gradient_step().unwrap(),
+            );
+            for (x, y) in [
+                (a.qf1_loss, b.qf1_loss),
+                (a.qf2_loss, b.qf2_loss),
+                (a.actor_loss, b.actor_loss),
+                (a.alpha, b.alpha),
+            ] {
+                assert!((x - y).abs() <= 1e-4 * y.abs().max(1.0), "{a:?} vs {b:?}");
+            }
+        }
+        let lr = hand.config.learning_rate as f32;
+        for (name, var) in &autograd.params().vars {
+            let ours: Vec<f32> = hand.params().vars[name]
+                .as_tensor()
+                .flatten_all()
+                .unwrap()
+                .to_vec1()
+                .unwrap();
+            let theirs: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+            let far = ours
+                .iter()
+                .zip(&theirs)
+                .filter(|(a, b)| (*a - *b).abs() > 0.1 * lr)
+                .count();
+            // Adam's first steps are ±lr whatever the gradient's size, so a gradient within
+            // rounding of zero may step either way; those are a few in a thousand.
+            assert!(
+                far * 100 <= ours.len(),
+                "{name}: {far} of {} weights apart",
+                ours.len()
+            );
+        }
+        let obs: Vec<Vec<f64>> = (0..50)
+            .map(|i| vec![f64::from(i) / 50.0 - 0.5; 8])
+            .collect();
+        let candle = hand.deterministic_actions(&obs).unwrap();
+        let flat = obs.iter().flatten().map(|&x| x as f32).collect();
+        for (a, b) in hand
+            .hand
+            .as_ref()
+            .unwrap()
+            .act(flat, None)
+            .iter()
+            .zip(candle.iter().flatten())
+        {
+            assert!((a - b).abs() <= 1e-6, "hand {a} vs candle {b}");
+        }
+    }
+
+    #[test]
+    fn the_hand_written_update_refuses_the_imitation_terms_by_name() {
+        for (field, config) in [
+            (
+                "demo_weight",
+                SacConfig {
+                    demo_weight: 1.0,
+                    ..SacConfig::default()
+                },
+            ),
+            (
+                "regret_weight",
+                SacConfig {
+                    regret_weight: 1.0,
+                    ..SacConfig::default()
+                },
+            ),
+        ] {
+            let config = SacConfig {
+                hand_written_update: true,
+                ..config
+            };
+            let error = Sac::new(config, EnvConfig::default())
+                .err()
+                .unwrap()
+                .to_string();
+            assert!(
+                error.contains(field) && error.contains("hand-written"),
+                "{error}"
+            );
+        }
     }
 }

@@ -308,7 +308,41 @@ impl Controller for RandomPolicy {
 fn a_short_training_run_learns() {
     // 6,000 steps: the critic loss first rises while the end-of-day term propagates back
     // through the day, then falls (see any curve in policies/*.curve.csv).
-    let trained = short_run(1, 6000);
+    assert_learned(&short_run(1, 6000));
+}
+
+#[test]
+fn the_hand_written_update_learns_and_reproduces() {
+    let hand = SacConfig {
+        hand_written_update: true,
+        ..SacConfig::default()
+    };
+    let trained = run_with(1, 6000, 2000, false, hand.clone());
+    assert_learned(&trained);
+    let settings = trained.manifest.training.sac.as_ref().unwrap();
+    assert!(
+        settings.hand_written_update,
+        "the manifest names the update"
+    );
+    let again = run_with(1, 6000, 2000, false, hand);
+    assert!(trained.agent.weights_equal(again.agent.as_ref()).unwrap());
+    // Not the autograd update's weights (equal to rounding, not to the bit).
+    let autograd = short_run(1, 600);
+    let first = run_with(
+        1,
+        600,
+        200,
+        false,
+        SacConfig {
+            hand_written_update: true,
+            ..SacConfig::default()
+        },
+    );
+    assert!(!autograd.agent.weights_equal(first.agent.as_ref()).unwrap());
+}
+
+/// Clearly cheaper than random actions on ten noisy days, and the critic loss fell.
+fn assert_learned(trained: &training::TrainedPolicy) {
     let env = EnvConfig::default();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
     let mut policy = LearnedPolicy::new(

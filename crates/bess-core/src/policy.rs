@@ -238,6 +238,15 @@ pub struct SacConfig {
     /// fresh noise. 0 leaves it out.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub day_replay: f64,
+    /// Run the update written out by hand on plain buffers (the trainer's `sac_hand.rs`)
+    /// instead of through candle's autograd: the same update, faster, its weights equal to the
+    /// autograd update's to rounding, not to the bit. Plain SAC only (no imitation terms).
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub hand_written_update: bool,
+}
+
+fn is_false(x: &bool) -> bool {
+    !*x
 }
 
 fn is_zero(x: &f64) -> bool {
@@ -263,6 +272,7 @@ impl Default for SacConfig {
             regret_weight: 0.0,
             regret_replay: 0.0,
             day_replay: 0.0,
+            hand_written_update: false,
         }
     }
 }

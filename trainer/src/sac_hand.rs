@@ -1,0 +1,619 @@
+//! SAC's update written out by hand: forward, backward, Adam and the Polyak average on plain
+//! f32 buffers, with gemm (the library candle's own `matmul` calls) for the products.
+//!
+//! Why: at 2 × 64 and batch 256 candle's per-op cost and autograd's zeroed gradient tensors
+//! are a quarter of a step or more (BENCHMARKS.md), and issue 14's speed goal needs most of it
+//! gone. The update is `Sac::gradient_step`'s, term for term (CleanRL's
+//! `sac_continuous_action.py`): the same batch rows and noise draws in the same order, the
+//! same losses. Only the order of the float operations differs (a bias gradient is a loop, not
+//! a product with ones; a derivative is written, not taken), so the weights agree with the
+//! autograd update's to rounding, not to the bit: the tests check the gradients against
+//! candle's autograd. It is `SacConfig::hand_written_update`, off by default: the shipped
+//! policies were trained by the autograd update and retrain bit-identically with it.
+//!
+//! Not here: the imitation terms (`demo_weight`, `regret_weight`, `regret_replay`); `sac.rs`
+//! refuses them with this update by name.
+
+use crate::nn::{BatchValues, Params};
+use crate::optim::{self, SliceAdam};
+use crate::sac::{LN_2PI, LOG_STD_MAX, LOG_STD_MIN, SacConfig, UpdateStats};
+use anyhow::{Context, Result, bail};
+use bess_core::policy::{ACTOR_HIDDEN_LAYERS, ACTOR_LOG_STD_LAYER, ACTOR_MEAN_LAYER};
+use candle_core::{Device, Tensor};
+use std::ops::Range;
+
+/// A read-only matrix: element `(r, c)` at `data[r * row_stride + c * col_stride]`.
+#[derive(Clone, Copy)]
+struct View<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+    col_stride: usize,
+}
+
+impl<'a> View<'a> {
+    /// `data` as a row-major `rows × cols` matrix.
+    fn row_major(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        Self {
+            data,
+            rows,
+            cols,
+            row_stride: cols,
+            col_stride: 1,
+        }
+    }
+
+    fn t(self) -> Self {
+        Self {
+            rows: self.cols,
+            cols: self.rows,
+            row_stride: self.col_stride,
+            col_stride: self.row_stride,
+            ..self
+        }
+    }
+
+    /// Every element lies inside `data` (what makes the raw product below safe).
+    fn fits(&self) -> bool {
+        self.rows == 0
+            || self.cols == 0
+            || (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride
+                < self.data.len()
+    }
+}
+
+/// `out = a · b`, or `out += a · b` when `accumulate`; `out` row-major `a.rows × b.cols`.
+fn matmul(out: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool) {
+    assert!(a.cols == b.rows && a.fits() && b.fits(), "matmul: shapes");
+    assert!(out.len() >= a.rows * b.cols, "matmul: output");
+    if a.rows == 0 || b.cols == 0 {
+        return;
+    }
+    // SAFETY: every index gemm reads or writes lies inside the slices (checked above); the
+    // output does not alias the inputs (it is borrowed mutably).
+    unsafe {
+        gemm::gemm(
+            a.rows,
+            b.cols,
+            a.cols,
+            out.as_mut_ptr(),
+            1,
+            b.cols as isize,
+            accumulate,
+            a.data.as_ptr(),
+            a.col_stride as isize,
+            a.row_stride as isize,
+            b.data.as_ptr(),
+            b.col_stride as isize,
+            b.row_stride as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// An MLP's parameters in one buffer, layer by layer its weight (`outputs × inputs`, the
+/// policy file's layout) then its bias; ReLU after every layer but the last.
+#[derive(Clone)]
+struct Net {
+    /// `(inputs, outputs)` of each layer.
+    layers: Vec<(usize, usize)>,
+    params: Vec<f32>,
+}
+
+/// Each layer's input and the output, as the backward pass reads them.
+struct Trace {
+    rows: usize,
+    inputs: Vec<Vec<f32>>,
+    output: Vec<f32>,
+}
+
+impl Net {
+    fn new(widths: &[usize]) -> Self {
+        let layers: Vec<(usize, usize)> = widths.windows(2).map(|w| (w[0], w[1])).collect();
+        let len = layers.iter().map(|(i, o)| (i + 1) * o).sum();
+        Self {
+            layers,
+            params: vec![0.0; len],
+        }
+    }
+
+    /// Where layer `i`'s weight and bias lie in `params`.
+    fn ranges(&self, i: usize) -> (Range<usize>, Range<usize>) {
+        let start: usize = self.layers[..i].iter().map(|(n, o)| (n + 1) * o).sum();
+        let (inputs, outputs) = self.layers[i];
+        let bias = start + inputs * outputs;
+        (start..bias, bias..bias + outputs)
+    }
+
+    fn forward(&self, x: Vec<f32>, rows: usize) -> Trace {
+        let last = self.layers.len() - 1;
+        let mut inputs = Vec::with_capacity(self.layers.len());
+        let mut x = x;
+        for (i, &(n_in, n_out)) in self.layers.iter().enumerate() {
+            let (w, b) = self.ranges(i);
+            let mut y = vec![0.0; rows * n_out];
+            let weight = View::row_major(&self.params[w], n_out, n_in).t();
+            matmul(&mut y, View::row_major(&x, rows, n_in), weight, false);
+            let bias = &self.params[b];
+            for row in y.chunks_exact_mut(n_out) {
+                for (v, b) in row.iter_mut().zip(bias) {
+                    *v += b;
+                }
+            }
+            if i < last {
+                // As `kernels::dense_relu`: a NaN passes through, so a diverged critic shows.
+                // (A select, not a branch: the signs are a coin toss to the branch predictor.)
+                for v in &mut y {
+                    *v = if *v < 0.0 { 0.0 } else { *v };
+                }
+            }
+            inputs.push(std::mem::replace(&mut x, y));
+        }
+        Trace {
+            rows,
+            inputs,
+            output: x,
+        }
+    }
+
+    /// Backward from `d_output`, the loss's gradient at `trace`'s output: the parameters'
+    /// gradient into `grads` (laid out as `params`) when given, and the gradient of the
+    /// first layer's input columns `first_input` (for the actor's loss through a critic).
+    fn backward(
+        &self,
+        trace: &Trace,
+        d_output: Vec<f32>,
+        mut grads: Option<&mut [f32]>,
+        first_input: Option<Range<usize>>,
+    ) -> Option<Vec<f32>> {
+        let rows = trace.rows;
+        let mut dy = d_output;
+        for i in (0..self.layers.len()).rev() {
+            let (n_in, n_out) = self.layers[i];
+            let (w, b) = self.ranges(i);
+            let x = &trace.inputs[i];
+            if let Some(grads) = grads.as_deref_mut() {
+                let d = View::row_major(&dy, rows, n_out).t();
+                matmul(
+                    &mut grads[w.clone()],
+                    d,
+                    View::row_major(x, rows, n_in),
+                    false,
+                );
+                let db = &mut grads[b];
+                db.fill(0.0);
+                for row in dy.chunks_exact(n_out) {
+                    for (g, d) in db.iter_mut().zip(row) {
+                        *g += d;
+                    }
+                }
+            }
+            let weight = &self.params[w];
+            let columns = if i > 0 { 0..n_in } else { first_input.clone()? };
+            let mut dx = vec![0.0; rows * columns.len()];
+            let weight = View {
+                data: &weight[columns.start..],
+                rows: n_out,
+                cols: columns.len(),
+                row_stride: n_in,
+                col_stride: 1,
+            };
+            matmul(&mut dx, View::row_major(&dy, rows, n_out), weight, false);
+            if i == 0 {
+                return Some(dx);
+            }
+            // Through the ReLU: its output (this layer's input) is positive where it passed.
+            for (d, &x) in dx.iter_mut().zip(x) {
+                *d = if x > 0.0 { *d } else { 0.0 };
+            }
+            dy = dx;
+        }
+        None
+    }
+}
+
+/// `[obs | action]` row by row: a critic's input.
+fn concat(obs: &[f32], obs_len: usize, action: &[f32], action_len: usize) -> Vec<f32> {
+    let mut x = Vec::with_capacity(obs.len() + action.len());
+    for (o, a) in obs
+        .chunks_exact(obs_len)
+        .zip(action.chunks_exact(action_len))
+    {
+        x.extend_from_slice(o);
+        x.extend_from_slice(a);
+    }
+    x
+}
+
+/// The tanh-squashed Gaussian's reparameterised sample (`sac::Actor::squashed_sample`) from
+/// the actor's head (`[mean | raw log std]` a row), with what its backward reads.
+struct Sample {
+    action: Vec<f32>,
+    /// One per row, summed over the action's components.
+    log_prob: Vec<f32>,
+    std: Vec<f32>,
+    /// `tanh` of the raw log std, before it is scaled into [LOG_STD_MIN, LOG_STD_MAX].
+    tanh_raw: Vec<f32>,
+}
+
+const LOG_STD_SCALE: f32 = (0.5 * (LOG_STD_MAX - LOG_STD_MIN)) as f32;
+const LOG_STD_SHIFT: f32 = (LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN)) as f32;
+/// `1 + 1e-6`, the squash correction's guard against `log 0`, as candle's affine rounds it.
+const SQUASH_GUARD: f32 = (1.0 + 1e-6) as f32;
+
+fn squashed_sample(head: &[f32], eps: &[f32], action_len: usize) -> Sample {
+    let rows = eps.len() / action_len;
+    let n = rows * action_len;
+    let (mut action, mut std, mut tanh_raw) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    let mut log_prob = vec![0.0; rows];
+    for r in 0..rows {
+        let row = &head[r * 2 * action_len..(r + 1) * 2 * action_len];
+        for j in 0..action_len {
+            let k = r * action_len + j;
+            tanh_raw[k] = row[action_len + j].tanh();
+            let log_std = tanh_raw[k] * LOG_STD_SCALE + LOG_STD_SHIFT;
+            std[k] = log_std.exp();
+            action[k] = (row[j] + std[k] * eps[k]).tanh();
+            let gaussian = (eps[k] * eps[k] * -0.5 - log_std) + (-0.5 * LN_2PI) as f32;
+            let squash = (SQUASH_GUARD - action[k] * action[k]).ln();
+            log_prob[r] += gaussian - squash;
+        }
+    }
+    Sample {
+        action,
+        log_prob,
+        std,
+        tanh_raw,
+    }
+}
+
+/// The loss's gradient at the actor's head from its gradients at the sample's action and at
+/// its log-probability (the same `d_log_prob` for every row).
+fn sample_backward(sample: &Sample, eps: &[f32], d_action: &[f32], d_log_prob: f32) -> Vec<f32> {
+    let action_len = sample.action.len() / sample.log_prob.len();
+    let mut d_head = vec![0.0; 2 * sample.action.len()];
+    for (k, &a) in sample.action.iter().enumerate() {
+        let (r, j) = (k / action_len, k % action_len);
+        // log_prob has -log(1 - a² + 1e-6): its derivative in a is 2a / (1 - a² + 1e-6).
+        let d_a = d_action[k] + d_log_prob * 2.0 * a / (SQUASH_GUARD - a * a);
+        let d_x = d_a * (1.0 - a * a);
+        // x = mean + exp(log_std) eps; log_prob also has -log_std.
+        let d_log_std = d_x * eps[k] * sample.std[k] - d_log_prob;
+        let t = sample.tanh_raw[k];
+        d_head[r * 2 * action_len + j] = d_x;
+        d_head[r * 2 * action_len + action_len + j] = d_log_std * LOG_STD_SCALE * (1.0 - t * t);
+    }
+    d_head
+}
+
+/// The twin critics' `min` with candle's gradient rule: a tie splits the gradient in half.
+fn minimum_with_masks(q1: &[f32], q2: &[f32]) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let min: Vec<f32> = q1.iter().zip(q2).map(|(a, b)| a.min(*b)).collect();
+    let share = |mine: &[f32], other: &[f32]| -> Vec<f32> {
+        (0..min.len())
+            .map(|i| {
+                let own = f32::from(u8::from(mine[i] == min[i]));
+                own / (f32::from(u8::from(other[i] == min[i])) + 1.0)
+            })
+            .collect()
+    };
+    (share(q1, q2), share(q2, q1), min)
+}
+
+/// Where a network's policy-file tensors lie in its `Net::params`: `(name, range)`.
+pub(crate) type Slots = Vec<(String, Range<usize>)>;
+
+/// A critic's slots: `<prefix>.fc1..fc3`.
+fn critic_slots(net: &Net, prefix: &str) -> Slots {
+    let mut slots = Vec::new();
+    for (i, layer) in ["fc1", "fc2", "fc3"].iter().enumerate() {
+        let (w, b) = net.ranges(i);
+        slots.push((format!("{prefix}.{layer}.weight"), w));
+        slots.push((format!("{prefix}.{layer}.bias"), b));
+    }
+    slots
+}
+
+/// The actor's slots: its hidden layers, then one head whose outputs are the mean's, then the
+/// log std's (so its weight's rows and its bias are split in two).
+fn actor_slots(net: &Net, action_len: usize) -> Slots {
+    let mut slots = Vec::new();
+    for (i, layer) in ACTOR_HIDDEN_LAYERS.iter().enumerate() {
+        let (w, b) = net.ranges(i);
+        slots.push((format!("{layer}.weight"), w));
+        slots.push((format!("{layer}.bias"), b));
+    }
+    let (w, b) = net.ranges(ACTOR_HIDDEN_LAYERS.len());
+    let half = w.len() / 2;
+    for (k, layer) in [ACTOR_MEAN_LAYER, ACTOR_LOG_STD_LAYER].iter().enumerate() {
+        let w = w.start + k * half..w.start + (k + 1) * half;
+        let b = b.start + k * action_len..b.start + (k + 1) * action_len;
+        slots.push((format!("{layer}.weight"), w));
+        slots.push((format!("{layer}.bias"), b));
+    }
+    slots
+}
+
+/// SAC's networks, temperature and optimiser states as plain buffers, and the update on them.
+pub struct HandUpdate {
+    obs_len: usize,
+    action_len: usize,
+    actor: Net,
+    critics: [Net; 2],
+    targets: [Net; 2],
+    log_alpha: f32,
+    actor_adam: SliceAdam,
+    /// One per critic: stepped together, as `Sac`'s one optimiser over both.
+    critic_adams: [SliceAdam; 2],
+    alpha_adam: SliceAdam,
+    gamma: f32,
+    tau: f64,
+    autotune: bool,
+    target_entropy: f32,
+}
+
+impl HandUpdate {
+    /// The networks `params` holds now (a new `Sac`'s, so the same initial weights), with
+    /// fresh optimisers.
+    pub fn new(
+        params: &Params,
+        config: &SacConfig,
+        obs_len: usize,
+        action_len: usize,
+    ) -> Result<Self> {
+        let h = &config.hidden;
+        let actor = Net::new(&[obs_len, h[0], h[1], 2 * action_len]);
+        let critic = Net::new(&[obs_len + action_len, h[0], h[1], 1]);
+        let lr = config.learning_rate;
+        let mut update = Self {
+            obs_len,
+            action_len,
+            actor_adam: SliceAdam::plain(actor.params.len(), lr),
+            critic_adams: [0, 1].map(|_| SliceAdam::plain(critic.params.len(), lr)),
+            alpha_adam: SliceAdam::plain(1, lr),
+            actor,
+            critics: [critic.clone(), critic.clone()],
+            targets: [critic.clone(), critic],
+            log_alpha: 0.0,
+            gamma: config.gamma as f32,
+            tau: config.tau,
+            autotune: config.autotune,
+            target_entropy: -(action_len as f32),
+        };
+        update.read_params(params)?;
+        Ok(update)
+    }
+
+    /// Every network's slots, with the net they belong to (0 the actor, then critics, targets).
+    pub(crate) fn slots(&self) -> Vec<(usize, Slots)> {
+        vec![
+            (0, actor_slots(&self.actor, self.action_len)),
+            (1, critic_slots(&self.critics[0], "qf1")),
+            (2, critic_slots(&self.critics[1], "qf2")),
+            (3, critic_slots(&self.targets[0], "qf1_target")),
+            (4, critic_slots(&self.targets[1], "qf2_target")),
+        ]
+    }
+
+    fn net_mut(&mut self, k: usize) -> &mut Net {
+        match k {
+            0 => &mut self.actor,
+            1 | 2 => &mut self.critics[k - 1],
+            _ => &mut self.targets[k - 3],
+        }
+    }
+
+    fn net(&self, k: usize) -> &Net {
+        match k {
+            0 => &self.actor,
+            1 | 2 => &self.critics[k - 1],
+            _ => &self.targets[k - 3],
+        }
+    }
+
+    /// Copy the weights and the temperature from `params` (after a checkpoint is loaded).
+    pub fn read_params(&mut self, params: &Params) -> Result<()> {
+        for (k, slots) in self.slots() {
+            for (name, range) in slots {
+                let var = params
+                    .vars
+                    .get(&name)
+                    .with_context(|| format!("no tensor {name}"))?;
+                let values = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+                if values.len() != range.len() {
+                    bail!(
+                        "tensor {name}: {} values, the update expects {}",
+                        values.len(),
+                        range.len()
+                    );
+                }
+                self.net_mut(k).params[range].copy_from_slice(&values);
+            }
+        }
+        let log_alpha = params
+            .vars
+            .get("log_alpha")
+            .context("no tensor log_alpha")?;
+        self.log_alpha = log_alpha.as_tensor().flatten_all()?.to_vec1::<f32>()?[0];
+        Ok(())
+    }
+
+    /// Write the weights and the temperature into `params`' tensors (to save, check or act
+    /// through candle).
+    pub fn write_params(&self, params: &Params) -> Result<()> {
+        for (k, slots) in self.slots() {
+            for (name, range) in slots {
+                let var = &params.vars[&name];
+                let values = &self.net(k).params[range];
+                var.set(&Tensor::from_slice(values, var.shape(), &Device::Cpu)?)?;
+            }
+        }
+        let log_alpha = &params.vars["log_alpha"];
+        log_alpha.set(&Tensor::from_slice(
+            &[self.log_alpha],
+            log_alpha.shape(),
+            &Device::Cpu,
+        )?)?;
+        Ok(())
+    }
+
+    pub fn set_learning_rate(&mut self, lr: f64) {
+        for adam in [&mut self.actor_adam, &mut self.alpha_adam] {
+            adam.set_learning_rate(lr);
+        }
+        for adam in &mut self.critic_adams {
+            adam.set_learning_rate(lr);
+        }
+    }
+
+    /// The policy's actions at `obs` (row-major): sampled with the standard normal draws
+    /// `eps`, as `Sac::explore`, or `tanh(mean)` without them.
+    pub fn act(&self, obs: Vec<f32>, eps: Option<&[f32]>) -> Vec<f32> {
+        let rows = obs.len() / self.obs_len;
+        let head = self.actor.forward(obs, rows).output;
+        match eps {
+            Some(eps) => squashed_sample(&head, eps, self.action_len).action,
+            None => head
+                .chunks_exact(2 * self.action_len)
+                .flat_map(|row| row[..self.action_len].iter().map(|m| m.tanh()))
+                .collect(),
+        }
+    }
+}
+
+/// Losses and gradients of one update's two halves, before any optimiser step.
+pub(crate) struct CriticGradients {
+    pub losses: [f32; 2],
+    /// Laid out as each critic's `Net::params`.
+    pub grads: [Vec<f32>; 2],
+}
+
+pub(crate) struct ActorGradient {
+    pub loss: f32,
+    /// Laid out as the actor's `Net::params`.
+    pub grad: Vec<f32>,
+    pub log_prob: Vec<f32>,
+}
+
+impl HandUpdate {
+    /// The soft Bellman target `r + γ (1 − d) (min_i Q_targ_i(s', a') − α log π(a'|s'))`, `a'`
+    /// drawn with the noise `eps`.
+    pub(crate) fn target(&self, batch: &BatchValues, eps: &[f32], alpha: f32) -> Vec<f32> {
+        let rows = batch.rewards.len();
+        let head = self.actor.forward(batch.next_obs.clone(), rows).output;
+        let next = squashed_sample(&head, eps, self.action_len);
+        let x = concat(&batch.next_obs, self.obs_len, &next.action, self.action_len);
+        let q1 = self.targets[0].forward(x.clone(), rows).output;
+        let q2 = self.targets[1].forward(x, rows).output;
+        (0..rows)
+            .map(|i| {
+                let soft_value = q1[i].min(q2[i]) - alpha * next.log_prob[i];
+                let not_done = 1.0 - batch.terminations[i];
+                batch.rewards[i] + (not_done * soft_value) * self.gamma
+            })
+            .collect()
+    }
+
+    /// Each critic's mean squared TD error against `target`, and its gradient.
+    pub(crate) fn critic_gradients(&self, batch: &BatchValues, target: &[f32]) -> CriticGradients {
+        let rows = target.len();
+        let x = concat(&batch.obs, self.obs_len, &batch.actions, self.action_len);
+        let mut losses = [0.0; 2];
+        let mut grads = [Vec::new(), Vec::new()];
+        for (k, critic) in self.critics.iter().enumerate() {
+            let trace = critic.forward(x.clone(), rows);
+            let error: Vec<f32> = trace
+                .output
+                .iter()
+                .zip(target)
+                .map(|(q, y)| q - y)
+                .collect();
+            losses[k] = error.iter().map(|e| e * e).sum::<f32>() / rows as f32;
+            let d_q = error.iter().map(|e| 2.0 * e / rows as f32).collect();
+            grads[k] = vec![0.0; critic.params.len()];
+            critic.backward(&trace, d_q, Some(&mut grads[k]), None);
+        }
+        CriticGradients { losses, grads }
+    }
+
+    /// The actor's loss `E[α log π(a|s) − min_i Q_i(s, a)]`, `a` reparameterised with the
+    /// noise `eps`, and its gradient (the critics held fixed).
+    pub(crate) fn actor_gradient(&self, obs: &[f32], eps: &[f32], alpha: f32) -> ActorGradient {
+        let rows = eps.len() / self.action_len;
+        let trace = self.actor.forward(obs.to_vec(), rows);
+        let pi = squashed_sample(&trace.output, eps, self.action_len);
+        let x = concat(obs, self.obs_len, &pi.action, self.action_len);
+        let q = self.critics.each_ref().map(|c| c.forward(x.clone(), rows));
+        let (share1, share2, min_q) = minimum_with_masks(&q[0].output, &q[1].output);
+        let loss = (0..rows)
+            .map(|i| alpha * pi.log_prob[i] - min_q[i])
+            .sum::<f32>()
+            / rows as f32;
+        // Each row's gradient at min Q is -1 / rows, sent to the smaller critic.
+        let actions = self.obs_len..self.obs_len + self.action_len;
+        let mut d_action = vec![0.0; rows * self.action_len];
+        for (k, share) in [share1, share2].into_iter().enumerate() {
+            let d_q = share.iter().map(|s| -s / rows as f32).collect();
+            let d_a = self.critics[k].backward(&q[k], d_q, None, Some(actions.clone()));
+            for (d, g) in d_action.iter_mut().zip(d_a.expect("the action's columns")) {
+                *d += g;
+            }
+        }
+        let d_head = sample_backward(&pi, eps, &d_action, alpha / rows as f32);
+        let mut grad = vec![0.0; self.actor.params.len()];
+        self.actor.backward(&trace, d_head, Some(&mut grad), None);
+        ActorGradient {
+            loss,
+            grad,
+            log_prob: pi.log_prob,
+        }
+    }
+
+    /// One gradient step on critics, actor and temperature, then the Polyak update:
+    /// `Sac::gradient_step`'s, with `eps_next` and `eps_pi` its two noise draws.
+    pub fn gradient_step(
+        &mut self,
+        batch: &BatchValues,
+        eps_next: &[f32],
+        eps_pi: &[f32],
+    ) -> UpdateStats {
+        let alpha = self.log_alpha.exp();
+        let target = self.target(batch, eps_next, alpha);
+        let critics = self.critic_gradients(batch, &target);
+        for (k, grad) in critics.grads.iter().enumerate() {
+            self.critic_adams[k].step(&mut self.critics[k].params, grad);
+        }
+        let actor = self.actor_gradient(&batch.obs, eps_pi, alpha);
+        self.actor_adam.step(&mut self.actor.params, &actor.grad);
+        let mut alpha_loss = 0.0;
+        if self.autotune {
+            // E[-α (log π + target entropy)], whose gradient in log α is the loss itself.
+            let rows = actor.log_prob.len() as f32;
+            let gap = actor
+                .log_prob
+                .iter()
+                .map(|l| l + self.target_entropy)
+                .sum::<f32>()
+                / rows;
+            alpha_loss = -alpha * gap;
+            self.alpha_adam
+                .step(std::slice::from_mut(&mut self.log_alpha), &[alpha_loss]);
+        }
+        for (target, critic) in self.targets.iter_mut().zip(&self.critics) {
+            optim::polyak(&mut target.params, &critic.params, self.tau);
+        }
+        UpdateStats {
+            qf1_loss: critics.losses[0],
+            qf2_loss: critics.losses[1],
+            actor_loss: actor.loss,
+            alpha,
+            alpha_loss,
+        }
+    }
+}
