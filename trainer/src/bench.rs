@@ -295,10 +295,27 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
             hand_written_update: true,
             ..sac.clone()
         };
-        let measured = sac_steps_per_second_with(args, profile, &env_config, sac)?;
-        let hand = sac_steps_per_second_with(args, profile, &env_config, hand)?;
+        // The two updates in turn, three times, each figure the median: on these noisy
+        // machines one run of each, back to back, can swap their order.
+        let (mut autograd_runs, mut hand_runs) = (Vec::new(), Vec::new());
+        for _ in 0..3 {
+            autograd_runs.push(sac_steps_per_second_with(
+                args,
+                profile,
+                &env_config,
+                sac.clone(),
+            )?);
+            hand_runs.push(sac_steps_per_second_with(
+                args,
+                profile,
+                &env_config,
+                hand.clone(),
+            )?);
+        }
+        let median = |runs: &mut Vec<f64>| percentile_ms(runs, 0.5) / 1e3;
+        let (measured, hand) = (median(&mut autograd_runs), median(&mut hand_runs));
         println!(
-            "SAC ceiling, {} inputs, {hidden:?}, batch {batch}: {:.1} MFLOP per update, {:.0} updates/s at that rate; measured {measured:.0} env steps/s, {:.0} % of the ceiling; the hand-written update {hand:.0} env steps/s, {:.0} %",
+            "SAC ceiling, {} inputs, {hidden:?}, batch {batch}: {:.1} MFLOP per update, {:.0} updates/s at that rate; measured {measured:.0} env steps/s, {:.0} % of the ceiling; the hand-written update {hand:.0} env steps/s, {:.0} % (medians of three runs each, in turn)",
             env_config.obs_len(),
             flop / 1e6,
             rate / flop,

@@ -64,10 +64,38 @@ impl<'a> View<'a> {
 }
 
 /// `out = a · b`, or `out += a · b` when `accumulate`; `out` row-major `a.rows × b.cols`.
+///
+/// Two libraries, each where it is faster at our shapes (one thread, BENCHMARKS.md): a weight
+/// gradient `gᵀ · x` (the left operand a transposed view, the batch its inner dimension) runs
+/// at 97 GFLOP/s in matrixmultiply and 68–71 in gemm at 64 wide; every other product runs
+/// faster in gemm (the one-column products 10 times faster).
 fn matmul(out: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool) {
     assert!(a.cols == b.rows && a.fits() && b.fits(), "matmul: shapes");
     assert!(out.len() >= a.rows * b.cols, "matmul: output");
     if a.rows == 0 || b.cols == 0 {
+        return;
+    }
+    let beta = if accumulate { 1.0 } else { 0.0 };
+    if a.row_stride == 1 && a.rows > 1 && b.cols > 1 {
+        // SAFETY: as below; with beta 0 matrixmultiply writes `out` without reading it.
+        unsafe {
+            matrixmultiply::sgemm(
+                a.rows,
+                a.cols,
+                b.cols,
+                1.0,
+                a.data.as_ptr(),
+                a.row_stride as isize,
+                a.col_stride as isize,
+                b.data.as_ptr(),
+                b.row_stride as isize,
+                b.col_stride as isize,
+                beta,
+                out.as_mut_ptr(),
+                b.cols as isize,
+                1,
+            );
+        }
         return;
     }
     // SAFETY: every index gemm reads or writes lies inside the slices (checked above); the
@@ -137,15 +165,14 @@ impl Net {
         let mut x = x;
         for (i, &(n_in, n_out)) in self.layers.iter().enumerate() {
             let (w, b) = self.ranges(i);
-            let mut y = vec![0.0; rows * n_out];
-            let weight = View::row_major(&self.params[w], n_out, n_in).t();
-            matmul(&mut y, View::row_major(&x, rows, n_in), weight, false);
-            let bias = &self.params[b];
-            for row in y.chunks_exact_mut(n_out) {
-                for (v, b) in row.iter_mut().zip(bias) {
-                    *v += b;
-                }
+            // The bias in every row, then the product added to it: one pass fewer than adding
+            // the bias after the product.
+            let mut y = Vec::with_capacity(rows * n_out);
+            for _ in 0..rows {
+                y.extend_from_slice(&self.params[b.clone()]);
             }
+            let weight = View::row_major(&self.params[w], n_out, n_in).t();
+            matmul(&mut y, View::row_major(&x, rows, n_in), weight, true);
             if i < last {
                 // As `kernels::dense_relu`: a NaN passes through, so a diverged critic shows.
                 // (A select, not a branch: the signs are a coin toss to the branch predictor.)
