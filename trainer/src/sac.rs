@@ -77,14 +77,8 @@ fn validate(config: &SacConfig) -> Result<()> {
         );
     }
     if config.hand_written_update {
-        for (field, on) in [
-            ("demo_weight", config.demo_weight > 0.0),
-            ("regret_weight", config.regret_weight > 0.0),
-            ("regret_replay", config.regret_replay > 0.0),
-        ] {
-            if on {
-                bail!("SAC setting {field}: the hand-written update runs plain SAC only");
-            }
+        if config.regret_replay > 0.0 {
+            bail!("SAC setting regret_replay: the hand-written update does not run it");
         }
     }
     if config.hidden.len() != ACTOR_HIDDEN_LAYERS.len() || config.hidden.contains(&0) {
@@ -458,6 +452,41 @@ impl Sac {
         Ok((loss, mean, log_prob))
     }
 
+    /// `actor_loss` with the imitation terms the settings ask for, and the regret term's regret
+    /// of each row (for `regret_replay`). `demos`: the batch's optimal actions and regret tables.
+    fn add_imitation_terms(
+        &self,
+        mut actor_loss: Tensor,
+        mean: &Tensor,
+        demos: (&Tensor, Option<&Tensor>),
+    ) -> Result<(Tensor, Option<Tensor>)> {
+        let (demo_actions, demo_regrets) = demos;
+        // Imitation of the forecast day's optimum (off by default): the deterministic action
+        // tanh(mean) pulled toward the DP's action at the same state, as in TD3+BC's
+        // behaviour-cloning term (Fujimoto & Gu, 2021) with an oracle for the behaviour.
+        // The deterministic action, only for the imitation terms (plain SAC does not need it).
+        let imitates = self.config.demo_weight > 0.0 || demo_regrets.is_some();
+        let deterministic = imitates.then(|| mean.tanh()).transpose()?;
+        if let Some(action) = deterministic
+            .as_ref()
+            .filter(|_| self.config.demo_weight > 0.0)
+        {
+            let imitation = (action - demo_actions)?.sqr()?.mean_all()?;
+            actor_loss = (actor_loss + (imitation * self.config.demo_weight)?)?;
+        }
+        // The same oracle's price of each mistake (off by default): the regret of the
+        // deterministic action, Q*(s, a) - V*(s), as AggreVaTe minimises it (Ross & Bagnell,
+        // 2014), read off the table the demonstration stored.
+        let mut regrets = None;
+        if let (Some(action), Some(table)) = (&deterministic, demo_regrets) {
+            let per_row = nn::interpolate_regret(action, table)?;
+            let regret = per_row.mean_all()?;
+            actor_loss = (actor_loss + (regret * self.config.regret_weight)?)?;
+            regrets = Some(per_row);
+        }
+        Ok((actor_loss, regrets))
+    }
+
     /// One gradient step on critics, actor and temperature, then the Polyak update.
     fn gradient_step(&mut self) -> Result<UpdateStats> {
         if self.hand.is_some() {
@@ -482,28 +511,11 @@ impl Sac {
         self.q_optimizer.backward_step(&(&qf1_loss + &qf2_loss)?)?;
 
         let eps = self.normal(batch)?;
-        let (mut actor_loss, mean, log_prob) = self.actor_loss(&obs, &alpha, &eps)?;
-        // Imitation of the forecast day's optimum (off by default): the deterministic action
-        // tanh(mean) pulled toward the DP's action at the same state, as in TD3+BC's
-        // behaviour-cloning term (Fujimoto & Gu, 2021) with an oracle for the behaviour.
-        // The deterministic action, only for the imitation terms (plain SAC does not need it).
-        let imitates = self.config.demo_weight > 0.0 || demo_regrets.is_some();
-        let deterministic = imitates.then(|| mean.tanh()).transpose()?;
-        if let Some(action) = deterministic
-            .as_ref()
-            .filter(|_| self.config.demo_weight > 0.0)
-        {
-            let imitation = (action - demo_actions)?.sqr()?.mean_all()?;
-            actor_loss = (actor_loss + (imitation * self.config.demo_weight)?)?;
-        }
-        // The same oracle's price of each mistake (off by default): the regret of the
-        // deterministic action, Q*(s, a) - V*(s), as AggreVaTe minimises it (Ross & Bagnell,
-        // 2014), read off the table the demonstration stored.
-        if let (Some(action), Some(regrets)) = (&deterministic, &demo_regrets) {
-            let per_row = nn::interpolate_regret(action, regrets)?;
-            self.reprioritise(&rows, &per_row)?;
-            let regret = per_row.mean_all()?;
-            actor_loss = (actor_loss + (regret * self.config.regret_weight)?)?;
+        let (actor_loss, mean, log_prob) = self.actor_loss(&obs, &alpha, &eps)?;
+        let demos = (&demo_actions, demo_regrets.as_ref());
+        let (actor_loss, regrets) = self.add_imitation_terms(actor_loss, &mean, demos)?;
+        if let Some(regrets) = regrets {
+            self.reprioritise(&rows, &regrets)?;
         }
         self.actor_optimizer.backward_step(&actor_loss)?;
 
@@ -663,25 +675,31 @@ mod tests {
     use rand::RngExt;
 
     /// A SAC agent at 8 inputs, 2 × 64, whose buffer holds 400 random transitions (a tenth of
-    /// them terminal), the critics moved off their targets so the two differ.
-    fn filled(hand_written_update: bool) -> Sac {
+    /// them terminal), the critics moved off their targets so the two differ; with
+    /// `imitation`, the shipped recipe's imitation weights and random demonstrations.
+    fn filled(hand_written_update: bool, imitation: bool) -> Sac {
+        let weight = |w: f64| if imitation { w } else { 0.0 };
         let config = SacConfig {
             hand_written_update,
+            demo_weight: weight(1.0),
+            regret_weight: weight(500.0),
             ..SacConfig::default()
         };
         let mut sac = Sac::new(config, EnvConfig::default()).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        let obs_len = sac.env_config.obs_len();
+        let (obs_len, regret_len) = (sac.env_config.obs_len(), regret_grid_len(&sac.config));
         let mut row =
             |n: usize| -> Vec<f64> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
         for i in 0..400 {
             let (obs, action, next_obs) = (row(obs_len), row(1), row(obs_len));
             let reward = row(1)[0] * 3.0;
+            let demo_action = row(1);
+            let demo_regrets: Vec<f64> = row(regret_len).iter().map(|r| r.abs() * 0.01).collect();
             sac.buffer.add(&Transition {
                 obs: &obs,
                 action: &action,
-                demo_action: &[0.0],
-                demo_regrets: &[],
+                demo_action: &demo_action,
+                demo_regrets: &demo_regrets,
                 reward,
                 next_obs: &next_obs,
                 terminated: i % 10 == 9,
@@ -697,6 +715,15 @@ mod tests {
         sac
     }
 
+    fn values(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1().unwrap()
+    }
+
+    /// `a` within `relative` of `b`, or of 1 when `b` is smaller.
+    fn close(a: f32, b: f32, relative: f32) -> bool {
+        (a - b).abs() <= relative * b.abs().max(1.0)
+    }
+
     /// Every tensor of net `k` (0 the actor, 1 and 2 the critics) in `hand`'s gradient `grad`
     /// against candle's gradient of the same tensor: equal to f32 rounding.
     fn assert_gradients_agree(
@@ -708,13 +735,7 @@ mod tests {
         let hand = sac.hand.as_ref().unwrap();
         let (_, slots) = hand.slots().into_iter().find(|(net, _)| *net == k).unwrap();
         for (name, range) in slots {
-            let candle: Vec<f32> = grads
-                .get(&sac.params.vars[&name])
-                .unwrap()
-                .flatten_all()
-                .unwrap()
-                .to_vec1()
-                .unwrap();
+            let candle = values(grads.get(&sac.params.vars[&name]).unwrap());
             let scale = candle.iter().fold(1e-3f32, |m, g| m.max(g.abs()));
             for (i, (a, b)) in grad[range].iter().zip(&candle).enumerate() {
                 assert!(
@@ -727,84 +748,78 @@ mod tests {
 
     #[test]
     fn hand_written_gradients_equal_candles_autograd() {
-        let mut sac = filled(true);
+        for imitation in [false, true] {
+            assert_both_halves_agree(&mut filled(true, imitation));
+        }
+    }
+
+    /// The critics' and the actor's losses and gradients of one batch, hand-written against
+    /// candle's autograd of `critic_losses`, `actor_loss` and `add_imitation_terms`.
+    fn assert_both_halves_agree(sac: &mut Sac) {
         let rows = sac.buffer.uniform_rows(256, &mut sac.rng);
         let batch = sac.buffer.gather(&rows).unwrap();
-        let values = sac.buffer.gather_values(&rows);
+        let batch_values = sac.buffer.gather_values(&rows);
         let eps_values = [0, 1].map(|_| nn::standard_normal_values(&mut sac.rng, 256));
         let eps = eps_values
             .each_ref()
             .map(|e| Tensor::from_slice(e, (256, 1), &Device::Cpu).unwrap());
         let alpha = sac.log_alpha.as_tensor().exp().unwrap().detach();
-        let alpha_value = alpha.flatten_all().unwrap().to_vec1::<f32>().unwrap()[0];
+        let alpha_value = values(&alpha)[0];
         let hand = sac.hand.as_ref().unwrap();
 
-        let transitions = (
-            &batch.obs,
-            &batch.actions,
-            &batch.rewards,
-            &batch.next_obs,
-            &batch.terminations,
-        );
+        let b = &batch;
+        let transitions = (&b.obs, &b.actions, &b.rewards, &b.next_obs, &b.terminations);
         let (qf1_loss, qf2_loss) = sac.critic_losses(transitions, &alpha, &eps[0]).unwrap();
         let grads = (&qf1_loss + &qf2_loss).unwrap().backward().unwrap();
-        let target = hand.target(&values, &eps_values[0], alpha_value);
-        let critics = hand.critic_gradients(&values, &target);
+        let target = hand.target(&batch_values, &eps_values[0], alpha_value);
+        let critics = hand.critic_gradients(&batch_values, &target);
         for (k, loss) in [(0, &qf1_loss), (1, &qf2_loss)] {
             let candle = loss.to_scalar::<f32>().unwrap();
-            assert!(
-                (critics.losses[k] - candle).abs() <= 1e-5 * candle.abs(),
-                "critic {k}"
-            );
-            assert_gradients_agree(&sac, k + 1, &critics.grads[k], &grads);
+            assert!(close(critics.losses[k], candle, 1e-5), "critic {k}");
+            assert_gradients_agree(sac, k + 1, &critics.grads[k], &grads);
         }
 
-        let (actor_loss, _, log_prob) = sac.actor_loss(&batch.obs, &alpha, &eps[1]).unwrap();
+        let (actor_loss, mean, log_prob) = sac.actor_loss(&b.obs, &alpha, &eps[1]).unwrap();
+        let demos = (&b.demo_actions, b.demo_regrets.as_ref());
+        let (actor_loss, _) = sac.add_imitation_terms(actor_loss, &mean, demos).unwrap();
         let grads = actor_loss.backward().unwrap();
-        let actor = hand.actor_gradient(&values.obs, &eps_values[1], alpha_value);
+        let actor = hand.actor_gradient(&batch_values, &eps_values[1], alpha_value);
         let candle = actor_loss.to_scalar::<f32>().unwrap();
-        assert!((actor.loss - candle).abs() <= 1e-5 * candle.abs().max(1.0));
-        for (a, b) in actor
-            .log_prob
-            .iter()
-            .zip(log_prob.flatten_all().unwrap().to_vec1::<f32>().unwrap())
-        {
-            assert!(
-                (a - b).abs() <= 1e-5 * b.abs().max(1.0),
-                "log prob {a} vs {b}"
-            );
+        assert!(
+            close(actor.loss, candle, 1e-5),
+            "actor {} vs {candle}",
+            actor.loss
+        );
+        for (a, b) in actor.log_prob.iter().zip(values(&log_prob)) {
+            assert!(close(*a, b, 1e-5), "log prob {a} vs {b}");
         }
-        assert_gradients_agree(&sac, 0, &actor.grad, &grads);
+        assert_gradients_agree(sac, 0, &actor.grad, &grads);
     }
 
     #[test]
     fn hand_written_steps_follow_the_autograd_steps() {
-        // Ten whole updates from the same state, rows and noise: the losses agree to rounding
-        // and the weights stay within a few Adam steps' rounding of each other.
-        let (mut hand, mut autograd) = (filled(true), filled(false));
+        // Ten whole updates from the same state, rows and noise (the imitation terms on): the
+        // losses agree to rounding and the weights stay within Adam's rounding of each other.
+        let (mut hand, mut autograd) = (filled(true, true), filled(false, true));
         for _ in 0..10 {
             let (a, b) = (
                 hand.gradient_step().unwrap(),
                 autograd.gradient_step().unwrap(),
             );
-            for (x, y) in [
+            let pairs = [
                 (a.qf1_loss, b.qf1_loss),
                 (a.qf2_loss, b.qf2_loss),
                 (a.actor_loss, b.actor_loss),
                 (a.alpha, b.alpha),
-            ] {
-                assert!((x - y).abs() <= 1e-4 * y.abs().max(1.0), "{a:?} vs {b:?}");
+            ];
+            for (x, y) in pairs {
+                assert!(close(x, y, 1e-4), "{a:?} vs {b:?}");
             }
         }
         let lr = hand.config.learning_rate as f32;
         for (name, var) in &autograd.params().vars {
-            let ours: Vec<f32> = hand.params().vars[name]
-                .as_tensor()
-                .flatten_all()
-                .unwrap()
-                .to_vec1()
-                .unwrap();
-            let theirs: Vec<f32> = var.as_tensor().flatten_all().unwrap().to_vec1().unwrap();
+            let ours = values(hand.params().vars[name].as_tensor());
+            let theirs = values(var.as_tensor());
             let far = ours
                 .iter()
                 .zip(&theirs)
@@ -823,48 +838,27 @@ mod tests {
             .collect();
         let candle = hand.deterministic_actions(&obs).unwrap();
         let flat = obs.iter().flatten().map(|&x| x as f32).collect();
-        for (a, b) in hand
-            .hand
-            .as_ref()
-            .unwrap()
-            .act(flat, None)
-            .iter()
-            .zip(candle.iter().flatten())
-        {
+        let ours = hand.hand.as_ref().unwrap().act(flat, None);
+        for (a, b) in ours.iter().zip(candle.iter().flatten()) {
             assert!((a - b).abs() <= 1e-6, "hand {a} vs candle {b}");
         }
     }
 
     #[test]
-    fn the_hand_written_update_refuses_the_imitation_terms_by_name() {
-        for (field, config) in [
-            (
-                "demo_weight",
-                SacConfig {
-                    demo_weight: 1.0,
-                    ..SacConfig::default()
-                },
-            ),
-            (
-                "regret_weight",
-                SacConfig {
-                    regret_weight: 1.0,
-                    ..SacConfig::default()
-                },
-            ),
-        ] {
-            let config = SacConfig {
-                hand_written_update: true,
-                ..config
-            };
-            let error = Sac::new(config, EnvConfig::default())
-                .err()
-                .unwrap()
-                .to_string();
-            assert!(
-                error.contains(field) && error.contains("hand-written"),
-                "{error}"
-            );
-        }
+    fn the_hand_written_update_refuses_regret_replay_by_name() {
+        let config = SacConfig {
+            hand_written_update: true,
+            regret_weight: 1.0,
+            regret_replay: 0.5,
+            ..SacConfig::default()
+        };
+        let error = Sac::new(config, EnvConfig::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            error.contains("regret_replay") && error.contains("hand-written"),
+            "{error}"
+        );
     }
 }

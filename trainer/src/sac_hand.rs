@@ -11,10 +11,10 @@
 //! candle's autograd. It is `SacConfig::hand_written_update`, off by default: the shipped
 //! policies were trained by the autograd update and retrain bit-identically with it.
 //!
-//! Not here: the imitation terms (`demo_weight`, `regret_weight`, `regret_replay`); `sac.rs`
-//! refuses them with this update by name.
+//! The imitation terms (`demo_weight`, `regret_weight`) are here too, so the shipped calendar
+//! recipe can run on it; `regret_replay` is not (`sac.rs` refuses it with this update by name).
 
-use crate::nn::{BatchValues, Params};
+use crate::nn::{self, BatchValues, Params};
 use crate::optim::{self, SliceAdam};
 use crate::sac::{LN_2PI, LOG_STD_MAX, LOG_STD_MIN, SacConfig, UpdateStats};
 use anyhow::{Context, Result, bail};
@@ -333,6 +333,23 @@ fn minimum_with_masks(q1: &[f32], q2: &[f32]) -> (Vec<f32>, Vec<f32>, Vec<f32>) 
     (share(q1, q2), share(q2, q1), min)
 }
 
+/// `nn::interpolate_regret` at one action: the hat functions' weighted sum of the regret table
+/// and its slope in the action.
+fn interpolate_regret(action: f32, table: &[f32]) -> (f32, f32) {
+    let spacing = 2.0 / (nn::REGRET_ACTIONS - 1) as f64;
+    let fall = (-1.0 / spacing) as f32;
+    let (mut value, mut slope) = (0.0, 0.0);
+    for (k, &regret) in table.iter().enumerate() {
+        let offset = action - nn::regret_action(k) as f32;
+        let hat = offset.abs() * fall + 1.0;
+        if hat > 0.0 {
+            value += hat * regret;
+            slope += fall * offset.signum() * regret;
+        }
+    }
+    (value, slope)
+}
+
 /// Where a network's policy-file tensors lie in its `Net::params`: `(name, range)`.
 pub(crate) type Slots = Vec<(String, Range<usize>)>;
 
@@ -383,6 +400,8 @@ pub struct HandUpdate {
     tau: f64,
     autotune: bool,
     target_entropy: f32,
+    demo_weight: f32,
+    regret_weight: f32,
 }
 
 impl HandUpdate {
@@ -398,6 +417,11 @@ impl HandUpdate {
         let actor = Net::new(&[obs_len, h[0], h[1], 2 * action_len]);
         let critic = Net::new(&[obs_len + action_len, h[0], h[1], 1]);
         let lr = config.learning_rate;
+        if config.regret_weight > 0.0 && action_len != 1 {
+            bail!(
+                "SAC setting regret_weight: the regret table is for one action, not {action_len}"
+            );
+        }
         let mut update = Self {
             obs_len,
             action_len,
@@ -412,6 +436,8 @@ impl HandUpdate {
             tau: config.tau,
             autotune: config.autotune,
             target_entropy: -(action_len as f32),
+            demo_weight: config.demo_weight as f32,
+            regret_weight: config.regret_weight as f32,
         };
         update.read_params(params)?;
         Ok(update)
@@ -571,7 +597,13 @@ impl HandUpdate {
 
     /// The actor's loss `E[α log π(a|s) − min_i Q_i(s, a)]`, `a` reparameterised with the
     /// noise `eps`, and its gradient (the critics held fixed).
-    pub(crate) fn actor_gradient(&self, obs: &[f32], eps: &[f32], alpha: f32) -> ActorGradient {
+    pub(crate) fn actor_gradient(
+        &self,
+        batch: &BatchValues,
+        eps: &[f32],
+        alpha: f32,
+    ) -> ActorGradient {
+        let obs = &batch.obs;
         let rows = eps.len() / self.action_len;
         let trace = self.actor.forward(obs.to_vec(), rows);
         let pi = squashed_sample(&trace.output, eps, self.action_len);
@@ -592,7 +624,8 @@ impl HandUpdate {
                 *d += g;
             }
         }
-        let d_head = sample_backward(&pi, eps, &d_action, alpha / rows as f32);
+        let mut d_head = sample_backward(&pi, eps, &d_action, alpha / rows as f32);
+        let loss = self.add_imitation_terms(loss, &trace.output, batch, &mut d_head);
         let mut grad = vec![0.0; self.actor.params.len()];
         self.actor.backward(&trace, d_head, Some(&mut grad), None);
         ActorGradient {
@@ -600,6 +633,49 @@ impl HandUpdate {
             grad,
             log_prob: pi.log_prob,
         }
+    }
+
+    /// `loss` with the imitation terms (`Sac::add_imitation_terms`) at the deterministic action
+    /// `tanh(mean)`, their gradient added into `d_head`'s mean columns.
+    fn add_imitation_terms(
+        &self,
+        loss: f32,
+        head: &[f32],
+        batch: &BatchValues,
+        d_head: &mut [f32],
+    ) -> f32 {
+        if self.demo_weight == 0.0 && self.regret_weight == 0.0 {
+            return loss;
+        }
+        let (action_len, rows) = (self.action_len, batch.rewards.len());
+        let (mut imitation, mut regret) = (0.0, 0.0);
+        for k in 0..rows * action_len {
+            let (r, j) = (k / action_len, k % action_len);
+            let at = r * 2 * action_len + j;
+            let action = head[at].tanh();
+            let mut d_action = 0.0;
+            if self.demo_weight > 0.0 {
+                let error = action - batch.demo_actions[k];
+                imitation += error * error;
+                d_action += self.demo_weight * 2.0 * error / (rows * action_len) as f32;
+            }
+            if self.regret_weight > 0.0 {
+                let table =
+                    &batch.demo_regrets[r * nn::REGRET_ACTIONS..(r + 1) * nn::REGRET_ACTIONS];
+                let (value, slope) = interpolate_regret(action, table);
+                regret += value;
+                d_action += self.regret_weight * slope / rows as f32;
+            }
+            d_head[at] += d_action * (1.0 - action * action);
+        }
+        let mut loss = loss;
+        if self.demo_weight > 0.0 {
+            loss += imitation / (rows * action_len) as f32 * self.demo_weight;
+        }
+        if self.regret_weight > 0.0 {
+            loss += regret / rows as f32 * self.regret_weight;
+        }
+        loss
     }
 
     /// One gradient step on critics, actor and temperature, then the Polyak update:
@@ -616,7 +692,7 @@ impl HandUpdate {
         for (k, grad) in critics.grads.iter().enumerate() {
             self.critic_adams[k].step(&mut self.critics[k].params, grad);
         }
-        let actor = self.actor_gradient(&batch.obs, eps_pi, alpha);
+        let actor = self.actor_gradient(batch, eps_pi, alpha);
         self.actor_adam.step(&mut self.actor.params, &actor.grad);
         let mut alpha_loss = 0.0;
         if self.autotune {
