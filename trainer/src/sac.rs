@@ -76,10 +76,8 @@ fn validate(config: &SacConfig) -> Result<()> {
             config.buffer_size
         );
     }
-    if config.hand_written_update {
-        if config.regret_replay > 0.0 {
-            bail!("SAC setting regret_replay: the hand-written update does not run it");
-        }
+    if config.hand_written_update && config.regret_replay > 0.0 {
+        bail!("SAC setting regret_replay: the hand-written update does not run it");
     }
     if config.hidden.len() != ACTOR_HIDDEN_LAYERS.len() || config.hidden.contains(&0) {
         bail!(
