@@ -3,6 +3,7 @@
 
 use crate::adam::{self, AdamSettings};
 use crate::sac::{self, SacConfig};
+use crate::sac_hand;
 use crate::{profiles, training};
 
 use anyhow::Result;
@@ -314,13 +315,16 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
         }
         let median = |runs: &mut Vec<f64>| percentile_ms(runs, 0.5) / 1e3;
         let (measured, hand) = (median(&mut autograd_runs), median(&mut hand_runs));
+        let hand_flop = sac_hand::flop_per_update(env_config.obs_len(), &hidden, 1, batch);
         println!(
-            "SAC ceiling, {} inputs, {hidden:?}, batch {batch}: {:.1} MFLOP per update, {:.0} updates/s at that rate; measured {measured:.0} env steps/s, {:.0} % of the ceiling; the hand-written update {hand:.0} env steps/s, {:.0} % (medians of three runs each, in turn)",
+            "SAC ceiling, {} inputs, {hidden:?}, batch {batch}: {:.1} MFLOP per update, {:.0} updates/s at that rate; measured {measured:.0} env steps/s, {:.0} % of the ceiling; the hand-written update ({:.1} MFLOP, ceiling {:.0}) {hand:.0} env steps/s, {:.0} % of its ceiling (medians of three runs each, in turn)",
             env_config.obs_len(),
             flop / 1e6,
             rate / flop,
             100.0 * measured * flop / rate,
-            100.0 * hand * flop / rate
+            hand_flop / 1e6,
+            rate / hand_flop,
+            100.0 * hand * hand_flop / rate
         );
         products_alone(env_config.obs_len(), &hidden, batch, measured, flop / rate)?;
     }

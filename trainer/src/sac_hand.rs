@@ -22,6 +22,15 @@ use bess_core::policy::{ACTOR_HIDDEN_LAYERS, ACTOR_LOG_STD_LAYER, ACTOR_MEAN_LAY
 use candle_core::{Device, Tensor};
 use std::ops::Range;
 
+/// Floating-point operations of one hand-written update's matrix products: `sac::flop_per_update`
+/// less the critics' input gradients at the observation's columns in the actor's loss, which
+/// autograd computes and nobody reads (`Net::backward`'s `first_input` is the action's columns
+/// only): 1.4 % of the products at 8 inputs and 2 × 64, 7 % at 70.
+pub fn flop_per_update(obs_len: usize, hidden: &[usize], action_len: usize, batch: usize) -> f64 {
+    let skipped = 2.0 * (2 * batch * hidden[0] * obs_len) as f64;
+    crate::sac::flop_per_update(obs_len, hidden, action_len, batch) - skipped
+}
+
 /// A read-only matrix: element `(r, c)` at `data[r * row_stride + c * col_stride]`.
 #[derive(Clone, Copy)]
 struct View<'a> {

@@ -489,6 +489,12 @@ fn flop_count_matches_the_hand_count() {
         bess_trainer::sac::flop_per_update(8, &[64, 64], 1, 256),
         expected
     );
+    // The hand-written update's actor loss takes each critic's input gradient at the action's
+    // column only: 2 · (2 · 256 · 64 · 1) where autograd does 2 · (2 · 256 · 64 · 9).
+    assert_eq!(
+        bess_trainer::sac_hand::flop_per_update(8, &[64, 64], 1, 256),
+        expected - 2.0 * 2.0 * 256.0 * 64.0 * 8.0
+    );
 }
 
 #[test]
