@@ -292,29 +292,7 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
         let flop = sac::flop_per_update(env_config.obs_len(), &sac.hidden, 1, batch);
         let rate = rates[&width];
         let hidden = sac.hidden.clone();
-        let hand = SacConfig {
-            hand_written_update: true,
-            ..sac.clone()
-        };
-        // The two updates in turn, three times, each figure the median: on these noisy
-        // machines one run of each, back to back, can swap their order.
-        let (mut autograd_runs, mut hand_runs) = (Vec::new(), Vec::new());
-        for _ in 0..3 {
-            autograd_runs.push(sac_steps_per_second_with(
-                args,
-                profile,
-                &env_config,
-                sac.clone(),
-            )?);
-            hand_runs.push(sac_steps_per_second_with(
-                args,
-                profile,
-                &env_config,
-                hand.clone(),
-            )?);
-        }
-        let median = |runs: &mut Vec<f64>| percentile_ms(runs, 0.5) / 1e3;
-        let (measured, hand) = (median(&mut autograd_runs), median(&mut hand_runs));
+        let (measured, hand) = autograd_and_hand(args, profile, &env_config, sac)?;
         let hand_flop = sac_hand::flop_per_update(env_config.obs_len(), &hidden, 1, batch);
         println!(
             "SAC ceiling, {} inputs, {hidden:?}, batch {batch}: {:.1} MFLOP per update, {:.0} updates/s at that rate; measured {measured:.0} env steps/s, {:.0} % of the ceiling; the hand-written update ({:.1} MFLOP, ceiling {:.0}) {hand:.0} env steps/s, {:.0} % of its ceiling (medians of three runs each, in turn)",
@@ -329,6 +307,38 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
         products_alone(env_config.obs_len(), &hidden, batch, measured, flop / rate)?;
     }
     Ok(())
+}
+
+/// Env steps/s of `sac` through candle's autograd and through the hand-written update: the
+/// two in turn, three times, each figure the median (on these noisy machines one run of each,
+/// back to back, can swap their order).
+fn autograd_and_hand(
+    args: &BenchArgs,
+    profile: &Day,
+    env_config: &EnvConfig,
+    sac: SacConfig,
+) -> Result<(f64, f64)> {
+    let hand = SacConfig {
+        hand_written_update: true,
+        ..sac.clone()
+    };
+    let (mut autograd_runs, mut hand_runs) = (Vec::new(), Vec::new());
+    for _ in 0..3 {
+        autograd_runs.push(sac_steps_per_second_with(
+            args,
+            profile,
+            env_config,
+            sac.clone(),
+        )?);
+        hand_runs.push(sac_steps_per_second_with(
+            args,
+            profile,
+            env_config,
+            hand.clone(),
+        )?);
+    }
+    let median = |runs: &mut Vec<f64>| percentile_ms(runs, 0.5) / 1e3;
+    Ok((median(&mut autograd_runs), median(&mut hand_runs)))
 }
 
 /// The update's matrix products alone (`sac::update_products`), each shape timed on its own
@@ -410,6 +420,19 @@ fn sac_imitation(args: &BenchArgs, profile: &Day) -> Result<()> {
             env_config.obs_len()
         );
     }
+    // The shipped recipe's update: 2 × 128, both imitation terms at its weights.
+    let shipped = SacConfig {
+        hidden: vec![128, 128],
+        demo_weight: 1.0,
+        regret_weight: 500.0,
+        ..SacConfig::default()
+    };
+    let (autograd, hand) = autograd_and_hand(args, profile, &env_config, shipped)?;
+    println!(
+        "SAC with the shipped recipe's update ({} inputs, 2 × 128, demo_weight 1, regret_weight 500): autograd {autograd:.0} env steps/s, hand-written {hand:.0} ({:.2} times; medians of three runs each, in turn)",
+        env_config.obs_len(),
+        hand / autograd
+    );
     Ok(())
 }
 
