@@ -489,13 +489,30 @@ fn algorithms(args: &BenchArgs, profile: &Day) -> Result<()> {
     let env_config = EnvConfig::default();
     let (obs, act) = (env_config.obs_len(), env_config.action_mode.action_len());
     let make_env = uniform_noise_env(&env_config, profile)?;
-    for algorithm in Algorithm::ALL {
+    // SAC twice: through candle's autograd, and on the hand-written update.
+    let runs = Algorithm::ALL.into_iter().flat_map(|a| {
+        let updates: &[bool] = if a == Algorithm::Sac {
+            &[false, true]
+        } else {
+            &[false]
+        };
+        updates
+            .iter()
+            .map(move |&hand_written_update| (a, hand_written_update))
+    });
+    for (algorithm, hand_written_update) in runs {
         let (config, flop, batch) = match AgentConfig::defaults(algorithm) {
             AgentConfig::Sac(c) => {
-                let flop = sac::flop_per_update(obs, &c.hidden, act, c.batch_size);
+                let count = if hand_written_update {
+                    sac_hand::flop_per_update
+                } else {
+                    sac::flop_per_update
+                };
+                let flop = count(obs, &c.hidden, act, c.batch_size);
                 let batch = c.batch_size;
                 let c = SacConfig {
                     total_timesteps: args.sac_steps,
+                    hand_written_update,
                     ..c
                 };
                 (AgentConfig::Sac(c), flop, batch)
@@ -541,8 +558,13 @@ fn algorithms(args: &BenchArgs, profile: &Day) -> Result<()> {
         )?;
         let measured = config.total_timesteps() as f64 / start.elapsed().as_secs_f64();
         let ceiling = rate / flop;
+        let update = if hand_written_update {
+            " (hand-written update)"
+        } else {
+            ""
+        };
         println!(
-            "{}: {measured:.0} env steps/s; {:.3} MFLOP per env step; matmul {:.1} GFLOP/s at ({batch}×64)·(64×64); ceiling {ceiling:.0} env steps/s; ceiling / measured {:.2}",
+            "{}{update}: {measured:.0} env steps/s; {:.3} MFLOP per env step; matmul {:.1} GFLOP/s at ({batch}×64)·(64×64); ceiling {ceiling:.0} env steps/s; ceiling / measured {:.2}",
             algorithm.label(),
             flop / 1e6,
             rate / 1e9,
