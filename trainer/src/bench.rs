@@ -295,7 +295,7 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
         let (measured, hand) = autograd_and_hand(args, profile, &env_config, sac)?;
         let hand_flop = sac_hand::flop_per_update(env_config.obs_len(), &hidden, 1, batch);
         println!(
-            "SAC ceiling, {} inputs, {hidden:?}, batch {batch}: {:.1} MFLOP per update, {:.0} updates/s at that rate; measured {measured:.0} env steps/s, {:.0} % of the ceiling; the hand-written update ({:.1} MFLOP, ceiling {:.0}) {hand:.0} env steps/s, {:.0} % of its ceiling (medians of three runs each, in turn)",
+            "SAC ceiling, {} inputs, {hidden:?}, batch {batch}: {:.1} MFLOP per update, {:.0} updates/s at that rate; measured {measured:.0} updates/s (one an env step after the warm-up), {:.0} % of the ceiling; the hand-written update ({:.1} MFLOP, ceiling {:.0}) {hand:.0} updates/s, {:.0} % of its ceiling (medians of three runs each, in turn)",
             env_config.obs_len(),
             flop / 1e6,
             rate / flop,
@@ -309,9 +309,11 @@ fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
     Ok(())
 }
 
-/// Env steps/s of `sac` through candle's autograd and through the hand-written update: the
-/// two in turn, three times, each figure the median (on these noisy machines one run of each,
-/// back to back, can swap their order).
+/// Gradient steps per second of `sac` through candle's autograd and through the hand-written
+/// update: the env steps after the warm-up (`learning_starts`, no update) over the whole run's
+/// time, so the warm-up's cheap steps do not flatter the figure (at 5,000 steps they would by
+/// 10 %). The two in turn, three times, each figure the median (on these noisy machines one run
+/// of each, back to back, can swap their order).
 fn autograd_and_hand(
     args: &BenchArgs,
     profile: &Day,
@@ -337,7 +339,9 @@ fn autograd_and_hand(
             hand.clone(),
         )?);
     }
-    let median = |runs: &mut Vec<f64>| percentile_ms(runs, 0.5) / 1e3;
+    let updating =
+        args.sac_steps.saturating_sub(sac.learning_starts) as f64 / args.sac_steps as f64;
+    let median = |runs: &mut Vec<f64>| percentile_ms(runs, 0.5) / 1e3 * updating;
     Ok((median(&mut autograd_runs), median(&mut hand_runs)))
 }
 
@@ -429,7 +433,7 @@ fn sac_imitation(args: &BenchArgs, profile: &Day) -> Result<()> {
     };
     let (autograd, hand) = autograd_and_hand(args, profile, &env_config, shipped)?;
     println!(
-        "SAC with the shipped recipe's update ({} inputs, 2 × 128, demo_weight 1, regret_weight 500): autograd {autograd:.0} env steps/s, hand-written {hand:.0} ({:.2} times; medians of three runs each, in turn)",
+        "SAC with the shipped recipe's update ({} inputs, 2 × 128, demo_weight 1, regret_weight 500): autograd {autograd:.0} updates/s, hand-written {hand:.0} ({:.2} times; medians of three runs each, in turn)",
         env_config.obs_len(),
         hand / autograd
     );
