@@ -7,6 +7,7 @@ pub mod agent;
 pub mod battery_value;
 pub mod bench;
 pub mod day_replay;
+pub mod dense;
 pub mod evaluation;
 pub mod kernels;
 pub mod nn;

@@ -731,11 +731,10 @@ mod tests {
         grads: &candle_core::backprop::GradStore,
     ) {
         let hand = sac.hand.as_ref().unwrap();
-        let (_, slots) = hand.slots().into_iter().find(|(net, _)| *net == k).unwrap();
-        for (name, range) in slots {
-            let candle = values(grads.get(&sac.params.vars[&name]).unwrap());
+        for (name, range) in &hand.slots()[k] {
+            let candle = values(grads.get(&sac.params.vars[name]).unwrap());
             let scale = candle.iter().fold(1e-3f32, |m, g| m.max(g.abs()));
-            for (i, (a, b)) in grad[range].iter().zip(&candle).enumerate() {
+            for (i, (a, b)) in grad[range.clone()].iter().zip(&candle).enumerate() {
                 assert!(
                     (a - b).abs() <= 2e-5 * scale,
                     "{name}[{i}]: hand {a}, candle {b} (largest {scale})"

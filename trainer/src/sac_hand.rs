@@ -1,5 +1,5 @@
 //! SAC's update written out by hand: forward, backward, Adam and the Polyak average on plain
-//! f32 buffers, with gemm (the library candle's own `matmul` calls) for the products.
+//! f32 buffers (`dense.rs`'s networks).
 //!
 //! Why: at 2 × 64 and batch 256 candle's per-op cost and autograd's zeroed gradient tensors
 //! are a quarter of a step or more (BENCHMARKS.md), and issue 14's speed goal needs most of it
@@ -14,13 +14,13 @@
 //! The imitation terms (`demo_weight`, `regret_weight`) are here too, so the shipped calendar
 //! recipe can run on it; `regret_replay` is not (`sac.rs` refuses it with this update by name).
 
+use crate::dense::{Net, Slots, concat};
 use crate::nn::{self, BatchValues, Params};
 use crate::optim::{self, SliceAdam};
 use crate::sac::{LN_2PI, LOG_STD_MAX, LOG_STD_MIN, SacConfig, UpdateStats};
 use anyhow::{Context, Result, bail};
 use bess_core::policy::{ACTOR_HIDDEN_LAYERS, ACTOR_LOG_STD_LAYER, ACTOR_MEAN_LAYER};
 use candle_core::{Device, Tensor};
-use std::ops::Range;
 
 /// Floating-point operations of one hand-written update's matrix products: `sac::flop_per_update`
 /// less the critics' input gradients at the observation's columns in the actor's loss, which
@@ -29,242 +29,6 @@ use std::ops::Range;
 pub fn flop_per_update(obs_len: usize, hidden: &[usize], action_len: usize, batch: usize) -> f64 {
     let skipped = 2.0 * (2 * batch * hidden[0] * obs_len) as f64;
     crate::sac::flop_per_update(obs_len, hidden, action_len, batch) - skipped
-}
-
-/// A read-only matrix: element `(r, c)` at `data[r * row_stride + c * col_stride]`.
-#[derive(Clone, Copy)]
-struct View<'a> {
-    data: &'a [f32],
-    rows: usize,
-    cols: usize,
-    row_stride: usize,
-    col_stride: usize,
-}
-
-impl<'a> View<'a> {
-    /// `data` as a row-major `rows × cols` matrix.
-    fn row_major(data: &'a [f32], rows: usize, cols: usize) -> Self {
-        Self {
-            data,
-            rows,
-            cols,
-            row_stride: cols,
-            col_stride: 1,
-        }
-    }
-
-    fn t(self) -> Self {
-        Self {
-            rows: self.cols,
-            cols: self.rows,
-            row_stride: self.col_stride,
-            col_stride: self.row_stride,
-            ..self
-        }
-    }
-
-    /// Every element lies inside `data` (what makes the raw product below safe).
-    fn fits(&self) -> bool {
-        self.rows == 0
-            || self.cols == 0
-            || (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride
-                < self.data.len()
-    }
-}
-
-/// `out = a · b`, or `out += a · b` when `accumulate`; `out` row-major `a.rows × b.cols`.
-///
-/// Two libraries, each where it is faster at our shapes (one thread, BENCHMARKS.md): a weight
-/// gradient `gᵀ · x` (the left operand a transposed view, the batch its inner dimension) runs
-/// at 97 GFLOP/s in matrixmultiply and 68–71 in gemm at 64 wide; every other product runs
-/// faster in gemm (the one-column products 10 times faster).
-fn matmul(out: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool) {
-    assert!(a.cols == b.rows && a.fits() && b.fits(), "matmul: shapes");
-    assert!(out.len() >= a.rows * b.cols, "matmul: output");
-    if a.rows == 0 || b.cols == 0 {
-        return;
-    }
-    let beta = if accumulate { 1.0 } else { 0.0 };
-    if a.row_stride == 1 && a.rows > 1 && b.cols > 1 {
-        // SAFETY: as below; with beta 0 matrixmultiply writes `out` without reading it.
-        unsafe {
-            matrixmultiply::sgemm(
-                a.rows,
-                a.cols,
-                b.cols,
-                1.0,
-                a.data.as_ptr(),
-                a.row_stride as isize,
-                a.col_stride as isize,
-                b.data.as_ptr(),
-                b.row_stride as isize,
-                b.col_stride as isize,
-                beta,
-                out.as_mut_ptr(),
-                b.cols as isize,
-                1,
-            );
-        }
-        return;
-    }
-    // SAFETY: every index gemm reads or writes lies inside the slices (checked above); the
-    // output does not alias the inputs (it is borrowed mutably).
-    unsafe {
-        gemm::gemm(
-            a.rows,
-            b.cols,
-            a.cols,
-            out.as_mut_ptr(),
-            1,
-            b.cols as isize,
-            accumulate,
-            a.data.as_ptr(),
-            a.col_stride as isize,
-            a.row_stride as isize,
-            b.data.as_ptr(),
-            b.col_stride as isize,
-            b.row_stride as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
-
-/// An MLP's parameters in one buffer, layer by layer its weight (`outputs × inputs`, the
-/// policy file's layout) then its bias; ReLU after every layer but the last.
-#[derive(Clone)]
-struct Net {
-    /// `(inputs, outputs)` of each layer.
-    layers: Vec<(usize, usize)>,
-    params: Vec<f32>,
-}
-
-/// Each layer's input and the output, as the backward pass reads them.
-struct Trace {
-    rows: usize,
-    inputs: Vec<Vec<f32>>,
-    output: Vec<f32>,
-}
-
-impl Net {
-    fn new(widths: &[usize]) -> Self {
-        let layers: Vec<(usize, usize)> = widths.windows(2).map(|w| (w[0], w[1])).collect();
-        let len = layers.iter().map(|(i, o)| (i + 1) * o).sum();
-        Self {
-            layers,
-            params: vec![0.0; len],
-        }
-    }
-
-    /// Where layer `i`'s weight and bias lie in `params`.
-    fn ranges(&self, i: usize) -> (Range<usize>, Range<usize>) {
-        let start: usize = self.layers[..i].iter().map(|(n, o)| (n + 1) * o).sum();
-        let (inputs, outputs) = self.layers[i];
-        let bias = start + inputs * outputs;
-        (start..bias, bias..bias + outputs)
-    }
-
-    fn forward(&self, x: Vec<f32>, rows: usize) -> Trace {
-        let last = self.layers.len() - 1;
-        let mut inputs = Vec::with_capacity(self.layers.len());
-        let mut x = x;
-        for (i, &(n_in, n_out)) in self.layers.iter().enumerate() {
-            let (w, b) = self.ranges(i);
-            // The bias in every row, then the product added to it: one pass fewer than adding
-            // the bias after the product.
-            let mut y = Vec::with_capacity(rows * n_out);
-            for _ in 0..rows {
-                y.extend_from_slice(&self.params[b.clone()]);
-            }
-            let weight = View::row_major(&self.params[w], n_out, n_in).t();
-            matmul(&mut y, View::row_major(&x, rows, n_in), weight, true);
-            if i < last {
-                // As `kernels::dense_relu`: a NaN passes through, so a diverged critic shows.
-                // (A select, not a branch: the signs are a coin toss to the branch predictor.)
-                for v in &mut y {
-                    *v = if *v < 0.0 { 0.0 } else { *v };
-                }
-            }
-            inputs.push(std::mem::replace(&mut x, y));
-        }
-        Trace {
-            rows,
-            inputs,
-            output: x,
-        }
-    }
-
-    /// Backward from `d_output`, the loss's gradient at `trace`'s output: the parameters'
-    /// gradient into `grads` (laid out as `params`) when given, and the gradient of the
-    /// first layer's input columns `first_input` (for the actor's loss through a critic).
-    fn backward(
-        &self,
-        trace: &Trace,
-        d_output: Vec<f32>,
-        mut grads: Option<&mut [f32]>,
-        first_input: Option<Range<usize>>,
-    ) -> Option<Vec<f32>> {
-        let rows = trace.rows;
-        let mut dy = d_output;
-        for i in (0..self.layers.len()).rev() {
-            let (n_in, n_out) = self.layers[i];
-            let (w, b) = self.ranges(i);
-            let x = &trace.inputs[i];
-            if let Some(grads) = grads.as_deref_mut() {
-                let d = View::row_major(&dy, rows, n_out).t();
-                matmul(
-                    &mut grads[w.clone()],
-                    d,
-                    View::row_major(x, rows, n_in),
-                    false,
-                );
-                let db = &mut grads[b];
-                db.fill(0.0);
-                for row in dy.chunks_exact(n_out) {
-                    for (g, d) in db.iter_mut().zip(row) {
-                        *g += d;
-                    }
-                }
-            }
-            let weight = &self.params[w];
-            let columns = if i > 0 { 0..n_in } else { first_input.clone()? };
-            let mut dx = vec![0.0; rows * columns.len()];
-            let weight = View {
-                data: &weight[columns.start..],
-                rows: n_out,
-                cols: columns.len(),
-                row_stride: n_in,
-                col_stride: 1,
-            };
-            matmul(&mut dx, View::row_major(&dy, rows, n_out), weight, false);
-            if i == 0 {
-                return Some(dx);
-            }
-            // Through the ReLU: its output (this layer's input) is positive where it passed.
-            for (d, &x) in dx.iter_mut().zip(x) {
-                *d = if x > 0.0 { *d } else { 0.0 };
-            }
-            dy = dx;
-        }
-        None
-    }
-}
-
-/// `[obs | action]` row by row: a critic's input.
-fn concat(obs: &[f32], obs_len: usize, action: &[f32], action_len: usize) -> Vec<f32> {
-    let mut x = Vec::with_capacity(obs.len() + action.len());
-    for (o, a) in obs
-        .chunks_exact(obs_len)
-        .zip(action.chunks_exact(action_len))
-    {
-        x.extend_from_slice(o);
-        x.extend_from_slice(a);
-    }
-    x
 }
 
 /// The tanh-squashed Gaussian's reparameterised sample (`sac::Actor::squashed_sample`) from
@@ -359,29 +123,10 @@ fn interpolate_regret(action: f32, table: &[f32]) -> (f32, f32) {
     (value, slope)
 }
 
-/// Where a network's policy-file tensors lie in its `Net::params`: `(name, range)`.
-pub(crate) type Slots = Vec<(String, Range<usize>)>;
-
-/// A critic's slots: `<prefix>.fc1..fc3`.
-fn critic_slots(net: &Net, prefix: &str) -> Slots {
-    let mut slots = Vec::new();
-    for (i, layer) in ["fc1", "fc2", "fc3"].iter().enumerate() {
-        let (w, b) = net.ranges(i);
-        slots.push((format!("{prefix}.{layer}.weight"), w));
-        slots.push((format!("{prefix}.{layer}.bias"), b));
-    }
-    slots
-}
-
 /// The actor's slots: its hidden layers, then one head whose outputs are the mean's, then the
 /// log std's (so its weight's rows and its bias are split in two).
 fn actor_slots(net: &Net, action_len: usize) -> Slots {
-    let mut slots = Vec::new();
-    for (i, layer) in ACTOR_HIDDEN_LAYERS.iter().enumerate() {
-        let (w, b) = net.ranges(i);
-        slots.push((format!("{layer}.weight"), w));
-        slots.push((format!("{layer}.bias"), b));
-    }
+    let mut slots = net.slots(&ACTOR_HIDDEN_LAYERS.map(String::from));
     let (w, b) = net.ranges(ACTOR_HIDDEN_LAYERS.len());
     let half = w.len() / 2;
     for (k, layer) in [ACTOR_MEAN_LAYER, ACTOR_LOG_STD_LAYER].iter().enumerate() {
@@ -452,51 +197,35 @@ impl HandUpdate {
         Ok(update)
     }
 
-    /// Every network's slots, with the net they belong to (0 the actor, then critics, targets).
-    pub(crate) fn slots(&self) -> Vec<(usize, Slots)> {
-        vec![
-            (0, actor_slots(&self.actor, self.action_len)),
-            (1, critic_slots(&self.critics[0], "qf1")),
-            (2, critic_slots(&self.critics[1], "qf2")),
-            (3, critic_slots(&self.targets[0], "qf1_target")),
-            (4, critic_slots(&self.targets[1], "qf2_target")),
+    /// Every network's slots, in `nets`' order: the actor, the critics, their targets.
+    pub(crate) fn slots(&self) -> [Slots; 5] {
+        let critic = |net: &Net, prefix: &str| {
+            net.slots(&["fc1", "fc2", "fc3"].map(|layer| format!("{prefix}.{layer}")))
+        };
+        [
+            actor_slots(&self.actor, self.action_len),
+            critic(&self.critics[0], "qf1"),
+            critic(&self.critics[1], "qf2"),
+            critic(&self.targets[0], "qf1_target"),
+            critic(&self.targets[1], "qf2_target"),
         ]
     }
 
-    fn net_mut(&mut self, k: usize) -> &mut Net {
-        match k {
-            0 => &mut self.actor,
-            1 | 2 => &mut self.critics[k - 1],
-            _ => &mut self.targets[k - 3],
-        }
+    fn nets(&self) -> [&Net; 5] {
+        let ([c1, c2], [t1, t2]) = (&self.critics, &self.targets);
+        [&self.actor, c1, c2, t1, t2]
     }
 
-    fn net(&self, k: usize) -> &Net {
-        match k {
-            0 => &self.actor,
-            1 | 2 => &self.critics[k - 1],
-            _ => &self.targets[k - 3],
-        }
+    fn nets_mut(&mut self) -> [&mut Net; 5] {
+        let ([c1, c2], [t1, t2]) = (&mut self.critics, &mut self.targets);
+        [&mut self.actor, c1, c2, t1, t2]
     }
 
     /// Copy the weights and the temperature from `params` (after a checkpoint is loaded).
     pub fn read_params(&mut self, params: &Params) -> Result<()> {
-        for (k, slots) in self.slots() {
-            for (name, range) in slots {
-                let var = params
-                    .vars
-                    .get(&name)
-                    .with_context(|| format!("no tensor {name}"))?;
-                let values = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
-                if values.len() != range.len() {
-                    bail!(
-                        "tensor {name}: {} values, the update expects {}",
-                        values.len(),
-                        range.len()
-                    );
-                }
-                self.net_mut(k).params[range].copy_from_slice(&values);
-            }
+        let slots = self.slots();
+        for (net, slots) in self.nets_mut().into_iter().zip(&slots) {
+            net.read(slots, params)?;
         }
         let log_alpha = params
             .vars
@@ -509,12 +238,8 @@ impl HandUpdate {
     /// Write the weights and the temperature into `params`' tensors (to save, check or act
     /// through candle).
     pub fn write_params(&self, params: &Params) -> Result<()> {
-        for (k, slots) in self.slots() {
-            for (name, range) in slots {
-                let var = &params.vars[&name];
-                let values = &self.net(k).params[range];
-                var.set(&Tensor::from_slice(values, var.shape(), &Device::Cpu)?)?;
-            }
+        for (net, slots) in self.nets().into_iter().zip(&self.slots()) {
+            net.write(slots, params)?;
         }
         let log_alpha = &params.vars["log_alpha"];
         log_alpha.set(&Tensor::from_slice(

@@ -1,0 +1,301 @@
+//! Multilayer perceptrons on plain f32 buffers, forward and backward written out, with the
+//! products through gemm and matrixmultiply: what the hand-written updates of SAC
+//! (`sac_hand.rs`) and of TD3 and DDPG (`td3_hand.rs`) are built from.
+//!
+//! Why not candle: at 2 × 64 and batch 256 candle's per-op cost and autograd's zeroed gradient
+//! tensors are a quarter of an off-policy step or more (BENCHMARKS.md). Each network is one
+//! buffer laid out as the policy file's tensors, so reading and writing candle's `Params` is a
+//! copy per tensor (`Slots`).
+
+use crate::nn::Params;
+use anyhow::{Context, Result, bail};
+use candle_core::{Device, Tensor};
+use std::ops::Range;
+
+/// A read-only matrix: element `(r, c)` at `data[r * row_stride + c * col_stride]`.
+#[derive(Clone, Copy)]
+pub(crate) struct View<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    row_stride: usize,
+    col_stride: usize,
+}
+
+impl<'a> View<'a> {
+    /// `data` as a row-major `rows × cols` matrix.
+    pub(crate) fn row_major(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        Self {
+            data,
+            rows,
+            cols,
+            row_stride: cols,
+            col_stride: 1,
+        }
+    }
+
+    pub(crate) fn t(self) -> Self {
+        Self {
+            rows: self.cols,
+            cols: self.rows,
+            row_stride: self.col_stride,
+            col_stride: self.row_stride,
+            ..self
+        }
+    }
+
+    /// Every element lies inside `data` (what makes the raw product below safe).
+    fn fits(&self) -> bool {
+        self.rows == 0
+            || self.cols == 0
+            || (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride
+                < self.data.len()
+    }
+}
+
+/// `out = a · b`, or `out += a · b` when `accumulate`; `out` row-major `a.rows × b.cols`.
+///
+/// Two libraries, each where it is faster at our shapes (one thread, BENCHMARKS.md): a weight
+/// gradient `gᵀ · x` (the left operand a transposed view, the batch its inner dimension) runs
+/// at 97 GFLOP/s in matrixmultiply and 68–71 in gemm at 64 wide; every other product runs
+/// faster in gemm (the one-column products 10 times faster).
+pub(crate) fn matmul(out: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool) {
+    assert!(a.cols == b.rows && a.fits() && b.fits(), "matmul: shapes");
+    assert!(out.len() >= a.rows * b.cols, "matmul: output");
+    if a.rows == 0 || b.cols == 0 {
+        return;
+    }
+    let beta = if accumulate { 1.0 } else { 0.0 };
+    if a.row_stride == 1 && a.rows > 1 && b.cols > 1 {
+        // SAFETY: as below; with beta 0 matrixmultiply writes `out` without reading it.
+        unsafe {
+            matrixmultiply::sgemm(
+                a.rows,
+                a.cols,
+                b.cols,
+                1.0,
+                a.data.as_ptr(),
+                a.row_stride as isize,
+                a.col_stride as isize,
+                b.data.as_ptr(),
+                b.row_stride as isize,
+                b.col_stride as isize,
+                beta,
+                out.as_mut_ptr(),
+                b.cols as isize,
+                1,
+            );
+        }
+        return;
+    }
+    // SAFETY: every index gemm reads or writes lies inside the slices (checked above); the
+    // output does not alias the inputs (it is borrowed mutably).
+    unsafe {
+        gemm::gemm(
+            a.rows,
+            b.cols,
+            a.cols,
+            out.as_mut_ptr(),
+            1,
+            b.cols as isize,
+            accumulate,
+            a.data.as_ptr(),
+            a.col_stride as isize,
+            a.row_stride as isize,
+            b.data.as_ptr(),
+            b.col_stride as isize,
+            b.row_stride as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
+/// An MLP's parameters in one buffer, layer by layer its weight (`outputs × inputs`, the
+/// policy file's layout) then its bias; ReLU after every layer but the last.
+#[derive(Clone)]
+pub(crate) struct Net {
+    /// `(inputs, outputs)` of each layer.
+    pub(crate) layers: Vec<(usize, usize)>,
+    pub(crate) params: Vec<f32>,
+}
+
+/// Each layer's input and the output, as the backward pass reads them.
+pub(crate) struct Trace {
+    pub(crate) rows: usize,
+    pub(crate) inputs: Vec<Vec<f32>>,
+    pub(crate) output: Vec<f32>,
+}
+
+impl Net {
+    pub(crate) fn new(widths: &[usize]) -> Self {
+        let layers: Vec<(usize, usize)> = widths.windows(2).map(|w| (w[0], w[1])).collect();
+        let len = layers.iter().map(|(i, o)| (i + 1) * o).sum();
+        Self {
+            layers,
+            params: vec![0.0; len],
+        }
+    }
+
+    /// Where layer `i`'s weight and bias lie in `params`.
+    pub(crate) fn ranges(&self, i: usize) -> (Range<usize>, Range<usize>) {
+        let start: usize = self.layers[..i].iter().map(|(n, o)| (n + 1) * o).sum();
+        let (inputs, outputs) = self.layers[i];
+        let bias = start + inputs * outputs;
+        (start..bias, bias..bias + outputs)
+    }
+
+    pub(crate) fn forward(&self, x: Vec<f32>, rows: usize) -> Trace {
+        let last = self.layers.len() - 1;
+        let mut inputs = Vec::with_capacity(self.layers.len());
+        let mut x = x;
+        for (i, &(n_in, n_out)) in self.layers.iter().enumerate() {
+            let (w, b) = self.ranges(i);
+            // The bias in every row, then the product added to it: one pass fewer than adding
+            // the bias after the product.
+            let mut y = Vec::with_capacity(rows * n_out);
+            for _ in 0..rows {
+                y.extend_from_slice(&self.params[b.clone()]);
+            }
+            let weight = View::row_major(&self.params[w], n_out, n_in).t();
+            matmul(&mut y, View::row_major(&x, rows, n_in), weight, true);
+            if i < last {
+                // As `kernels::dense_relu`: a NaN passes through, so a diverged critic shows.
+                // (A select, not a branch: the signs are a coin toss to the branch predictor.)
+                for v in &mut y {
+                    *v = if *v < 0.0 { 0.0 } else { *v };
+                }
+            }
+            inputs.push(std::mem::replace(&mut x, y));
+        }
+        Trace {
+            rows,
+            inputs,
+            output: x,
+        }
+    }
+
+    /// Backward from `d_output`, the loss's gradient at `trace`'s output: the parameters'
+    /// gradient into `grads` (laid out as `params`) when given, and the gradient of the
+    /// first layer's input columns `first_input` (for the actor's loss through a critic).
+    pub(crate) fn backward(
+        &self,
+        trace: &Trace,
+        d_output: Vec<f32>,
+        mut grads: Option<&mut [f32]>,
+        first_input: Option<Range<usize>>,
+    ) -> Option<Vec<f32>> {
+        let rows = trace.rows;
+        let mut dy = d_output;
+        for i in (0..self.layers.len()).rev() {
+            let (n_in, n_out) = self.layers[i];
+            let (w, b) = self.ranges(i);
+            let x = &trace.inputs[i];
+            if let Some(grads) = grads.as_deref_mut() {
+                let d = View::row_major(&dy, rows, n_out).t();
+                matmul(
+                    &mut grads[w.clone()],
+                    d,
+                    View::row_major(x, rows, n_in),
+                    false,
+                );
+                let db = &mut grads[b];
+                db.fill(0.0);
+                for row in dy.chunks_exact(n_out) {
+                    for (g, d) in db.iter_mut().zip(row) {
+                        *g += d;
+                    }
+                }
+            }
+            let weight = &self.params[w];
+            let columns = if i > 0 { 0..n_in } else { first_input.clone()? };
+            let mut dx = vec![0.0; rows * columns.len()];
+            let weight = View {
+                data: &weight[columns.start..],
+                rows: n_out,
+                cols: columns.len(),
+                row_stride: n_in,
+                col_stride: 1,
+            };
+            matmul(&mut dx, View::row_major(&dy, rows, n_out), weight, false);
+            if i == 0 {
+                return Some(dx);
+            }
+            // Through the ReLU: its output (this layer's input) is positive where it passed.
+            for (d, &x) in dx.iter_mut().zip(x) {
+                *d = if x > 0.0 { *d } else { 0.0 };
+            }
+            dy = dx;
+        }
+        None
+    }
+}
+
+/// `[obs | action]` row by row: a critic's input.
+pub(crate) fn concat(obs: &[f32], obs_len: usize, action: &[f32], action_len: usize) -> Vec<f32> {
+    let mut x = Vec::with_capacity(obs.len() + action.len());
+    for (o, a) in obs
+        .chunks_exact(obs_len)
+        .zip(action.chunks_exact(action_len))
+    {
+        x.extend_from_slice(o);
+        x.extend_from_slice(a);
+    }
+    x
+}
+
+/// Where a network's policy-file tensors lie in its `Net::params`: `(name, range)`.
+pub(crate) type Slots = Vec<(String, Range<usize>)>;
+
+impl Net {
+    /// The slots of a net whose layers are the policy file's `names`, in order: each layer's
+    /// `<name>.weight`, then its `<name>.bias`.
+    pub(crate) fn slots(&self, names: &[String]) -> Slots {
+        let mut slots = Vec::new();
+        for (i, name) in names.iter().enumerate() {
+            let (w, b) = self.ranges(i);
+            slots.push((format!("{name}.weight"), w));
+            slots.push((format!("{name}.bias"), b));
+        }
+        slots
+    }
+
+    /// Copy the tensors `slots` names from `params` into this net's buffer (after a checkpoint
+    /// is loaded, or to start from candle's initial weights).
+    pub(crate) fn read(&mut self, slots: &Slots, params: &Params) -> Result<()> {
+        for (name, range) in slots {
+            let var = params
+                .vars
+                .get(name)
+                .with_context(|| format!("no tensor {name}"))?;
+            let values = var.as_tensor().flatten_all()?.to_vec1::<f32>()?;
+            if values.len() != range.len() {
+                bail!(
+                    "tensor {name}: {} values, the update expects {}",
+                    values.len(),
+                    range.len()
+                );
+            }
+            self.params[range.clone()].copy_from_slice(&values);
+        }
+        Ok(())
+    }
+
+    /// Write this net's buffer into the tensors `slots` names in `params` (to save, check or
+    /// act through candle).
+    pub(crate) fn write(&self, slots: &Slots, params: &Params) -> Result<()> {
+        for (name, range) in slots {
+            let var = params
+                .vars
+                .get(name)
+                .with_context(|| format!("no tensor {name}"))?;
+            let values = &self.params[range.clone()];
+            var.set(&Tensor::from_slice(values, var.shape(), &Device::Cpu)?)?;
+        }
+        Ok(())
+    }
+}
