@@ -493,9 +493,9 @@ fn algorithms(args: &BenchArgs, profile: &Day) -> Result<()> {
     let env_config = EnvConfig::default();
     let (obs, act) = (env_config.obs_len(), env_config.action_mode.action_len());
     let make_env = uniform_noise_env(&env_config, profile)?;
-    // SAC twice: through candle's autograd, and on the hand-written update.
+    // The off-policy three twice: through candle's autograd, and on the hand-written update.
     let runs = Algorithm::ALL.into_iter().flat_map(|a| {
-        let updates: &[bool] = if a == Algorithm::Sac {
+        let updates: &[bool] = if a.is_off_policy() {
             &[false, true]
         } else {
             &[false]
@@ -522,10 +522,16 @@ fn algorithms(args: &BenchArgs, profile: &Day) -> Result<()> {
                 (AgentConfig::Sac(c), flop, batch)
             }
             AgentConfig::Td3(c) => {
-                let flop = crate::td3::flop_per_env_step(&c, obs, act);
+                let count = if hand_written_update {
+                    crate::td3_hand::flop_per_env_step
+                } else {
+                    crate::td3::flop_per_env_step
+                };
+                let flop = count(&c, obs, act);
                 let batch = c.batch_size;
                 let c = crate::td3::Td3Config {
                     total_timesteps: args.sac_steps,
+                    hand_written_update,
                     ..c
                 };
                 (AgentConfig::Td3(c), flop, batch)

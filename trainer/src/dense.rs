@@ -299,3 +299,86 @@ impl Net {
         Ok(())
     }
 }
+
+/// A one-output network's mean squared error against `target` at the inputs `x` (a row per
+/// target) and its gradient in the parameters: a critic's TD loss.
+pub(crate) fn squared_error_gradient(net: &Net, x: Vec<f32>, target: &[f32]) -> (f32, Vec<f32>) {
+    let rows = target.len();
+    let trace = net.forward(x, rows);
+    let error: Vec<f32> = trace
+        .output
+        .iter()
+        .zip(target)
+        .map(|(q, y)| q - y)
+        .collect();
+    let loss = error.iter().map(|e| e * e).sum::<f32>() / rows as f32;
+    let d_q = error.iter().map(|e| 2.0 * e / rows as f32).collect();
+    let mut grad = vec![0.0; net.params.len()];
+    net.backward(&trace, d_q, Some(&mut grad), None);
+    (loss, grad)
+}
+
+/// What the hand-written updates' tests share: random transitions, and gradients compared
+/// tensor by tensor with candle's autograd.
+#[cfg(test)]
+pub(crate) mod testing {
+    use super::Slots;
+    use crate::nn::{Params, ReplayBuffer, Transition};
+    use candle_core::Tensor;
+    use candle_core::backprop::GradStore;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    pub(crate) fn values(t: &Tensor) -> Vec<f32> {
+        t.flatten_all().unwrap().to_vec1().unwrap()
+    }
+
+    /// `a` within `relative` of `b`, or of 1 when `b` is smaller.
+    pub(crate) fn close(a: f32, b: f32, relative: f32) -> bool {
+        (a - b).abs() <= relative * b.abs().max(1.0)
+    }
+
+    /// 400 random transitions into `buffer` (a tenth of them terminal), with random
+    /// demonstrations and `regret_len` regrets each.
+    pub(crate) fn fill(buffer: &mut ReplayBuffer, obs_len: usize, regret_len: usize) {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut row =
+            |n: usize| -> Vec<f64> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        for i in 0..400 {
+            let (obs, action, next_obs) = (row(obs_len), row(1), row(obs_len));
+            let reward = row(1)[0] * 3.0;
+            let demo_action = row(1);
+            let demo_regrets: Vec<f64> = row(regret_len).iter().map(|r| r.abs() * 0.01).collect();
+            buffer.add(&Transition {
+                obs: &obs,
+                action: &action,
+                demo_action: &demo_action,
+                demo_regrets: &demo_regrets,
+                reward,
+                next_obs: &next_obs,
+                terminated: i % 10 == 9,
+            });
+        }
+    }
+
+    /// Every tensor `slots` names, in the hand-written gradient `grad`, against candle's
+    /// gradient of the same tensor in `params`: equal to f32 rounding (2·10⁻⁵ of the tensor's
+    /// largest gradient).
+    pub(crate) fn assert_gradients_agree(
+        slots: &Slots,
+        grad: &[f32],
+        params: &Params,
+        grads: &GradStore,
+    ) {
+        for (name, range) in slots {
+            let candle = values(grads.get(&params.vars[name]).unwrap());
+            let scale = candle.iter().fold(1e-3f32, |m, g| m.max(g.abs()));
+            for (i, (a, b)) in grad[range.clone()].iter().zip(&candle).enumerate() {
+                assert!(
+                    (a - b).abs() <= 2e-5 * scale,
+                    "{name}[{i}]: hand {a}, candle {b} (largest {scale})"
+                );
+            }
+        }
+    }
+}

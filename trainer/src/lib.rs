@@ -20,4 +20,5 @@ pub mod sac;
 pub mod sac_hand;
 pub mod sweep;
 pub mod td3;
+pub mod td3_hand;
 pub mod training;

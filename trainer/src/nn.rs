@@ -324,6 +324,14 @@ pub fn uniform_actions(rng: &mut ChaCha8Rng, rows: usize, cols: usize) -> Vec<Ve
         .collect()
 }
 
+/// Row-major f32 `values` as f64 rows of `cols` (a hand-written update's actions).
+pub fn rows_of(values: &[f32], cols: usize) -> Vec<Vec<f64>> {
+    values
+        .chunks_exact(cols)
+        .map(|row| row.iter().map(|&v| f64::from(v)).collect())
+        .collect()
+}
+
 /// Observations (f64, one row each) as an f32 batch.
 pub fn batch(rows: &[Vec<f64>], width: usize) -> Result<Tensor> {
     let flat: Vec<f32> = rows.iter().flatten().map(|&x| x as f32).collect();

@@ -590,10 +590,7 @@ impl Agent for Sac {
             let eps = nn::standard_normal_values(&mut self.rng, obs.len() * self.action_len);
             let flat = obs.iter().flatten().map(|&x| x as f32).collect();
             let action = hand.act(flat, Some(&eps));
-            let rows = action.chunks_exact(self.action_len);
-            return Ok(rows
-                .map(|r| r.iter().map(|&a| f64::from(a)).collect())
-                .collect());
+            return Ok(nn::rows_of(&action, self.action_len));
         }
         let eps = self.normal(obs.len())?;
         let obs = nn::batch(obs, self.env_config.obs_len())?;
@@ -670,7 +667,7 @@ impl Agent for Sac {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::RngExt;
+    use crate::dense::testing::{self, close, fill, values};
 
     /// A SAC agent at 8 inputs, 2 × 64, whose buffer holds 400 random transitions (a tenth of
     /// them terminal), the critics moved off their targets so the two differ; with
@@ -684,25 +681,8 @@ mod tests {
             ..SacConfig::default()
         };
         let mut sac = Sac::new(config, EnvConfig::default()).unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(11);
         let (obs_len, regret_len) = (sac.env_config.obs_len(), regret_grid_len(&sac.config));
-        let mut row =
-            |n: usize| -> Vec<f64> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
-        for i in 0..400 {
-            let (obs, action, next_obs) = (row(obs_len), row(1), row(obs_len));
-            let reward = row(1)[0] * 3.0;
-            let demo_action = row(1);
-            let demo_regrets: Vec<f64> = row(regret_len).iter().map(|r| r.abs() * 0.01).collect();
-            sac.buffer.add(&Transition {
-                obs: &obs,
-                action: &action,
-                demo_action: &demo_action,
-                demo_regrets: &demo_regrets,
-                reward,
-                next_obs: &next_obs,
-                terminated: i % 10 == 9,
-            });
-        }
+        fill(&mut sac.buffer, obs_len, regret_len);
         for var in sac.params.with_prefix("qf1.") {
             let moved = (var.as_tensor() * 1.1).unwrap();
             var.set(&moved).unwrap();
@@ -713,34 +693,16 @@ mod tests {
         sac
     }
 
-    fn values(t: &Tensor) -> Vec<f32> {
-        t.flatten_all().unwrap().to_vec1().unwrap()
-    }
-
-    /// `a` within `relative` of `b`, or of 1 when `b` is smaller.
-    fn close(a: f32, b: f32, relative: f32) -> bool {
-        (a - b).abs() <= relative * b.abs().max(1.0)
-    }
-
-    /// Every tensor of net `k` (0 the actor, 1 and 2 the critics) in `hand`'s gradient `grad`
-    /// against candle's gradient of the same tensor: equal to f32 rounding.
+    /// Net `k`'s (0 the actor, 1 and 2 the critics) hand-written gradient `grad` against
+    /// candle's.
     fn assert_gradients_agree(
         sac: &Sac,
         k: usize,
         grad: &[f32],
         grads: &candle_core::backprop::GradStore,
     ) {
-        let hand = sac.hand.as_ref().unwrap();
-        for (name, range) in &hand.slots()[k] {
-            let candle = values(grads.get(&sac.params.vars[name]).unwrap());
-            let scale = candle.iter().fold(1e-3f32, |m, g| m.max(g.abs()));
-            for (i, (a, b)) in grad[range.clone()].iter().zip(&candle).enumerate() {
-                assert!(
-                    (a - b).abs() <= 2e-5 * scale,
-                    "{name}[{i}]: hand {a}, candle {b} (largest {scale})"
-                );
-            }
-        }
+        let slots = &sac.hand.as_ref().unwrap().slots()[k];
+        testing::assert_gradients_agree(slots, grad, &sac.params, grads);
     }
 
     #[test]

@@ -9,7 +9,8 @@
 use crate::agent::{Agent, Losses};
 use crate::nn::{self, Dense, Params, QNetwork, ReplayBuffer, Transition};
 use crate::optim::{self, Adam};
-use anyhow::{Result, bail};
+use crate::td3_hand::Td3HandUpdate;
+use anyhow::{Context, Result, bail};
 use bess_core::env::EnvConfig;
 use bess_core::policy::{ACTOR_HIDDEN_LAYERS, ACTOR_MEAN_LAYER, Algorithm};
 use candle_core::{Tensor, Var};
@@ -43,6 +44,15 @@ pub struct Td3Config {
     pub target_noise_clip: f64,
     pub hidden: Vec<usize>,
     pub seed: u64,
+    /// Run the update written out by hand on plain buffers (`td3_hand.rs`) instead of through
+    /// candle's autograd: the same update, faster, its weights equal to the autograd update's
+    /// to rounding, not to the bit.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub hand_written_update: bool,
+}
+
+fn is_false(x: &bool) -> bool {
+    !*x
 }
 
 impl Td3Config {
@@ -62,6 +72,7 @@ impl Td3Config {
             target_noise_clip: 0.5,
             hidden: vec![64, 64],
             seed: 1,
+            hand_written_update: false,
         }
     }
 
@@ -184,6 +195,9 @@ pub struct Td3 {
     critic_pairs: Vec<(Var, Var)>,
     actor_pairs: Vec<(Var, Var)>,
     buffer: ReplayBuffer,
+    /// `Td3Config::hand_written_update`: the networks live here, `params` is written from
+    /// them whenever someone reads it.
+    hand: Option<Td3HandUpdate>,
     rng: ChaCha8Rng,
     updates: u64,
 }
@@ -240,7 +254,12 @@ impl Td3 {
             .collect();
         let q_optimizer = Adam::plain(q_vars, config.learning_rate)?;
         let actor_optimizer = Adam::plain(params.with_prefix("actor."), config.learning_rate)?;
+        let hand = config
+            .hand_written_update
+            .then(|| Td3HandUpdate::new(&params, &config, obs_len, action_len))
+            .transpose()?;
         Ok(Self {
+            hand,
             buffer: ReplayBuffer::new(config.buffer_size, obs_len, action_len, 0),
             config,
             env_config,
@@ -261,47 +280,23 @@ impl Td3 {
 
     /// One critic step and, every `policy_delay`-th, an actor step and the Polyak updates.
     fn gradient_step(&mut self) -> Result<Losses> {
+        if self.hand.is_some() {
+            return self.hand_gradient_step();
+        }
         let c = &self.config;
-        let nn::Batch {
-            obs,
-            actions,
-            rewards,
-            next_obs,
-            terminations,
-            ..
-        } = self.buffer.sample(c.batch_size, &mut self.rng)?;
-
-        // Target: r + gamma (1 - d) min_i Q_targ_i(s', clip(mu_targ(s') + clip(eps, -c, c))).
+        let batch = self.buffer.sample(c.batch_size, &mut self.rng)?;
         let eps = nn::standard_normal(&mut self.rng, c.batch_size, self.action_len)?;
-        let smoothing =
-            (eps * c.target_policy_noise)?.clamp(-c.target_noise_clip, c.target_noise_clip)?;
-        let next_actions = (self.actor_target.forward(&next_obs)? + smoothing)?.clamp(-1.0, 1.0)?;
-        let mut next_q = self.critic_targets[0].forward(&next_obs, &next_actions)?;
-        for target in &self.critic_targets[1..] {
-            next_q = next_q.minimum(&target.forward(&next_obs, &next_actions)?)?;
-        }
-        let not_done = terminations.affine(-1.0, 1.0)?;
-        let target = (rewards + (not_done * next_q)?.affine(c.gamma, 0.0)?)?.detach();
-
-        // Critic loss: the sum of each critic's mean squared TD error.
-        let mut q_loss = Tensor::zeros((), candle_core::DType::F32, obs.device())?;
-        for critic in &self.critics {
-            let td = (critic.forward(&obs, &actions)? - &target)?
-                .sqr()?
-                .mean_all()?;
-            q_loss = (q_loss + td)?;
-        }
+        let q_loss = self.critic_loss(&batch, &eps)?;
         self.q_optimizer.backward_step(&q_loss)?;
         self.updates += 1;
 
         // Delayed policy update: maximise Q_1(s, mu(s)), then move every target.
         let mut actor_loss = None;
-        if self.updates.is_multiple_of(c.policy_delay) {
-            let q = self.critics[0].forward_frozen(&obs, &self.actor.forward(&obs)?)?;
-            let loss = (q.mean_all()? * -1.0)?;
+        if self.updates.is_multiple_of(self.config.policy_delay) {
+            let loss = self.actor_loss(&batch.obs)?;
             self.actor_optimizer.backward_step(&loss)?;
             for (target, source) in self.critic_pairs.iter().chain(&self.actor_pairs) {
-                optim::polyak_update(target, source, c.tau)?;
+                optim::polyak_update(target, source, self.config.tau)?;
             }
             actor_loss = Some(f64::from(loss.to_scalar::<f32>()?));
         }
@@ -311,6 +306,56 @@ impl Td3 {
             actor: actor_loss,
             alpha: None,
         })
+    }
+
+    /// The critic loss, the sum of each critic's mean squared TD error against the target
+    /// `r + gamma (1 - d) min_i Q_targ_i(s', clip(mu_targ(s') + clip(sigma eps, -c, c)))`.
+    fn critic_loss(&self, batch: &nn::Batch, eps: &Tensor) -> Result<Tensor> {
+        let c = &self.config;
+        let next_obs = &batch.next_obs;
+        let next_actions = smoothed_target_action(&self.actor_target.forward(next_obs)?, eps, c)?;
+        let mut next_q = self.critic_targets[0].forward(next_obs, &next_actions)?;
+        for target in &self.critic_targets[1..] {
+            next_q = next_q.minimum(&target.forward(next_obs, &next_actions)?)?;
+        }
+        let not_done = batch.terminations.affine(-1.0, 1.0)?;
+        let target = (&batch.rewards + (not_done * next_q)?.affine(c.gamma, 0.0)?)?.detach();
+        let mut q_loss = Tensor::zeros((), candle_core::DType::F32, next_obs.device())?;
+        for critic in &self.critics {
+            let td = (critic.forward(&batch.obs, &batch.actions)? - &target)?
+                .sqr()?
+                .mean_all()?;
+            q_loss = (q_loss + td)?;
+        }
+        Ok(q_loss)
+    }
+
+    /// The actor's loss `-E[Q_1(s, mu(s))]`, the critic held fixed.
+    fn actor_loss(&self, obs: &Tensor) -> Result<Tensor> {
+        let q = self.critics[0].forward_frozen(obs, &self.actor.forward(obs)?)?;
+        Ok((q.mean_all()? * -1.0)?)
+    }
+
+    /// `gradient_step` by the hand-written update: the same rows and noise, drawn in the
+    /// same order.
+    fn hand_gradient_step(&mut self) -> Result<Losses> {
+        let c = &self.config;
+        let rows = self.buffer.uniform_rows(c.batch_size, &mut self.rng);
+        let batch = self.buffer.gather_values(&rows);
+        let eps = nn::standard_normal_values(&mut self.rng, c.batch_size * self.action_len);
+        self.updates += 1;
+        let actor_turn = self.updates.is_multiple_of(c.policy_delay);
+        let hand = self.hand.as_mut().context("no hand-written update")?;
+        Ok(hand.gradient_step(&batch, &eps, actor_turn))
+    }
+
+    /// With the hand-written update, its weights into `params`' tensors (what candle's actor,
+    /// saving and checking read).
+    fn write_hand_params(&self) -> Result<()> {
+        match &self.hand {
+            Some(hand) => hand.write_params(&self.params),
+            None => Ok(()),
+        }
     }
 
     /// The number of actor updates so far (TD3's delay: one per `policy_delay` critic updates).
@@ -345,6 +390,13 @@ impl Agent for Td3 {
                 self.action_len,
             ));
         }
+        if let Some(hand) = &self.hand {
+            let eps = nn::standard_normal_values(&mut self.rng, obs.len() * self.action_len);
+            let flat = obs.iter().flatten().map(|&x| x as f32).collect();
+            let sigma = self.config.exploration_noise as f32;
+            let action = hand.act(flat, Some((&eps, sigma)));
+            return Ok(nn::rows_of(&action, self.action_len));
+        }
         let eps = nn::standard_normal(&mut self.rng, obs.len(), self.action_len)?;
         let mu = self
             .actor
@@ -369,15 +421,146 @@ impl Agent for Td3 {
 
     /// candle's deterministic action `mu(s)`, for checking the inference side against.
     fn deterministic_actions(&self, obs: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
+        self.write_hand_params()?;
         let batch = nn::batch(obs, self.env_config.obs_len())?;
         Ok(self.actor.forward(&batch)?.to_vec2::<f32>()?)
     }
 
     fn params(&self) -> &Params {
+        self.write_hand_params()
+            .expect("the hand-written update's buffers have the tensors' shapes");
         &self.params
+    }
+
+    fn load_safetensors(&mut self, bytes: &[u8], file: &str) -> Result<()> {
+        self.params.load_safetensors(bytes, file)?;
+        match &mut self.hand {
+            Some(hand) => hand.read_params(&self.params),
+            None => Ok(()),
+        }
     }
 
     fn hidden(&self) -> &[usize] {
         &self.config.hidden
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dense::testing::{assert_gradients_agree, close, fill, values};
+
+    /// TD3 (`twin`) or DDPG at 8 inputs, 2 × 64, whose buffer holds 400 random transitions,
+    /// the critics and the actor moved off their targets so the two differ. TD3's smoothing
+    /// noise is 1 instead of 0.2, so that its clip at 0.5 bites on three rows in five.
+    fn filled(twin: bool, hand_written_update: bool) -> Td3 {
+        let config = if twin {
+            Td3Config {
+                target_policy_noise: 1.0,
+                ..Td3Config::td3()
+            }
+        } else {
+            Td3Config::ddpg()
+        };
+        let config = Td3Config {
+            hand_written_update,
+            ..config
+        };
+        let mut td3 = Td3::new(config, EnvConfig::default()).unwrap();
+        fill(&mut td3.buffer, td3.env_config.obs_len(), 0);
+        for var in td3
+            .params
+            .with_prefix("qf1.")
+            .iter()
+            .chain(&td3.params.with_prefix("actor."))
+        {
+            var.set(&(var.as_tensor() * 1.1).unwrap()).unwrap();
+        }
+        if let Some(hand) = &mut td3.hand {
+            hand.read_params(&td3.params).unwrap();
+        }
+        td3
+    }
+
+    #[test]
+    fn hand_written_gradients_equal_candles_autograd() {
+        for twin in [true, false] {
+            let mut td3 = filled(twin, true);
+            let rows = td3.buffer.uniform_rows(256, &mut td3.rng);
+            let batch = td3.buffer.gather(&rows).unwrap();
+            let batch_values = td3.buffer.gather_values(&rows);
+            let eps_values = nn::standard_normal_values(&mut td3.rng, 256);
+            let eps = Tensor::from_slice(&eps_values, (256, 1), &candle_core::Device::Cpu).unwrap();
+            let hand = td3.hand.as_ref().unwrap();
+            let slots = hand.slots();
+
+            let q_loss = td3.critic_loss(&batch, &eps).unwrap();
+            let grads = q_loss.backward().unwrap();
+            let target = hand.target(&batch_values, &eps_values);
+            let critics = hand.critic_gradients(&batch_values, &target);
+            let sum: f32 = critics.iter().map(|(loss, _)| loss).sum();
+            let candle = q_loss.to_scalar::<f32>().unwrap();
+            assert!(close(sum, candle, 1e-5), "critic loss {sum} vs {candle}");
+            for (k, (_, grad)) in critics.iter().enumerate() {
+                assert_gradients_agree(&slots[2 + k], grad, &td3.params, &grads);
+            }
+
+            let actor_loss = td3.actor_loss(&batch.obs).unwrap();
+            let grads = actor_loss.backward().unwrap();
+            let (loss, grad) = hand.actor_gradient(&batch_values.obs);
+            let candle = actor_loss.to_scalar::<f32>().unwrap();
+            assert!(close(loss, candle, 1e-5), "actor loss {loss} vs {candle}");
+            assert_gradients_agree(&slots[0], &grad, &td3.params, &grads);
+        }
+    }
+
+    #[test]
+    fn hand_written_steps_follow_the_autograd_steps() {
+        // Ten whole updates (five of the actor's for TD3) from the same state, rows and noise:
+        // the losses agree to rounding, the weights stay within Adam's rounding of each other
+        // (as in `sac.rs`'s test), and both act alike.
+        for twin in [true, false] {
+            let (mut hand, mut autograd) = (filled(twin, true), filled(twin, false));
+            for _ in 0..10 {
+                let (a, b) = (
+                    hand.gradient_step().unwrap(),
+                    autograd.gradient_step().unwrap(),
+                );
+                assert!(
+                    close(a.critic as f32, b.critic as f32, 1e-4),
+                    "{a:?} vs {b:?}"
+                );
+                assert_eq!(a.actor.is_some(), b.actor.is_some());
+                if let (Some(x), Some(y)) = (a.actor, b.actor) {
+                    assert!(close(x as f32, y as f32, 1e-4), "{a:?} vs {b:?}");
+                }
+            }
+            let lr = hand.config.learning_rate as f32;
+            for (name, var) in &autograd.params().vars {
+                let (ours, theirs) = (
+                    values(hand.params().vars[name].as_tensor()),
+                    values(var.as_tensor()),
+                );
+                let far = ours
+                    .iter()
+                    .zip(&theirs)
+                    .filter(|(a, b)| (*a - *b).abs() > 0.1 * lr)
+                    .count();
+                assert!(
+                    far * 100 <= ours.len(),
+                    "{name}: {far} of {} weights apart",
+                    ours.len()
+                );
+            }
+            let obs: Vec<Vec<f64>> = (0..50)
+                .map(|i| vec![f64::from(i) / 50.0 - 0.5; 8])
+                .collect();
+            let candle = hand.deterministic_actions(&obs).unwrap();
+            let flat = obs.iter().flatten().map(|&x| x as f32).collect();
+            let ours = hand.hand.as_ref().unwrap().act(flat, None);
+            for (a, b) in ours.iter().zip(candle.iter().flatten()) {
+                assert!((a - b).abs() <= 1e-6, "hand {a} vs candle {b}");
+            }
+        }
     }
 }

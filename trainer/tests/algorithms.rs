@@ -129,6 +129,39 @@ fn td3_beats_grid_only_after_a_short_training() {
     beats_grid_only(Algorithm::Td3, 10_000);
 }
 
+/// TD3 or DDPG on the hand-written update (`td3_hand.rs`), `steps` long, seed 1.
+fn hand_written(algorithm: Algorithm, steps: u64) -> AgentConfig {
+    match config(algorithm, steps) {
+        AgentConfig::Td3(c) => AgentConfig::Td3(Td3Config {
+            hand_written_update: true,
+            ..c
+        }),
+        _ => unreachable!("TD3 and DDPG only"),
+    }
+}
+
+#[test]
+fn td3_and_ddpg_learn_on_the_hand_written_update_and_reproduce() {
+    for algorithm in [Algorithm::Td3, Algorithm::Ddpg] {
+        beats_grid_only_with(hand_written(algorithm, 10_000));
+        let runs = [0, 1].map(|_| train_on_the_deterministic_day(hand_written(algorithm, 1500)));
+        let settings = runs[0].manifest.training.settings.as_ref().unwrap();
+        assert_eq!(
+            settings["hand_written_update"], true,
+            "the manifest names it"
+        );
+        assert!(runs[0].agent.weights_equal(runs[1].agent.as_ref()).unwrap());
+        // Not the autograd update's weights (equal to rounding, not to the bit).
+        let autograd = train_on_the_deterministic_day(config(algorithm, 1500));
+        assert!(
+            !autograd
+                .agent
+                .weights_equal(runs[0].agent.as_ref())
+                .unwrap()
+        );
+    }
+}
+
 #[test]
 fn ppo_beats_grid_only_after_a_short_training() {
     beats_grid_only(Algorithm::Ppo, 4_096);
@@ -239,11 +272,18 @@ fn weights(agent: &dyn Agent, name: &str) -> Vec<f32> {
 
 #[test]
 fn td3_updates_actor_and_targets_every_second_critic_update() {
+    for hand_written_update in [false, true] {
+        delayed_updates(hand_written_update);
+    }
+}
+
+fn delayed_updates(hand_written_update: bool) {
     one_thread();
     let env = EnvConfig::default();
     let config = Td3Config {
         batch_size: 8,
         learning_starts: 0,
+        hand_written_update,
         ..Td3Config::td3()
     };
     let mut agent = Td3::new(config, env.clone()).unwrap();

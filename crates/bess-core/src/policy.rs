@@ -131,6 +131,11 @@ impl Algorithm {
         }
     }
 
+    /// Learns from a replay buffer (SAC, DDPG, TD3) rather than from fresh rollouts.
+    pub fn is_off_policy(self) -> bool {
+        matches!(self, Algorithm::Sac | Algorithm::Ddpg | Algorithm::Td3)
+    }
+
     pub fn from_name(name: &str) -> Option<Self> {
         Self::ALL
             .into_iter()
@@ -240,7 +245,7 @@ pub struct SacConfig {
     pub day_replay: f64,
     /// Run the update written out by hand on plain buffers (the trainer's `sac_hand.rs`)
     /// instead of through candle's autograd: the same update, faster, its weights equal to the
-    /// autograd update's to rounding, not to the bit. Plain SAC only (no imitation terms).
+    /// autograd update's to rounding, not to the bit. Not with `regret_replay`.
     #[serde(default, skip_serializing_if = "is_false")]
     pub hand_written_update: bool,
 }
