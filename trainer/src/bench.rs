@@ -485,103 +485,125 @@ fn candle_op_costs() -> Result<()> {
 /// Every algorithm's training loop (its defaults, the paper's 8-input observation, no
 /// validation days) beside its ceiling: FLOP per environment step (each module's
 /// `flop_per_env_step`) over the f32 matmul rate measured here at its update's batch shape.
-/// SAC, DDPG and TD3 run `--sac-steps` steps; PPO and A2C, far cheaper a step, ten times as
-/// many.
+/// SAC, DDPG and TD3 run `--sac-steps` steps on each update (candle's autograd, and the
+/// hand-written one); PPO and A2C, far cheaper a step, ten times as many.
+///
+/// Three runs of each, every run between two matmul measurements (the better one its
+/// ceiling's rate: a neighbour's burst only ever lowers a measurement); the figures printed
+/// are the medians of the three runs' steps/s, ceilings and ratios. On these shared machines
+/// the matmul rate moves by a quarter within minutes, so a ratio is only honest when its two
+/// terms were measured side by side.
 fn algorithms(args: &BenchArgs, profile: &Day) -> Result<()> {
-    use crate::agent::AgentConfig;
     use bess_core::policy::Algorithm;
     let env_config = EnvConfig::default();
-    let (obs, act) = (env_config.obs_len(), env_config.action_mode.action_len());
     let make_env = uniform_noise_env(&env_config, profile)?;
-    // The off-policy three twice: through candle's autograd, and on the hand-written update.
     let runs = Algorithm::ALL.into_iter().flat_map(|a| {
         let updates: &[bool] = if a.is_off_policy() {
             &[false, true]
         } else {
             &[false]
         };
-        updates
-            .iter()
-            .map(move |&hand_written_update| (a, hand_written_update))
+        updates.iter().map(move |&hand| (a, hand))
     });
     for (algorithm, hand_written_update) in runs {
-        let (config, flop, batch) = match AgentConfig::defaults(algorithm) {
-            AgentConfig::Sac(c) => {
-                let count = if hand_written_update {
-                    sac_hand::flop_per_update
-                } else {
-                    sac::flop_per_update
-                };
-                let flop = count(obs, &c.hidden, act, c.batch_size);
-                let batch = c.batch_size;
-                let c = SacConfig {
-                    total_timesteps: args.sac_steps,
-                    hand_written_update,
-                    ..c
-                };
-                (AgentConfig::Sac(c), flop, batch)
-            }
-            AgentConfig::Td3(c) => {
-                let count = if hand_written_update {
-                    crate::td3_hand::flop_per_env_step
-                } else {
-                    crate::td3::flop_per_env_step
-                };
-                let flop = count(&c, obs, act);
-                let batch = c.batch_size;
-                let c = crate::td3::Td3Config {
-                    total_timesteps: args.sac_steps,
-                    hand_written_update,
-                    ..c
-                };
-                (AgentConfig::Td3(c), flop, batch)
-            }
-            AgentConfig::OnPolicy(c) => {
-                let flop = crate::ppo::flop_per_env_step(&c, obs, act);
-                let batch = if c.minibatch_size == 0 {
-                    c.num_envs * c.num_steps
-                } else {
-                    c.minibatch_size
-                };
-                let steps = 10 * args.sac_steps;
-                let c = crate::ppo::OnPolicyConfig {
-                    total_timesteps: steps,
-                    ..c
-                };
-                (AgentConfig::OnPolicy(c), flop, batch)
-            }
-        };
-        // The best of three: a ceiling is what the machine can reach, and a neighbour's burst
-        // only ever lowers a measurement.
-        let rate = (0..3).try_fold(0.0f64, |best, _| {
-            Ok::<_, anyhow::Error>(best.max(matmul_rate(batch, 64, 64)?))
-        })?;
-        let mut agent = config.build(env_config.clone())?;
-        let start = Instant::now();
-        crate::agent::train(
-            agent.as_mut(),
-            config.seed(),
-            &make_env,
-            config.total_timesteps(),
-            &mut |_, _| Ok((f64::NAN, f64::NAN, f64::NAN)),
-            &mut |_, _| {},
-        )?;
-        let measured = config.total_timesteps() as f64 / start.elapsed().as_secs_f64();
-        let ceiling = rate / flop;
+        let (config, flop, batch) = bench_config(algorithm, hand_written_update, args, &env_config);
+        let (mut measured, mut ceilings, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..3 {
+            let before = matmul_rate(batch, 64, 64)?;
+            let mut agent = config.build(env_config.clone())?;
+            let start = Instant::now();
+            crate::agent::train(
+                agent.as_mut(),
+                config.seed(),
+                &make_env,
+                config.total_timesteps(),
+                &mut |_, _| Ok((f64::NAN, f64::NAN, f64::NAN)),
+                &mut |_, _| {},
+            )?;
+            let steps = config.total_timesteps() as f64 / start.elapsed().as_secs_f64();
+            let ceiling = before.max(matmul_rate(batch, 64, 64)?) / flop;
+            measured.push(steps);
+            ceilings.push(ceiling);
+            ratios.push(ceiling / steps);
+        }
+        let median = |runs: &mut Vec<f64>| percentile_ms(runs, 0.5) / 1e3;
         let update = if hand_written_update {
             " (hand-written update)"
         } else {
             ""
         };
         println!(
-            "{}{update}: {measured:.0} env steps/s; {:.3} MFLOP per env step; matmul {:.1} GFLOP/s at ({batch}×64)·(64×64); ceiling {ceiling:.0} env steps/s; ceiling / measured {:.2}",
+            "{}{update}: {:.0} env steps/s; {:.3} MFLOP per env step; ceiling {:.0} env steps/s at the f32 matmul rate of ({batch}×64)·(64×64); ceiling / measured {:.2} (medians of three runs; the ratios {})",
             algorithm.label(),
+            median(&mut measured),
             flop / 1e6,
-            rate / 1e9,
-            ceiling / measured
+            median(&mut ceilings),
+            median(&mut ratios),
+            ratios
+                .iter()
+                .map(|r| format!("{r:.2}"))
+                .collect::<Vec<_>>()
+                .join(", ")
         );
     }
     Ok(())
+}
+
+/// `algorithm`'s default settings for `algorithms`' runs, with its FLOP per env step and
+/// the batch its update's products have.
+fn bench_config(
+    algorithm: bess_core::policy::Algorithm,
+    hand_written_update: bool,
+    args: &BenchArgs,
+    env_config: &EnvConfig,
+) -> (crate::agent::AgentConfig, f64, usize) {
+    use crate::agent::AgentConfig;
+    let (obs, act) = (env_config.obs_len(), env_config.action_mode.action_len());
+    match AgentConfig::defaults(algorithm) {
+        AgentConfig::Sac(c) => {
+            let count = if hand_written_update {
+                sac_hand::flop_per_update
+            } else {
+                sac::flop_per_update
+            };
+            let flop = count(obs, &c.hidden, act, c.batch_size);
+            let batch = c.batch_size;
+            let c = SacConfig {
+                total_timesteps: args.sac_steps,
+                hand_written_update,
+                ..c
+            };
+            (AgentConfig::Sac(c), flop, batch)
+        }
+        AgentConfig::Td3(c) => {
+            let count = if hand_written_update {
+                crate::td3_hand::flop_per_env_step
+            } else {
+                crate::td3::flop_per_env_step
+            };
+            let flop = count(&c, obs, act);
+            let batch = c.batch_size;
+            let c = crate::td3::Td3Config {
+                total_timesteps: args.sac_steps,
+                hand_written_update,
+                ..c
+            };
+            (AgentConfig::Td3(c), flop, batch)
+        }
+        AgentConfig::OnPolicy(c) => {
+            let flop = crate::ppo::flop_per_env_step(&c, obs, act);
+            let batch = if c.minibatch_size == 0 {
+                c.num_envs * c.num_steps
+            } else {
+                c.minibatch_size
+            };
+            let c = crate::ppo::OnPolicyConfig {
+                total_timesteps: 10 * args.sac_steps,
+                ..c
+            };
+            (AgentConfig::OnPolicy(c), flop, batch)
+        }
+    }
 }
 
 /// Fresh environments on `profile` with uniform noise (the training loops' `make_env`).
