@@ -485,8 +485,8 @@ fn candle_op_costs() -> Result<()> {
 /// Every algorithm's training loop (its defaults, the paper's 8-input observation, no
 /// validation days) beside its ceiling: FLOP per environment step (each module's
 /// `flop_per_env_step`) over the f32 matmul rate measured here at its update's batch shape.
-/// SAC, DDPG and TD3 run `--sac-steps` steps on each update (candle's autograd, and the
-/// hand-written one); PPO and A2C, far cheaper a step, ten times as many.
+/// Each runs on both updates (candle's autograd, and the hand-written one): SAC, DDPG and
+/// TD3 for `--sac-steps` steps, PPO and A2C, far cheaper a step, ten times as many.
 ///
 /// Three runs of each, every run between two matmul measurements (the better one its
 /// ceiling's rate: a neighbour's burst only ever lowers a measurement); the figures printed
@@ -497,14 +497,9 @@ fn algorithms(args: &BenchArgs, profile: &Day) -> Result<()> {
     use bess_core::policy::Algorithm;
     let env_config = EnvConfig::default();
     let make_env = uniform_noise_env(&env_config, profile)?;
-    let runs = Algorithm::ALL.into_iter().flat_map(|a| {
-        let updates: &[bool] = if a.is_off_policy() {
-            &[false, true]
-        } else {
-            &[false]
-        };
-        updates.iter().map(move |&hand| (a, hand))
-    });
+    let runs = Algorithm::ALL
+        .into_iter()
+        .flat_map(|a| [false, true].map(move |hand| (a, hand)));
     for (algorithm, hand_written_update) in runs {
         let (config, flop, batch) = bench_config(algorithm, hand_written_update, args, &env_config);
         let (mut measured, mut ceilings, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
@@ -599,6 +594,7 @@ fn bench_config(
             };
             let c = crate::ppo::OnPolicyConfig {
                 total_timesteps: 10 * args.sac_steps,
+                hand_written_update,
                 ..c
             };
             (AgentConfig::OnPolicy(c), flop, batch)

@@ -13,6 +13,7 @@ pub mod kernels;
 pub mod nn;
 pub mod optim;
 pub mod ppo;
+pub mod ppo_hand;
 pub mod priorities;
 pub mod profiles;
 pub mod report;

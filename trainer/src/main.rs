@@ -209,9 +209,9 @@ struct TrainSacArgs {
     /// replay; 0: off).
     #[arg(long, default_value_t = 0.0)]
     day_replay: f64,
-    /// The off-policy update (SAC, TD3, DDPG) written out by hand on plain buffers instead of
-    /// through candle's autograd: the same update, faster; its weights equal the autograd
-    /// update's to rounding, not to the bit. Not with --regret-replay.
+    /// The update (and PPO's and A2C's acting) written out by hand on plain buffers instead
+    /// of through candle's autograd: the same update, faster; its weights equal the autograd
+    /// update's to rounding, not to the bit. Not with --regret-replay (SAC).
     #[arg(long)]
     hand_written_update: bool,
     /// Initial entropy temperature (learned from there on).
@@ -926,11 +926,6 @@ impl TrainSacArgs {
             ("--regret-weight", self.regret_weight != 0.0, false),
             ("--regret-replay", self.regret_replay != 0.0, false),
             ("--day-replay", self.day_replay != 0.0, false),
-            (
-                "--hand-written-update",
-                self.hand_written_update,
-                algorithm.is_off_policy(),
-            ),
             ("--linear-lr-decay", self.linear_lr_decay, false),
         ];
         let refused = restricted.iter().find(|(_, given, has)| *given && !has);
@@ -955,6 +950,7 @@ impl TrainSacArgs {
                 gamma: self.gamma,
                 hidden: self.hidden.clone(),
                 demo_weight: self.demo_weight,
+                hand_written_update: self.hand_written_update,
                 ..c
             }),
         })

@@ -334,8 +334,16 @@ pub fn rows_of(values: &[f32], cols: usize) -> Vec<Vec<f64>> {
 
 /// Observations (f64, one row each) as an f32 batch.
 pub fn batch(rows: &[Vec<f64>], width: usize) -> Result<Tensor> {
-    let flat: Vec<f32> = rows.iter().flatten().map(|&x| x as f32).collect();
-    Ok(Tensor::from_vec(flat, (rows.len(), width), &Device::Cpu)?)
+    Ok(Tensor::from_vec(
+        flat(rows),
+        (rows.len(), width),
+        &Device::Cpu,
+    )?)
+}
+
+/// f64 rows as one row-major f32 buffer (what the hand-written updates act on).
+pub fn flat(rows: &[Vec<f64>]) -> Vec<f32> {
+    rows.iter().flatten().map(|&x| x as f32).collect()
 }
 
 /// A batch's rows back as f64.

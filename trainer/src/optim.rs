@@ -178,8 +178,7 @@ pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Res
         }
     }
     let norm = total.sqrt();
-    let scale = max_norm / (norm + 1e-6);
-    if scale < 1.0 {
+    if let Some(scale) = clip_scale(norm, max_norm) {
         for var in vars {
             if let Some(g) = grads.get(var) {
                 let clipped = (g * scale)?;
@@ -188,6 +187,33 @@ pub fn clip_grad_norm(grads: &mut GradStore, vars: &[Var], max_norm: f64) -> Res
         }
     }
     Ok(norm)
+}
+
+/// The factor that brings gradients of global norm `norm` down to `max_norm` (torch's
+/// `clip_grad_norm_`: `max_norm / (norm + 1e-6)`), when it is below 1.
+fn clip_scale(norm: f64, max_norm: f64) -> Option<f64> {
+    let scale = max_norm / (norm + 1e-6);
+    (scale < 1.0).then_some(scale)
+}
+
+/// [`clip_grad_norm`] on plain gradient buffers (the hand-written PPO update): each buffer's
+/// sum of squares in f32, their total in f64, then every element scaled as candle's
+/// `g * scale` scales it. Returns the norm before clipping.
+pub fn clip_slices_norm(grads: &mut [&mut [f32]], max_norm: f64) -> f64 {
+    let total: f64 = grads
+        .iter()
+        .map(|g| f64::from(g.iter().map(|x| x * x).sum::<f32>()))
+        .sum();
+    let norm = total.sqrt();
+    if let Some(scale) = clip_scale(norm, max_norm) {
+        let scale = scale as f32;
+        for g in grads.iter_mut() {
+            for x in g.iter_mut() {
+                *x = *x * scale + 0.0;
+            }
+        }
+    }
+    norm
 }
 
 /// `target ← tau source + (1 − tau) target`, as candle computes `source * tau + target * (1 − tau)`.

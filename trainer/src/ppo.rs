@@ -15,7 +15,8 @@
 use crate::agent::{Agent, Losses};
 use crate::nn::{self, Dense, Params, Transition};
 use crate::optim::{self, Adam, RmsProp};
-use anyhow::{Result, bail};
+use crate::ppo_hand::OnPolicyHandUpdate;
+use anyhow::{Context, Result, bail};
 use bess_core::env::EnvConfig;
 use bess_core::policy::{ACTOR_HIDDEN_LAYERS, ACTOR_MEAN_LAYER, Algorithm};
 use candle_core::{Device, Tensor, Var};
@@ -25,7 +26,7 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-const LN_2PI: f64 = 1.837_877_066_409_345_5;
+pub(crate) const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
 /// PPO's and A2C's settings: the paper's Table III where it applies (2 × 64, learning rate
 /// 5e-4), SB3's defaults otherwise.
@@ -63,10 +64,19 @@ pub struct OnPolicyConfig {
     /// 0 (the default, left out of the manifest) is the algorithm as published.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub demo_weight: f64,
+    /// Run the update and the acting written out by hand on plain buffers (`ppo_hand.rs`)
+    /// instead of through candle: the same update, faster, its weights equal to the autograd
+    /// update's to rounding, not to the bit. Adam only (not with `rms_prop`).
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub hand_written_update: bool,
 }
 
 fn is_zero(w: &f64) -> bool {
     *w == 0.0
+}
+
+fn is_false(x: &bool) -> bool {
+    !*x
 }
 
 impl OnPolicyConfig {
@@ -91,6 +101,7 @@ impl OnPolicyConfig {
             hidden: vec![64, 64],
             seed: 1,
             demo_weight: 0.0,
+            hand_written_update: false,
         }
     }
 
@@ -240,6 +251,16 @@ struct Rollout {
     demo_actions: Vec<Vec<Vec<f64>>>,
 }
 
+/// A minibatch of the rollout as flat f32 rows: what both updates read.
+pub struct Minibatch {
+    pub obs: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub old_log_prob: Vec<f32>,
+    pub advantages: Vec<f32>,
+    pub returns: Vec<f32>,
+    pub demo: Vec<f32>,
+}
+
 /// The agent: actor (mean network and log std), value network, optimiser, rollout, stream.
 pub struct OnPolicy {
     pub config: OnPolicyConfig,
@@ -252,6 +273,9 @@ pub struct OnPolicy {
     critic: [Dense; 3],
     optimizer: OnPolicyOptimizer,
     rollout: Rollout,
+    /// `OnPolicyConfig::hand_written_update`: the networks live here, `params` is written
+    /// from them whenever someone reads it.
+    hand: Option<OnPolicyHandUpdate>,
     rng: ChaCha8Rng,
 }
 
@@ -284,7 +308,12 @@ impl OnPolicy {
         } else {
             OnPolicyOptimizer::Adam(Adam::plain(vars, config.learning_rate)?)
         };
+        let hand = config
+            .hand_written_update
+            .then(|| OnPolicyHandUpdate::new(&params, &config, obs_len, action_len))
+            .transpose()?;
         Ok(Self {
+            hand,
             config,
             env_config,
             action_len,
@@ -327,34 +356,61 @@ impl OnPolicy {
             .affine(1.0, 0.5 * n * (1.0 + LN_2PI))?)
     }
 
-    /// The rollout's rows `indices` (flat `step * num_envs + env`) as tensors.
-    fn minibatch(&self, indices: &[usize], targets: &[Vec<f64>; 2]) -> Result<[Tensor; 6]> {
+    /// The rollout's rows `indices` (flat `step * num_envs + env`), flat f32.
+    fn minibatch_values(&self, indices: &[usize], targets: &[Vec<f64>; 2]) -> Minibatch {
         let n = self.config.num_envs;
-        let pick = |i: usize| (i / n, i % n);
-        let rows = |get: &dyn Fn(usize, usize) -> Vec<f64>| -> Vec<Vec<f64>> {
-            indices.iter().map(|&i| get(pick(i).0, pick(i).1)).collect()
-        };
         let r = &self.rollout;
-        let obs = rows(&|t, e| r.obs[t][e].clone());
-        let actions = rows(&|t, e| r.actions[t][e].clone());
-        let old_log_prob = rows(&|t, e| vec![r.log_probs[t][e]]);
+        let flat = |get: &dyn Fn(usize, usize) -> Vec<f64>| -> Vec<f32> {
+            let rows = indices.iter().map(|&i| get(i / n, i % n));
+            rows.flatten().map(|x| x as f32).collect()
+        };
         let [advantages, returns] = targets;
-        let adv = rows(&|t, e| vec![advantages[t * n + e]]);
-        let ret = rows(&|t, e| vec![returns[t * n + e]]);
-        let demo = rows(&|t, e| r.demo_actions[t][e].clone());
+        Minibatch {
+            obs: flat(&|t, e| r.obs[t][e].clone()),
+            actions: flat(&|t, e| r.actions[t][e].clone()),
+            old_log_prob: flat(&|t, e| vec![r.log_probs[t][e]]),
+            advantages: flat(&|t, e| vec![advantages[t * n + e]]),
+            returns: flat(&|t, e| vec![returns[t * n + e]]),
+            demo: flat(&|t, e| r.demo_actions[t][e].clone()),
+        }
+    }
+
+    /// The rollout's rows `indices` as tensors.
+    fn minibatch(&self, indices: &[usize], targets: &[Vec<f64>; 2]) -> Result<[Tensor; 6]> {
+        let m = self.minibatch_values(indices, targets);
+        let rows = indices.len();
+        let (o, a) = (self.env_config.obs_len(), self.action_len);
+        let tensor = |v: Vec<f32>, cols: usize| Tensor::from_vec(v, (rows, cols), &Device::Cpu);
         Ok([
-            nn::batch(&obs, self.env_config.obs_len())?,
-            nn::batch(&actions, self.action_len)?,
-            nn::batch(&old_log_prob, 1)?,
-            nn::batch(&adv, 1)?,
-            nn::batch(&ret, 1)?,
-            nn::batch(&demo, self.action_len)?,
+            tensor(m.obs, o)?,
+            tensor(m.actions, a)?,
+            tensor(m.old_log_prob, 1)?,
+            tensor(m.advantages, 1)?,
+            tensor(m.returns, 1)?,
+            tensor(m.demo, a)?,
         ])
     }
 
-    /// One gradient step on a minibatch: policy loss, value loss, entropy bonus (and the
-    /// imitation term when `demo_weight` is set).
+    /// One gradient step on a minibatch's `losses`: the gradients clipped to `max_grad_norm`
+    /// in their global norm, then the optimiser.
     fn gradient_step(&mut self, batch: [Tensor; 6]) -> Result<(f64, f64)> {
+        let [loss, pg_loss, v_loss] = self.losses(batch)?;
+        let mut grads = loss.backward()?;
+        let vars: Vec<Var> = self.params.vars.values().cloned().collect();
+        optim::clip_grad_norm(&mut grads, &vars, self.config.max_grad_norm)?;
+        match &mut self.optimizer {
+            OnPolicyOptimizer::Adam(adam) => adam.step(&grads)?,
+            OnPolicyOptimizer::RmsProp(rms) => rms.step(&grads)?,
+        }
+        Ok((
+            f64::from(pg_loss.to_scalar::<f32>()?),
+            f64::from(v_loss.to_scalar::<f32>()?),
+        ))
+    }
+
+    /// The minibatch's loss `pg + vf_coef v_loss − ent_coef entropy`, the policy loss (with
+    /// the imitation term) and the value loss.
+    fn losses(&self, batch: [Tensor; 6]) -> Result<[Tensor; 3]> {
         let [obs, actions, old_log_prob, mut advantages, returns, demo] = batch;
         if self.config.normalize_advantage && advantages.dim(0)? > 1 {
             let mean = advantages.mean_all()?;
@@ -381,24 +437,55 @@ impl OnPolicy {
         let v_loss = (self.value(&obs)? - returns)?.sqr()?.mean_all()?;
         let loss = ((&pg_loss + (&v_loss * self.config.vf_coef)?)?
             - (self.entropy()? * self.config.ent_coef)?)?;
-        let mut grads = loss.backward()?;
-        let vars: Vec<Var> = self.params.vars.values().cloned().collect();
-        optim::clip_grad_norm(&mut grads, &vars, self.config.max_grad_norm)?;
-        match &mut self.optimizer {
-            OnPolicyOptimizer::Adam(adam) => adam.step(&grads)?,
-            OnPolicyOptimizer::RmsProp(rms) => rms.step(&grads)?,
+        Ok([loss, pg_loss, v_loss])
+    }
+
+    /// `V(s)` at each of `obs`.
+    fn values(&self, obs: &[Vec<f64>]) -> Result<Vec<f64>> {
+        if let Some(hand) = &self.hand {
+            let value = hand.value(&nn::flat(obs));
+            return Ok(value.into_iter().map(f64::from).collect());
         }
-        Ok((
-            f64::from(pg_loss.to_scalar::<f32>()?),
-            f64::from(v_loss.to_scalar::<f32>()?),
-        ))
+        let value = self.value(&nn::batch(obs, self.env_config.obs_len())?)?;
+        Ok(nn::rows(&value)?.into_iter().map(|r| r[0]).collect())
+    }
+
+    /// The Gaussian's standard deviations, one per action component.
+    fn stds(&self) -> Result<Vec<f32>> {
+        Ok(match &self.hand {
+            Some(hand) => hand.log_std().iter().map(|l| l.exp()).collect(),
+            None => self.log_std.as_tensor().exp()?.flatten_all()?.to_vec1()?,
+        })
+    }
+
+    /// With the hand-written update, its weights into `params`' tensors (what candle's actor,
+    /// saving and checking read).
+    fn write_hand_params(&self) -> Result<()> {
+        match &self.hand {
+            Some(hand) => hand.write_params(&self.params),
+            None => Ok(()),
+        }
+    }
+
+    /// `explore` by the hand-written networks: the same noise draw, the same rollout rows.
+    fn hand_explore(&mut self, obs: &[Vec<f64>]) -> Result<Vec<Vec<f64>>> {
+        let eps = nn::standard_normal_values(&mut self.rng, obs.len() * self.action_len);
+        let hand = self.hand.as_ref().context("no hand-written update")?;
+        let [action, log_prob, value] = hand.act(&nn::flat(obs), &eps);
+        let actions = nn::rows_of(&action, self.action_len);
+        let r = &mut self.rollout;
+        r.log_probs
+            .push(log_prob.into_iter().map(f64::from).collect());
+        r.values.push(value.into_iter().map(f64::from).collect());
+        r.obs.push(obs.to_vec());
+        r.actions.push(actions.clone());
+        Ok(actions)
     }
 
     /// GAE on the full rollout, then the epochs of minibatch steps.
     fn learn(&mut self, obs: &[Vec<f64>]) -> Result<Losses> {
         let c = self.config.clone();
-        let last = self.value(&nn::batch(obs, self.env_config.obs_len())?)?;
-        let last: Vec<f64> = nn::rows(&last)?.into_iter().map(|r| r[0]).collect();
+        let last = self.values(obs)?;
         let r = &self.rollout;
         let (advantages, returns) = gae(
             &r.rewards,
@@ -419,12 +506,19 @@ impl OnPolicy {
         for _ in 0..c.update_epochs {
             order.shuffle(&mut self.rng);
             for chunk in order.chunks(size) {
-                let (p, l) = self.gradient_step(self.minibatch(chunk, &targets)?)?;
+                let (p, l) = match &self.hand {
+                    Some(_) => {
+                        let batch = self.minibatch_values(chunk, &targets);
+                        let hand = self.hand.as_mut().context("no hand-written update")?;
+                        hand.gradient_step(&batch)
+                    }
+                    None => self.gradient_step(self.minibatch(chunk, &targets)?)?,
+                };
                 (pg, v, steps) = (pg + p, v + l, steps + 1.0);
             }
         }
         self.rollout = Rollout::default();
-        let std: Vec<f32> = self.log_std.as_tensor().exp()?.flatten_all()?.to_vec1()?;
+        let std = self.stds()?;
         Ok(Losses {
             critic: v / steps,
             actor: Some(pg / steps),
@@ -456,6 +550,9 @@ impl Agent for OnPolicy {
 
     /// `a = mean(s) + std eps`, remembering `log pi(a|s)` and `V(s)` for the update.
     fn explore(&mut self, obs: &[Vec<f64>], _step: u64) -> Result<Vec<Vec<f64>>> {
+        if self.hand.is_some() {
+            return self.hand_explore(obs);
+        }
         let batch = nn::batch(obs, self.env_config.obs_len())?;
         let mean = self.mean(&batch)?;
         let eps = nn::standard_normal(&mut self.rng, obs.len(), self.action_len)?;
@@ -497,12 +594,23 @@ impl Agent for OnPolicy {
 
     /// candle's deterministic action: the mean clipped to [-1, 1].
     fn deterministic_actions(&self, obs: &[Vec<f64>]) -> Result<Vec<Vec<f32>>> {
+        self.write_hand_params()?;
         let batch = nn::batch(obs, self.env_config.obs_len())?;
         Ok(self.mean(&batch)?.clamp(-1.0, 1.0)?.to_vec2::<f32>()?)
     }
 
     fn params(&self) -> &Params {
+        self.write_hand_params()
+            .expect("the hand-written update's buffers have the tensors' shapes");
         &self.params
+    }
+
+    fn load_safetensors(&mut self, bytes: &[u8], file: &str) -> Result<()> {
+        self.params.load_safetensors(bytes, file)?;
+        match &mut self.hand {
+            Some(hand) => hand.read_params(&self.params),
+            None => Ok(()),
+        }
     }
 
     fn hidden(&self) -> &[usize] {
@@ -511,5 +619,179 @@ impl Agent for OnPolicy {
 
     fn wants_demonstrations(&self) -> bool {
         self.config.demo_weight > 0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dense::testing::{assert_gradients_agree, close, values};
+    use rand::RngExt;
+
+    /// An agent at 8 inputs, 2 × 64, its log std moved off zero, and a random minibatch of 64
+    /// whose old log-probabilities put a third or more of the ratios outside PPO's clip range.
+    fn agent_and_batch(config: OnPolicyConfig) -> (OnPolicy, Minibatch) {
+        let config = OnPolicyConfig {
+            hand_written_update: true,
+            ..config
+        };
+        let mut agent = OnPolicy::new(config, EnvConfig::default()).unwrap();
+        agent
+            .log_std
+            .set(&Tensor::new(&[[-0.3f32]], &Device::Cpu).unwrap())
+            .unwrap();
+        let hand = agent.hand.as_mut().unwrap();
+        hand.read_params(&agent.params).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut draw = |n: usize, scale: f32| -> Vec<f32> {
+            (0..n)
+                .map(|_| rng.random_range(-1.0..1.0) * scale)
+                .collect()
+        };
+        let obs = draw(64 * 8, 1.0);
+        let actions = draw(64, 1.5);
+        let mean = hand.mean(&obs);
+        let (_, log_prob) = hand.log_prob(&mean, &actions);
+        let shift = draw(64, 0.6);
+        let batch = Minibatch {
+            old_log_prob: log_prob.iter().zip(&shift).map(|(l, s)| l + s).collect(),
+            advantages: draw(64, 2.0),
+            returns: draw(64, 3.0),
+            demo: draw(64, 1.0),
+            obs,
+            actions,
+        };
+        (agent, batch)
+    }
+
+    fn tensors(batch: &Minibatch) -> [Tensor; 6] {
+        let t = |v: &[f32], cols: usize| Tensor::from_slice(v, (64, cols), &Device::Cpu).unwrap();
+        [
+            t(&batch.obs, 8),
+            t(&batch.actions, 1),
+            t(&batch.old_log_prob, 1),
+            t(&batch.advantages, 1),
+            t(&batch.returns, 1),
+            t(&batch.demo, 1),
+        ]
+    }
+
+    #[test]
+    fn hand_written_gradients_equal_candles_autograd() {
+        let with_terms = |c: OnPolicyConfig| OnPolicyConfig {
+            demo_weight: 0.7,
+            ent_coef: 0.01,
+            ..c
+        };
+        let configs = [
+            OnPolicyConfig::ppo(),
+            with_terms(OnPolicyConfig::ppo()),
+            OnPolicyConfig::a2c(),
+            OnPolicyConfig {
+                normalize_advantage: false,
+                ..with_terms(OnPolicyConfig::a2c())
+            },
+        ];
+        for config in configs {
+            let (agent, batch) = agent_and_batch(config);
+            let [loss, pg_loss, v_loss] = agent.losses(tensors(&batch)).unwrap();
+            let grads = loss.backward().unwrap();
+            let hand = agent.hand.as_ref().unwrap();
+            let ours = hand.gradients(&batch);
+            for (a, b) in [(ours.pg_loss, &pg_loss), (ours.v_loss, &v_loss)] {
+                let b = b.to_scalar::<f32>().unwrap();
+                assert!(close(a, b, 1e-5), "loss {a} vs {b}");
+            }
+            let [actor, critic] = hand.slots();
+            assert_gradients_agree(&actor, &ours.actor, &agent.params, &grads);
+            assert_gradients_agree(&critic, &ours.critic, &agent.params, &grads);
+            let log_std = values(grads.get(&agent.log_std).unwrap());
+            assert!(
+                close(ours.log_std[0], log_std[0], 1e-5),
+                "{:?} vs {log_std:?}",
+                ours.log_std
+            );
+        }
+    }
+
+    #[test]
+    fn hand_written_steps_and_acting_follow_candles() {
+        // Ten whole steps (clipping and Adam included) on the same minibatch: the losses agree
+        // to rounding and the weights stay within Adam's rounding of each other; then both
+        // act alike from the same random stream.
+        // A max_grad_norm below the batch's gradient norm, so that the clipping acts.
+        let config = OnPolicyConfig {
+            max_grad_norm: 0.05,
+            ..OnPolicyConfig::ppo()
+        };
+        let (mut candle, batch) = agent_and_batch(config);
+        let mut g = candle.hand.as_ref().unwrap().gradients(&batch);
+        let norm =
+            optim::clip_slices_norm(&mut [&mut g.actor, &mut g.log_std, &mut g.critic], 0.05);
+        assert!(norm > 0.1, "gradient norm {norm}");
+        let mut hand = OnPolicy::new(candle.config.clone(), EnvConfig::default()).unwrap();
+        candle.hand = None;
+        hand.load_safetensors(&candle.to_safetensors(Default::default()).unwrap(), "test")
+            .unwrap();
+        for _ in 0..10 {
+            let a = candle.gradient_step(tensors(&batch)).unwrap();
+            let b = hand.hand.as_mut().unwrap().gradient_step(&batch);
+            assert!(
+                close(a.0 as f32, b.0 as f32, 1e-4) && close(a.1 as f32, b.1 as f32, 1e-4),
+                "{a:?} vs {b:?}"
+            );
+        }
+        let lr = candle.config.learning_rate as f32;
+        for (name, var) in &candle.params().vars {
+            let (ours, theirs) = (
+                values(hand.params().vars[name].as_tensor()),
+                values(var.as_tensor()),
+            );
+            let far = ours
+                .iter()
+                .zip(&theirs)
+                .filter(|(a, b)| (*a - *b).abs() > 0.1 * lr)
+                .count();
+            assert!(
+                far * 100 <= ours.len(),
+                "{name}: {far} of {} weights apart",
+                ours.len()
+            );
+        }
+        let obs: Vec<Vec<f64>> = (0..8).map(|i| vec![f64::from(i) / 8.0 - 0.5; 8]).collect();
+        let actions = [&mut candle, &mut hand].map(|agent| {
+            agent.rng = ChaCha8Rng::seed_from_u64(9);
+            let actions = agent.explore(&obs, 0).unwrap();
+            let r = &agent.rollout;
+            (actions, r.log_probs[0].clone(), r.values[0].clone())
+        });
+        let (theirs, ours) = (&actions[0], &actions[1]);
+        let pairs = theirs.0.iter().flatten().zip(ours.0.iter().flatten());
+        let pairs = pairs
+            .chain(theirs.1.iter().zip(&ours.1))
+            .chain(theirs.2.iter().zip(&ours.2));
+        for (a, b) in pairs {
+            assert!(
+                (a - b).abs() <= 1e-3 * lr as f64 + 1e-6,
+                "candle {a} vs hand {b}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_hand_written_update_refuses_rms_prop_by_name() {
+        let config = OnPolicyConfig {
+            hand_written_update: true,
+            rms_prop: true,
+            ..OnPolicyConfig::a2c()
+        };
+        let error = OnPolicy::new(config, EnvConfig::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            error.contains("rms_prop") && error.contains("hand-written"),
+            "{error}"
+        );
     }
 }

@@ -588,7 +588,7 @@ impl Agent for Sac {
         }
         if let Some(hand) = &self.hand {
             let eps = nn::standard_normal_values(&mut self.rng, obs.len() * self.action_len);
-            let flat = obs.iter().flatten().map(|&x| x as f32).collect();
+            let flat = nn::flat(obs);
             let action = hand.act(flat, Some(&eps));
             return Ok(nn::rows_of(&action, self.action_len));
         }
@@ -796,7 +796,7 @@ mod tests {
             .map(|i| vec![f64::from(i) / 50.0 - 0.5; 8])
             .collect();
         let candle = hand.deterministic_actions(&obs).unwrap();
-        let flat = obs.iter().flatten().map(|&x| x as f32).collect();
+        let flat = nn::flat(&obs);
         let ours = hand.hand.as_ref().unwrap().act(flat, None);
         for (a, b) in ours.iter().zip(candle.iter().flatten()) {
             assert!((a - b).abs() <= 1e-6, "hand {a} vs candle {b}");

@@ -129,37 +129,49 @@ fn td3_beats_grid_only_after_a_short_training() {
     beats_grid_only(Algorithm::Td3, 10_000);
 }
 
-/// TD3 or DDPG on the hand-written update (`td3_hand.rs`), `steps` long, seed 1.
+/// `algorithm` on its hand-written update (`td3_hand.rs`, `ppo_hand.rs`), `steps` long, seed 1.
 fn hand_written(algorithm: Algorithm, steps: u64) -> AgentConfig {
     match config(algorithm, steps) {
         AgentConfig::Td3(c) => AgentConfig::Td3(Td3Config {
             hand_written_update: true,
             ..c
         }),
-        _ => unreachable!("TD3 and DDPG only"),
+        AgentConfig::OnPolicy(c) => AgentConfig::OnPolicy(OnPolicyConfig {
+            hand_written_update: true,
+            ..c
+        }),
+        AgentConfig::Sac(_) => unreachable!("SAC's is in tests/sac.rs"),
     }
 }
 
 #[test]
 fn td3_and_ddpg_learn_on_the_hand_written_update_and_reproduce() {
     for algorithm in [Algorithm::Td3, Algorithm::Ddpg] {
-        beats_grid_only_with(hand_written(algorithm, 10_000));
-        let runs = [0, 1].map(|_| train_on_the_deterministic_day(hand_written(algorithm, 1500)));
-        let settings = runs[0].manifest.training.settings.as_ref().unwrap();
-        assert_eq!(
-            settings["hand_written_update"], true,
-            "the manifest names it"
-        );
-        assert!(runs[0].agent.weights_equal(runs[1].agent.as_ref()).unwrap());
-        // Not the autograd update's weights (equal to rounding, not to the bit).
-        let autograd = train_on_the_deterministic_day(config(algorithm, 1500));
-        assert!(
-            !autograd
-                .agent
-                .weights_equal(runs[0].agent.as_ref())
-                .unwrap()
-        );
+        learns_and_reproduces_by_hand(algorithm, 10_000, 1_500);
     }
+}
+
+#[test]
+fn ppo_and_a2c_learn_on_the_hand_written_update_and_reproduce() {
+    learns_and_reproduces_by_hand(Algorithm::Ppo, 4_096, 4_096);
+    learns_and_reproduces_by_hand(Algorithm::A2c, 20_000, 2_000);
+}
+
+/// Beats grid only after `steps` on the hand-written update; two runs of `short` steps have
+/// the same weights, the manifest names the update, and the autograd update's run differs.
+fn learns_and_reproduces_by_hand(algorithm: Algorithm, steps: u64, short: u64) {
+    beats_grid_only_with(hand_written(algorithm, steps));
+    let runs = [0, 1].map(|_| train_on_the_deterministic_day(hand_written(algorithm, short)));
+    let settings = runs[0].manifest.training.settings.as_ref().unwrap();
+    assert_eq!(
+        settings["hand_written_update"], true,
+        "the manifest names it"
+    );
+    let [first, again] = runs.each_ref().map(|r| r.agent.as_ref());
+    assert!(first.weights_equal(again).unwrap());
+    // Not the autograd update's weights (equal to rounding, not to the bit).
+    let autograd = train_on_the_deterministic_day(config(algorithm, short));
+    assert!(!autograd.agent.weights_equal(first).unwrap());
 }
 
 #[test]

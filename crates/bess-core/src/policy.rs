@@ -131,11 +131,6 @@ impl Algorithm {
         }
     }
 
-    /// Learns from a replay buffer (SAC, DDPG, TD3) rather than from fresh rollouts.
-    pub fn is_off_policy(self) -> bool {
-        matches!(self, Algorithm::Sac | Algorithm::Ddpg | Algorithm::Td3)
-    }
-
     pub fn from_name(name: &str) -> Option<Self> {
         Self::ALL
             .into_iter()
