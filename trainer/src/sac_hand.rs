@@ -14,7 +14,7 @@
 //! The imitation terms (`demo_weight`, `regret_weight`) are here too, so the shipped calendar
 //! recipe can run on it; `regret_replay` is not (`sac.rs` refuses it with this update by name).
 
-use crate::dense::{Net, Slots, concat};
+use crate::dense::{Net, Slots, concat, squared_error_gradient};
 use crate::nn::{self, BatchValues, Params};
 use crate::optim::{self, SliceAdam};
 use crate::sac::{LN_2PI, LOG_STD_MAX, LOG_STD_MIN, SacConfig, UpdateStats};
@@ -309,22 +309,11 @@ impl HandUpdate {
 
     /// Each critic's mean squared TD error against `target`, and its gradient.
     pub(crate) fn critic_gradients(&self, batch: &BatchValues, target: &[f32]) -> CriticGradients {
-        let rows = target.len();
         let x = concat(&batch.obs, self.obs_len, &batch.actions, self.action_len);
         let mut losses = [0.0; 2];
         let mut grads = [Vec::new(), Vec::new()];
         for (k, critic) in self.critics.iter().enumerate() {
-            let trace = critic.forward(x.clone(), rows);
-            let error: Vec<f32> = trace
-                .output
-                .iter()
-                .zip(target)
-                .map(|(q, y)| q - y)
-                .collect();
-            losses[k] = error.iter().map(|e| e * e).sum::<f32>() / rows as f32;
-            let d_q = error.iter().map(|e| 2.0 * e / rows as f32).collect();
-            grads[k] = vec![0.0; critic.params.len()];
-            critic.backward(&trace, d_q, Some(&mut grads[k]), None);
+            (losses[k], grads[k]) = squared_error_gradient(critic, x.clone(), target);
         }
         CriticGradients { losses, grads }
     }
