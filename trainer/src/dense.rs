@@ -361,6 +361,39 @@ pub(crate) mod testing {
         }
     }
 
+    /// Every tensor of `ours` within Adam's rounding of `theirs` after a few steps from the
+    /// same state: at most one weight in a hundred more than `lr / 10` apart. (Adam's first
+    /// steps are ±lr whatever the gradient's size, so a gradient within rounding of zero may
+    /// step either way; those are a few in a thousand.)
+    pub(crate) fn assert_weights_close(ours: &Params, theirs: &Params, lr: f64) {
+        for (name, var) in &theirs.vars {
+            let (a, b) = (values(ours.vars[name].as_tensor()), values(var.as_tensor()));
+            let apart = |(x, y): (&f32, &f32)| (x - y).abs() > 0.1 * lr as f32;
+            let far = a.iter().zip(&b).filter(|&pair| apart(pair)).count();
+            assert!(
+                far * 100 <= a.len(),
+                "{name}: {far} of {} weights apart",
+                a.len()
+            );
+        }
+    }
+
+    /// The deterministic actions `act` gives on 50 observations of 8 inputs against candle's
+    /// (`agent`'s `deterministic_actions`): equal to 1e-6.
+    pub(crate) fn assert_acts_alike(
+        agent: &dyn crate::agent::Agent,
+        act: impl Fn(Vec<f32>) -> Vec<f32>,
+    ) {
+        let obs: Vec<Vec<f64>> = (0..50)
+            .map(|i| vec![f64::from(i) / 50.0 - 0.5; 8])
+            .collect();
+        let candle = agent.deterministic_actions(&obs).unwrap();
+        let ours = act(crate::nn::flat(&obs));
+        for (a, b) in ours.iter().zip(candle.iter().flatten()) {
+            assert!((a - b).abs() <= 1e-6, "hand {a} vs candle {b}");
+        }
+    }
+
     /// Every tensor `slots` names, in the hand-written gradient `grad`, against candle's
     /// gradient of the same tensor in `params`: equal to f32 rounding (2·10⁻⁵ of the tensor's
     /// largest gradient).

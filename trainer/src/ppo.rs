@@ -625,7 +625,7 @@ impl Agent for OnPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dense::testing::{assert_gradients_agree, close, values};
+    use crate::dense::testing::{assert_gradients_agree, assert_weights_close, close, values};
     use rand::RngExt;
 
     /// An agent at 8 inputs, 2 × 64, its log std moved off zero, and a random minibatch of 64
@@ -742,22 +742,7 @@ mod tests {
             );
         }
         let lr = candle.config.learning_rate as f32;
-        for (name, var) in &candle.params().vars {
-            let (ours, theirs) = (
-                values(hand.params().vars[name].as_tensor()),
-                values(var.as_tensor()),
-            );
-            let far = ours
-                .iter()
-                .zip(&theirs)
-                .filter(|(a, b)| (*a - *b).abs() > 0.1 * lr)
-                .count();
-            assert!(
-                far * 100 <= ours.len(),
-                "{name}: {far} of {} weights apart",
-                ours.len()
-            );
-        }
+        assert_weights_close(hand.params(), candle.params(), f64::from(lr));
         let obs: Vec<Vec<f64>> = (0..8).map(|i| vec![f64::from(i) / 8.0 - 0.5; 8]).collect();
         let actions = [&mut candle, &mut hand].map(|agent| {
             agent.rng = ChaCha8Rng::seed_from_u64(9);

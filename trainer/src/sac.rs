@@ -667,7 +667,9 @@ impl Agent for Sac {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dense::testing::{self, close, fill, values};
+    use crate::dense::testing::{
+        self, assert_acts_alike, assert_weights_close, close, fill, values,
+    };
 
     /// A SAC agent at 8 inputs, 2 × 64, whose buffer holds 400 random transitions (a tenth of
     /// them terminal), the critics moved off their targets so the two differ; with
@@ -775,32 +777,10 @@ mod tests {
                 assert!(close(x, y, 1e-4), "{a:?} vs {b:?}");
             }
         }
-        let lr = hand.config.learning_rate as f32;
-        for (name, var) in &autograd.params().vars {
-            let ours = values(hand.params().vars[name].as_tensor());
-            let theirs = values(var.as_tensor());
-            let far = ours
-                .iter()
-                .zip(&theirs)
-                .filter(|(a, b)| (*a - *b).abs() > 0.1 * lr)
-                .count();
-            // Adam's first steps are ±lr whatever the gradient's size, so a gradient within
-            // rounding of zero may step either way; those are a few in a thousand.
-            assert!(
-                far * 100 <= ours.len(),
-                "{name}: {far} of {} weights apart",
-                ours.len()
-            );
-        }
-        let obs: Vec<Vec<f64>> = (0..50)
-            .map(|i| vec![f64::from(i) / 50.0 - 0.5; 8])
-            .collect();
-        let candle = hand.deterministic_actions(&obs).unwrap();
-        let flat = nn::flat(&obs);
-        let ours = hand.hand.as_ref().unwrap().act(flat, None);
-        for (a, b) in ours.iter().zip(candle.iter().flatten()) {
-            assert!((a - b).abs() <= 1e-6, "hand {a} vs candle {b}");
-        }
+        let lr = hand.config.learning_rate;
+        assert_weights_close(hand.params(), autograd.params(), lr);
+        let update = hand.hand.as_ref().unwrap();
+        assert_acts_alike(&hand, |obs| update.act(obs, None));
     }
 
     #[test]

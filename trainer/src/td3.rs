@@ -448,7 +448,9 @@ impl Agent for Td3 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dense::testing::{assert_gradients_agree, close, fill, values};
+    use crate::dense::testing::{
+        assert_acts_alike, assert_gradients_agree, assert_weights_close, close, fill,
+    };
 
     /// TD3 (`twin`) or DDPG at 8 inputs, 2 × 64, whose buffer holds 400 random transitions,
     /// the critics and the actor moved off their targets so the two differ. TD3's smoothing
@@ -535,32 +537,10 @@ mod tests {
                     assert!(close(x as f32, y as f32, 1e-4), "{a:?} vs {b:?}");
                 }
             }
-            let lr = hand.config.learning_rate as f32;
-            for (name, var) in &autograd.params().vars {
-                let (ours, theirs) = (
-                    values(hand.params().vars[name].as_tensor()),
-                    values(var.as_tensor()),
-                );
-                let far = ours
-                    .iter()
-                    .zip(&theirs)
-                    .filter(|(a, b)| (*a - *b).abs() > 0.1 * lr)
-                    .count();
-                assert!(
-                    far * 100 <= ours.len(),
-                    "{name}: {far} of {} weights apart",
-                    ours.len()
-                );
-            }
-            let obs: Vec<Vec<f64>> = (0..50)
-                .map(|i| vec![f64::from(i) / 50.0 - 0.5; 8])
-                .collect();
-            let candle = hand.deterministic_actions(&obs).unwrap();
-            let flat = nn::flat(&obs);
-            let ours = hand.hand.as_ref().unwrap().act(flat, None);
-            for (a, b) in ours.iter().zip(candle.iter().flatten()) {
-                assert!((a - b).abs() <= 1e-6, "hand {a} vs candle {b}");
-            }
+            let lr = hand.config.learning_rate;
+            assert_weights_close(hand.params(), autograd.params(), lr);
+            let update = hand.hand.as_ref().unwrap();
+            assert_acts_alike(&hand, |obs| update.act(obs, None));
         }
     }
 }
