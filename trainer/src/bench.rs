@@ -59,6 +59,8 @@ pub enum Section {
     Adam,
     Optimum,
     Calendar,
+    /// The hand-written updates' products through gemm and through matrixmultiply.
+    Products,
 }
 
 fn percentile_ms(samples: &mut [f64], q: f64) -> f64 {
@@ -91,7 +93,44 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if wanted(Section::Calendar) {
         calendar_optimum(&args)?;
     }
+    if wanted(Section::Products) {
+        products();
+    }
     Ok(())
+}
+
+/// The products of the hand-written updates (batch 256, 8 and 70 inputs, 64 and 128 wide)
+/// through each library: why `dense::matmul` sends a weight gradient
+/// (a transposed left operand) to matrixmultiply and every other product to gemm.
+fn products() {
+    use crate::dense::{Library, product_rate};
+    // (m, k, n, transposed left operand)
+    let shapes = [
+        (256, 9, 64, false),
+        (256, 64, 64, false),
+        (256, 64, 1, false),
+        (256, 128, 128, false),
+        (64, 256, 9, true),
+        (64, 256, 64, true),
+        (64, 256, 71, true),
+        (128, 256, 128, true),
+    ];
+    for (m, k, n, transposed) in shapes {
+        // In turn, the better of three each: a neighbour's burst only ever lowers a rate.
+        let (mut gemm, mut mm) = (0.0f64, 0.0f64);
+        for _ in 0..3 {
+            gemm = gemm.max(product_rate(Library::Gemm, m, k, n, transposed));
+            mm = mm.max(product_rate(Library::Matrixmultiply, m, k, n, transposed));
+        }
+        let form = if transposed {
+            "weight gradient gᵀ·x"
+        } else {
+            "layer x·Wᵀ"
+        };
+        println!(
+            "product ({m}×{k})·({k}×{n}), {form}: gemm {gemm:.1} GFLOP/s, matrixmultiply {mm:.1} GFLOP/s (in turn, the best of three each, one thread)"
+        );
+    }
 }
 
 /// The optimum on every day of `--dates` (default: the whole calendar; forecast days, five

@@ -60,13 +60,36 @@ impl<'a> View<'a> {
 /// at 97 GFLOP/s in matrixmultiply and 68–71 in gemm at 64 wide; every other product runs
 /// faster in gemm (the one-column products 10 times faster).
 pub(crate) fn matmul(out: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool) {
+    let library = if a.row_stride == 1 && a.rows > 1 && b.cols > 1 {
+        Library::Matrixmultiply
+    } else {
+        Library::Gemm
+    };
+    matmul_with(library, out, a, b, accumulate);
+}
+
+/// The two libraries `matmul` chooses between (`bench --only products` times both).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Library {
+    Gemm,
+    Matrixmultiply,
+}
+
+/// `out = a · b` (or `+=` when `accumulate`) by `library`.
+pub(crate) fn matmul_with(
+    library: Library,
+    out: &mut [f32],
+    a: View<'_>,
+    b: View<'_>,
+    accumulate: bool,
+) {
     assert!(a.cols == b.rows && a.fits() && b.fits(), "matmul: shapes");
     assert!(out.len() >= a.rows * b.cols, "matmul: output");
     if a.rows == 0 || b.cols == 0 {
         return;
     }
-    let beta = if accumulate { 1.0 } else { 0.0 };
-    if a.row_stride == 1 && a.rows > 1 && b.cols > 1 {
+    if library == Library::Matrixmultiply {
+        let beta = if accumulate { 1.0 } else { 0.0 };
         // SAFETY: as below; with beta 0 matrixmultiply writes `out` without reading it.
         unsafe {
             matrixmultiply::sgemm(
@@ -113,6 +136,34 @@ pub(crate) fn matmul(out: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool
             gemm::Parallelism::None,
         );
     }
+}
+
+/// GFLOP/s of `library` on `(m × k) · (k × n)`, the left operand a transposed view when
+/// `transposed_lhs` (a weight gradient `gᵀ · x`) and the right one always a transposed weight
+/// otherwise (a layer's `x · Wᵀ`): the shapes of the hand-written updates' products. The mean
+/// over about 2 GFLOP of calls after one warm-up call.
+pub fn product_rate(library: Library, m: usize, k: usize, n: usize, transposed_lhs: bool) -> f64 {
+    let (lhs, rhs) = (vec![0.5f32; m * k], vec![0.25f32; k * n]);
+    let mut out = vec![0.0f32; m * n];
+    let a = if transposed_lhs {
+        View::row_major(&lhs, k, m).t()
+    } else {
+        View::row_major(&lhs, m, k)
+    };
+    let b = if transposed_lhs {
+        View::row_major(&rhs, k, n)
+    } else {
+        View::row_major(&rhs, n, k).t()
+    };
+    let flop = 2.0 * (m * k * n) as f64;
+    let calls = (2e9 / flop).ceil() as usize;
+    matmul_with(library, &mut out, a, b, false);
+    let start = std::time::Instant::now();
+    for _ in 0..calls {
+        matmul_with(library, &mut out, a, b, false);
+        std::hint::black_box(&out);
+    }
+    flop * calls as f64 / start.elapsed().as_secs_f64() / 1e9
 }
 
 /// An MLP's parameters in one buffer, layer by layer its weight (`outputs × inputs`, the
