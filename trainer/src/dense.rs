@@ -55,10 +55,12 @@ impl<'a> View<'a> {
 
 /// `out = a · b`, or `out += a · b` when `accumulate`; `out` row-major `a.rows × b.cols`.
 ///
-/// Two libraries, each where it is faster at our shapes (one thread, BENCHMARKS.md): a weight
-/// gradient `gᵀ · x` (the left operand a transposed view, the batch its inner dimension) runs
-/// at 97 GFLOP/s in matrixmultiply and 68–71 in gemm at 64 wide; every other product runs
-/// faster in gemm (the one-column products 10 times faster).
+/// Two libraries, each where it is faster at our shapes (one thread; `bench --only products`,
+/// BENCHMARKS.md): a weight gradient `gᵀ · x` (the left operand a transposed view, the batch
+/// its inner dimension) runs 5–9 % faster in matrixmultiply at 64 wide and more; every other
+/// product runs faster in gemm (the one-column products 10 times faster). The exception, a
+/// first layer's weight gradient at 8 or 9 inputs (gemm 28 % faster), is left to
+/// matrixmultiply so that the updates' rounding stays that of the recorded runs.
 pub(crate) fn matmul(out: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool) {
     let library = if a.row_stride == 1 && a.rows > 1 && b.cols > 1 {
         Library::Matrixmultiply
