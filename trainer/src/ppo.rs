@@ -62,21 +62,13 @@ pub struct OnPolicyConfig {
     /// Weight of the imitation term added to the policy loss, as `SacConfig::demo_weight`:
     /// `W × mean((mean(s) − a*(s))²)`, `a*` the forecast day's optimal action at the state.
     /// 0 (the default, left out of the manifest) is the algorithm as published.
-    #[serde(default, skip_serializing_if = "is_zero")]
+    #[serde(default, skip_serializing_if = "bess_core::policy::is_zero")]
     pub demo_weight: f64,
     /// Run the update and the acting written out by hand on plain buffers (`ppo_hand.rs`)
     /// instead of through candle: the same update, faster, its weights equal to the autograd
     /// update's to rounding, not to the bit. Adam only (not with `rms_prop`).
-    #[serde(default, skip_serializing_if = "is_false")]
+    #[serde(default, skip_serializing_if = "bess_core::policy::is_false")]
     pub hand_written_update: bool,
-}
-
-fn is_zero(w: &f64) -> bool {
-    *w == 0.0
-}
-
-fn is_false(x: &bool) -> bool {
-    !*x
 }
 
 impl OnPolicyConfig {

@@ -47,12 +47,8 @@ pub struct Td3Config {
     /// Run the update written out by hand on plain buffers (`td3_hand.rs`) instead of through
     /// candle's autograd: the same update, faster, its weights equal to the autograd update's
     /// to rounding, not to the bit.
-    #[serde(default, skip_serializing_if = "is_false")]
+    #[serde(default, skip_serializing_if = "bess_core::policy::is_false")]
     pub hand_written_update: bool,
-}
-
-fn is_false(x: &bool) -> bool {
-    !*x
 }
 
 impl Td3Config {

@@ -245,11 +245,14 @@ pub struct SacConfig {
     pub hand_written_update: bool,
 }
 
-fn is_false(x: &bool) -> bool {
+/// serde's `skip_serializing_if` for a setting that is off by default (here and in the
+/// trainer's algorithm settings), so a manifest names only the settings that were used.
+pub fn is_false(x: &bool) -> bool {
     !*x
 }
 
-fn is_zero(x: &f64) -> bool {
+/// As `is_false`, for a weight whose default 0 leaves its term out.
+pub fn is_zero(x: &f64) -> bool {
     *x == 0.0
 }
 
