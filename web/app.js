@@ -401,7 +401,10 @@ function renderNote() {
   const notes = [];
   if (state === 'missing') notes.push(`No trained SAC policy is shipped for ${$('region').value} / ${$('dist').value}.`);
   if (state === 'loading') notes.push('Loading the SAC policy…');
-  if (last?.sac_policy) notes.push(`SAC acts with the policy ${last.sac_policy}.`);
+  if (last?.sac_policy) {
+    const ensemble = last.sac_actors > 1 ? ` (the mean action of ${last.sac_actors} trainings, seeds of one recipe)` : '';
+    notes.push(`SAC acts with the policy ${last.sac_policy}${ensemble}.`);
+  }
   if (last?.sac_outside_training) notes.push('Its training used the default battery, a 0.1 envelope and its own noise (and, for the paper\'s policies, 13 June 2023 only): with these settings it acts outside its training.');
   if ($('others-on').checked) {
     const shown = last?.solvers.some((s) => ['ddpg', 'td3', 'ppo', 'a2c'].includes(s.solver));

@@ -8,6 +8,7 @@ pub mod battery_value;
 pub mod bench;
 pub mod day_replay;
 pub mod dense;
+pub mod ensemble;
 pub mod evaluation;
 pub mod kernels;
 pub mod nn;

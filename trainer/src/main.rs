@@ -58,6 +58,20 @@ enum Command {
     /// Write data/battery_value.json: each calendar day's battery value (grid-only cost less
     /// the optimum's, no noise), for the page's year-at-a-glance view.
     BatteryValue(BatteryValueArgs),
+    /// Write one policy that acts with the mean action of several trainings of one recipe
+    /// (other seeds): the members' actors in one file, their records in its manifest.
+    Ensemble(EnsembleArgs),
+}
+
+#[derive(Args)]
+struct EnsembleArgs {
+    /// A member's files, `<folder>/<name>` without `.json` / `.safetensors`, twice or more;
+    /// the first is kept whole (critics too) and its record heads the manifest.
+    #[arg(long = "member", required = true)]
+    members: Vec<PathBuf>,
+    /// Where to write `<out>.json` and `<out>.safetensors`.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Args)]
@@ -545,6 +559,20 @@ fn run(cli: Cli) -> Result<()> {
         Command::Scenario(args) => scenario(args),
         Command::Evaluate(args) => evaluate(args),
         Command::Bench(args) => bench::run(args),
+        Command::Ensemble(args) => {
+            let manifest = bess_trainer::ensemble::write(&args.members, &args.out)?;
+            println!(
+                "{}.json / .safetensors: {} members, seeds {}",
+                args.out.display(),
+                manifest.ensemble.len() + 1,
+                std::iter::once(manifest.training.seed)
+                    .chain(manifest.ensemble.iter().map(|m| m.training.seed))
+                    .map(|s| s.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+            Ok(())
+        }
         Command::BatteryValue(args) => {
             let regions: Vec<&str> = bess_trainer::aemo::REGIONS.iter().map(|r| r.0).collect();
             let file = bess_trainer::battery_value::compute(

@@ -542,7 +542,7 @@ pub fn interpolate_regret(action: &Tensor, regrets: &Tensor) -> Result<Tensor> {
 /// its keys sorted (serde_json's maps are ordered by key), space-padded to a multiple of 8 bytes
 /// as the crate pads it; tensor offsets count from the end of the header, so the data is
 /// untouched. The same weights are then the same bytes, which `sha256sum` can check.
-fn sorted_header(file: Vec<u8>) -> Result<Vec<u8>> {
+pub(crate) fn sorted_header(file: Vec<u8>) -> Result<Vec<u8>> {
     let len_bytes: [u8; 8] = file
         .get(..8)
         .and_then(|b| b.try_into().ok())

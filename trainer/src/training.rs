@@ -407,6 +407,7 @@ pub fn train(
             tariff_families: request.validation_tariff_families,
             validation_days: request.validation_days,
         },
+        ensemble: Vec::new(),
     };
     Ok(TrainedPolicy {
         agent,

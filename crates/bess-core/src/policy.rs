@@ -8,6 +8,10 @@
 //! `actor.fc_mean`); what differs is how the output becomes an action (`Squash`): `tanh` for
 //! SAC's squashed Gaussian and DDPG's and TD3's deterministic actors, a clip to [-1, 1] for
 //! PPO's and A2C's unsquashed Gaussians.
+//!
+//! An ensemble (format 2, `trainer ensemble`) is several trainings' actors in one file: the
+//! first under the plain names, each further one under its `EnsembleMember::tensor_prefix`;
+//! it acts with the mean of their actions (`PolicyNet::act`).
 
 use crate::action::ChargeReach;
 use crate::config::SystemConfig;
@@ -22,6 +26,9 @@ use thiserror::Error;
 
 /// Bumped whenever the tensor layout or the manifest's meaning changes.
 pub const POLICY_FORMAT_VERSION: u32 = 1;
+/// A manifest with an `ensemble` (further actors in the same file). Its own number, so that a
+/// reader that knows only one actor refuses the file instead of acting with its first actor.
+pub const ENSEMBLE_FORMAT_VERSION: u32 = 2;
 pub const POLICY_FORMAT: &str = "bess-sac-policy";
 /// The actor's layers, in order; each has `.weight` `[out, in]` and `.bias` `[out]`.
 pub const ACTOR_HIDDEN_LAYERS: [&str; 2] = ["actor.fc1", "actor.fc2"];
@@ -179,6 +186,21 @@ pub struct PolicyManifest {
     pub network: NetworkShape,
     /// Observation component names, in order (SPEC §3), with their scaling.
     pub observation: Vec<String>,
+    pub training: TrainingRecord,
+    pub evaluation: ValidationRecord,
+    /// Format 2: the actors after the first (whose record is `training` and `evaluation`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub ensemble: Vec<EnsembleMember>,
+}
+
+/// One more actor of an ensemble: its tensors are the first actor's names with
+/// `tensor_prefix` before them, in the same safetensors file; the rest says where it came from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnsembleMember {
+    /// The member's own files as `trainer ensemble` read them (`<folder>/<stem>`).
+    pub policy: String,
+    pub tensor_prefix: String,
     pub training: TrainingRecord,
     pub evaluation: ValidationRecord,
 }
@@ -394,13 +416,17 @@ impl PolicyManifest {
                 file: file.into(),
                 message: e.to_string(),
             })?;
-        if manifest.format != POLICY_FORMAT || manifest.format_version != POLICY_FORMAT_VERSION {
+        let one_actor = manifest.format_version == POLICY_FORMAT_VERSION;
+        if manifest.format != POLICY_FORMAT
+            || !(one_actor || manifest.format_version == ENSEMBLE_FORMAT_VERSION)
+        {
             return Err(PolicyError::Version {
                 file: file.into(),
                 format: manifest.format,
                 version: manifest.format_version,
             });
         }
+        manifest.check_ensemble(file)?;
         manifest.env.validate().map_err(|e| PolicyError::Manifest {
             file: file.into(),
             message: format!("env: {e}"),
@@ -451,6 +477,41 @@ impl PolicyManifest {
         }
         Ok(manifest)
     }
+
+    /// Version 1 holds one actor, version 2 more than one, each under its own prefix.
+    fn check_ensemble(&self, file: &str) -> Result<(), PolicyError> {
+        let mismatch = |message: String| PolicyError::Mismatch {
+            file: file.into(),
+            message,
+        };
+        let one_actor = self.format_version == POLICY_FORMAT_VERSION;
+        if one_actor != self.ensemble.is_empty() {
+            return Err(mismatch(format!(
+                "format version {} with {} ensemble members: version {POLICY_FORMAT_VERSION} holds one actor, version {ENSEMBLE_FORMAT_VERSION} an ensemble",
+                self.format_version,
+                self.ensemble.len()
+            )));
+        }
+        let mut prefixes = vec![""];
+        for member in &self.ensemble {
+            let prefix = member.tensor_prefix.as_str();
+            if prefix.is_empty() || prefixes.contains(&prefix) {
+                return Err(mismatch(format!(
+                    "ensemble member `{}`: tensor_prefix `{prefix}` is empty or repeated",
+                    member.policy
+                )));
+            }
+            prefixes.push(prefix);
+        }
+        Ok(())
+    }
+
+    /// Every actor's tensor-name prefix, the first actor's (`""`) first.
+    pub fn tensor_prefixes(&self) -> Vec<&str> {
+        std::iter::once("")
+            .chain(self.ensemble.iter().map(|m| m.tensor_prefix.as_str()))
+            .collect()
+    }
 }
 
 /// One dense layer, `y = W x + b`, in f32 like the candle side.
@@ -460,13 +521,19 @@ struct Dense {
     bias: DVector<f32>,
 }
 
-/// The actor's deterministic forward pass: `tanh(mean(obs))`, or `mean(obs)` clipped to
+/// One actor's deterministic forward pass: `tanh(mean(obs))`, or `mean(obs)` clipped to
 /// [-1, 1] (`NetworkShape::squash`).
 #[derive(Clone, Debug, PartialEq)]
-pub struct PolicyNet {
+struct Actor {
     hidden: Vec<Dense>,
     mean: Dense,
     clip: bool,
+}
+
+/// A policy's actors (one, or an ensemble's) and their mean action.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PolicyNet {
+    actors: Vec<Actor>,
 }
 
 fn dense(
@@ -527,10 +594,65 @@ impl PolicyNet {
         shape: &NetworkShape,
         file: &str,
     ) -> Result<Self, PolicyError> {
+        Self::ensemble_from_safetensors(bytes, shape, &[""], file)
+    }
+
+    /// Read one actor for each tensor-name prefix (`PolicyManifest::tensor_prefixes`).
+    pub fn ensemble_from_safetensors(
+        bytes: &[u8],
+        shape: &NetworkShape,
+        prefixes: &[&str],
+        file: &str,
+    ) -> Result<Self, PolicyError> {
         let tensors = SafeTensors::deserialize(bytes).map_err(|e| PolicyError::Safetensors {
             file: file.into(),
             message: e.to_string(),
         })?;
+        let actors = prefixes
+            .iter()
+            .map(|prefix| Actor::read(&tensors, shape, prefix, file))
+            .collect::<Result<_, _>>()?;
+        Ok(Self { actors })
+    }
+
+    pub fn obs_len(&self) -> usize {
+        self.actors[0].hidden[0].weight.ncols()
+    }
+
+    pub fn action_len(&self) -> usize {
+        self.actors[0].mean.weight.nrows()
+    }
+
+    /// How many actors act (1 but for an ensemble).
+    pub fn actor_count(&self) -> usize {
+        self.actors.len()
+    }
+
+    /// The deterministic action in [-1, 1]^n for an observation: the actor's, or the mean of
+    /// an ensemble's actors' (each squashed first, so the mean is an action each could take).
+    pub fn act(&self, obs: &[f64]) -> Vec<f64> {
+        let mut action = self.actors[0].act(obs);
+        if self.actors.len() > 1 {
+            for actor in &self.actors[1..] {
+                for (sum, a) in action.iter_mut().zip(actor.act(obs)) {
+                    *sum += a;
+                }
+            }
+            let n = self.actors.len() as f64;
+            action.iter_mut().for_each(|a| *a /= n);
+        }
+        action
+    }
+}
+
+impl Actor {
+    /// The actor whose tensors are named `prefix` + the layer names, checked against `shape`.
+    fn read(
+        tensors: &SafeTensors<'_>,
+        shape: &NetworkShape,
+        prefix: &str,
+        file: &str,
+    ) -> Result<Self, PolicyError> {
         if shape.hidden.len() != ACTOR_HIDDEN_LAYERS.len() {
             return Err(PolicyError::Mismatch {
                 file: file.into(),
@@ -540,10 +662,17 @@ impl PolicyNet {
         let mut inputs = shape.obs_len;
         let mut hidden = Vec::new();
         for (name, &width) in ACTOR_HIDDEN_LAYERS.iter().zip(&shape.hidden) {
-            hidden.push(dense(&tensors, file, name, inputs, width)?);
+            hidden.push(dense(
+                tensors,
+                file,
+                &format!("{prefix}{name}"),
+                inputs,
+                width,
+            )?);
             inputs = width;
         }
-        let mean = dense(&tensors, file, ACTOR_MEAN_LAYER, inputs, shape.action_len)?;
+        let mean_layer = format!("{prefix}{ACTOR_MEAN_LAYER}");
+        let mean = dense(tensors, file, &mean_layer, inputs, shape.action_len)?;
         let clip = match shape.squash.as_str() {
             "tanh" => false,
             "clip" => true,
@@ -557,16 +686,8 @@ impl PolicyNet {
         Ok(Self { hidden, mean, clip })
     }
 
-    pub fn obs_len(&self) -> usize {
-        self.hidden[0].weight.ncols()
-    }
-
-    pub fn action_len(&self) -> usize {
-        self.mean.weight.nrows()
-    }
-
     /// The deterministic action in [-1, 1]^n for an observation (f64 in, f32 inside).
-    pub fn act(&self, obs: &[f64]) -> Vec<f64> {
+    fn act(&self, obs: &[f64]) -> Vec<f64> {
         let mut x = DVector::from_iterator(obs.len(), obs.iter().map(|&v| v as f32));
         for layer in &self.hidden {
             x = (&layer.weight * &x + &layer.bias).map(|v| v.max(0.0));
@@ -616,9 +737,10 @@ impl LearnedPolicy {
         file: &str,
     ) -> Result<(Self, PolicyManifest), PolicyError> {
         let manifest = PolicyManifest::from_json(manifest_json, &format!("{file}.json"))?;
-        let net = PolicyNet::from_safetensors(
+        let net = PolicyNet::ensemble_from_safetensors(
             weights,
             &manifest.network,
+            &manifest.tensor_prefixes(),
             &format!("{file}.safetensors"),
         )?;
         let policy = Self::new(net, manifest.env.clone(), manifest.algorithm);
@@ -731,9 +853,11 @@ mod tests {
             bias: DVector::zeros(rows),
         };
         let net = PolicyNet {
-            hidden: vec![dense(4, env.obs_len()), dense(4, 4)],
-            mean: dense(1, 4),
-            clip: false,
+            actors: vec![Actor {
+                hidden: vec![dense(4, env.obs_len()), dense(4, 4)],
+                mean: dense(1, 4),
+                clip: false,
+            }],
         };
         let mut policy = LearnedPolicy::new(net, env.clone(), Algorithm::Sac);
         let smaller = SystemConfig {

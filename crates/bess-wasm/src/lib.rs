@@ -338,6 +338,8 @@ pub struct RunResult {
     pub sac_outside_training: bool,
     /// The policy SAC acted with (`<REGION>_<dist>`), if one is loaded for the pair.
     pub sac_policy: Option<String>,
+    /// How many trainings' actors it averages (1, or an ensemble's members; 0 without one).
+    pub sac_actors: usize,
 }
 
 /// The region's name as the shipped data spells it.
@@ -458,6 +460,7 @@ pub fn simulate(
     let mut evaluation = Evaluation::standard();
     let mut sac_outside_training = false;
     let mut sac_policy = None;
+    let mut sac_actors = 0;
     if let Some((name, policy)) = policies.for_run(options) {
         // A forecast-mode policy is trained across the calendar; the others on the paper's day.
         let paper_day_policy = policy.env.obs_mode != bess_core::ObsMode::Forecast;
@@ -466,6 +469,7 @@ pub fn simulate(
             || !bess_core::policy::trained_for(name, options.distribution.name())
             || (paper_day_policy && !options.on_paper_day());
         sac_policy = Some(name.to_string());
+        sac_actors = policy.net.actor_count();
         evaluation.push(Box::new(LearnedPolicy::new(
             policy.net.clone(),
             policy.env.clone(),
@@ -511,6 +515,7 @@ pub fn simulate(
         solvers: scored.runs.iter().map(solver_run).collect(),
         sac_outside_training,
         sac_policy,
+        sac_actors,
     })
 }
 

@@ -238,7 +238,7 @@ pub fn calendar_section(
 fn training_table(md: &mut String, policies: &Path) -> Result<()> {
     let _ = writeln!(
         md,
-        "## How the calendar policy was trained\n\nThe policies that act on any day but the paper's (`policy::policy_names_for` with `PolicySetting::AnyDay`), from their manifests. Each was chosen by its checkpoint's cost on SPEC §1b's validation days (`training_days` and `validation` below); `policies/EXPERIMENTS.md` has the runs that chose the recipe.\n\n| policy | regions | steps | kept step | wall s | steps/s | validation $/day | validation mean gap % | command |\n|---|---|---|---|---|---|---|---|---|"
+        "## How the calendar policy was trained\n\nThe policies that act on any day but the paper's (`policy::policy_names_for` with `PolicySetting::AnyDay`), from their manifests. Each was chosen by its checkpoint's cost on SPEC §1b's validation days (`training_days` and `validation` below); `policies/EXPERIMENTS.md` has the runs that chose the recipe. An ensemble (`trainer ensemble`) has a row for each member: it acts with the mean of their actions.\n\n| policy | regions | steps | kept step | wall s | steps/s | validation $/day | validation mean gap % | command |\n|---|---|---|---|---|---|---|---|---|"
     );
     let mut seen: BTreeMap<String, Vec<&str>> = BTreeMap::new();
     let mut rows = Vec::new();
@@ -258,22 +258,40 @@ fn training_table(md: &mut String, policies: &Path) -> Result<()> {
         seen.entry(name).or_default().push(region);
     }
     for (name, m) in rows {
-        let (t, e) = (&m.training, &m.evaluation);
-        let _ = writeln!(
-            md,
-            "| {name} | {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.2} | `{}` |",
-            seen[&name].join(", "),
-            t.training_steps,
-            e.step,
-            t.wall_time_s,
-            t.steps_per_second,
-            e.mean_cost,
-            e.mean_gap_pct,
-            t.command
-        );
+        let members = std::iter::once((&m.training, &m.evaluation))
+            .chain(m.ensemble.iter().map(|e| (&e.training, &e.evaluation)));
+        for (k, (t, e)) in members.enumerate() {
+            let label = if m.ensemble.is_empty() {
+                name.clone()
+            } else {
+                format!("{name}, member {} (seed {})", k + 1, t.seed)
+            };
+            training_row(md, &label, &seen[&name], t, e);
+        }
     }
     md.push('\n');
     Ok(())
+}
+
+fn training_row(
+    md: &mut String,
+    label: &str,
+    regions: &[&str],
+    t: &bess_core::policy::TrainingRecord,
+    e: &bess_core::policy::ValidationRecord,
+) {
+    let _ = writeln!(
+        md,
+        "| {label} | {} | {} | {} | {:.0} | {:.0} | {:.0} | {:.2} | `{}` |",
+        regions.join(", "),
+        t.training_steps,
+        e.step,
+        t.wall_time_s,
+        t.steps_per_second,
+        e.mean_cost,
+        e.mean_gap_pct,
+        t.command
+    );
 }
 
 fn test_month_table(md: &mut String, regions: &[CalendarRegion]) {
@@ -449,7 +467,7 @@ fn seeds_table(md: &mut String, regions: &[CalendarRegion]) {
     }
     let _ = writeln!(
         md,
-        "### Training seeds\n\nThe shipped command with `--seed N --out policies/{SEEDS_DIR}/seedN`, on the same test days (uniform noise): mean gap % (pooled gap %), and the spread of the mean gap over the seeds.\n\n| region | shipped | {} | spread, points |\n|---|---|{}---|",
+        "### Training seeds\n\nThe shipped recipe's command with `--seed N --out policies/{SEEDS_DIR}/seedN`, each seed's policy alone, on the same test days (uniform noise), beside the shipped policy (the ensemble of these seeds when it is one): mean gap % (pooled gap %), and the spread of the mean gap over the seeds.\n\n| region | shipped | {} | spread, points |\n|---|---|{}---|",
         folders
             .iter()
             .map(|f| f.as_str())
@@ -467,8 +485,14 @@ fn seeds_table(md: &mut String, regions: &[CalendarRegion]) {
             .zip(&gaps)
             .map(|(t, g)| format!("{g:.2} ({:.2})", pooled_gap(t, Solver::Sac)))
             .collect();
-        let spread = gaps.iter().copied().fold(f64::NEG_INFINITY, f64::max)
-            - gaps.iter().copied().fold(f64::INFINITY, f64::min);
+        // Over the seeds alone when there are two or more: the shipped one may be their ensemble.
+        let seeds = if gaps.len() > 2 {
+            &gaps[1..]
+        } else {
+            &gaps[..]
+        };
+        let spread = seeds.iter().copied().fold(f64::NEG_INFINITY, f64::max)
+            - seeds.iter().copied().fold(f64::INFINITY, f64::min);
         let _ = writeln!(md, "| {} | {} | {spread:.2} |", r.region, cells.join(" | "));
     }
     md.push('\n');

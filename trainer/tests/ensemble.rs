@@ -1,0 +1,173 @@
+//! `trainer ensemble`: several trainings as one policy acting with their mean action, their
+//! records in its manifest, and the refusals a user meets by name.
+
+use bess_core::env::EnvConfig;
+use bess_core::policy::{LearnedPolicy, PolicyError, PolicyManifest, PolicyNet};
+use bess_core::{Day, Distribution, NoiseModel};
+use bess_trainer::agent::AgentConfig;
+use bess_trainer::ensemble;
+use bess_trainer::sac::SacConfig;
+use bess_trainer::training::{self, TrainRequest};
+use std::path::{Path, PathBuf};
+
+fn nsw() -> Day {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/2023-06-13/NSW.csv");
+    Day::from_csv_str(&std::fs::read_to_string(&path).unwrap(), "NSW.csv").unwrap()
+}
+
+/// A short SAC training (its actor still the seed's initial one: fewer steps than the warm-up)
+/// written as `<dir>/NSW_uniform`; its stem.
+fn member(dir: &Path, seed: u64, hidden: usize) -> PathBuf {
+    let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
+    let request = TrainRequest {
+        region: "NSW",
+        distribution: "uniform".into(),
+        envelope: 0.1,
+        days: training::TrainingDays::Profile {
+            nominal: nsw(),
+            noise,
+        },
+        validation_nominals: vec![nsw()],
+        validation_noise: noise,
+        env: EnvConfig::default(),
+        agent: AgentConfig::Sac(SacConfig {
+            total_timesteps: 96,
+            seed,
+            hidden: vec![hidden, hidden],
+            ..SacConfig::default()
+        }),
+        eval_every: 96,
+        validation_days: 1,
+        validation_tariff_families: false,
+        select_best_checkpoint: false,
+        select_on_pooled_gap: false,
+        command: format!("test seed {seed}"),
+    };
+    let trained = training::train(request, &mut |_, _| {}).unwrap();
+    let folder = dir.join(format!("seed{seed}"));
+    training::write(&trained, &folder, "NSW_uniform").unwrap();
+    folder.join("NSW_uniform")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("bess-ensemble-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn load(stem: &Path) -> (LearnedPolicy, PolicyManifest) {
+    let json = std::fs::read_to_string(stem.with_extension("json")).unwrap();
+    let weights = std::fs::read(stem.with_extension("safetensors")).unwrap();
+    LearnedPolicy::load(&json, &weights, "test").unwrap()
+}
+
+#[test]
+fn an_ensemble_acts_with_its_members_mean_action_and_records_them() {
+    let dir = scratch("mean");
+    let stems: Vec<PathBuf> = (1..=3).map(|seed| member(&dir, seed, 16)).collect();
+    let out = dir.join("ALL").join("NSW_uniform");
+    ensemble::write(&stems, &out).unwrap();
+    let (ensemble, manifest) = load(&out);
+    let members: Vec<PolicyNet> = stems.iter().map(|s| load(s).0.net).collect();
+    assert_eq!(ensemble.net.actor_count(), 3);
+    assert_eq!(manifest.format_version, 2);
+    let seeds: Vec<u64> = manifest.ensemble.iter().map(|m| m.training.seed).collect();
+    assert_eq!((manifest.training.seed, seeds), (1, vec![2, 3]));
+    assert_eq!(manifest.ensemble[1].policy, stems[2].display().to_string());
+    let mut differ = false;
+    for k in 0..50 {
+        let obs: Vec<f64> = (0..ensemble.net.obs_len())
+            .map(|i| ((k * 7 + i * 3) % 11) as f64 / 5.0 - 1.0)
+            .collect();
+        let actions: Vec<f64> = members.iter().map(|m| m.act(&obs)[0]).collect();
+        let mean = (actions[0] + actions[1] + actions[2]) / 3.0;
+        assert_eq!(ensemble.net.act(&obs), vec![mean]);
+        differ |= actions[0] != actions[1];
+    }
+    assert!(
+        differ,
+        "the seeds' actors should differ, or the test shows nothing"
+    );
+    // The first member's file is kept whole: its actor alone reads as before.
+    let weights = std::fs::read(out.with_extension("safetensors")).unwrap();
+    let first = PolicyNet::from_safetensors(&weights, &manifest.network, "t").unwrap();
+    assert_eq!(first, members[0]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn members_of_another_recipe_or_an_ensemble_are_refused_by_name() {
+    let dir = scratch("refuse");
+    let (a, b) = (member(&dir, 1, 16), member(&dir, 2, 8));
+    let err = ensemble::write(&[a.clone(), b.clone()], &dir.join("out")).unwrap_err();
+    let message = format!("{err:#}");
+    assert!(
+        message.contains("seed2/NSW_uniform.json") && message.contains("network"),
+        "{message}"
+    );
+    let err = ensemble::write(std::slice::from_ref(&a), &dir.join("out")).unwrap_err();
+    assert!(format!("{err:#}").contains("at least two members"));
+    let c = member(&dir, 3, 16);
+    let out = dir.join("ens").join("NSW_uniform");
+    ensemble::write(&[a.clone(), c.clone()], &out).unwrap();
+    let err = ensemble::write(&[out.clone(), c], &dir.join("out")).unwrap_err();
+    assert!(
+        format!("{err:#}").contains("already an ensemble"),
+        "{err:#}"
+    );
+    assert!(
+        !dir.join("out.json").exists(),
+        "nothing written on a refusal"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_manifest_whose_version_or_tensors_do_not_fit_its_ensemble_is_an_error() {
+    let dir = scratch("format");
+    let stems = [member(&dir, 1, 16), member(&dir, 2, 16)];
+    let out = dir.join("ens");
+    ensemble::write(&stems, &out).unwrap();
+    let json = std::fs::read_to_string(out.with_extension("json")).unwrap();
+    let weights = std::fs::read(out.with_extension("safetensors")).unwrap();
+    let manifest: PolicyManifest = serde_json::from_str(&json).unwrap();
+    let load = |m: &PolicyManifest, w: &[u8]| {
+        LearnedPolicy::load(&serde_json::to_string(m).unwrap(), w, "p").map(|_| ())
+    };
+    let one_actor = PolicyManifest {
+        format_version: 1,
+        ..manifest.clone()
+    };
+    assert!(
+        matches!(load(&one_actor, &weights), Err(PolicyError::Mismatch { message, .. }) if message.contains("version 1 holds one actor"))
+    );
+    let mut no_members = manifest.clone();
+    no_members.ensemble.clear();
+    assert!(matches!(
+        load(&no_members, &weights),
+        Err(PolicyError::Mismatch { .. })
+    ));
+    let mut repeated = manifest.clone();
+    repeated.ensemble[0].tensor_prefix = String::new();
+    assert!(
+        matches!(load(&repeated, &weights), Err(PolicyError::Mismatch { message, .. }) if message.contains("tensor_prefix"))
+    );
+    // A member's tensors missing: the first member's file alone under the ensemble's manifest.
+    let single = std::fs::read(stems[0].with_extension("safetensors")).unwrap();
+    assert_eq!(
+        load(&manifest, &single),
+        Err(PolicyError::MissingTensor {
+            file: "p.safetensors".into(),
+            name: "member2.actor.fc1.weight".into()
+        })
+    );
+    let newer = PolicyManifest {
+        format_version: 3,
+        ..manifest
+    };
+    assert!(matches!(
+        load(&newer, &weights),
+        Err(PolicyError::Version { version: 3, .. })
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+}
