@@ -168,6 +168,26 @@ pub fn product_rate(library: Library, m: usize, k: usize, n: usize, transposed_l
     flop * calls as f64 / start.elapsed().as_secs_f64() / 1e9
 }
 
+/// Runs `f` compiled for AVX2 where the CPU has it, else as built (SSE2 on x86-64): for the
+/// element-wise loops of the updates, which the default target runs four lanes wide. The bits
+/// are the same at either width: each lane is one IEEE operation, nothing is reassociated, and
+/// Rust never contracts a multiply and an add into a fused one.
+#[inline(always)]
+pub(crate) fn wide<R>(f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: only where the CPU has AVX2.
+        return unsafe { with_avx2(f) };
+    }
+    f()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn with_avx2<R>(f: impl FnOnce() -> R) -> R {
+    f()
+}
+
 /// An MLP's parameters in one buffer, layer by layer its weight (`outputs × inputs`, the
 /// policy file's layout) then its bias; ReLU after every layer but the last.
 #[derive(Clone)]
@@ -208,21 +228,10 @@ impl Net {
         let mut x = x;
         for (i, &(n_in, n_out)) in self.layers.iter().enumerate() {
             let (w, b) = self.ranges(i);
-            // The bias in every row, then the product added to it: one pass fewer than adding
-            // the bias after the product.
-            let mut y = Vec::with_capacity(rows * n_out);
-            for _ in 0..rows {
-                y.extend_from_slice(&self.params[b.clone()]);
-            }
+            let mut y = vec![0.0; rows * n_out];
             let weight = View::row_major(&self.params[w], n_out, n_in).t();
-            matmul(&mut y, View::row_major(&x, rows, n_in), weight, true);
-            if i < last {
-                // As `kernels::dense_relu`: a NaN passes through, so a diverged critic shows.
-                // (A select, not a branch: the signs are a coin toss to the branch predictor.)
-                for v in &mut y {
-                    *v = if *v < 0.0 { 0.0 } else { *v };
-                }
-            }
+            matmul(&mut y, View::row_major(&x, rows, n_in), weight, false);
+            add_bias(&mut y, &self.params[b], i < last);
             inputs.push(std::mem::replace(&mut x, y));
         }
         Trace {
@@ -256,13 +265,7 @@ impl Net {
                     View::row_major(x, rows, n_in),
                     false,
                 );
-                let db = &mut grads[b];
-                db.fill(0.0);
-                for row in dy.chunks_exact(n_out) {
-                    for (g, d) in db.iter_mut().zip(row) {
-                        *g += d;
-                    }
-                }
+                column_sums(&mut grads[b], &dy);
             }
             let weight = &self.params[w];
             let columns = if i > 0 { 0..n_in } else { first_input.clone()? };
@@ -279,13 +282,42 @@ impl Net {
                 return Some(dx);
             }
             // Through the ReLU: its output (this layer's input) is positive where it passed.
-            for (d, &x) in dx.iter_mut().zip(x) {
-                *d = if x > 0.0 { *d } else { 0.0 };
-            }
+            wide(|| {
+                for (d, &x) in dx.iter_mut().zip(x) {
+                    *d = if x > 0.0 { *d } else { 0.0 };
+                }
+            });
             dy = dx;
         }
         None
     }
+}
+
+/// `y ← y + bias` in every row (the product was taken alone: gemm's `dst + a·b` is the same one
+/// rounding of the same two terms), then the ReLU when `relu`: as `kernels::dense_relu`, a NaN
+/// passes through, so a diverged critic shows (a select, not a branch: the signs are a coin toss
+/// to the branch predictor).
+fn add_bias(y: &mut [f32], bias: &[f32], relu: bool) {
+    wide(|| {
+        for row in y.chunks_exact_mut(bias.len()) {
+            for (v, &b) in row.iter_mut().zip(bias) {
+                let sum = *v + b;
+                *v = if relu && sum < 0.0 { 0.0 } else { sum };
+            }
+        }
+    });
+}
+
+/// `sums[j] = Σ_rows d[r][j]`, rows in order: a bias's gradient.
+fn column_sums(sums: &mut [f32], d: &[f32]) {
+    sums.fill(0.0);
+    wide(|| {
+        for row in d.chunks_exact(sums.len()) {
+            for (g, d) in sums.iter_mut().zip(row) {
+                *g += d;
+            }
+        }
+    });
 }
 
 /// `[obs | action]` row by row: a critic's input.

@@ -60,13 +60,21 @@ impl SliceAdam {
         }
     }
 
-    /// One step of `theta` along its gradient `g` (both `len` long).
+    /// One step of `theta` along its gradient `g` (both `len` long): `Adam`'s three passes as
+    /// one, element by element the same operations.
     pub fn step(&mut self, theta: &mut [f32], g: &[f32]) {
         assert_eq!((theta.len(), g.len()), (self.m.len(), self.m.len()));
         self.step_t += 1;
-        adam_moment(&mut self.m, g, self.params.beta1, false);
-        adam_moment(&mut self.v, g, self.params.beta2, true);
-        Update::at(&self.params, self.step_t).apply(theta, &self.m, &self.v);
+        let update = Update::at(&self.params, self.step_t).in_f32();
+        let (beta1, beta2) = (betas(self.params.beta1), betas(self.params.beta2));
+        let (m, v) = (&mut self.m, &mut self.v);
+        crate::dense::wide(|| {
+            for (((theta, &g), m), v) in theta.iter_mut().zip(g).zip(m).zip(v) {
+                *m = moment(*m, g, beta1);
+                *v = moment(*v, g * g, beta2);
+                *theta = update.apply_one(*theta, *m, *v);
+            }
+        });
     }
 
     pub fn set_learning_rate(&mut self, lr: f64) {
@@ -265,15 +273,27 @@ impl InplaceOp2 for Moment {
 
 /// `Moment` on plain slices (the hand-written SAC update calls it too).
 pub(crate) fn adam_moment(m: &mut [f32], g: &[f32], beta: f64, square: bool) {
-    let (beta, rest) = (beta as f32, (1.0 - beta) as f32);
-    for (m, &g) in m.iter_mut().zip(g) {
-        let g = if square { g * g } else { g };
-        let next = (*m * beta + 0.0) + (g * rest + 0.0);
-        *m = flush_subnormal(next);
-    }
+    let beta = betas(beta);
+    crate::dense::wide(|| {
+        for (m, &g) in m.iter_mut().zip(g) {
+            *m = moment(*m, if square { g * g } else { g }, beta);
+        }
+    });
+}
+
+/// `(beta, 1 − beta)` in f32, as `adam_moment` multiplies by them.
+fn betas(beta: f64) -> (f32, f32) {
+    (beta as f32, (1.0 - beta) as f32)
+}
+
+/// One element of `adam_moment`: `g` already squared for the second moment.
+#[inline(always)]
+fn moment(m: f32, g: f32, (beta, rest): (f32, f32)) -> f32 {
+    flush_subnormal((m * beta + 0.0) + (g * rest + 0.0))
 }
 
 /// `x`, or 0 where `x` is subnormal (see `Moment`).
+#[inline(always)]
 fn flush_subnormal(x: f32) -> f32 {
     if x.abs() < f32::MIN_POSITIVE { 0.0 } else { x }
 }
@@ -324,14 +344,43 @@ impl Update {
     }
 
     fn apply(&self, theta: &mut [f32], m: &[f32], v: &[f32]) {
-        let (scale_m, scale_v) = (self.scale_m as f32, self.scale_v as f32);
-        let (decay, lr, eps) = (self.decay as f32, self.lr as f32, self.eps as f32);
-        for ((theta, &m), &v) in theta.iter_mut().zip(m).zip(v) {
-            let m_hat = m * scale_m + 0.0;
-            let v_hat = v * scale_v + 0.0;
-            let step = (m_hat / (v_hat.sqrt() * 1.0 + eps)) * lr + 0.0;
-            *theta = (*theta * decay + 0.0) - step;
+        let update = self.in_f32();
+        crate::dense::wide(|| {
+            for ((theta, &m), &v) in theta.iter_mut().zip(m).zip(v) {
+                *theta = update.apply_one(*theta, m, v);
+            }
+        });
+    }
+
+    fn in_f32(&self) -> UpdateF32 {
+        UpdateF32 {
+            scale_m: self.scale_m as f32,
+            scale_v: self.scale_v as f32,
+            decay: self.decay as f32,
+            lr: self.lr as f32,
+            eps: self.eps as f32,
         }
+    }
+}
+
+/// `Update`'s factors as its arithmetic uses them.
+#[derive(Clone, Copy)]
+struct UpdateF32 {
+    scale_m: f32,
+    scale_v: f32,
+    decay: f32,
+    lr: f32,
+    eps: f32,
+}
+
+impl UpdateF32 {
+    /// One weight's step from its moments.
+    #[inline(always)]
+    fn apply_one(self, theta: f32, m: f32, v: f32) -> f32 {
+        let m_hat = m * self.scale_m + 0.0;
+        let v_hat = v * self.scale_v + 0.0;
+        let step = (m_hat / (v_hat.sqrt() * 1.0 + self.eps)) * self.lr + 0.0;
+        (theta * self.decay + 0.0) - step
     }
 }
 
