@@ -11,6 +11,7 @@ use bess_core::env::{ActionMode, EnvConfig, Environment, ObsMode, RewardMode, So
 use bess_core::optimum;
 use bess_core::{Day, Distribution, NoiseModel, SystemConfig};
 use clap::Args;
+use std::collections::BTreeMap;
 use std::hint::black_box;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -103,7 +104,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
 /// through each library: why `dense::matmul` sends a weight gradient
 /// (a transposed left operand) to matrixmultiply and every other product to gemm.
 fn products() {
-    use crate::dense::{Library, product_rate};
+    use crate::dense::{Form, Library, Shape, product_rate};
     // (m, k, n, transposed left operand)
     let shapes = [
         (256, 9, 64, false),
@@ -116,11 +117,17 @@ fn products() {
         (128, 256, 128, true),
     ];
     for (m, k, n, transposed) in shapes {
+        let form = if transposed {
+            Form::WeightGradient
+        } else {
+            Form::Layer
+        };
+        let shape = Shape { m, k, n, form };
         // In turn, the better of three each: a neighbour's burst only ever lowers a rate.
         let (mut gemm, mut mm) = (0.0f64, 0.0f64);
         for _ in 0..3 {
-            gemm = gemm.max(product_rate(Library::Gemm, m, k, n, transposed));
-            mm = mm.max(product_rate(Library::Matrixmultiply, m, k, n, transposed));
+            gemm = gemm.max(product_rate(Library::Gemm, shape));
+            mm = mm.max(product_rate(Library::Matrixmultiply, shape));
         }
         let form = if transposed {
             "weight gradient gᵀ·x"
@@ -298,7 +305,7 @@ fn seconds_per_product(
 /// the measured env steps/s (one update each) as a share of it.
 fn sac_ceiling(args: &BenchArgs, profile: &Day) -> Result<()> {
     let batch = SacConfig::default().batch_size;
-    let mut rates = std::collections::BTreeMap::new();
+    let mut rates = BTreeMap::new();
     for width in [64, 128] {
         let rate = matmul_rate(batch, width, width)?;
         let first = matmul_rate(batch, 70, width)?;
@@ -395,7 +402,7 @@ fn products_alone(
     ceiling_seconds: f64,
 ) -> Result<()> {
     let products = sac::update_products(obs_len, hidden, 1, batch);
-    let mut seconds_of = std::collections::BTreeMap::new();
+    let mut seconds_of = BTreeMap::new();
     for product in &products {
         if !seconds_of.contains_key(product) {
             seconds_of.insert(*product, product_seconds(product)?);
@@ -539,27 +546,44 @@ fn algorithms(args: &BenchArgs, profile: &Day) -> Result<()> {
     let runs = Algorithm::ALL
         .into_iter()
         .flat_map(|a| [false, true].map(move |hand| (a, hand)));
+    let mut rates = BTreeMap::new();
     for (algorithm, hand_written_update) in runs {
         let (config, flop, batch) = bench_config(algorithm, hand_written_update, args, &env_config);
         let (mut measured, mut ceilings, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+        let mut at_shapes = Vec::new();
         for _ in 0..3 {
             let before = matmul_rate(batch, 64, 64)?;
             let mut agent = config.build(env_config.clone())?;
             let start = Instant::now();
-            crate::agent::train(
-                agent.as_mut(),
-                config.seed(),
-                &make_env,
-                config.total_timesteps(),
-                &mut |_, _| Ok((f64::NAN, f64::NAN, f64::NAN)),
-                &mut |_, _| {},
-            )?;
+            let (trained, counts) = crate::dense::count_products(|| {
+                crate::agent::train(
+                    agent.as_mut(),
+                    config.seed(),
+                    &make_env,
+                    config.total_timesteps(),
+                    &mut |_, _| Ok((f64::NAN, f64::NAN, f64::NAN)),
+                    &mut |_, _| {},
+                )
+            });
+            trained?;
             let steps = config.total_timesteps() as f64 / start.elapsed().as_secs_f64();
             let ceiling = before.max(matmul_rate(batch, 64, 64)?) / flop;
             measured.push(steps);
             ceilings.push(ceiling);
             ratios.push(ceiling / steps);
+            if hand_written_update {
+                measure_rates(&counts, &mut rates);
+                at_shapes.push((counts, steps));
+            }
         }
+        let env_steps = config.total_timesteps() as f64;
+        let mut at_shapes: Vec<(f64, f64, f64)> = at_shapes
+            .iter()
+            .map(|(counts, steps)| {
+                let (tallied, seconds) = products_at_their_rates(counts, env_steps, &rates);
+                (tallied, 1.0 / seconds, 1.0 / seconds / steps)
+            })
+            .collect();
         let median = |runs: &mut Vec<f64>| percentile_ms(runs, 0.5) / 1e3;
         let update = if hand_written_update {
             " (hand-written update)"
@@ -579,8 +603,61 @@ fn algorithms(args: &BenchArgs, profile: &Day) -> Result<()> {
                 .collect::<Vec<_>>()
                 .join(", ")
         );
+        print_shape_ceiling(&mut at_shapes);
     }
     Ok(())
+}
+
+/// The hand-written runs' products (`dense::count_products`) at their own shapes' rates: the
+/// FLOP they tallied, the ceiling and its ratio to the measured steps/s, medians of the runs.
+fn print_shape_ceiling(runs: &mut [(f64, f64, f64)]) {
+    if runs.is_empty() {
+        return;
+    }
+    let median = |column: &mut dyn FnMut(&(f64, f64, f64)) -> f64| {
+        let mut values: Vec<f64> = runs.iter().map(&mut *column).collect();
+        percentile_ms(&mut values, 0.5) / 1e3
+    };
+    let ratios: Vec<String> = runs.iter().map(|r| format!("{:.2}", r.2)).collect();
+    println!(
+        "    its products as tallied: {:.3} MFLOP per env step; ceiling at each product's own shape (the better library's best rate there in this bench run, measured after each run) {:.0} env steps/s; ceiling / measured {:.2} (medians; the ratios {})",
+        median(&mut |r| r.0) / 1e6,
+        median(&mut |r| r.1),
+        median(&mut |r| r.2),
+        ratios.join(", ")
+    );
+}
+
+/// Each shape's rate in GFLOP/s, the better of the two libraries, into `rates` if it beats
+/// the best measured so far in this bench run (after every run, as the square product's rate
+/// is: a neighbour's burst only ever lowers a rate, so the best is the one to judge by).
+fn measure_rates(
+    counts: &BTreeMap<crate::dense::Shape, u64>,
+    rates: &mut BTreeMap<crate::dense::Shape, f64>,
+) {
+    use crate::dense::{Library, product_rate};
+    for shape in counts.keys() {
+        let rate =
+            product_rate(Library::Gemm, *shape).max(product_rate(Library::Matrixmultiply, *shape));
+        let best = rates.entry(*shape).or_insert(0.0);
+        *best = best.max(rate);
+    }
+}
+
+/// FLOP per env step of a run's products (`counts`, over `env_steps`) and the seconds per env
+/// step they would take, each at its shape's rate in `rates` (GFLOP/s).
+fn products_at_their_rates(
+    counts: &BTreeMap<crate::dense::Shape, u64>,
+    env_steps: f64,
+    rates: &BTreeMap<crate::dense::Shape, f64>,
+) -> (f64, f64) {
+    let (mut flop, mut seconds) = (0.0, 0.0);
+    for (shape, &count) in counts {
+        let rate = rates[shape];
+        flop += count as f64 * shape.flop();
+        seconds += count as f64 * shape.flop() / (rate * 1e9);
+    }
+    (flop / env_steps, seconds / env_steps)
 }
 
 /// `algorithm`'s default settings for `algorithms`' runs, with its FLOP per env step and

@@ -10,6 +10,8 @@
 use crate::nn::Params;
 use anyhow::{Context, Result, bail};
 use candle_core::{Device, Tensor};
+use std::cell::RefCell;
+use std::collections::BTreeMap;
 use std::ops::Range;
 
 /// A read-only matrix: element `(r, c)` at `data[r * row_stride + c * col_stride]`.
@@ -62,12 +64,72 @@ impl<'a> View<'a> {
 /// first layer's weight gradient at 8 or 9 inputs (gemm 28 % faster), is left to
 /// matrixmultiply so that the updates' rounding stays that of the recorded runs.
 pub(crate) fn matmul(out: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool) {
+    TALLY.with_borrow_mut(|tally| {
+        if let Some(tally) = tally {
+            *tally.entry(Shape::of(a, b)).or_default() += 1;
+        }
+    });
     let library = if a.row_stride == 1 && a.rows > 1 && b.cols > 1 {
         Library::Matrixmultiply
     } else {
         Library::Gemm
     };
     matmul_with(library, out, a, b, accumulate);
+}
+
+/// A product as `matmul` takes it: `(m × k) · (k × n)` in one of the three forms of a layer's
+/// passes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Shape {
+    pub m: usize,
+    pub k: usize,
+    pub n: usize,
+    pub form: Form,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Form {
+    /// `x · Wᵀ`, the right operand a transposed weight (a layer's forward pass).
+    Layer,
+    /// `d · W`, both row-major (the gradient of a layer's input).
+    InputGradient,
+    /// `dᵀ · x`, the left operand transposed (the gradient of a layer's weight).
+    WeightGradient,
+}
+
+impl Shape {
+    fn of(a: View<'_>, b: View<'_>) -> Self {
+        let form = if a.col_stride != 1 {
+            Form::WeightGradient
+        } else if b.col_stride != 1 {
+            Form::Layer
+        } else {
+            Form::InputGradient
+        };
+        Self {
+            m: a.rows,
+            k: a.cols,
+            n: b.cols,
+            form,
+        }
+    }
+
+    pub fn flop(&self) -> f64 {
+        2.0 * (self.m * self.k * self.n) as f64
+    }
+}
+
+thread_local! {
+    /// Each shape's count of products while `count_products` runs on this thread.
+    static TALLY: RefCell<Option<BTreeMap<Shape, u64>>> = const { RefCell::new(None) };
+}
+
+/// Runs `f`, counting by shape every product `matmul` takes on this thread meanwhile: the
+/// products an update actually ran, for `bench`'s ceiling at their own shapes.
+pub fn count_products<T>(f: impl FnOnce() -> T) -> (T, BTreeMap<Shape, u64>) {
+    TALLY.set(Some(BTreeMap::new()));
+    let result = f();
+    (result, TALLY.take().unwrap_or_default())
 }
 
 /// The two libraries `matmul` chooses between (`bench --only products` times both).
@@ -140,24 +202,21 @@ pub(crate) fn matmul_with(
     }
 }
 
-/// GFLOP/s of `library` on `(m × k) · (k × n)`, the left operand a transposed view when
-/// `transposed_lhs` (a weight gradient `gᵀ · x`) and the right one always a transposed weight
-/// otherwise (a layer's `x · Wᵀ`): the shapes of the hand-written updates' products. The mean
-/// over about 2 GFLOP of calls after one warm-up call.
-pub fn product_rate(library: Library, m: usize, k: usize, n: usize, transposed_lhs: bool) -> f64 {
+/// GFLOP/s of `library` on `shape`, its operands laid out as its form has them. The mean over
+/// about 2 GFLOP of calls after one warm-up call.
+pub fn product_rate(library: Library, shape: Shape) -> f64 {
+    let Shape { m, k, n, form } = shape;
     let (lhs, rhs) = (vec![0.5f32; m * k], vec![0.25f32; k * n]);
     let mut out = vec![0.0f32; m * n];
-    let a = if transposed_lhs {
-        View::row_major(&lhs, k, m).t()
-    } else {
-        View::row_major(&lhs, m, k)
+    let a = match form {
+        Form::WeightGradient => View::row_major(&lhs, k, m).t(),
+        _ => View::row_major(&lhs, m, k),
     };
-    let b = if transposed_lhs {
-        View::row_major(&rhs, k, n)
-    } else {
-        View::row_major(&rhs, n, k).t()
+    let b = match form {
+        Form::Layer => View::row_major(&rhs, n, k).t(),
+        _ => View::row_major(&rhs, k, n),
     };
-    let flop = 2.0 * (m * k * n) as f64;
+    let flop = shape.flop();
     let calls = (2e9 / flop).ceil() as usize;
     matmul_with(library, &mut out, a, b, false);
     let start = std::time::Instant::now();
@@ -498,5 +557,33 @@ pub(crate) mod testing {
                 );
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_tally_counts_each_pass_s_products_in_their_forms() {
+        let net = Net::new(&[3, 5, 2]);
+        let (_, counts) = count_products(|| {
+            let trace = net.forward(vec![0.5; 4 * 3], 4);
+            let mut grads = vec![0.0; net.params.len()];
+            net.backward(&trace, vec![1.0; 4 * 2], Some(&mut grads), Some(0..3));
+        });
+        let shape = |m, k, n, form| (Shape { m, k, n, form }, 1);
+        let expected = BTreeMap::from([
+            shape(4, 3, 5, Form::Layer),
+            shape(4, 5, 2, Form::Layer),
+            shape(5, 4, 3, Form::WeightGradient),
+            shape(2, 4, 5, Form::WeightGradient),
+            shape(4, 2, 5, Form::InputGradient),
+            shape(4, 5, 3, Form::InputGradient),
+        ]);
+        assert_eq!(counts, expected);
+        // Outside `count_products` nothing is counted.
+        net.forward(vec![0.5; 3], 1);
+        assert_eq!(count_products(|| ()).1, BTreeMap::new());
     }
 }

@@ -784,6 +784,18 @@ mod tests {
     }
 
     #[test]
+    fn the_hand_written_step_takes_the_products_its_flop_count_says() {
+        // What `bench`'s ceiling at each product's shape counts: a step's products, tallied as
+        // `dense::matmul` takes them, against the count `sac_hand::flop_per_update` writes out.
+        let mut sac = filled(true, false);
+        let (_, counts) = crate::dense::count_products(|| sac.gradient_step().unwrap());
+        let tallied: f64 = counts.iter().map(|(s, &n)| n as f64 * s.flop()).sum();
+        let (obs_len, hidden) = (sac.env_config.obs_len(), &sac.config.hidden);
+        let counted = crate::sac_hand::flop_per_update(obs_len, hidden, 1, sac.config.batch_size);
+        assert_eq!(tallied, counted, "{counts:?}");
+    }
+
+    #[test]
     fn the_hand_written_update_refuses_regret_replay_by_name() {
         let config = SacConfig {
             hand_written_update: true,
