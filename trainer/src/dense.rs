@@ -341,11 +341,11 @@ impl Net {
                 return Some(dx);
             }
             // Through the ReLU: its output (this layer's input) is positive where it passed.
-            wide(|| {
-                for (d, &x) in dx.iter_mut().zip(x) {
-                    *d = if x > 0.0 { *d } else { 0.0 };
-                }
-            });
+            // Not `wide`: with AVX, LLVM stores only the zeros, by a masked store, which is
+            // slower on AMD's cores than SSE's blend and full store (`perf annotate`).
+            for (d, &x) in dx.iter_mut().zip(x) {
+                *d = if x > 0.0 { *d } else { 0.0 };
+            }
             dy = dx;
         }
         None
@@ -357,11 +357,22 @@ impl Net {
 /// passes through, so a diverged critic shows (a select, not a branch: the signs are a coin toss
 /// to the branch predictor).
 fn add_bias(y: &mut [f32], bias: &[f32], relu: bool) {
-    wide(|| {
-        for row in y.chunks_exact_mut(bias.len()) {
-            for (v, &b) in row.iter_mut().zip(bias) {
-                let sum = *v + b;
-                *v = if relu && sum < 0.0 { 0.0 } else { sum };
+    // `move`, and a loop for each case: a flag or slice the closure reads through a reference is
+    // read again at every element, which keeps LLVM from vectorising the loop.
+    wide(move || {
+        let rows = y.chunks_exact_mut(bias.len());
+        if relu {
+            for row in rows {
+                for (v, &b) in row.iter_mut().zip(bias) {
+                    let sum = *v + b;
+                    *v = if sum < 0.0 { 0.0 } else { sum };
+                }
+            }
+        } else {
+            for row in rows {
+                for (v, &b) in row.iter_mut().zip(bias) {
+                    *v += b;
+                }
             }
         }
     });
@@ -370,7 +381,7 @@ fn add_bias(y: &mut [f32], bias: &[f32], relu: bool) {
 /// `sums[j] = Σ_rows d[r][j]`, rows in order: a bias's gradient.
 fn column_sums(sums: &mut [f32], d: &[f32]) {
     sums.fill(0.0);
-    wide(|| {
+    wide(move || {
         for row in d.chunks_exact(sums.len()) {
             for (g, d) in sums.iter_mut().zip(row) {
                 *g += d;

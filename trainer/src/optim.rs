@@ -68,7 +68,7 @@ impl SliceAdam {
         let update = Update::at(&self.params, self.step_t).in_f32();
         let (beta1, beta2) = (betas(self.params.beta1), betas(self.params.beta2));
         let (m, v) = (&mut self.m, &mut self.v);
-        crate::dense::wide(|| {
+        crate::dense::wide(move || {
             for (((theta, &g), m), v) in theta.iter_mut().zip(g).zip(m).zip(v) {
                 *m = moment(*m, g, beta1);
                 *v = moment(*v, g * g, beta2);
@@ -274,7 +274,7 @@ impl InplaceOp2 for Moment {
 /// `Moment` on plain slices (the hand-written SAC update calls it too).
 pub(crate) fn adam_moment(m: &mut [f32], g: &[f32], beta: f64, square: bool) {
     let beta = betas(beta);
-    crate::dense::wide(|| {
+    crate::dense::wide(move || {
         for (m, &g) in m.iter_mut().zip(g) {
             *m = moment(*m, if square { g * g } else { g }, beta);
         }
@@ -345,7 +345,7 @@ impl Update {
 
     fn apply(&self, theta: &mut [f32], m: &[f32], v: &[f32]) {
         let update = self.in_f32();
-        crate::dense::wide(|| {
+        crate::dense::wide(move || {
             for ((theta, &m), &v) in theta.iter_mut().zip(m).zip(v) {
                 *theta = update.apply_one(*theta, m, v);
             }
