@@ -6,17 +6,16 @@ use bess_core::baselines::GridOnly;
 use bess_core::env::EnvConfig;
 use bess_core::policy::{Algorithm, LearnedPolicy, PolicyManifest};
 use bess_core::solver::run_day;
-use bess_core::{Day, Distribution, NoiseModel, Scenario};
+use bess_core::{Distribution, NoiseModel, Scenario};
 use bess_trainer::agent::{Agent, AgentConfig};
 use bess_trainer::nn::Transition;
 use bess_trainer::ppo::{self, OnPolicyConfig};
 use bess_trainer::td3::{self, Td3, Td3Config};
-use bess_trainer::training::{self, TrainRequest};
+use bess_trainer::training;
 use candle_core::{Device, Tensor, Var};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::collections::BTreeMap;
-use std::path::Path;
 
 mod common;
 
@@ -43,15 +42,11 @@ fn config(algorithm: Algorithm, steps: u64) -> AgentConfig {
     }
 }
 
-/// The paper's NSW day. The smoke tests train on it with uniform noise from a fixed seed and
-/// score one held-out realised day, so each run is deterministic. (A 24-hour toy day with two
-/// prices was tried first: within 10,000 steps DDPG and TD3 stayed idle there; and on the
-/// noise-free NSW day DDPG's seed 1 kept the SOC guard's "charge" policy for 20,000 steps,
-/// where with noise it learns within 10,000.)
-fn nsw_day() -> Day {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/2023-06-13/NSW.csv");
-    Day::from_csv_str(&std::fs::read_to_string(&path).unwrap(), "NSW.csv").unwrap()
-}
+// The paper's NSW day (`common::nsw_day`): the smoke tests train on it with uniform noise from a
+// fixed seed and score one held-out realised day, so each run is deterministic. (A 24-hour toy
+// day with two prices was tried first: within 10,000 steps DDPG and TD3 stayed idle there; and
+// on the noise-free NSW day DDPG's seed 1 kept the SOC guard's "charge" policy for 20,000
+// steps, where with noise it learns within 10,000.)
 
 /// The environment of the shipped SAC recipe (and of the comparison): action headroom 1.2,
 /// the SOC guard, no end-target margin.
@@ -70,26 +65,7 @@ fn recipe_env() -> EnvConfig {
 /// Train on the NSW day (seeded), keeping the best checkpoint.
 fn train_on_the_deterministic_day(agent: AgentConfig) -> training::TrainedPolicy {
     one_thread();
-    let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
-    let request = TrainRequest {
-        region: "NSW",
-        distribution: "uniform".into(),
-        envelope: 0.1,
-        days: training::TrainingDays::Profile {
-            nominal: nsw_day(),
-            noise,
-        },
-        validation_nominals: vec![nsw_day()],
-        validation_noise: noise,
-        env: recipe_env(),
-        agent,
-        eval_every: 1000,
-        validation_days: 1,
-        validation_tariff_families: false,
-        select_best_checkpoint: true,
-        select_on_pooled_gap: false,
-        command: "test".into(),
-    };
+    let request = common::nsw_request(recipe_env(), agent, 1000, 1, true);
     training::train(request, &mut |_, _| {}).unwrap()
 }
 
@@ -103,7 +79,7 @@ fn beats_grid_only_with(agent: AgentConfig) {
     let algorithm = agent.algorithm();
     let env = recipe_env();
     let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
-    let day = Scenario::sample(&nsw_day(), &noise, 1_000_000);
+    let day = Scenario::sample(&common::nsw_day(), &noise, 1_000_000);
     let grid_only = run_day(&mut GridOnly, &day, &env.system)
         .unwrap()
         .total_cost();
@@ -404,7 +380,7 @@ fn imitation_pulls_ppos_mean_toward_the_forecast_days_optimum() {
     // from the DP's action at the same state, as SAC's does (`tests/sac.rs`). Measured along
     // the optimal path of the noise-free day, the mean trained with it must sit far closer to
     // the optimum's actions than the same seed's without it, after the same short run.
-    let (env, day) = (recipe_env(), nsw_day());
+    let (env, day) = (recipe_env(), common::nsw_day());
     let distance = |demo_weight: f64| {
         let agent = AgentConfig::OnPolicy(OnPolicyConfig {
             total_timesteps: 4096,

@@ -3,46 +3,24 @@
 
 use bess_core::env::EnvConfig;
 use bess_core::policy::{LearnedPolicy, PolicyError, PolicyManifest, PolicyNet};
-use bess_core::{Day, Distribution, NoiseModel};
 use bess_trainer::agent::AgentConfig;
 use bess_trainer::ensemble;
 use bess_trainer::sac::SacConfig;
-use bess_trainer::training::{self, TrainRequest};
+use bess_trainer::training;
 use std::path::{Path, PathBuf};
 
-fn nsw() -> Day {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/2023-06-13/NSW.csv");
-    Day::from_csv_str(&std::fs::read_to_string(&path).unwrap(), "NSW.csv").unwrap()
-}
+mod common;
 
 /// A short SAC training (its actor still the seed's initial one: fewer steps than the warm-up)
 /// written as `<dir>/NSW_uniform`; its stem.
 fn member(dir: &Path, seed: u64, hidden: usize) -> PathBuf {
-    let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
-    let request = TrainRequest {
-        region: "NSW",
-        distribution: "uniform".into(),
-        envelope: 0.1,
-        days: training::TrainingDays::Profile {
-            nominal: nsw(),
-            noise,
-        },
-        validation_nominals: vec![nsw()],
-        validation_noise: noise,
-        env: EnvConfig::default(),
-        agent: AgentConfig::Sac(SacConfig {
-            total_timesteps: 96,
-            seed,
-            hidden: vec![hidden, hidden],
-            ..SacConfig::default()
-        }),
-        eval_every: 96,
-        validation_days: 1,
-        validation_tariff_families: false,
-        select_best_checkpoint: false,
-        select_on_pooled_gap: false,
-        command: format!("test seed {seed}"),
-    };
+    let agent = AgentConfig::Sac(SacConfig {
+        total_timesteps: 96,
+        seed,
+        hidden: vec![hidden, hidden],
+        ..SacConfig::default()
+    });
+    let request = common::nsw_request(EnvConfig::default(), agent, 96, 1, false);
     let trained = training::train(request, &mut |_, _| {}).unwrap();
     let folder = dir.join(format!("seed{seed}"));
     training::write(&trained, &folder, "NSW_uniform").unwrap();

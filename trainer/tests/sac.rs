@@ -127,30 +127,12 @@ fn try_run_with(
     settings: SacConfig,
 ) -> anyhow::Result<training::TrainedPolicy> {
     one_thread();
-    let noise = NoiseModel::new(Distribution::Uniform, 0.1).unwrap();
-    let request = TrainRequest {
-        region: "NSW",
-        distribution: "uniform".into(),
-        envelope: 0.1,
-        days: training::TrainingDays::Profile {
-            nominal: nsw(),
-            noise,
-        },
-        validation_nominals: vec![nsw()],
-        validation_noise: noise,
-        env: EnvConfig::default(),
-        agent: AgentConfig::Sac(SacConfig {
-            total_timesteps: steps,
-            seed,
-            ..settings
-        }),
-        eval_every,
-        validation_days: 4,
-        validation_tariff_families: false,
-        select_best_checkpoint: select,
-        select_on_pooled_gap: false,
-        command: "test".into(),
-    };
+    let agent = AgentConfig::Sac(SacConfig {
+        total_timesteps: steps,
+        seed,
+        ..settings
+    });
+    let request = common::nsw_request(EnvConfig::default(), agent, eval_every, 4, select);
     training::train(request, &mut |_, _| {})
 }
 
