@@ -205,13 +205,10 @@ fn clip_scale(norm: f64, max_norm: f64) -> Option<f64> {
 }
 
 /// [`clip_grad_norm`] on plain gradient buffers (the hand-written PPO update): each buffer's
-/// sum of squares in f32, their total in f64, then every element scaled as candle's
-/// `g * scale` scales it. Returns the norm before clipping.
+/// sum of squares in f32 ([`sum_of_squares`]), their total in f64, then every element scaled
+/// as candle's `g * scale` scales it. Returns the norm before clipping.
 pub fn clip_slices_norm(grads: &mut [&mut [f32]], max_norm: f64) -> f64 {
-    let total: f64 = grads
-        .iter()
-        .map(|g| f64::from(g.iter().map(|x| x * x).sum::<f32>()))
-        .sum();
+    let total: f64 = grads.iter().map(|g| f64::from(sum_of_squares(g))).sum();
     let norm = total.sqrt();
     if let Some(scale) = clip_scale(norm, max_norm) {
         let scale = scale as f32;
@@ -222,6 +219,35 @@ pub fn clip_slices_norm(grads: &mut [&mut [f32]], max_norm: f64) -> f64 {
         }
     }
     norm
+}
+
+/// `Σ x²` in sixteen running sums, element `i` into sum `i mod 16`, added in order at the end.
+///
+/// Why not one running sum: each addition would wait for the last (four cycles), and over
+/// PPO's 9,603 parameters, once a minibatch, that was 7 % of a hand-written PPO step (`perf
+/// annotate`). Sixteen sums are two AVX registers' worth; the result differs from a
+/// sequential sum by rounding only (and is, if anything, the more accurate).
+pub fn sum_of_squares(x: &[f32]) -> f32 {
+    const LANES: usize = 16;
+    // `inline(always)`: without it LLVM kept this closure out of `wide`'s AVX2 copy, as SSE
+    // code (`perf annotate`).
+    crate::dense::wide(
+        #[inline(always)]
+        move || {
+            let mut sums = [0.0f32; LANES];
+            let chunks = x.chunks_exact(LANES);
+            let rest = chunks.remainder();
+            for chunk in chunks {
+                for (s, v) in sums.iter_mut().zip(chunk) {
+                    *s += v * v;
+                }
+            }
+            for (s, v) in sums.iter_mut().zip(rest) {
+                *s += v * v;
+            }
+            sums.iter().sum()
+        },
+    )
 }
 
 /// `target ← tau source + (1 − tau) target`, as candle computes `source * tau + target * (1 − tau)`.
@@ -441,6 +467,20 @@ mod tests {
             .sum_all()
             .unwrap();
         (wl + bl).unwrap()
+    }
+
+    #[test]
+    fn the_sum_of_squares_is_the_exact_one_to_f32_rounding_at_every_length() {
+        for len in (0..40).chain([9_603]) {
+            let x: Vec<f32> = (0..len).map(|i| ((i as f32) * 0.61).sin() * 3.0).collect();
+            let exact: f64 = x.iter().map(|&v| f64::from(v) * f64::from(v)).sum();
+            let ours = f64::from(sum_of_squares(&x));
+            assert!(
+                (ours - exact).abs() <= 1e-6 * exact.max(1e-30),
+                "{len} elements: {ours} against {exact}"
+            );
+        }
+        assert!(sum_of_squares(&[f32::NAN, 1.0]).is_nan());
     }
 
     #[test]

@@ -243,6 +243,57 @@ struct Rollout {
     demo_actions: Vec<Vec<Vec<f64>>>,
 }
 
+/// The rollout as flat f32 rows in `step * num_envs + env` order, with its advantages and
+/// returns, made once an update: the epochs' minibatches gather their rows from here. (From
+/// the rollout's own `Vec` a row, scattered over the heap, the gather was 6 % of a
+/// hand-written PPO step, `perf record`.)
+struct RolloutRows {
+    obs_len: usize,
+    action_len: usize,
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    log_probs: Vec<f32>,
+    advantages: Vec<f32>,
+    returns: Vec<f32>,
+    demo: Vec<f32>,
+}
+
+impl RolloutRows {
+    fn new(r: &Rollout, advantages: Vec<f64>, returns: Vec<f64>) -> Self {
+        let f32s = |values: &mut dyn Iterator<Item = &f64>| values.map(|&x| x as f32).collect();
+        let rows = |steps: &[Vec<Vec<f64>>]| f32s(&mut steps.iter().flatten().flatten());
+        Self {
+            obs_len: r.obs[0][0].len(),
+            action_len: r.actions[0][0].len(),
+            obs: rows(&r.obs),
+            actions: rows(&r.actions),
+            log_probs: f32s(&mut r.log_probs.iter().flatten()),
+            advantages: f32s(&mut advantages.iter()),
+            returns: f32s(&mut returns.iter()),
+            demo: rows(&r.demo_actions),
+        }
+    }
+
+    /// The rows `indices` (flat `step * num_envs + env`).
+    fn minibatch(&self, indices: &[usize]) -> Minibatch {
+        let gather = |values: &[f32], width: usize| {
+            let mut rows = Vec::with_capacity(indices.len() * width);
+            for &i in indices {
+                rows.extend_from_slice(&values[i * width..(i + 1) * width]);
+            }
+            rows
+        };
+        Minibatch {
+            obs: gather(&self.obs, self.obs_len),
+            actions: gather(&self.actions, self.action_len),
+            old_log_prob: gather(&self.log_probs, 1),
+            advantages: gather(&self.advantages, 1),
+            returns: gather(&self.returns, 1),
+            demo: gather(&self.demo, self.action_len),
+        }
+    }
+}
+
 /// A minibatch of the rollout as flat f32 rows: what both updates read.
 pub struct Minibatch {
     pub obs: Vec<f32>,
@@ -348,28 +399,9 @@ impl OnPolicy {
             .affine(1.0, 0.5 * n * (1.0 + LN_2PI))?)
     }
 
-    /// The rollout's rows `indices` (flat `step * num_envs + env`), flat f32.
-    fn minibatch_values(&self, indices: &[usize], targets: &[Vec<f64>; 2]) -> Minibatch {
-        let n = self.config.num_envs;
-        let r = &self.rollout;
-        let flat = |get: &dyn Fn(usize, usize) -> Vec<f64>| -> Vec<f32> {
-            let rows = indices.iter().map(|&i| get(i / n, i % n));
-            rows.flatten().map(|x| x as f32).collect()
-        };
-        let [advantages, returns] = targets;
-        Minibatch {
-            obs: flat(&|t, e| r.obs[t][e].clone()),
-            actions: flat(&|t, e| r.actions[t][e].clone()),
-            old_log_prob: flat(&|t, e| vec![r.log_probs[t][e]]),
-            advantages: flat(&|t, e| vec![advantages[t * n + e]]),
-            returns: flat(&|t, e| vec![returns[t * n + e]]),
-            demo: flat(&|t, e| r.demo_actions[t][e].clone()),
-        }
-    }
-
     /// The rollout's rows `indices` as tensors.
-    fn minibatch(&self, indices: &[usize], targets: &[Vec<f64>; 2]) -> Result<[Tensor; 6]> {
-        let m = self.minibatch_values(indices, targets);
+    fn minibatch(&self, rows: &RolloutRows, indices: &[usize]) -> Result<[Tensor; 6]> {
+        let m = rows.minibatch(indices);
         let rows = indices.len();
         let (o, a) = (self.env_config.obs_len(), self.action_len);
         let tensor = |v: Vec<f32>, cols: usize| Tensor::from_vec(v, (rows, cols), &Device::Cpu);
@@ -487,7 +519,7 @@ impl OnPolicy {
             c.gamma,
             c.gae_lambda,
         );
-        let targets = [advantages.concat(), returns.concat()];
+        let rows = RolloutRows::new(r, advantages.concat(), returns.concat());
         let size = if c.minibatch_size == 0 {
             c.batch_size()
         } else {
@@ -500,11 +532,11 @@ impl OnPolicy {
             for chunk in order.chunks(size) {
                 let (p, l) = match &self.hand {
                     Some(_) => {
-                        let batch = self.minibatch_values(chunk, &targets);
+                        let batch = rows.minibatch(chunk);
                         let hand = self.hand.as_mut().context("no hand-written update")?;
                         hand.gradient_step(&batch)
                     }
-                    None => self.gradient_step(self.minibatch(chunk, &targets)?)?,
+                    None => self.gradient_step(self.minibatch(&rows, chunk)?)?,
                 };
                 (pg, v, steps) = (pg + p, v + l, steps + 1.0);
             }
