@@ -64,6 +64,34 @@ impl<'a> View<'a> {
 /// first layer's weight gradient at 8 or 9 inputs (gemm 28 % faster), is left to
 /// matrixmultiply so that the updates' rounding stays that of the recorded runs.
 pub(crate) fn matmul(out: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool) {
+    assert!(out.len() >= a.rows * b.cols, "matmul: output");
+    // SAFETY: `out` holds the product's elements (checked above) and is initialised.
+    unsafe { matmul_into(out.as_mut_ptr(), a, b, accumulate) }
+}
+
+/// `a · b` in a new row-major buffer, which the library writes without its being zeroed
+/// first: zeroing the outputs of products that overwrite them was 3–4 % of a hand-written
+/// step (`memset` and mimalloc's zeroed pages, `perf record`).
+pub(crate) fn product(a: View<'_>, b: View<'_>) -> Vec<f32> {
+    let len = a.rows * b.cols;
+    let mut out = Vec::with_capacity(len);
+    // SAFETY: the buffer has room for the `len` elements; with `accumulate` false both
+    // libraries write every element of the output without reading it (gemm's `read_dst`
+    // false, matrixmultiply's beta 0), so all `len` are initialised when the length is set.
+    unsafe {
+        matmul_into(out.as_mut_ptr(), a, b, false);
+        out.set_len(len);
+    }
+    out
+}
+
+/// `matmul` to a raw output of `a.rows × b.cols` elements, tallied, by the library `matmul`
+/// chooses.
+///
+/// # Safety
+/// `out` is valid for writes of `a.rows * b.cols` elements, initialised when `accumulate`,
+/// and does not overlap the inputs.
+unsafe fn matmul_into(out: *mut f32, a: View<'_>, b: View<'_>, accumulate: bool) {
     TALLY.with_borrow_mut(|tally| {
         if let Some(tally) = tally {
             *tally.entry(Shape::of(a, b)).or_default() += 1;
@@ -74,7 +102,8 @@ pub(crate) fn matmul(out: &mut [f32], a: View<'_>, b: View<'_>, accumulate: bool
     } else {
         Library::Gemm
     };
-    matmul_with(library, out, a, b, accumulate);
+    // SAFETY: the caller's contract.
+    unsafe { matmul_raw(library, out, a, b, accumulate) }
 }
 
 /// A product as `matmul` takes it: `(m × k) · (k × n)` in one of the three forms of a layer's
@@ -147,8 +176,17 @@ pub(crate) fn matmul_with(
     b: View<'_>,
     accumulate: bool,
 ) {
-    assert!(a.cols == b.rows && a.fits() && b.fits(), "matmul: shapes");
     assert!(out.len() >= a.rows * b.cols, "matmul: output");
+    // SAFETY: `out` holds the product's elements (checked above) and is initialised.
+    unsafe { matmul_raw(library, out.as_mut_ptr(), a, b, accumulate) }
+}
+
+/// `matmul_with` to a raw output.
+///
+/// # Safety
+/// As `matmul_into`.
+unsafe fn matmul_raw(library: Library, out: *mut f32, a: View<'_>, b: View<'_>, accumulate: bool) {
+    assert!(a.cols == b.rows && a.fits() && b.fits(), "matmul: shapes");
     if a.rows == 0 || b.cols == 0 {
         return;
     }
@@ -168,21 +206,21 @@ pub(crate) fn matmul_with(
                 b.row_stride as isize,
                 b.col_stride as isize,
                 beta,
-                out.as_mut_ptr(),
+                out,
                 b.cols as isize,
                 1,
             );
         }
         return;
     }
-    // SAFETY: every index gemm reads or writes lies inside the slices (checked above); the
-    // output does not alias the inputs (it is borrowed mutably).
+    // SAFETY: every index gemm reads lies inside the input slices (checked above), the
+    // output's are the caller's to give; the output does not alias the inputs.
     unsafe {
         gemm::gemm(
             a.rows,
             b.cols,
             a.cols,
-            out.as_mut_ptr(),
+            out,
             1,
             b.cols as isize,
             accumulate,
@@ -287,9 +325,8 @@ impl Net {
         let mut x = x;
         for (i, &(n_in, n_out)) in self.layers.iter().enumerate() {
             let (w, b) = self.ranges(i);
-            let mut y = vec![0.0; rows * n_out];
             let weight = View::row_major(&self.params[w], n_out, n_in).t();
-            matmul(&mut y, View::row_major(&x, rows, n_in), weight, false);
+            let mut y = product(View::row_major(&x, rows, n_in), weight);
             add_bias(&mut y, &self.params[b], i < last);
             inputs.push(std::mem::replace(&mut x, y));
         }
@@ -328,7 +365,6 @@ impl Net {
             }
             let weight = &self.params[w];
             let columns = if i > 0 { 0..n_in } else { first_input.clone()? };
-            let mut dx = vec![0.0; rows * columns.len()];
             let weight = View {
                 data: &weight[columns.start..],
                 rows: n_out,
@@ -336,7 +372,7 @@ impl Net {
                 row_stride: n_in,
                 col_stride: 1,
             };
-            matmul(&mut dx, View::row_major(&dy, rows, n_out), weight, false);
+            let mut dx = product(View::row_major(&dy, rows, n_out), weight);
             if i == 0 {
                 return Some(dx);
             }
