@@ -294,11 +294,21 @@ pub(crate) struct Net {
     pub(crate) params: Vec<f32>,
 }
 
-/// Each layer's input and the output, as the backward pass reads them.
-pub(crate) struct Trace {
+/// Each layer's input and the output, as the backward pass reads them. The first layer's
+/// input is borrowed: the twin critics read one `[obs | action]`, and a copy of it for each
+/// was most of an off-policy step's `memmove` (`perf record`).
+pub(crate) struct Trace<'x> {
     pub(crate) rows: usize,
-    pub(crate) inputs: Vec<Vec<f32>>,
+    input: &'x [f32],
+    /// The later layers' inputs, the hidden activations.
+    hidden: Vec<Vec<f32>>,
     pub(crate) output: Vec<f32>,
+}
+
+impl Trace<'_> {
+    fn layer_input(&self, i: usize) -> &[f32] {
+        if i == 0 { self.input } else { &self.hidden[i - 1] }
+    }
 }
 
 impl Net {
@@ -319,21 +329,27 @@ impl Net {
         (start..bias, bias..bias + outputs)
     }
 
-    pub(crate) fn forward(&self, x: Vec<f32>, rows: usize) -> Trace {
+    pub(crate) fn forward<'x>(&self, x: &'x [f32], rows: usize) -> Trace<'x> {
         let last = self.layers.len() - 1;
-        let mut inputs = Vec::with_capacity(self.layers.len());
-        let mut x = x;
+        let mut hidden: Vec<Vec<f32>> = Vec::with_capacity(last);
+        let mut output = Vec::new();
         for (i, &(n_in, n_out)) in self.layers.iter().enumerate() {
             let (w, b) = self.ranges(i);
+            let input = if i == 0 { x } else { &hidden[i - 1] };
             let weight = View::row_major(&self.params[w], n_out, n_in).t();
-            let mut y = product(View::row_major(&x, rows, n_in), weight);
+            let mut y = product(View::row_major(input, rows, n_in), weight);
             add_bias(&mut y, &self.params[b], i < last);
-            inputs.push(std::mem::replace(&mut x, y));
+            if i < last {
+                hidden.push(y);
+            } else {
+                output = y;
+            }
         }
         Trace {
             rows,
-            inputs,
-            output: x,
+            input: x,
+            hidden,
+            output,
         }
     }
 
@@ -352,7 +368,7 @@ impl Net {
         for i in (0..self.layers.len()).rev() {
             let (n_in, n_out) = self.layers[i];
             let (w, b) = self.ranges(i);
-            let x = &trace.inputs[i];
+            let x = trace.layer_input(i);
             if let Some(grads) = grads.as_deref_mut() {
                 let d = View::row_major(&dy, rows, n_out).t();
                 matmul(
@@ -493,7 +509,7 @@ impl Net {
 
 /// A one-output network's mean squared error against `target` at the inputs `x` (a row per
 /// target) and its gradient in the parameters: a critic's TD loss.
-pub(crate) fn squared_error_gradient(net: &Net, x: Vec<f32>, target: &[f32]) -> (f32, Vec<f32>) {
+pub(crate) fn squared_error_gradient(net: &Net, x: &[f32], target: &[f32]) -> (f32, Vec<f32>) {
     let rows = target.len();
     let trace = net.forward(x, rows);
     let error: Vec<f32> = trace
@@ -615,7 +631,7 @@ mod tests {
     fn the_tally_counts_each_pass_s_products_in_their_forms() {
         let net = Net::new(&[3, 5, 2]);
         let (_, counts) = count_products(|| {
-            let trace = net.forward(vec![0.5; 4 * 3], 4);
+            let trace = net.forward(&[0.5; 4 * 3], 4);
             let mut grads = vec![0.0; net.params.len()];
             net.backward(&trace, vec![1.0; 4 * 2], Some(&mut grads), Some(0..3));
         });
@@ -630,7 +646,7 @@ mod tests {
         ]);
         assert_eq!(counts, expected);
         // Outside `count_products` nothing is counted.
-        net.forward(vec![0.5; 3], 1);
+        net.forward(&[0.5; 3], 1);
         assert_eq!(count_products(|| ()).1, BTreeMap::new());
     }
 }

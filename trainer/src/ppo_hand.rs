@@ -151,13 +151,13 @@ impl OnPolicyHandUpdate {
     /// The Gaussian's mean at `obs` (row-major).
     pub fn mean(&self, obs: &[f32]) -> Vec<f32> {
         let rows = obs.len() / self.obs_len;
-        self.actor.forward(obs.to_vec(), rows).output
+        self.actor.forward(obs, rows).output
     }
 
     /// `V(s)` at `obs` (row-major), one a row.
     pub fn value(&self, obs: &[f32]) -> Vec<f32> {
         let rows = obs.len() / self.obs_len;
-        self.critic.forward(obs.to_vec(), rows).output
+        self.critic.forward(obs, rows).output
     }
 
     /// The standardised draws `z = (action − mean) / std` and `log N(action; mean, std)` a
@@ -231,7 +231,7 @@ impl OnPolicyHandUpdate {
     /// `pg + W_demo imitation + vf_coef v_loss − ent_coef entropy` on one minibatch.
     pub(crate) fn gradients(&self, batch: &Minibatch) -> Gradients {
         let (n, rows) = (self.action_len, batch.returns.len());
-        let trace = self.actor.forward(batch.obs.clone(), rows);
+        let trace = self.actor.forward(&batch.obs, rows);
         let mean = &trace.output;
         let (z, new_log_prob) = self.log_prob(mean, &batch.actions);
         let (mut pg_loss, d_log_prob) = self.policy_loss(&new_log_prob, batch);
@@ -254,7 +254,7 @@ impl OnPolicyHandUpdate {
         let mut actor = vec![0.0; self.actor.params.len()];
         self.actor.backward(&trace, d_mean, Some(&mut actor), None);
         let (v_loss, mut critic) =
-            squared_error_gradient(&self.critic, batch.obs.clone(), &batch.returns);
+            squared_error_gradient(&self.critic, &batch.obs, &batch.returns);
         for g in &mut critic {
             *g *= self.vf_coef;
         }

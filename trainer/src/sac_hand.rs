@@ -263,7 +263,7 @@ impl HandUpdate {
     /// `eps`, as `Sac::explore`, or `tanh(mean)` without them.
     pub fn act(&self, obs: Vec<f32>, eps: Option<&[f32]>) -> Vec<f32> {
         let rows = obs.len() / self.obs_len;
-        let head = self.actor.forward(obs, rows).output;
+        let head = self.actor.forward(&obs, rows).output;
         match eps {
             Some(eps) => squashed_sample(&head, eps, self.action_len).action,
             None => head
@@ -293,11 +293,11 @@ impl HandUpdate {
     /// drawn with the noise `eps`.
     pub(crate) fn target(&self, batch: &BatchValues, eps: &[f32], alpha: f32) -> Vec<f32> {
         let rows = batch.rewards.len();
-        let head = self.actor.forward(batch.next_obs.clone(), rows).output;
+        let head = self.actor.forward(&batch.next_obs, rows).output;
         let next = squashed_sample(&head, eps, self.action_len);
         let x = concat(&batch.next_obs, self.obs_len, &next.action, self.action_len);
-        let q1 = self.targets[0].forward(x.clone(), rows).output;
-        let q2 = self.targets[1].forward(x, rows).output;
+        let q1 = self.targets[0].forward(&x, rows).output;
+        let q2 = self.targets[1].forward(&x, rows).output;
         (0..rows)
             .map(|i| {
                 let soft_value = q1[i].min(q2[i]) - alpha * next.log_prob[i];
@@ -313,7 +313,7 @@ impl HandUpdate {
         let mut losses = [0.0; 2];
         let mut grads = [Vec::new(), Vec::new()];
         for (k, critic) in self.critics.iter().enumerate() {
-            (losses[k], grads[k]) = squared_error_gradient(critic, x.clone(), target);
+            (losses[k], grads[k]) = squared_error_gradient(critic, &x, target);
         }
         CriticGradients { losses, grads }
     }
@@ -328,10 +328,10 @@ impl HandUpdate {
     ) -> ActorGradient {
         let obs = &batch.obs;
         let rows = eps.len() / self.action_len;
-        let trace = self.actor.forward(obs.to_vec(), rows);
+        let trace = self.actor.forward(obs, rows);
         let pi = squashed_sample(&trace.output, eps, self.action_len);
         let x = concat(obs, self.obs_len, &pi.action, self.action_len);
-        let q = self.critics.each_ref().map(|c| c.forward(x.clone(), rows));
+        let q = self.critics.each_ref().map(|c| c.forward(&x, rows));
         let (share1, share2, min_q) = minimum_with_masks(&q[0].output, &q[1].output);
         let loss = (0..rows)
             .map(|i| alpha * pi.log_prob[i] - min_q[i])

@@ -155,7 +155,7 @@ impl Td3HandUpdate {
     /// given the exploration noise `(eps, sigma)`, as `Td3::explore`.
     pub fn act(&self, obs: Vec<f32>, noise: Option<(&[f32], f32)>) -> Vec<f32> {
         let rows = obs.len() / self.obs_len;
-        let mut mu = squash(self.actor.forward(obs, rows).output);
+        let mut mu = squash(self.actor.forward(&obs, rows).output);
         if let Some((eps, sigma)) = noise {
             for (a, e) in mu.iter_mut().zip(eps) {
                 *a = (*a + e * sigma).clamp(-1.0, 1.0);
@@ -169,7 +169,7 @@ impl Td3HandUpdate {
         let rows = batch.rewards.len();
         let mu = squash(
             self.actor_target
-                .forward(batch.next_obs.clone(), rows)
+                .forward(&batch.next_obs, rows)
                 .output,
         );
         let c = self.target_noise_clip;
@@ -184,9 +184,9 @@ impl Td3HandUpdate {
             &next_actions,
             self.action_len,
         );
-        let mut next_q = self.critic_targets[0].forward(x.clone(), rows).output;
+        let mut next_q = self.critic_targets[0].forward(&x, rows).output;
         for target in &self.critic_targets[1..] {
-            let q = target.forward(x.clone(), rows).output;
+            let q = target.forward(&x, rows).output;
             for (n, q) in next_q.iter_mut().zip(q) {
                 *n = n.min(q);
             }
@@ -208,17 +208,17 @@ impl Td3HandUpdate {
         let x = concat(&batch.obs, self.obs_len, &batch.actions, self.action_len);
         self.critics
             .iter()
-            .map(|critic| squared_error_gradient(critic, x.clone(), target))
+            .map(|critic| squared_error_gradient(critic, &x, target))
             .collect()
     }
 
     /// The actor's loss `−E[Q_1(s, mu(s))]` (the critic held fixed) and its gradient.
     pub(crate) fn actor_gradient(&self, obs: &[f32]) -> (f32, Vec<f32>) {
         let rows = obs.len() / self.obs_len;
-        let trace = self.actor.forward(obs.to_vec(), rows);
+        let trace = self.actor.forward(obs, rows);
         let mu = squash(trace.output.clone());
         let x = concat(obs, self.obs_len, &mu, self.action_len);
-        let q = self.critics[0].forward(x, rows);
+        let q = self.critics[0].forward(&x, rows);
         let loss = -(q.output.iter().sum::<f32>() / rows as f32);
         let actions = self.obs_len..self.obs_len + self.action_len;
         let d_q = vec![-1.0 / rows as f32; rows];
