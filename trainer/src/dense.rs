@@ -307,7 +307,11 @@ pub(crate) struct Trace<'x> {
 
 impl Trace<'_> {
     fn layer_input(&self, i: usize) -> &[f32] {
-        if i == 0 { self.input } else { &self.hidden[i - 1] }
+        if i == 0 {
+            self.input
+        } else {
+            &self.hidden[i - 1]
+        }
     }
 }
 

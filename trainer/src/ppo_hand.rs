@@ -253,8 +253,7 @@ impl OnPolicyHandUpdate {
         }
         let mut actor = vec![0.0; self.actor.params.len()];
         self.actor.backward(&trace, d_mean, Some(&mut actor), None);
-        let (v_loss, mut critic) =
-            squared_error_gradient(&self.critic, &batch.obs, &batch.returns);
+        let (v_loss, mut critic) = squared_error_gradient(&self.critic, &batch.obs, &batch.returns);
         for g in &mut critic {
             *g *= self.vf_coef;
         }

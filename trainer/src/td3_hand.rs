@@ -167,11 +167,7 @@ impl Td3HandUpdate {
     /// The target `r + γ (1 − d) min_i Q_targ_i(s', clip(mu_targ(s') + clip(σ eps, −c, c)))`.
     pub(crate) fn target(&self, batch: &BatchValues, eps: &[f32]) -> Vec<f32> {
         let rows = batch.rewards.len();
-        let mu = squash(
-            self.actor_target
-                .forward(&batch.next_obs, rows)
-                .output,
-        );
+        let mu = squash(self.actor_target.forward(&batch.next_obs, rows).output);
         let c = self.target_noise_clip;
         let next_actions: Vec<f32> = mu
             .iter()
