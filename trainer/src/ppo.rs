@@ -400,8 +400,8 @@ impl OnPolicy {
     }
 
     /// The rollout's rows `indices` as tensors.
-    fn minibatch(&self, rows: &RolloutRows, indices: &[usize]) -> Result<[Tensor; 6]> {
-        let m = rows.minibatch(indices);
+    fn minibatch(&self, rollout: &RolloutRows, indices: &[usize]) -> Result<[Tensor; 6]> {
+        let m = rollout.minibatch(indices);
         let rows = indices.len();
         let (o, a) = (self.env_config.obs_len(), self.action_len);
         let tensor = |v: Vec<f32>, cols: usize| Tensor::from_vec(v, (rows, cols), &Device::Cpu);
@@ -519,7 +519,7 @@ impl OnPolicy {
             c.gamma,
             c.gae_lambda,
         );
-        let rows = RolloutRows::new(r, advantages.concat(), returns.concat());
+        let rollout = RolloutRows::new(r, advantages.concat(), returns.concat());
         let size = if c.minibatch_size == 0 {
             c.batch_size()
         } else {
@@ -532,11 +532,11 @@ impl OnPolicy {
             for chunk in order.chunks(size) {
                 let (p, l) = match &self.hand {
                     Some(_) => {
-                        let batch = rows.minibatch(chunk);
+                        let batch = rollout.minibatch(chunk);
                         let hand = self.hand.as_mut().context("no hand-written update")?;
                         hand.gradient_step(&batch)
                     }
-                    None => self.gradient_step(self.minibatch(&rows, chunk)?)?,
+                    None => self.gradient_step(self.minibatch(&rollout, chunk)?)?,
                 };
                 (pg, v, steps) = (pg + p, v + l, steps + 1.0);
             }
