@@ -230,17 +230,28 @@ enum OnPolicyOptimizer {
     RmsProp(RmsProp),
 }
 
-/// What one rollout holds, `[step][env]`.
+/// What one rollout holds: the rows the networks read, flat f32 in `step * num_envs + env`
+/// order as they are collected (a `Vec` a row, cloned each step, was a tenth of a
+/// hand-written A2C step in allocations and copies, `perf record`); what GAE reads, `[step][env]`.
 #[derive(Default)]
 struct Rollout {
-    obs: Vec<Vec<Vec<f64>>>,
-    actions: Vec<Vec<Vec<f64>>>,
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    /// The imitation targets (`demo_weight`); zeros when it is off.
+    demo_actions: Vec<f32>,
     log_probs: Vec<Vec<f64>>,
     values: Vec<Vec<f64>>,
     rewards: Vec<Vec<f64>>,
     dones: Vec<Vec<bool>>,
-    /// The imitation targets (`demo_weight`); zeros when it is off.
-    demo_actions: Vec<Vec<Vec<f64>>>,
+}
+
+impl Rollout {
+    /// Append one step's observations as f32 rows; returns where they start.
+    fn push_obs(&mut self, obs: &[Vec<f64>]) -> usize {
+        let start = self.obs.len();
+        self.obs.extend(obs.iter().flatten().map(|&x| x as f32));
+        start
+    }
 }
 
 /// The rollout as flat f32 rows in `step * num_envs + env` order, with its advantages and
@@ -259,18 +270,18 @@ struct RolloutRows {
 }
 
 impl RolloutRows {
-    fn new(r: &Rollout, advantages: Vec<f64>, returns: Vec<f64>) -> Self {
+    /// The rollout's rows, taken from it (it is spent after an update).
+    fn new(r: &mut Rollout, shape: (usize, usize), advantages: &[f64], returns: &[f64]) -> Self {
         let f32s = |values: &mut dyn Iterator<Item = &f64>| values.map(|&x| x as f32).collect();
-        let rows = |steps: &[Vec<Vec<f64>>]| f32s(&mut steps.iter().flatten().flatten());
         Self {
-            obs_len: r.obs[0][0].len(),
-            action_len: r.actions[0][0].len(),
-            obs: rows(&r.obs),
-            actions: rows(&r.actions),
+            obs_len: shape.0,
+            action_len: shape.1,
+            obs: std::mem::take(&mut r.obs),
+            actions: std::mem::take(&mut r.actions),
             log_probs: f32s(&mut r.log_probs.iter().flatten()),
             advantages: f32s(&mut advantages.iter()),
             returns: f32s(&mut returns.iter()),
-            demo: rows(&r.demo_actions),
+            demo: std::mem::take(&mut r.demo_actions),
         }
     }
 
@@ -495,22 +506,21 @@ impl OnPolicy {
     fn hand_explore(&mut self, obs: &[Vec<f64>]) -> Result<Vec<Vec<f64>>> {
         let eps = nn::standard_normal_values(&mut self.rng, obs.len() * self.action_len);
         let hand = self.hand.as_ref().context("no hand-written update")?;
-        let [action, log_prob, value] = hand.act(&nn::flat(obs), &eps);
-        let actions = nn::rows_of(&action, self.action_len);
         let r = &mut self.rollout;
+        let start = r.push_obs(obs);
+        let [action, log_prob, value] = hand.act(&r.obs[start..], &eps);
         r.log_probs
             .push(log_prob.into_iter().map(f64::from).collect());
         r.values.push(value.into_iter().map(f64::from).collect());
-        r.obs.push(obs.to_vec());
-        r.actions.push(actions.clone());
-        Ok(actions)
+        r.actions.extend_from_slice(&action);
+        Ok(nn::rows_of(&action, self.action_len))
     }
 
     /// GAE on the full rollout, then the epochs of minibatch steps.
     fn learn(&mut self, obs: &[Vec<f64>]) -> Result<Losses> {
         let c = self.config.clone();
         let last = self.values(obs)?;
-        let r = &self.rollout;
+        let r = &mut self.rollout;
         let (advantages, returns) = gae(
             &r.rewards,
             &r.values,
@@ -519,7 +529,8 @@ impl OnPolicy {
             c.gamma,
             c.gae_lambda,
         );
-        let rollout = RolloutRows::new(r, advantages.concat(), returns.concat());
+        let shape = (self.env_config.obs_len(), self.action_len);
+        let rollout = RolloutRows::new(r, shape, &advantages.concat(), &returns.concat());
         let size = if c.minibatch_size == 0 {
             c.batch_size()
         } else {
@@ -589,9 +600,10 @@ impl Agent for OnPolicy {
         };
         self.rollout.log_probs.push(column(&log_prob)?);
         self.rollout.values.push(column(&value)?);
-        self.rollout.obs.push(obs.to_vec());
+        self.rollout.push_obs(obs);
         let actions = nn::rows(&action)?;
-        self.rollout.actions.push(actions.clone());
+        let flat = actions.iter().flatten().map(|&a| a as f32);
+        self.rollout.actions.extend(flat);
         Ok(actions)
     }
 
@@ -602,9 +614,8 @@ impl Agent for OnPolicy {
         self.rollout
             .dones
             .push(transitions.iter().map(|t| t.terminated).collect());
-        self.rollout
-            .demo_actions
-            .push(transitions.iter().map(|t| t.demo_action.to_vec()).collect());
+        let demo = transitions.iter().flat_map(|t| t.demo_action);
+        self.rollout.demo_actions.extend(demo.map(|&a| a as f32));
         Ok(())
     }
 
