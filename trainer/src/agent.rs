@@ -278,11 +278,13 @@ pub fn train(
         .collect::<Result<Vec<_>>>()?;
     let (start, mut curve, mut tally) = (std::time::Instant::now(), Vec::new(), Tally::default());
     let mut episode_returns = vec![0.0; n];
+    let mut demo_actions = vec![Vec::new(); n];
     let mut step = 0u64;
     while step < total {
         let actions = agent.explore(&obs, step)?;
-        let demo_actions: Vec<Vec<f64>> =
-            demos.iter().zip(&envs).map(|(d, e)| d.action(e)).collect();
+        for ((target, d), e) in demo_actions.iter_mut().zip(&demos).zip(&envs) {
+            d.action_into(e, target);
+        }
         let demo_regrets: Vec<Vec<f64>> =
             demos.iter().zip(&envs).map(|(d, e)| d.regrets(e)).collect();
         if let Some(replay) = &mut replay {
@@ -308,19 +310,21 @@ pub fn train(
         agent.observe(&transitions)?;
         for i in 0..n {
             episode_returns[i] += outcomes[i].reward;
-            obs[i] = if outcomes[i].terminated || outcomes[i].truncated {
+            let next = if outcomes[i].terminated || outcomes[i].truncated {
                 tally.returns.push(std::mem::take(&mut episode_returns[i]));
                 tally.episodes += 1;
                 let first = match &mut replay {
                     Some(replay) => replay.next_day(i, demos[i].optimum, &mut envs[i])?,
                     None => envs[i].reset(None).0,
                 };
-                let first = first.as_slice().to_vec();
                 demos[i].begin_day(&envs[i])?;
                 first
             } else {
-                outcomes[i].obs.as_slice().to_vec()
+                outcomes[i].obs
             };
+            // In place: a new `Vec` an environment a step was most of this loop's allocations.
+            obs[i].clear();
+            obs[i].extend_from_slice(next.as_slice());
         }
         if let Some(losses) = agent.update(step, &obs)? {
             tally.add(losses);
@@ -386,14 +390,17 @@ impl Demonstrator {
         Ok(())
     }
 
-    fn action(&self, env: &Environment) -> Vec<f64> {
+    /// The target into `action` (its buffer reused step after step).
+    fn action_into(&self, env: &Environment, action: &mut Vec<f64>) {
+        action.clear();
         let Some(values) = &self.values else {
-            return vec![0.0; self.action_len];
+            action.resize(self.action_len, 0.0);
+            return;
         };
         let config = env.config();
         let energy = env.soc() * config.system.capacity_kwh;
         let step = values.best_step(env.t(), energy);
-        vec![config.battery_action(step.battery_kw).unwrap_or(0.0)]
+        action.push(config.battery_action(step.battery_kw).unwrap_or(0.0));
     }
 
     /// What each action of the `nn::REGRET_ACTIONS` grid costs against the optimal move, in
