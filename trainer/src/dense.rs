@@ -36,6 +36,11 @@ impl<'a> View<'a> {
         }
     }
 
+    /// `data` as a column-major `rows × cols` matrix.
+    pub(crate) fn col_major(data: &'a [f32], rows: usize, cols: usize) -> Self {
+        Self::row_major(data, cols, rows).t()
+    }
+
     pub(crate) fn t(self) -> Self {
         Self {
             rows: self.cols,
@@ -103,7 +108,39 @@ unsafe fn matmul_into(out: *mut f32, a: View<'_>, b: View<'_>, accumulate: bool)
         Library::Gemm
     };
     // SAFETY: the caller's contract.
-    unsafe { matmul_raw(library, out, a, b, accumulate) }
+    unsafe { matmul_raw(library, out, OutLayout::RowMajor, a, b, accumulate) }
+}
+
+/// `a · b` in a new column-major buffer (`a.rows` elements a column), by gemm. For a product
+/// of a few rows (acting on 8 environments) from a column-major `a` gemm then packs neither
+/// operand; a row-major output makes it transpose the problem and pack the 64 × 64 weights
+/// instead, more work than the product's own at 8 rows (12 % of a hand-written A2C step,
+/// `perf record`).
+pub(crate) fn product_col_major(a: View<'_>, b: View<'_>) -> Vec<f32> {
+    let shape = Shape {
+        form: Form::ColumnLayer,
+        ..Shape::of(a, b)
+    };
+    TALLY.with_borrow_mut(|tally| {
+        if let Some(tally) = tally {
+            *tally.entry(shape).or_default() += 1;
+        }
+    });
+    let len = a.rows * b.cols;
+    let mut out = Vec::with_capacity(len);
+    // SAFETY: as `product`'s; the column-major output has the same `len` elements.
+    unsafe {
+        matmul_raw(
+            Library::Gemm,
+            out.as_mut_ptr(),
+            OutLayout::ColMajor,
+            a,
+            b,
+            false,
+        );
+        out.set_len(len);
+    }
+    out
 }
 
 /// A product as `matmul` takes it: `(m × k) · (k × n)` in one of the three forms of a layer's
@@ -124,6 +161,8 @@ pub enum Form {
     InputGradient,
     /// `dᵀ · x`, the left operand transposed (the gradient of a layer's weight).
     WeightGradient,
+    /// `x · Wᵀ` with `x` and the output column-major (`Net::forward_output`, acting).
+    ColumnLayer,
 }
 
 impl Shape {
@@ -168,28 +207,33 @@ pub enum Library {
     Matrixmultiply,
 }
 
-/// `out = a · b` (or `+=` when `accumulate`) by `library`.
-pub(crate) fn matmul_with(
+/// How a product's output is laid out.
+#[derive(Clone, Copy, PartialEq)]
+enum OutLayout {
+    RowMajor,
+    ColMajor,
+}
+
+/// `a · b` by `library` to a raw output laid out as `layout`.
+///
+/// # Safety
+/// As `matmul_into`.
+unsafe fn matmul_raw(
     library: Library,
-    out: &mut [f32],
+    out: *mut f32,
+    layout: OutLayout,
     a: View<'_>,
     b: View<'_>,
     accumulate: bool,
 ) {
-    assert!(out.len() >= a.rows * b.cols, "matmul: output");
-    // SAFETY: `out` holds the product's elements (checked above) and is initialised.
-    unsafe { matmul_raw(library, out.as_mut_ptr(), a, b, accumulate) }
-}
-
-/// `matmul_with` to a raw output.
-///
-/// # Safety
-/// As `matmul_into`.
-unsafe fn matmul_raw(library: Library, out: *mut f32, a: View<'_>, b: View<'_>, accumulate: bool) {
     assert!(a.cols == b.rows && a.fits() && b.fits(), "matmul: shapes");
     if a.rows == 0 || b.cols == 0 {
         return;
     }
+    let (out_rs, out_cs) = match layout {
+        OutLayout::RowMajor => (b.cols as isize, 1),
+        OutLayout::ColMajor => (1, a.rows as isize),
+    };
     if library == Library::Matrixmultiply {
         let beta = if accumulate { 1.0 } else { 0.0 };
         // SAFETY: as below; with beta 0 matrixmultiply writes `out` without reading it.
@@ -207,8 +251,8 @@ unsafe fn matmul_raw(library: Library, out: *mut f32, a: View<'_>, b: View<'_>, 
                 b.col_stride as isize,
                 beta,
                 out,
-                b.cols as isize,
-                1,
+                out_rs,
+                out_cs,
             );
         }
         return;
@@ -221,8 +265,8 @@ unsafe fn matmul_raw(library: Library, out: *mut f32, a: View<'_>, b: View<'_>, 
             b.cols,
             a.cols,
             out,
-            1,
-            b.cols as isize,
+            out_cs,
+            out_rs,
             accumulate,
             a.data.as_ptr(),
             a.col_stride as isize,
@@ -247,19 +291,28 @@ pub fn product_rate(library: Library, shape: Shape) -> f64 {
     let (lhs, rhs) = (vec![0.5f32; m * k], vec![0.25f32; k * n]);
     let mut out = vec![0.0f32; m * n];
     let a = match form {
-        Form::WeightGradient => View::row_major(&lhs, k, m).t(),
+        Form::WeightGradient | Form::ColumnLayer => View::row_major(&lhs, k, m).t(),
         _ => View::row_major(&lhs, m, k),
     };
     let b = match form {
-        Form::Layer => View::row_major(&rhs, n, k).t(),
+        Form::Layer | Form::ColumnLayer => View::row_major(&rhs, n, k).t(),
         _ => View::row_major(&rhs, k, n),
+    };
+    let layout = if form == Form::ColumnLayer {
+        OutLayout::ColMajor
+    } else {
+        OutLayout::RowMajor
+    };
+    // SAFETY: `out` holds the `m × n` elements and is initialised; the inputs fit (`View`).
+    let call = |out: &mut [f32]| unsafe {
+        matmul_raw(library, out.as_mut_ptr(), layout, a, b, false);
     };
     let flop = shape.flop();
     let calls = (2e9 / flop).ceil() as usize;
-    matmul_with(library, &mut out, a, b, false);
+    call(&mut out);
     let start = std::time::Instant::now();
     for _ in 0..calls {
-        matmul_with(library, &mut out, a, b, false);
+        call(&mut out);
         std::hint::black_box(&out);
     }
     flop * calls as f64 / start.elapsed().as_secs_f64() / 1e9
@@ -357,6 +410,31 @@ impl Net {
         }
     }
 
+    /// `forward(x, rows).output` alone, to the bit, for acting on a few rows: the hidden
+    /// activations column-major (`product_col_major`), only the output row-major.
+    pub(crate) fn forward_output(&self, x: &[f32], rows: usize) -> Vec<f32> {
+        let last = self.layers.len() - 1;
+        let mut hidden: Option<Vec<f32>> = None;
+        for (i, &(n_in, n_out)) in self.layers.iter().enumerate() {
+            let (w, b) = self.ranges(i);
+            let input = match &hidden {
+                None => View::row_major(x, rows, n_in),
+                Some(h) => View::col_major(h, rows, n_in),
+            };
+            let weight = View::row_major(&self.params[w], n_out, n_in).t();
+            let mut y = product_col_major(input, weight);
+            add_bias_col_major(&mut y, &self.params[b], i < last);
+            if i == last {
+                // Row-major, as `forward` gives it (the same numbers for one output).
+                return (0..rows * n_out)
+                    .map(|e| y[(e % n_out) * rows + e / n_out])
+                    .collect();
+            }
+            hidden = Some(y);
+        }
+        unreachable!("a network has at least one layer")
+    }
+
     /// Backward from `d_output`, the loss's gradient at `trace`'s output: the parameters'
     /// gradient into `grads` (laid out as `params`) when given, and the gradient of the
     /// first layer's input columns `first_input` (for the actor's loss through a critic).
@@ -429,6 +507,24 @@ fn add_bias(y: &mut [f32], bias: &[f32], relu: bool) {
                 for (v, &b) in row.iter_mut().zip(bias) {
                     *v += b;
                 }
+            }
+        }
+    });
+}
+
+/// `add_bias` on a column-major `y`: the bias is one number a column, the same sum (and
+/// select) an element.
+fn add_bias_col_major(y: &mut [f32], bias: &[f32], relu: bool) {
+    let rows = y.len() / bias.len();
+    wide(move || {
+        for (column, &b) in y.chunks_exact_mut(rows).zip(bias) {
+            if relu {
+                for v in column {
+                    let sum = *v + b;
+                    *v = if sum < 0.0 { 0.0 } else { sum };
+                }
+            } else {
+                column.iter_mut().for_each(|v| *v += b);
             }
         }
     });
@@ -630,6 +726,28 @@ pub(crate) mod testing {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn the_output_alone_agrees_with_the_traced_forward_pass() {
+        let mut net = Net::new(&[9, 64, 64, 2]);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        net.params
+            .iter_mut()
+            .for_each(|p| *p = rng.random_range(-0.3..0.3));
+        for rows in [1, 3, 8, 16, 40] {
+            let x: Vec<f32> = (0..rows * 9).map(|_| rng.random_range(-2.0..2.0)).collect();
+            let (ours, traced) = (net.forward_output(&x, rows), net.forward(&x, rows).output);
+            assert_eq!(ours.len(), traced.len());
+            let worst = ours
+                .iter()
+                .zip(&traced)
+                .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
+                .fold(0.0f32, f32::max);
+            assert!(worst <= 1e-6, "rows {rows}: {worst}");
+        }
+    }
 
     #[test]
     fn the_tally_counts_each_pass_s_products_in_their_forms() {

@@ -151,13 +151,13 @@ impl OnPolicyHandUpdate {
     /// The Gaussian's mean at `obs` (row-major).
     pub fn mean(&self, obs: &[f32]) -> Vec<f32> {
         let rows = obs.len() / self.obs_len;
-        self.actor.forward(obs, rows).output
+        self.actor.forward_output(obs, rows)
     }
 
     /// `V(s)` at `obs` (row-major), one a row.
     pub fn value(&self, obs: &[f32]) -> Vec<f32> {
         let rows = obs.len() / self.obs_len;
-        self.critic.forward(obs, rows).output
+        self.critic.forward_output(obs, rows)
     }
 
     /// The standardised draws `z = (action − mean) / std` and `log N(action; mean, std)` a
