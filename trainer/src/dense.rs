@@ -410,8 +410,10 @@ impl Net {
         }
     }
 
-    /// `forward(x, rows).output` alone, to the bit, for acting on a few rows: the hidden
-    /// activations column-major (`product_col_major`), only the output row-major.
+    /// `forward(x, rows).output` alone, for acting on a few rows: the hidden activations
+    /// column-major (`product_col_major`), only the output row-major. gemm sums the same terms
+    /// in tiles of another order, so it equals `forward`'s to rounding, not to the bit (a test
+    /// holds it to 1e-6).
     pub(crate) fn forward_output(&self, x: &[f32], rows: usize) -> Vec<f32> {
         let last = self.layers.len() - 1;
         let mut hidden: Option<Vec<f32>> = None;

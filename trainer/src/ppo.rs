@@ -231,8 +231,8 @@ enum OnPolicyOptimizer {
 }
 
 /// What one rollout holds: the rows the networks read, flat f32 in `step * num_envs + env`
-/// order as they are collected (a `Vec` a row, cloned each step, was a tenth of a
-/// hand-written A2C step in allocations and copies, `perf record`); what GAE reads, `[step][env]`.
+/// order as they are collected (a `Vec` a row, cloned each step, was most of the acting's
+/// allocations and copies, `perf record`); what GAE reads, `[step][env]`.
 #[derive(Default)]
 struct Rollout {
     obs: Vec<f32>,
