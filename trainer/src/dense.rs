@@ -97,11 +97,7 @@ pub(crate) fn product(a: View<'_>, b: View<'_>) -> Vec<f32> {
 /// `out` is valid for writes of `a.rows * b.cols` elements, initialised when `accumulate`,
 /// and does not overlap the inputs.
 unsafe fn matmul_into(out: *mut f32, a: View<'_>, b: View<'_>, accumulate: bool) {
-    TALLY.with_borrow_mut(|tally| {
-        if let Some(tally) = tally {
-            *tally.entry(Shape::of(a, b)).or_default() += 1;
-        }
-    });
+    tally(Shape::of(a, b));
     let library = if a.row_stride == 1 && a.rows > 1 && b.cols > 1 {
         Library::Matrixmultiply
     } else {
@@ -117,14 +113,9 @@ unsafe fn matmul_into(out: *mut f32, a: View<'_>, b: View<'_>, accumulate: bool)
 /// instead, more work than the product's own at 8 rows (12 % of a hand-written A2C step,
 /// `perf record`).
 pub(crate) fn product_col_major(a: View<'_>, b: View<'_>) -> Vec<f32> {
-    let shape = Shape {
+    tally(Shape {
         form: Form::ColumnLayer,
         ..Shape::of(a, b)
-    };
-    TALLY.with_borrow_mut(|tally| {
-        if let Some(tally) = tally {
-            *tally.entry(shape).or_default() += 1;
-        }
     });
     let len = a.rows * b.cols;
     let mut out = Vec::with_capacity(len);
@@ -190,6 +181,15 @@ impl Shape {
 thread_local! {
     /// Each shape's count of products while `count_products` runs on this thread.
     static TALLY: RefCell<Option<BTreeMap<Shape, u64>>> = const { RefCell::new(None) };
+}
+
+/// One product of `shape` into the tally, when `count_products` is running.
+fn tally(shape: Shape) {
+    TALLY.with_borrow_mut(|tally| {
+        if let Some(tally) = tally {
+            *tally.entry(shape).or_default() += 1;
+        }
+    });
 }
 
 /// Runs `f`, counting by shape every product `matmul` takes on this thread meanwhile: the
