@@ -402,7 +402,10 @@ function renderNote() {
   if (state === 'missing') notes.push(`No trained SAC policy is shipped for ${$('region').value} / ${$('dist').value}.`);
   if (state === 'loading') notes.push('Loading the SAC policy…');
   if (last?.sac_policy) {
-    const ensemble = last.sac_actors > 1 ? ` (the mean action of ${last.sac_actors} trainings, seeds of one recipe)` : '';
+    const combined = last.sac_combine === 'median-where-split'
+      ? 'the mean action, or where they split between charging and discharging the middle one,'
+      : 'the mean action';
+    const ensemble = last.sac_actors > 1 ? ` (${combined} of ${last.sac_actors} trainings, seeds of one recipe)` : '';
     notes.push(`SAC acts with the policy ${last.sac_policy}${ensemble}.`);
   }
   if (last?.sac_outside_training) notes.push('Its training used the default battery, a 0.1 envelope and its own noise (and, for the paper\'s policies, 13 June 2023 only): with these settings it acts outside its training.');

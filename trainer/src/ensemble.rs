@@ -1,6 +1,6 @@
 //! `trainer ensemble`: several trainings of one recipe (the same algorithm, environment and
-//! network; other seeds) as one policy that acts with the mean of their actors' actions
-//! (format 2, `bess_core::policy`).
+//! network; other seeds) as one policy that acts with their actors' actions combined
+//! (`EnsembleAction`: the mean, or the median where they are split; format 2, `bess_core::policy`).
 //!
 //! The first member's weights are kept whole, critics too, so the file still reads as that
 //! training's checkpoint; every further member's actor tensors follow under `member<N>.`
@@ -10,8 +10,8 @@
 
 use anyhow::{Context, Result, bail, ensure};
 use bess_core::policy::{
-    ENSEMBLE_FORMAT_VERSION, EnsembleMember, LearnedPolicy, POLICY_FORMAT_VERSION, PolicyManifest,
-    PolicyNet,
+    ENSEMBLE_FORMAT_VERSION, EnsembleAction, EnsembleMember, LearnedPolicy, POLICY_FORMAT_VERSION,
+    PolicyManifest, PolicyNet,
 };
 use safetensors::SafeTensors;
 use safetensors::tensor::TensorView;
@@ -30,8 +30,9 @@ struct Member {
 }
 
 /// Read `members` (stems: `<folder>/<name>`, without `.json`), check they are one recipe, and
-/// write the ensemble as `<out>.json` and `<out>.safetensors`. Returns its manifest.
-pub fn write(members: &[PathBuf], out: &Path) -> Result<PolicyManifest> {
+/// write the ensemble, acting with their actions combined by `action`, as `<out>.json` and
+/// `<out>.safetensors`. Returns its manifest.
+pub fn write(members: &[PathBuf], out: &Path, action: EnsembleAction) -> Result<PolicyManifest> {
     ensure!(
         members.len() >= 2,
         "an ensemble needs at least two members, got {}",
@@ -41,7 +42,7 @@ pub fn write(members: &[PathBuf], out: &Path) -> Result<PolicyManifest> {
     for member in &members[1..] {
         same_recipe(&members[0], member)?;
     }
-    let manifest = manifest(&members);
+    let manifest = manifest(&members, action);
     let weights = weights(&members)?;
     let json = serde_json::to_string_pretty(&manifest)? + "\n";
     // Read back as every loader will before anything is written.
@@ -115,7 +116,7 @@ fn prefix(index: usize) -> String {
     format!("member{}.", index + 1)
 }
 
-fn manifest(members: &[Member]) -> PolicyManifest {
+fn manifest(members: &[Member], action: EnsembleAction) -> PolicyManifest {
     let ensemble = members
         .iter()
         .enumerate()
@@ -130,6 +131,7 @@ fn manifest(members: &[Member]) -> PolicyManifest {
     PolicyManifest {
         format_version: ENSEMBLE_FORMAT_VERSION,
         ensemble,
+        ensemble_action: action,
         ..members[0].manifest.clone()
     }
 }

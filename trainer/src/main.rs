@@ -5,8 +5,8 @@ use bess_trainer::{adam, aemo, bench, evaluation, profiles, training};
 use anyhow::{Context, Result, bail};
 use bess_core::env::{ActionMode, EnvConfig, ObsMode, RewardConfig, RewardMode, SocGuard};
 use bess_core::forecast::ForecastSlots;
-use bess_core::policy::Algorithm;
 use bess_core::policy::PolicySetting;
+use bess_core::policy::{Algorithm, EnsembleAction};
 use bess_core::tariffs::{TariffFamily, TariffVariety};
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
 use bess_trainer::agent::AgentConfig;
@@ -58,8 +58,8 @@ enum Command {
     /// Write data/battery_value.json: each calendar day's battery value (grid-only cost less
     /// the optimum's, no noise), for the page's year-at-a-glance view.
     BatteryValue(BatteryValueArgs),
-    /// Write one policy that acts with the mean action of several trainings of one recipe
-    /// (other seeds): the members' actors in one file, their records in its manifest.
+    /// Write one policy that acts with the combined action (`--action`) of several trainings
+    /// of one recipe (other seeds): the members' actors in one file, their records in its manifest.
     Ensemble(EnsembleArgs),
 }
 
@@ -72,6 +72,17 @@ struct EnsembleArgs {
     /// Where to write `<out>.json` and `<out>.safetensors`.
     #[arg(long)]
     out: PathBuf,
+    /// How the members' actions become one: `mean`, or `median-where-split` (their median
+    /// where some would charge and others discharge, beyond `policy::SPLIT_ACTION` each way).
+    #[arg(long, default_value = "mean", value_parser = ensemble_action)]
+    action: EnsembleAction,
+}
+
+fn ensemble_action(name: &str) -> Result<EnsembleAction, String> {
+    EnsembleAction::from_name(name).ok_or_else(|| {
+        let names: Vec<_> = EnsembleAction::ALL.iter().map(|a| a.name()).collect();
+        format!("`{name}`: expected one of {}", names.join(", "))
+    })
 }
 
 #[derive(Args)]
@@ -560,16 +571,17 @@ fn run(cli: Cli) -> Result<()> {
         Command::Evaluate(args) => evaluate(args),
         Command::Bench(args) => bench::run(args),
         Command::Ensemble(args) => {
-            let manifest = bess_trainer::ensemble::write(&args.members, &args.out)?;
+            let manifest = bess_trainer::ensemble::write(&args.members, &args.out, args.action)?;
             println!(
-                "{}.json / .safetensors: {} members, seeds {}",
+                "{}.json / .safetensors: {} members, seeds {}, acting with their {}",
                 args.out.display(),
                 manifest.ensemble.len() + 1,
                 std::iter::once(manifest.training.seed)
                     .chain(manifest.ensemble.iter().map(|m| m.training.seed))
                     .map(|s| s.to_string())
                     .collect::<Vec<_>>()
-                    .join(", ")
+                    .join(", "),
+                args.action.name()
             );
             Ok(())
         }

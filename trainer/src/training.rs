@@ -408,6 +408,7 @@ pub fn train(
             validation_days: request.validation_days,
         },
         ensemble: Vec::new(),
+        ensemble_action: Default::default(),
     };
     Ok(TrainedPolicy {
         agent,

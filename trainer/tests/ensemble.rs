@@ -1,8 +1,11 @@
-//! `trainer ensemble`: several trainings as one policy acting with their mean action, their
-//! records in its manifest, and the refusals a user meets by name.
+//! `trainer ensemble`: several trainings as one policy acting with their mean action (or their
+//! median where they are split), their records in its manifest, and the refusals a user meets
+//! by name.
 
 use bess_core::env::EnvConfig;
-use bess_core::policy::{LearnedPolicy, PolicyError, PolicyManifest, PolicyNet};
+use bess_core::policy::{
+    EnsembleAction, LearnedPolicy, PolicyError, PolicyManifest, PolicyNet, SPLIT_ACTION,
+};
 use bess_trainer::agent::AgentConfig;
 use bess_trainer::ensemble;
 use bess_trainer::sac::SacConfig;
@@ -44,7 +47,7 @@ fn an_ensemble_acts_with_its_members_mean_action_and_records_them() {
     let dir = scratch("mean");
     let stems: Vec<PathBuf> = (1..=3).map(|seed| member(&dir, seed, 16)).collect();
     let out = dir.join("ALL").join("NSW_uniform");
-    ensemble::write(&stems, &out).unwrap();
+    ensemble::write(&stems, &out, EnsembleAction::Mean).unwrap();
     let (ensemble, manifest) = load(&out);
     let members: Vec<PolicyNet> = stems.iter().map(|s| load(s).0.net).collect();
     assert_eq!(ensemble.net.actor_count(), 3);
@@ -74,21 +77,76 @@ fn an_ensemble_acts_with_its_members_mean_action_and_records_them() {
 }
 
 #[test]
+fn an_ensemble_written_to_act_with_the_median_where_split_says_so_and_does() {
+    let dir = scratch("split");
+    let stems: Vec<PathBuf> = (1..=3).map(|seed| member(&dir, seed, 16)).collect();
+    let out = dir.join("ALL").join("NSW_uniform");
+    ensemble::write(&stems, &out, EnsembleAction::MedianWhereSplit).unwrap();
+    let json = std::fs::read_to_string(out.with_extension("json")).unwrap();
+    assert!(json.contains(r#""ensemble_action": "median-where-split""#));
+    let (ensemble, manifest) = load(&out);
+    assert_eq!(manifest.ensemble_action, EnsembleAction::MedianWhereSplit);
+    let members: Vec<PolicyNet> = stems.iter().map(|s| load(s).0.net).collect();
+    let (mut split, mut agreed) = (0, 0);
+    for k in 0..400 {
+        let obs: Vec<f64> = (0..ensemble.net.obs_len())
+            .map(|i| ((k * 7 + i * 3) % 23) as f64 / 4.0 - 2.75)
+            .collect();
+        let mut actions: Vec<f64> = members.iter().map(|m| m.act(&obs)[0]).collect();
+        let mean = actions.iter().sum::<f64>() / 3.0;
+        actions.sort_by(f64::total_cmp);
+        let expected = if actions[0] < -SPLIT_ACTION && actions[2] > SPLIT_ACTION {
+            split += 1;
+            actions[1]
+        } else {
+            agreed += 1;
+            mean
+        };
+        assert_eq!(ensemble.net.act(&obs), vec![expected]);
+    }
+    assert!(
+        split > 0 && agreed > 0,
+        "{split} split, {agreed} agreed: the test shows nothing"
+    );
+    // A one-actor file cannot name a way to combine actors.
+    let one = std::fs::read_to_string(stems[0].with_extension("json")).unwrap();
+    let mut one: PolicyManifest = serde_json::from_str(&one).unwrap();
+    one.ensemble_action = EnsembleAction::MedianWhereSplit;
+    let weights = std::fs::read(stems[0].with_extension("safetensors")).unwrap();
+    let err = LearnedPolicy::load(&serde_json::to_string(&one).unwrap(), &weights, "p");
+    assert!(
+        matches!(err, Err(PolicyError::Mismatch { message, .. }) if message.contains("ensemble_action"))
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn members_of_another_recipe_or_an_ensemble_are_refused_by_name() {
     let dir = scratch("refuse");
     let (a, b) = (member(&dir, 1, 16), member(&dir, 2, 8));
-    let err = ensemble::write(&[a.clone(), b.clone()], &dir.join("out")).unwrap_err();
+    let err = ensemble::write(
+        &[a.clone(), b.clone()],
+        &dir.join("out"),
+        EnsembleAction::Mean,
+    )
+    .unwrap_err();
     let message = format!("{err:#}");
     assert!(
         message.contains("seed2/NSW_uniform.json") && message.contains("network"),
         "{message}"
     );
-    let err = ensemble::write(std::slice::from_ref(&a), &dir.join("out")).unwrap_err();
+    let err = ensemble::write(
+        std::slice::from_ref(&a),
+        &dir.join("out"),
+        EnsembleAction::Mean,
+    )
+    .unwrap_err();
     assert!(format!("{err:#}").contains("at least two members"));
     let c = member(&dir, 3, 16);
     let out = dir.join("ens").join("NSW_uniform");
-    ensemble::write(&[a.clone(), c.clone()], &out).unwrap();
-    let err = ensemble::write(&[out.clone(), c], &dir.join("out")).unwrap_err();
+    ensemble::write(&[a.clone(), c.clone()], &out, EnsembleAction::Mean).unwrap();
+    let err =
+        ensemble::write(&[out.clone(), c], &dir.join("out"), EnsembleAction::Mean).unwrap_err();
     assert!(
         format!("{err:#}").contains("already an ensemble"),
         "{err:#}"
@@ -105,7 +163,7 @@ fn a_manifest_whose_version_or_tensors_do_not_fit_its_ensemble_is_an_error() {
     let dir = scratch("format");
     let stems = [member(&dir, 1, 16), member(&dir, 2, 16)];
     let out = dir.join("ens");
-    ensemble::write(&stems, &out).unwrap();
+    ensemble::write(&stems, &out, EnsembleAction::Mean).unwrap();
     let json = std::fs::read_to_string(out.with_extension("json")).unwrap();
     let weights = std::fs::read(out.with_extension("safetensors")).unwrap();
     let manifest: PolicyManifest = serde_json::from_str(&json).unwrap();

@@ -157,6 +157,60 @@ impl Algorithm {
     }
 }
 
+/// How an ensemble's actors' actions (each squashed to [-1, 1]) become one action.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EnsembleAction {
+    /// Their mean: every format-2 file before the field was written.
+    #[default]
+    Mean,
+    /// Their mean, but where they are split (`SPLIT_ACTION`) their median. Where some members
+    /// would charge and others discharge, the mean lands near idle, which in a deep negative
+    /// window is the dearest move of all (EXPERIMENTS.md, "The members' middle action"); the
+    /// median follows the majority's side.
+    MedianWhereSplit,
+}
+
+impl EnsembleAction {
+    pub const ALL: [EnsembleAction; 2] = [EnsembleAction::Mean, EnsembleAction::MedianWhereSplit];
+
+    /// As the manifest writes it.
+    pub fn name(self) -> &'static str {
+        match self {
+            EnsembleAction::Mean => "mean",
+            EnsembleAction::MedianWhereSplit => "median-where-split",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|a| a.name() == name)
+    }
+
+    fn is_mean(&self) -> bool {
+        *self == EnsembleAction::Mean
+    }
+
+    /// One action component from the members' (`values`, reordered in place).
+    fn combine(self, values: &mut [f64]) -> f64 {
+        let n = values.len();
+        let mean = values.iter().sum::<f64>() / n as f64;
+        if self.is_mean() {
+            return mean;
+        }
+        values.sort_by(f64::total_cmp);
+        let split = values[0] < -SPLIT_ACTION && values[n - 1] > SPLIT_ACTION;
+        match (split, n % 2) {
+            (false, _) => mean,
+            (true, 1) => values[n / 2],
+            (true, _) => (values[n / 2 - 1] + values[n / 2]) / 2.0,
+        }
+    }
+}
+
+/// Members are split when one asks more than this each way of idle (an action in [-1, 1]:
+/// at the calendar policy's headroom of 1.2, 360 kW of a 1,000 kW battery).
+pub const SPLIT_ACTION: f64 = 0.3;
+
 /// Network shape as recorded in the manifest and the safetensors metadata.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NetworkShape {
@@ -191,6 +245,9 @@ pub struct PolicyManifest {
     /// Format 2: the actors after the first (whose record is `training` and `evaluation`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub ensemble: Vec<EnsembleMember>,
+    /// Format 2: how the actors' actions become one (absent: their mean).
+    #[serde(default, skip_serializing_if = "EnsembleAction::is_mean")]
+    pub ensemble_action: EnsembleAction,
 }
 
 /// One more actor of an ensemble: its tensors are the first actor's names with
@@ -492,6 +549,12 @@ impl PolicyManifest {
                 self.ensemble.len()
             )));
         }
+        if one_actor && !self.ensemble_action.is_mean() {
+            return Err(mismatch(format!(
+                "ensemble_action {:?} in a one-actor file (format version {POLICY_FORMAT_VERSION})",
+                self.ensemble_action
+            )));
+        }
         let mut prefixes = vec![""];
         for member in &self.ensemble {
             let prefix = member.tensor_prefix.as_str();
@@ -534,6 +597,7 @@ struct Actor {
 #[derive(Clone, Debug, PartialEq)]
 pub struct PolicyNet {
     actors: Vec<Actor>,
+    combine: EnsembleAction,
 }
 
 fn dense(
@@ -612,7 +676,15 @@ impl PolicyNet {
             .iter()
             .map(|prefix| Actor::read(&tensors, shape, prefix, file))
             .collect::<Result<_, _>>()?;
-        Ok(Self { actors })
+        Ok(Self {
+            actors,
+            combine: EnsembleAction::Mean,
+        })
+    }
+
+    /// The same actors, their actions combined by `combine` (the manifest's `ensemble_action`).
+    pub fn combining(self, combine: EnsembleAction) -> Self {
+        Self { combine, ..self }
     }
 
     pub fn obs_len(&self) -> usize {
@@ -628,20 +700,28 @@ impl PolicyNet {
         self.actors.len()
     }
 
-    /// The deterministic action in [-1, 1]^n for an observation: the actor's, or the mean of
-    /// an ensemble's actors' (each squashed first, so the mean is an action each could take).
+    /// How an ensemble's actions are combined (`Mean` for one actor).
+    pub fn combine(&self) -> EnsembleAction {
+        self.combine
+    }
+
+    /// The deterministic action in [-1, 1]^n for an observation: the actor's, or an
+    /// ensemble's actors' combined component by component (`EnsembleAction`; each squashed
+    /// first, so the result is an action each could take).
     pub fn act(&self, obs: &[f64]) -> Vec<f64> {
-        let mut action = self.actors[0].act(obs);
-        if self.actors.len() > 1 {
-            for actor in &self.actors[1..] {
-                for (sum, a) in action.iter_mut().zip(actor.act(obs)) {
-                    *sum += a;
-                }
-            }
-            let n = self.actors.len() as f64;
-            action.iter_mut().for_each(|a| *a /= n);
+        if self.actors.len() == 1 {
+            return self.actors[0].act(obs);
         }
-        action
+        let actions: Vec<Vec<f64>> = self.actors.iter().map(|a| a.act(obs)).collect();
+        let mut values = vec![0.0; actions.len()];
+        (0..actions[0].len())
+            .map(|k| {
+                for (v, a) in values.iter_mut().zip(&actions) {
+                    *v = a[k];
+                }
+                self.combine.combine(&mut values)
+            })
+            .collect()
     }
 }
 
@@ -742,7 +822,8 @@ impl LearnedPolicy {
             &manifest.network,
             &manifest.tensor_prefixes(),
             &format!("{file}.safetensors"),
-        )?;
+        )?
+        .combining(manifest.ensemble_action);
         let policy = Self::new(net, manifest.env.clone(), manifest.algorithm);
         Ok((policy, manifest))
     }
@@ -829,6 +910,28 @@ mod tests {
     use super::*;
 
     #[test]
+    fn split_members_act_with_their_median_and_agreeing_ones_with_their_mean() {
+        let combine = |how: EnsembleAction, values: &[f64]| how.combine(&mut values.to_vec());
+        let split = EnsembleAction::MedianWhereSplit;
+        // Agreeing on a side, or within SPLIT_ACTION of idle: the mean, as `Mean` gives it.
+        for values in [[0.9, 0.5, 0.7], [-0.2, 0.25, 0.9], [-0.9, -0.31, 0.3]] {
+            let mean = values.iter().sum::<f64>() / 3.0;
+            assert_eq!(combine(split, &values), mean);
+            assert_eq!(combine(EnsembleAction::Mean, &values), mean);
+        }
+        // Split: the middle member's action, on the majority's side, not the mean near idle.
+        assert_eq!(combine(split, &[0.95, -0.9, 0.8]), 0.8);
+        assert_eq!(combine(split, &[-0.5, 0.4, -0.95]), -0.5);
+        assert!((combine(EnsembleAction::Mean, &[0.95, -0.9, 0.8]) - 0.85 / 3.0).abs() < 1e-15);
+        // An even count: the mean of the middle two.
+        assert!((combine(split, &[-0.9, -0.4, 0.6, 1.0]) - 0.1).abs() < 1e-15);
+        for how in EnsembleAction::ALL {
+            assert_eq!(EnsembleAction::from_name(how.name()), Some(how));
+        }
+        assert_eq!(EnsembleAction::from_name("median"), None);
+    }
+
+    #[test]
     fn the_most_specific_policy_comes_first() {
         assert_eq!(
             policy_names_for("sa", "none", PolicySetting::PaperDay),
@@ -858,6 +961,7 @@ mod tests {
                 mean: dense(1, 4),
                 clip: false,
             }],
+            combine: EnsembleAction::Mean,
         };
         let mut policy = LearnedPolicy::new(net, env.clone(), Algorithm::Sac);
         let smaller = SystemConfig {

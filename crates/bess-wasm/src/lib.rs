@@ -338,8 +338,12 @@ pub struct RunResult {
     pub sac_outside_training: bool,
     /// The policy SAC acted with (`<REGION>_<dist>`), if one is loaded for the pair.
     pub sac_policy: Option<String>,
-    /// How many trainings' actors it averages (1, or an ensemble's members; 0 without one).
+    /// How many trainings' actors it combines (1, or an ensemble's members; 0 without one).
     pub sac_actors: usize,
+    /// How an ensemble combines them (`EnsembleAction::name`: "mean", "median-where-split");
+    /// absent for one actor.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sac_combine: Option<&'static str>,
 }
 
 /// The region's name as the shipped data spells it.
@@ -461,6 +465,7 @@ pub fn simulate(
     let mut sac_outside_training = false;
     let mut sac_policy = None;
     let mut sac_actors = 0;
+    let mut sac_combine = None;
     if let Some((name, policy)) = policies.for_run(options) {
         // A forecast-mode policy is trained across the calendar; the others on the paper's day.
         let paper_day_policy = policy.env.obs_mode != bess_core::ObsMode::Forecast;
@@ -470,6 +475,7 @@ pub fn simulate(
             || (paper_day_policy && !options.on_paper_day());
         sac_policy = Some(name.to_string());
         sac_actors = policy.net.actor_count();
+        sac_combine = (sac_actors > 1).then(|| policy.net.combine().name());
         evaluation.push(Box::new(LearnedPolicy::new(
             policy.net.clone(),
             policy.env.clone(),
@@ -516,6 +522,7 @@ pub fn simulate(
         sac_outside_training,
         sac_policy,
         sac_actors,
+        sac_combine,
     })
 }
 

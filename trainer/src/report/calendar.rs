@@ -238,7 +238,7 @@ pub fn calendar_section(
 fn training_table(md: &mut String, policies: &Path) -> Result<()> {
     let _ = writeln!(
         md,
-        "## How the calendar policy was trained\n\nThe policies that act on any day but the paper's (`policy::policy_names_for` with `PolicySetting::AnyDay`), from their manifests. Each was chosen by its checkpoint's cost on SPEC §1b's validation days (`training_days` and `validation` below); `policies/EXPERIMENTS.md` has the runs that chose the recipe. An ensemble (`trainer ensemble`) has a row for each member: it acts with the mean of their actions.\n\n| policy | regions | steps | kept step | wall s | steps/s | validation $/day | validation mean gap % | command |\n|---|---|---|---|---|---|---|---|---|"
+        "## How the calendar policy was trained\n\nThe policies that act on any day but the paper's (`policy::policy_names_for` with `PolicySetting::AnyDay`), from their manifests. Each was chosen by its checkpoint's cost on SPEC §1b's validation days (`training_days` and `validation` below); `policies/EXPERIMENTS.md` has the runs that chose the recipe. An ensemble (`trainer ensemble`) has a row for each member: it acts with the mean of their actions, or, if its manifest's `ensemble_action` is `median-where-split`, with their median where they split between charging and discharging (`policy::EnsembleAction`).\n\n| policy | regions | steps | kept step | wall s | steps/s | validation $/day | validation mean gap % | command |\n|---|---|---|---|---|---|---|---|---|"
     );
     let mut seen: BTreeMap<String, Vec<&str>> = BTreeMap::new();
     let mut rows = Vec::new();
