@@ -604,3 +604,31 @@ fn regrets_along_a_path_add_up_to_its_dollars_above_the_optimum() {
         }
     }
 }
+
+/// Deep in a negative price window, one full-power interval below the soft window's top, a
+/// move's cost has two minima: a full charge (to the top) and a full discharge are both
+/// cheaper than idling, since the battery's losses are bought at a negative price either way.
+/// This ridge is why an ensemble combines split members by their median, not their mean
+/// (`policy::EnsembleAction`), and what the report's negative-window table counts.
+#[test]
+fn deep_in_a_negative_window_idle_is_dearer_than_either_full_move() {
+    let system = SystemConfig::default();
+    let mut day = profile("NSW");
+    for t in 16..32 {
+        day.tariff[t] = -0.9;
+    }
+    let values = optimum::ValueFunctions::new(&system, &day).unwrap();
+    let p = system.battery_power_kw;
+    let one_interval = p * day.dt_h * system.eta_charge;
+    let energy = system.soc_soft_max * system.capacity_kwh - one_interval;
+    let t = 22;
+    let (idle, charge, discharge) = (
+        values.regret(t, energy, 0.0),
+        values.regret(t, energy, -p),
+        values.regret(t, energy, p),
+    );
+    assert!(
+        idle > charge.max(discharge) + 3.0,
+        "regret idle {idle} $, full charge {charge}, full discharge {discharge}"
+    );
+}

@@ -197,8 +197,8 @@ impl EnsembleAction {
         if self.is_mean() {
             return mean;
         }
+        let split = members_split(values);
         values.sort_by(f64::total_cmp);
-        let split = values[0] < -SPLIT_ACTION && values[n - 1] > SPLIT_ACTION;
         match (split, n % 2) {
             (false, _) => mean,
             (true, 1) => values[n / 2],
@@ -210,6 +210,12 @@ impl EnsembleAction {
 /// Members are split when one asks more than this each way of idle (an action in [-1, 1]:
 /// at the calendar policy's headroom of 1.2, 360 kW of a 1,000 kW battery).
 pub const SPLIT_ACTION: f64 = 0.3;
+
+/// Whether the members' actions (one component of each) are split: some ask more than
+/// `SPLIT_ACTION` one way of idle, some the other.
+pub fn members_split(values: &[f64]) -> bool {
+    values.iter().any(|&v| v < -SPLIT_ACTION) && values.iter().any(|&v| v > SPLIT_ACTION)
+}
 
 /// Network shape as recorded in the manifest and the safetensors metadata.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -705,6 +711,11 @@ impl PolicyNet {
         self.combine
     }
 
+    /// Each actor's own deterministic action at `obs`, in order (one for a single actor).
+    pub fn member_actions(&self, obs: &[f64]) -> Vec<Vec<f64>> {
+        self.actors.iter().map(|a| a.act(obs)).collect()
+    }
+
     /// The deterministic action in [-1, 1]^n for an observation: the actor's, or an
     /// ensemble's actors' combined component by component (`EnsembleAction`; each squashed
     /// first, so the result is an action each could take).
@@ -712,7 +723,7 @@ impl PolicyNet {
         if self.actors.len() == 1 {
             return self.actors[0].act(obs);
         }
-        let actions: Vec<Vec<f64>> = self.actors.iter().map(|a| a.act(obs)).collect();
+        let actions = self.member_actions(obs);
         let mut values = vec![0.0; actions.len()];
         (0..actions[0].len())
             .map(|k| {
@@ -929,6 +940,7 @@ mod tests {
             assert_eq!(EnsembleAction::from_name(how.name()), Some(how));
         }
         assert_eq!(EnsembleAction::from_name("median"), None);
+        assert!(members_split(&[0.31, -0.31]) && !members_split(&[0.3, -0.9, -0.5]));
     }
 
     #[test]

@@ -5,11 +5,13 @@
 //! each names the interval it was lost in. The validation days, not the test months: this
 //! reading is for choosing what to try next, which only validation days may do.
 
+use crate::evaluation::{EVALUATION_SEED_BASE, lay_tariffs};
 use crate::{profiles, training};
 use anyhow::{Context, Result};
 use bess_core::calendar::Split;
+use bess_core::observation::observe;
 use bess_core::optimum::{self, ValueFunctions};
-use bess_core::policy::PolicySetting;
+use bess_core::policy::{LearnedPolicy, PolicySetting, SPLIT_ACTION, members_split};
 use bess_core::solver::run_day;
 use bess_core::{Distribution, Scenario, SystemConfig};
 use serde::Serialize;
@@ -18,6 +20,9 @@ use std::path::Path;
 
 /// The optimum's move from the state the policy is in, by kind.
 const MOVE_KINDS: [&str; 4] = ["full discharge", "full charge", "idle", "part power"];
+
+/// A state is on a ridge when idling there loses this much more than either full move, $.
+const RIDGE_DOLLARS: f64 = 3.0;
 
 /// One interval's loss, for the list of the dearest.
 #[derive(Clone, Debug, Serialize)]
@@ -49,6 +54,26 @@ pub struct RegretRegion {
     by_optimal_move: [f64; 4],
     /// The three dearest intervals.
     dearest: Vec<Loss>,
+    /// The same days under negative price windows.
+    negative_windows: RidgeReading,
+}
+
+/// The same validation days with a negative price window laid over each (the draw of `evaluate
+/// --tariff-family negative`), no noise: how often the policy stands where a move's cost has
+/// two minima, a full charge and a full discharge, and idle between them dearest (the battery's
+/// losses are bought at a negative price either way). An ensemble's mean lands on that ridge
+/// where its members take different sides (`EnsembleAction`).
+#[derive(Clone, Debug, Serialize)]
+pub struct RidgeReading {
+    /// The policy's cost less the optimum's, $/day.
+    above_per_day: f64,
+    /// States a day where idle loses `RIDGE_DOLLARS` more than either full move.
+    ridge_states_per_day: f64,
+    /// What the policy's moves lost at them, $/day.
+    lost_there_per_day: f64,
+    /// Of those states, the share where the members were split (`policy::members_split`); none
+    /// for one actor.
+    members_split_share: Option<f64>,
 }
 
 /// Every region the policies folder has a calendar policy for (empty without the calendar).
@@ -64,9 +89,18 @@ pub fn regret_regions(
     for (region, _) in crate::aemo::REGIONS {
         let found =
             training::load_policy(policies, region, Distribution::None, PolicySetting::AnyDay)?;
-        if let Some((policy, manifest)) = found {
+        if let Some((mut policy, manifest)) = found {
             let name = format!("{}_{}", manifest.region, manifest.distribution);
-            regions.push(regret_region(data, region, policy, &name, system)?);
+            let negative_windows = ridge_reading(data, region, &mut policy, system)
+                .with_context(|| format!("{name} on {region}'s negative windows"))?;
+            regions.push(regret_region(
+                data,
+                region,
+                policy,
+                &name,
+                system,
+                negative_windows,
+            )?);
         }
     }
     Ok(regions)
@@ -84,12 +118,64 @@ fn move_kind(battery_kw: f64, power_kw: f64) -> usize {
     }
 }
 
+fn ridge_reading(
+    data: &Path,
+    region: &str,
+    policy: &mut LearnedPolicy,
+    system: &SystemConfig,
+) -> Result<RidgeReading> {
+    let days = profiles::Days::new(data);
+    let mut forecasts = Split::Validation
+        .days()
+        .into_iter()
+        .map(|date| Ok((date, days.day(region, &date.to_string())?)))
+        .collect::<Result<Vec<_>>>()?;
+    lay_tariffs(&mut forecasts, "negative", EVALUATION_SEED_BASE)?;
+    let full = system.battery_power_kw;
+    let (mut above, mut ridges, mut lost, mut split) = (0.0, 0, 0.0, 0);
+    for (date, day) in &forecasts {
+        let values = ValueFunctions::new(system, day)?;
+        let best = optimum::solve(system, day)?.cost;
+        let scenario = Scenario::from_realised(day.clone());
+        let trace = run_day(policy, &scenario, system).with_context(|| date.to_string())?;
+        above += trace.total_cost() - best;
+        for (interval, dollars) in trace.intervals.iter().zip(values.regrets_along(&trace)) {
+            let (t, energy) = (interval.t, interval.soc_before * system.capacity_kwh);
+            let dearer_full = values
+                .regret(t, energy, full)
+                .max(values.regret(t, energy, -full));
+            if values.regret(t, energy, 0.0) < dearer_full + RIDGE_DOLLARS {
+                continue;
+            }
+            ridges += 1;
+            lost += dollars;
+            let obs = observe(&policy.env, &scenario, t, interval.soc_before);
+            let first: Vec<f64> = policy
+                .net
+                .member_actions(obs.as_slice())
+                .iter()
+                .map(|a| a[0])
+                .collect();
+            split += usize::from(members_split(&first));
+        }
+    }
+    let n = forecasts.len() as f64;
+    Ok(RidgeReading {
+        above_per_day: above / n,
+        ridge_states_per_day: ridges as f64 / n,
+        lost_there_per_day: lost / n,
+        members_split_share: (policy.net.actor_count() > 1 && ridges > 0)
+            .then(|| split as f64 / ridges as f64),
+    })
+}
+
 fn regret_region(
     data: &Path,
     region: &str,
-    mut policy: bess_core::policy::LearnedPolicy,
+    mut policy: LearnedPolicy,
     name: &str,
     system: &SystemConfig,
+    negative_windows: RidgeReading,
 ) -> Result<RegretRegion> {
     let days = profiles::Days::new(data);
     let (mut above, mut losses, mut by_move) = (0.0, Vec::new(), [0.0; 4]);
@@ -134,6 +220,7 @@ fn regret_region(
         dearest_shares: [share(0.01), share(0.10)],
         by_optimal_move: by_move.map(|d| d / n),
         dearest: losses.into_iter().take(3).collect(),
+        negative_windows,
     })
 }
 
@@ -200,4 +287,33 @@ pub fn section(md: &mut String, regions: &[RegretRegion]) {
         md,
         "\nA move is at full power within 1 % of the battery's power limit, idle below 1 % of it.\n"
     );
+    ridge_table(md, regions);
+}
+
+fn ridge_table(md: &mut String, regions: &[RegretRegion]) {
+    let _ = writeln!(
+        md,
+        "The same days with a negative price window laid over each (`evaluate --tariff-family \
+         negative`'s draw), no noise. Deep in such a window a move's cost can have two minima, a \
+         full charge and a full discharge (the battery's losses are bought at a negative price \
+         either way), and idle between them dearest: a ridge. Counted here: the states the policy \
+         reached where idling loses at least {RIDGE_DOLLARS} $ more than either full move, \
+         what its moves lost there, and, for an ensemble, how often its members were split \
+         (one asking more than `SPLIT_ACTION` = {SPLIT_ACTION} each way of idle), where their \
+         mean would land on the ridge (`EnsembleAction`).\n\n\
+         | region | policy | $/day above the optimum | ridge states a day | $/day lost at them | members split at them |\n\
+         |---|---|---|---|---|---|"
+    );
+    for r in regions {
+        let w = &r.negative_windows;
+        let split = w
+            .members_split_share
+            .map_or("—".into(), |s| format!("{:.0} %", 100.0 * s));
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:.2} | {:.2} | {:.2} | {split} |",
+            r.region, r.policy, w.above_per_day, w.ridge_states_per_day, w.lost_there_per_day
+        );
+    }
+    md.push('\n');
 }
