@@ -167,7 +167,8 @@ pub enum EnsembleAction {
     /// Their mean, but where they are split (`SPLIT_ACTION`) their median. Where some members
     /// would charge and others discharge, the mean lands near idle, which in a deep negative
     /// window is the dearest move of all (EXPERIMENTS.md, "The members' middle action"); the
-    /// median follows the majority's side.
+    /// median of an odd count is one member's own action, on the majority's side (of two
+    /// members it is their mean, so this needs three or more to differ).
     MedianWhereSplit,
 }
 
