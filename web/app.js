@@ -403,9 +403,9 @@ function renderNote() {
   if (state === 'loading') notes.push('Loading the SAC policy…');
   if (last?.sac_policy) {
     const combined = last.sac_combine === 'median-where-split'
-      ? 'the mean action, or where they split between charging and discharging the middle one,'
-      : 'the mean action';
-    const ensemble = last.sac_actors > 1 ? ` (${combined} of ${last.sac_actors} trainings, seeds of one recipe)` : '';
+      ? 'their mean action, or the middle one where they split between charging and discharging'
+      : 'their mean action';
+    const ensemble = last.sac_actors > 1 ? ` (${last.sac_actors} trainings, seeds of one recipe: ${combined})` : '';
     notes.push(`SAC acts with the policy ${last.sac_policy}${ensemble}.`);
   }
   if (last?.sac_outside_training) notes.push('Its training used the default battery, a 0.1 envelope and its own noise (and, for the paper\'s policies, 13 June 2023 only): with these settings it acts outside its training.');

@@ -233,7 +233,7 @@ test('the paper\'s policy acts in the paper\'s setting, the calendar policy on a
   await type('#date', '2024-02-13');
   await page.waitForFunction(() => document.getElementById('note').textContent.includes('policy ALL_mixed'));
   // The calendar policy is an ensemble, and the page says so; the paper's policies are not.
-  assert.match(await note(), /policy ALL_mixed \(the mean action, or where they split between charging and discharging the middle one, of 3 trainings/);
+  assert.match(await note(), /policy ALL_mixed \(3 trainings, seeds of one recipe: their mean action, or the middle one where they split between charging and discharging\)/);
   // Back on the paper's day, a tariff edit hands over to the policy that reads the forecast.
   await type('#date', '2023-06-13');
   await page.waitForFunction(() => document.getElementById('note').textContent.includes('policy NSW_uniform'));
