@@ -86,6 +86,16 @@ fn an_ensemble_written_to_act_with_the_median_where_split_says_so_and_does() {
     assert!(json.contains(r#""ensemble_action": "median-where-split""#));
     let (ensemble, manifest) = load(&out);
     assert_eq!(manifest.ensemble_action, EnsembleAction::MedianWhereSplit);
+    // A misspelt way is refused, naming the file and the ways there are.
+    let weights = std::fs::read(out.with_extension("safetensors")).unwrap();
+    let misspelt = json.replace("median-where-split", "median");
+    match LearnedPolicy::load(&misspelt, &weights, "ALL/NSW_uniform") {
+        Err(PolicyError::Manifest { file, message }) => {
+            assert_eq!(file, "ALL/NSW_uniform.json");
+            assert!(message.contains("median-where-split"), "{message}");
+        }
+        other => panic!("expected a manifest error, got {:?}", other.map(|_| ())),
+    }
     let members: Vec<PolicyNet> = stems.iter().map(|s| load(s).0.net).collect();
     let (mut split, mut agreed) = (0, 0);
     for k in 0..400 {
