@@ -259,7 +259,8 @@ function renderTable(result) {
     const tr = document.createElement('tr');
     tr.dataset.solver = s.solver;
     const cells = [
-      ['cost', m.cost, 2], ['gap_pct', m.gap_pct, 2], ['soc_violations', m.soc_violations, 0], ['soc_end', m.soc_end, 3],
+      ['cost', m.cost, 2], ['gap_pct', m.gap_pct, 2], ['throughput_kwh', m.throughput_kwh, 0],
+      ['soc_violations', m.soc_violations, 0], ['soc_end', m.soc_end, 3],
       ['interventions', null, 0], ['unserved_kwh', m.unserved_kwh, 1], ['curtailed_kwh', m.curtailed_kwh, 1], ['wall_time_ms', m.wall_time_s * 1e3, 2],
     ];
     const name = document.createElement('th');

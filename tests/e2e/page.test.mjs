@@ -297,3 +297,23 @@ test('the other algorithms answer beside SAC on the paper\'s day and off it, as 
   await page.uncheck('#others-on');
   await settle(n);
 });
+
+test('every classroom exercise runs with a SAC row, and the negative-window one shows the optimum cycling', async () => {
+  const exercises = JSON.parse(fs.readFileSync(path.join(repo, 'web/exercises.json'), 'utf8'));
+  for (const ex of exercises) {
+    const n = await runs();
+    await page.selectOption('#exercise', ex.id);
+    await settle(n);
+    const shown = await kpi();
+    assert.ok(shown.sac && Number.isFinite(shown.sac.gap_pct), `${ex.id}: no SAC row (${Object.keys(shown)})`);
+    assert.match(await page.textContent('#note'), /SAC acts with the policy/, ex.id);
+    if (ex.id === 'negative-cycling') {
+      // The exercise's point: the optimum moves more energy through the battery than SAC.
+      assert.ok(shown.optimum.throughput_kwh > shown.sac.throughput_kwh, `${ex.id}: throughput`);
+    }
+  }
+  const n = await runs();
+  await page.selectOption('#exercise', '');
+  await page.selectOption('#region', 'NSW');
+  await settle(n);
+});
