@@ -36,5 +36,8 @@ if [ -f tests/e2e/page.test.mjs ]; then
   echo "[test] end-to-end page test in headless Chromium"
   bash scripts/build-web.sh
   cargo build --release --quiet -p bess-trainer
-  node --test tests/e2e/
+  # A per-test limit and a bound on the whole suite: a browser that never answers fails the run
+  # with a message instead of holding it to CI's 90-minute limit (the suite takes ~2 minutes).
+  timeout --kill-after=20 1200 node --test --test-timeout=300000 tests/e2e/ ||
+    { status=$?; echo "[test] the page test failed or did not finish within 1200 s (exit $status)"; exit "$status"; }
 fi
