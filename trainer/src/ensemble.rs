@@ -5,8 +5,9 @@
 //! The first member's weights are kept whole, critics too, so the file still reads as that
 //! training's checkpoint; every further member's actor tensors follow under `member<N>.`
 //! (N from 2). The manifest is the first member's with each further member's training and
-//! validation records beside it. An ensemble has no one learning curve: each member's stays
-//! beside its own files.
+//! validation records beside it, and `trainer ensemble` adds the ensemble's own figures on the
+//! first member's validation days (`ensemble_evaluation`). An ensemble has no one learning
+//! curve: each member's stays beside its own files.
 
 use anyhow::{Context, Result, bail, ensure};
 use bess_core::policy::{
@@ -29,10 +30,17 @@ struct Member {
     weights: Vec<u8>,
 }
 
+/// An ensemble as built, before it is written: its manifest, its weights, and the policy they
+/// load as (read back as every loader will).
+pub struct Built {
+    pub manifest: PolicyManifest,
+    pub weights: Vec<u8>,
+    pub policy: LearnedPolicy,
+}
+
 /// Read `members` (stems: `<folder>/<name>`, without `.json`), check they are one recipe, and
-/// write the ensemble, acting with their actions combined by `action`, as `<out>.json` and
-/// `<out>.safetensors`. Returns its manifest.
-pub fn write(members: &[PathBuf], out: &Path, action: EnsembleAction) -> Result<PolicyManifest> {
+/// build the ensemble acting with their actions combined by `action`.
+pub fn build(members: &[PathBuf], action: EnsembleAction, name: &str) -> Result<Built> {
     ensure!(
         members.len() >= 2,
         "an ensemble needs at least two members, got {}",
@@ -44,9 +52,20 @@ pub fn write(members: &[PathBuf], out: &Path, action: EnsembleAction) -> Result<
     }
     let manifest = manifest(&members, action);
     let weights = weights(&members)?;
-    let json = serde_json::to_string_pretty(&manifest)? + "\n";
-    // Read back as every loader will before anything is written.
-    LearnedPolicy::load(&json, &weights, &out.display().to_string())?;
+    let json = serde_json::to_string_pretty(&manifest)?;
+    let (policy, _) = LearnedPolicy::load(&json, &weights, name)?;
+    Ok(Built {
+        manifest,
+        weights,
+        policy,
+    })
+}
+
+/// Write `manifest` and `weights` as `<out>.json` and `<out>.safetensors`, after reading them
+/// back as every loader will.
+pub fn save(manifest: &PolicyManifest, weights: &[u8], out: &Path) -> Result<()> {
+    let json = serde_json::to_string_pretty(manifest)? + "\n";
+    LearnedPolicy::load(&json, weights, &out.display().to_string())?;
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
@@ -55,7 +74,15 @@ pub fn write(members: &[PathBuf], out: &Path, action: EnsembleAction) -> Result<
         .with_context(|| format!("cannot write {}", path("json").display()))?;
     std::fs::write(path("safetensors"), weights)
         .with_context(|| format!("cannot write {}", path("safetensors").display()))?;
-    Ok(manifest)
+    Ok(())
+}
+
+/// `build` then `save`, unscored (no `ensemble_evaluation`; `trainer ensemble` scores it).
+/// Returns its manifest.
+pub fn write(members: &[PathBuf], out: &Path, action: EnsembleAction) -> Result<PolicyManifest> {
+    let built = build(members, action, &out.display().to_string())?;
+    save(&built.manifest, &built.weights, out)?;
+    Ok(built.manifest)
 }
 
 fn read(stem: &Path) -> Result<Member> {
@@ -132,6 +159,7 @@ fn manifest(members: &[Member], action: EnsembleAction) -> PolicyManifest {
         format_version: ENSEMBLE_FORMAT_VERSION,
         ensemble,
         ensemble_action: action,
+        ensemble_evaluation: None,
         ..members[0].manifest.clone()
     }
 }

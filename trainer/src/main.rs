@@ -570,21 +570,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Scenario(args) => scenario(args),
         Command::Evaluate(args) => evaluate(args),
         Command::Bench(args) => bench::run(args),
-        Command::Ensemble(args) => {
-            let manifest = bess_trainer::ensemble::write(&args.members, &args.out, args.action)?;
-            println!(
-                "{}.json / .safetensors: {} members, seeds {}, acting with their {}",
-                args.out.display(),
-                manifest.ensemble.len() + 1,
-                std::iter::once(manifest.training.seed)
-                    .chain(manifest.ensemble.iter().map(|m| m.training.seed))
-                    .map(|s| s.to_string())
-                    .collect::<Vec<_>>()
-                    .join(", "),
-                args.action.name()
-            );
-            Ok(())
-        }
+        Command::Ensemble(args) => ensemble(args),
         Command::BatteryValue(args) => {
             let regions: Vec<&str> = bess_trainer::aemo::REGIONS.iter().map(|r| r.0).collect();
             let file = bess_trainer::battery_value::compute(
@@ -1086,32 +1072,14 @@ fn train_run(
         "{prefix:>20} [{bar:30}] {pos}/{len} steps, {per_sec}, eta {eta} {msg}",
     );
     bar.set_prefix(label.clone());
-    let validation_noise = run.noises[0];
-    let (days, validation_nominals) = match &args.calendar {
-        None => {
-            let nominal = args.day.profile(run.region)?;
-            let days = training::TrainingDays::Profile {
-                nominal: nominal.clone(),
-                noise: validation_noise,
-            };
-            (days, vec![nominal])
-        }
-        Some(dates) => training::calendar_days(
-            &args.day.data,
-            &run.regions,
-            dates,
-            &args.validation_dates,
-            args.tariff_variety()?,
-            run.noises.clone(),
-        )?,
-    };
+    let (days, validation_nominals) = run_days(args, run)?;
     let request = training::TrainRequest {
         region: run.region,
         distribution: run.distribution.clone(),
         envelope: args.day.envelope,
         days,
         validation_nominals,
-        validation_noise,
+        validation_noise: run.noises[0],
         env: args.env_config()?,
         agent,
         eval_every: args.eval_every,
@@ -1139,6 +1107,101 @@ fn train_run(
         trained.summary(),
         path.display()
     ));
+    Ok(())
+}
+
+/// A run's training days and its validation days' forecasts (their noise is the run's first).
+fn run_days(args: &TrainSacArgs, run: &TrainingRun) -> Result<(training::TrainingDays, Vec<Day>)> {
+    Ok(match &args.calendar {
+        None => {
+            let nominal = args.day.profile(run.region)?;
+            let days = training::TrainingDays::Profile {
+                nominal: nominal.clone(),
+                noise: run.noises[0],
+            };
+            (days, vec![nominal])
+        }
+        Some(dates) => training::calendar_days(
+            &args.day.data,
+            &run.regions,
+            dates,
+            &args.validation_dates,
+            args.tariff_variety()?,
+            run.noises.clone(),
+        )?,
+    })
+}
+
+/// The validation days a policy's checkpoint was chosen on, rebuilt from the command its
+/// manifest records (`trainer train-sac ...`) as that training built them.
+fn recorded_validation(
+    manifest: &bess_core::policy::PolicyManifest,
+    file: &str,
+) -> Result<training::Validation> {
+    let command = &manifest.training.command;
+    let unreadable = || format!("{file}: its training command cannot be read again: `{command}`");
+    let cli = Cli::try_parse_from(command.split_whitespace()).with_context(unreadable)?;
+    let Command::TrainSac(args) = cli.command else {
+        bail!("{}: not a training command", unreadable());
+    };
+    let run = training_runs(&args)?
+        .into_iter()
+        .find(|r| r.region == manifest.region && r.distribution == manifest.distribution)
+        .with_context(|| {
+            format!(
+                "{}: it trains no {}_{}",
+                unreadable(),
+                manifest.region,
+                manifest.distribution
+            )
+        })?;
+    let (_, nominals) = run_days(&args, &run)?;
+    training::Validation::new(
+        &nominals,
+        &run.noises[0],
+        args.validation_days,
+        args.validation_tariff_families,
+        &manifest.env,
+    )
+}
+
+/// `trainer ensemble`: build it, score it as it acts on its first member's validation days,
+/// and write it with those figures.
+fn ensemble(args: EnsembleArgs) -> Result<()> {
+    use bess_trainer::ensemble;
+    let name = args.out.display().to_string();
+    let mut built = ensemble::build(&args.members, args.action, &name)?;
+    let first = format!("{}.json", args.members[0].display());
+    let validation = recorded_validation(&built.manifest, &first)?;
+    let env = built.manifest.env.clone();
+    let f = validation.policy_figures(&mut built.policy, &env)?;
+    let days = &built.manifest.evaluation;
+    built.manifest.ensemble_evaluation = Some(bess_core::policy::EnsembleValidation {
+        mean_cost: f.mean_cost,
+        mean_gap_pct: f.mean_gap_pct,
+        pooled_gap_pct: f.pooled_gap_pct,
+        share_meeting_end_target: f.end_target_share,
+        tariff_families: days.tariff_families,
+        validation_days: days.validation_days,
+    });
+    ensemble::save(&built.manifest, &built.weights, &args.out)?;
+    let m = &built.manifest;
+    println!(
+        "{name}.json / .safetensors: {} members, seeds {}, acting with their {}; on the first member's {} validation days {:.2} $/day, mean gap {:.3} %, pooled {:.3} % (the first member alone: {:.2} $/day, {:.3} %)",
+        m.ensemble.len() + 1,
+        std::iter::once(m.training.seed)
+            .chain(m.ensemble.iter().map(|e| e.training.seed))
+            .map(|s| s.to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
+        args.action.name(),
+        days.validation_days,
+        f.mean_cost,
+        f.mean_gap_pct,
+        f.pooled_gap_pct,
+        days.mean_cost,
+        days.mean_gap_pct
+    );
     Ok(())
 }
 

@@ -99,7 +99,16 @@ impl Validation {
     pub fn figures(&self, agent: &dyn Agent) -> Result<ValidationFigures> {
         let env = agent.env_config();
         let mut policy = LearnedPolicy::new(agent.policy_net()?, env.clone(), agent.algorithm());
-        let days = self.score(&mut policy, env)?;
+        self.policy_figures(&mut policy, env)
+    }
+
+    /// Every figure of a policy as it acts (an ensemble's combination included).
+    pub fn policy_figures(
+        &self,
+        policy: &mut LearnedPolicy,
+        env: &EnvConfig,
+    ) -> Result<ValidationFigures> {
+        let days = self.score(policy, env)?;
         let n = days.len().max(1) as f64;
         Ok(ValidationFigures {
             mean_cost: days.iter().map(|d| d.cost).sum::<f64>() / n,
@@ -409,6 +418,7 @@ pub fn train(
         },
         ensemble: Vec::new(),
         ensemble_action: Default::default(),
+        ensemble_evaluation: None,
     };
     Ok(TrainedPolicy {
         agent,

@@ -565,3 +565,98 @@ fn every_tariff_family_is_scored_and_tabled() {
         "the price rule trails MPC: {expected:?}"
     );
 }
+
+/// `trainer ensemble` scores the ensemble as it acts on its first member's validation days,
+/// rebuilt from that member's recorded command: an ensemble of one member twice acts as that
+/// member, so its figures must be the member's own record to the bit; a member whose command
+/// cannot be read again is refused naming its file.
+#[test]
+fn an_ensemble_is_scored_on_its_first_members_validation_days() {
+    let dir = temp_dir("ensemble-validation");
+    for seed in ["1", "2"] {
+        let out = trainer(&[
+            "train-sac",
+            "--region",
+            "NSW",
+            "--dist",
+            "mixed",
+            "--calendar",
+            "2022-01",
+            "--validation-dates",
+            "2023-01-07..2023-01-21",
+            "--obs-mode",
+            "forecast",
+            "--steps",
+            "700",
+            "--eval-every",
+            "350",
+            "--validation-days",
+            "4",
+            "--seed",
+            seed,
+            "--out",
+            dir.join(format!("seed{seed}")).to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+    let stem = |seed: &str| dir.join(format!("seed{seed}/NSW_mixed"));
+    let read = |path: &Path| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+    };
+    let ensemble = |members: &[PathBuf], out: &Path| {
+        let mut args = vec!["ensemble".to_string()];
+        for m in members {
+            args.extend(["--member".into(), m.display().to_string()]);
+        }
+        args.extend(["--out".into(), out.display().to_string()]);
+        trainer(&args.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let twice = dir.join("twice/NSW_mixed");
+    let out = ensemble(&[stem("1"), stem("1")], &twice);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let (member, doubled) = (
+        read(&stem("1").with_extension("json")),
+        read(&twice.with_extension("json")),
+    );
+    let scored = &doubled["ensemble_evaluation"];
+    for field in [
+        "mean_cost",
+        "mean_gap_pct",
+        "share_meeting_end_target",
+        "validation_days",
+    ] {
+        assert_eq!(scored[field], member["evaluation"][field], "{field}");
+    }
+    let pair = dir.join("pair/NSW_mixed");
+    let out = ensemble(&[stem("1"), stem("2")], &pair);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let both = read(&pair.with_extension("json"));
+    assert_eq!(both["ensemble_evaluation"]["validation_days"], 4);
+    assert_eq!(
+        both["evaluation"], member["evaluation"],
+        "the first member's record stays"
+    );
+    // A first member whose command is not a training command is refused by name.
+    let mut hand_made = member.clone();
+    hand_made["training"]["command"] = "made by hand".into();
+    let copy = dir.join("hand/NSW_mixed");
+    std::fs::create_dir_all(copy.parent().unwrap()).unwrap();
+    std::fs::write(copy.with_extension("json"), hand_made.to_string()).unwrap();
+    std::fs::copy(
+        stem("1").with_extension("safetensors"),
+        copy.with_extension("safetensors"),
+    )
+    .unwrap();
+    let out = ensemble(&[copy.clone(), stem("2")], &dir.join("refused/NSW_mixed"));
+    assert!(!out.status.success());
+    let message = stderr(&out);
+    assert!(
+        message.contains("hand/NSW_mixed.json") && message.contains("made by hand"),
+        "{message}"
+    );
+    assert!(
+        !dir.join("refused/NSW_mixed.json").exists(),
+        "nothing is written when refused"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

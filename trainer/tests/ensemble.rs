@@ -127,6 +127,13 @@ fn an_ensemble_written_to_act_with_the_median_where_split_says_so_and_does() {
     assert!(
         matches!(err, Err(PolicyError::Mismatch { message, .. }) if message.contains("ensemble_action"))
     );
+    // Nor an ensemble's own figures: a one-actor file's are its `evaluation`.
+    one.ensemble_action = EnsembleAction::Mean;
+    one.ensemble_evaluation = Some(Default::default());
+    let err = LearnedPolicy::load(&serde_json::to_string(&one).unwrap(), &weights, "p");
+    assert!(
+        matches!(err, Err(PolicyError::Mismatch { message, .. }) if message.contains("ensemble_evaluation"))
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -255,6 +255,27 @@ pub struct PolicyManifest {
     /// Format 2: how the actors' actions become one (absent: their mean).
     #[serde(default, skip_serializing_if = "EnsembleAction::is_mean")]
     pub ensemble_action: EnsembleAction,
+    /// Format 2: the ensemble itself, acting as it acts, on the validation days its first
+    /// member's checkpoint was chosen on (`evaluation` is that member's, not the ensemble's).
+    /// Absent in ensembles written before `trainer ensemble` scored them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ensemble_evaluation: Option<EnsembleValidation>,
+}
+
+/// An ensemble scored on its first member's validation days (the same seeds, days, noise and
+/// tariffs its training rebuilt), by `trainer ensemble`. Fields in alphabetical order.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnsembleValidation {
+    pub mean_cost: f64,
+    pub mean_gap_pct: f64,
+    /// The days' adjusted cost in total over the optimum's, less one (per tariff family, then
+    /// their mean): the figure `--select-on-pooled-gap` chooses checkpoints by.
+    pub pooled_gap_pct: f64,
+    pub share_meeting_end_target: f64,
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub tariff_families: bool,
+    pub validation_days: u64,
 }
 
 /// One more actor of an ensemble: its tensors are the first actor's names with
@@ -560,6 +581,11 @@ impl PolicyManifest {
             return Err(mismatch(format!(
                 "ensemble_action {:?} in a one-actor file (format version {POLICY_FORMAT_VERSION})",
                 self.ensemble_action
+            )));
+        }
+        if one_actor && self.ensemble_evaluation.is_some() {
+            return Err(mismatch(format!(
+                "ensemble_evaluation in a one-actor file (format version {POLICY_FORMAT_VERSION}): its figures are `evaluation`"
             )));
         }
         let mut prefixes = vec![""];

@@ -238,7 +238,7 @@ pub fn calendar_section(
 fn training_table(md: &mut String, policies: &Path) -> Result<()> {
     let _ = writeln!(
         md,
-        "## How the calendar policy was trained\n\nThe policies that act on any day but the paper's (`policy::policy_names_for` with `PolicySetting::AnyDay`), from their manifests. Each was chosen by its checkpoint's cost on SPEC §1b's validation days (`training_days` and `validation` below); `policies/EXPERIMENTS.md` has the runs that chose the recipe. An ensemble (`trainer ensemble`) has a row for each member: it acts with the mean of their actions, or, if its manifest's `ensemble_action` is `median-where-split`, with their median where they split between charging and discharging (`policy::EnsembleAction`).\n\n| policy | regions | steps | kept step | wall s | steps/s | validation $/day | validation mean gap % | command |\n|---|---|---|---|---|---|---|---|---|"
+        "## How the calendar policy was trained\n\nThe policies that act on any day but the paper's (`policy::policy_names_for` with `PolicySetting::AnyDay`), from their manifests. Each was chosen by its checkpoint's cost on SPEC §1b's validation days (`training_days` and `validation` below); `policies/EXPERIMENTS.md` has the runs that chose the recipe. An ensemble (`trainer ensemble`) has a row for each member: it acts with the mean of their actions, or, if its manifest's `ensemble_action` is `median-where-split`, with their median where they split between charging and discharging (`policy::EnsembleAction`); its own row is the ensemble acting so on its first member's validation days (`ensemble_evaluation`, scored by `trainer ensemble`).\n\n| policy | regions | steps | kept step | wall s | steps/s | validation $/day | validation mean gap % | command |\n|---|---|---|---|---|---|---|---|---|"
     );
     let mut seen: BTreeMap<String, Vec<&str>> = BTreeMap::new();
     let mut rows = Vec::new();
@@ -267,6 +267,16 @@ fn training_table(md: &mut String, policies: &Path) -> Result<()> {
                 format!("{name}, member {} (seed {})", k + 1, t.seed)
             };
             training_row(md, &label, &seen[&name], t, e);
+        }
+        if let Some(e) = &m.ensemble_evaluation {
+            let _ = writeln!(
+                md,
+                "| {name}, the ensemble ({}) | {} | | | | | {:.0} | {:.2} | `trainer ensemble` |",
+                m.ensemble_action.name(),
+                seen[&name].join(", "),
+                e.mean_cost,
+                e.mean_gap_pct
+            );
         }
     }
     md.push('\n');
