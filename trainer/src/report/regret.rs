@@ -10,7 +10,7 @@ use crate::{profiles, training};
 use anyhow::{Context, Result};
 use bess_core::calendar::Split;
 use bess_core::observation::observe;
-use bess_core::optimum::{self, ValueFunctions};
+use bess_core::optimum::ValueFunctions;
 use bess_core::policy::{LearnedPolicy, PolicySetting, SPLIT_ACTION, members_split};
 use bess_core::solver::run_day;
 use bess_core::{Distribution, Scenario, SystemConfig};
@@ -135,7 +135,7 @@ fn ridge_reading(
     let (mut above, mut ridges, mut lost, mut split) = (0.0, 0, 0.0, 0);
     for (date, day) in &forecasts {
         let values = ValueFunctions::new(system, day)?;
-        let best = optimum::solve(system, day)?.cost;
+        let best = values.solve().cost;
         let scenario = Scenario::from_realised(day.clone());
         let trace = run_day(policy, &scenario, system).with_context(|| date.to_string())?;
         above += trace.total_cost() - best;
@@ -183,7 +183,7 @@ fn regret_region(
     for date in &dates {
         let day = days.day(region, &date.to_string())?;
         let values = ValueFunctions::new(system, &day)?;
-        let best = optimum::solve(system, &day)?.cost;
+        let best = values.solve().cost;
         let scenario = Scenario::from_realised(day);
         let trace = run_day(&mut policy, &scenario, system)
             .with_context(|| format!("{name} on {region} {date}"))?;

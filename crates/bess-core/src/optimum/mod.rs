@@ -155,36 +155,45 @@ impl ValueFunctions {
 
 /// Solve the optimum for `day` (the realised day: perfect foresight).
 pub fn solve(system: &SystemConfig, day: &Day) -> Result<OptimumSolution, SolverError> {
-    let values = ValueFunctions::new(system, day)?;
-    let dt = day.dt_h;
-    let mut energy = system.soc_initial * system.capacity_kwh;
-    let mut energy_kwh = vec![energy];
-    let mut set_points = Vec::with_capacity(day.len());
-    let (mut cost, mut unserved_kwh) = (0.0, 0.0);
-    for t in 0..day.len() {
-        let step = values.best_step(t, energy);
-        let (g, b) = (step.grid_kw, step.battery_kw);
-        set_points.push(SetPoint::GridAndBattery {
-            grid_kw: g,
-            battery_kw: b,
-        });
-        cost += dt * (g * day.tariff[t] + b.abs() * day.battery_cost[t]);
-        unserved_kwh += dt * step.unserved_kw;
-        energy = step.energy_after;
-        energy_kwh.push(energy);
+    Ok(ValueFunctions::new(system, day)?.solve())
+}
+
+impl ValueFunctions {
+    /// The optimum of the day these value functions solve: the optimal moves walked from the
+    /// day's first state (`solve`; a caller holding the value functions need not build them
+    /// again).
+    pub fn solve(&self) -> OptimumSolution {
+        let (system, day) = (&self.system, &self.day);
+        let dt = day.dt_h;
+        let mut energy = system.soc_initial * system.capacity_kwh;
+        let mut energy_kwh = vec![energy];
+        let mut set_points = Vec::with_capacity(day.len());
+        let (mut cost, mut unserved_kwh) = (0.0, 0.0);
+        for t in 0..day.len() {
+            let step = self.best_step(t, energy);
+            let (g, b) = (step.grid_kw, step.battery_kw);
+            set_points.push(SetPoint::GridAndBattery {
+                grid_kw: g,
+                battery_kw: b,
+            });
+            cost += dt * (g * day.tariff[t] + b.abs() * day.battery_cost[t]);
+            unserved_kwh += dt * step.unserved_kw;
+            energy = step.energy_after;
+            energy_kwh.push(energy);
+        }
+        let report = PlanReport {
+            status: SolverStatus::Optimal,
+            objective: Some(cost),
+            iterations: self.breakpoints(),
+            nonconvex_intervals: self.moves.iter().filter(|m| m.is_nonconvex()).count(),
+        };
+        OptimumSolution {
+            schedule: Schedule { set_points, report },
+            energy_kwh,
+            unserved_kwh,
+            cost,
+        }
     }
-    let report = PlanReport {
-        status: SolverStatus::Optimal,
-        objective: Some(cost),
-        iterations: values.breakpoints(),
-        nonconvex_intervals: values.moves.iter().filter(|m| m.is_nonconvex()).count(),
-    };
-    Ok(OptimumSolution {
-        schedule: Schedule { set_points, report },
-        energy_kwh,
-        unserved_kwh,
-        cost,
-    })
 }
 
 /// The optimum as a controller: solves the realised day, replays both powers.
