@@ -227,6 +227,7 @@ pub fn calendar_section(
     training_table(md, policies)?;
     test_month_table(md, regions);
     region_summary_table(md, regions);
+    goals_table(md, regions);
     dollar_gap_table(md, regions);
     other_noise_table(md, regions);
     tariff_family_table(md, regions);
@@ -345,16 +346,7 @@ fn region_summary_table(md: &mut String, regions: &[CalendarRegion]) {
     );
     for r in regions {
         let t = &r.test_days;
-        let worst = r
-            .test_months
-            .values()
-            .map(|m| gap(m, Solver::Sac))
-            .fold(f64::NEG_INFINITY, f64::max);
-        let below = r
-            .test_months
-            .values()
-            .filter(|m| gap(m, Solver::Sac) < gap(m, Solver::PriceRule))
-            .count();
+        let (worst, below) = (worst_month(r), months_below_rule(r));
         let _ = writeln!(
             md,
             "| {} | {} | {:.2} | {worst:.2} | {:.2} | {below} of {} | {:.2} | {:.2} | {:.2} | {:.2} |",
@@ -370,6 +362,102 @@ fn region_summary_table(md: &mut String, regions: &[CalendarRegion]) {
         );
     }
     md.push('\n');
+}
+
+/// SAC's worst test month's mean gap (uniform noise).
+fn worst_month(r: &CalendarRegion) -> f64 {
+    r.test_months
+        .values()
+        .map(|m| gap(m, Solver::Sac))
+        .fold(f64::NEG_INFINITY, f64::max)
+}
+
+/// How many test months SAC's mean gap is below the price rule's.
+fn months_below_rule(r: &CalendarRegion) -> usize {
+    r.test_months
+        .values()
+        .filter(|m| gap(m, Solver::Sac) < gap(m, Solver::PriceRule))
+        .count()
+}
+
+/// Issue 14's goals for the calendar policy, each beside the figure of the tables here that it
+/// is about: met or missed as measured in this run, never written by hand.
+fn goals_table(md: &mut String, regions: &[CalendarRegion]) {
+    let _ = writeln!(
+        md,
+        "### Against issue 14's goals (test months, uniform noise)\n\nEach cell is a figure of the tables above or below beside the goal it answers (the stretch goals: SAC's mean gap less MPC's or the day-ahead schedule's, in points; the generated tariffs: the families where SAC is above 3 % or not below the price rule). Read the dollar table below before a missed worst month: a month's mean can be carried by one day whose optimum nets out near zero.\n\n| region | mean gap ≤ 2 % | worst month ≤ 3 % | below the price rule, months | end target met, days | soft-window violations a day | SAC − MPC ≤ 1 point (stretch) | SAC − day-ahead ≤ 1 point (stretch) | generated families ≤ 3 % and below the rule |\n|---|---|---|---|---|---|---|---|---|"
+    );
+    let mut missed = Vec::new();
+    for r in regions {
+        let t = &r.test_days;
+        let sac = t.get(Solver::Sac);
+        let end = sac.map_or(f64::NAN, |s| s.summary.share_meeting_end_target);
+        let violations = sac.map_or(f64::NAN, |s| s.mean_soc_violations);
+        let mean = gap(t, Solver::Sac);
+        let failing: Vec<&str> = r
+            .tariff_families
+            .iter()
+            .filter(|(_, f)| {
+                !(gap(f, Solver::Sac) <= 3.0 && gap(f, Solver::Sac) < gap(f, Solver::PriceRule))
+            })
+            .map(|(family, _)| family.as_str())
+            .collect();
+        let months = r.test_months.len();
+        let cells = [
+            ("mean gap", format!("{mean:.2}"), mean <= 2.0),
+            (
+                "worst month",
+                format!("{:.2}", worst_month(r)),
+                worst_month(r) <= 3.0,
+            ),
+            (
+                "months below the rule",
+                format!("{} of {months}", months_below_rule(r)),
+                months_below_rule(r) == months,
+            ),
+            ("end target", format!("{:.0} %", 100.0 * end), end == 1.0),
+            (
+                "soft-window violations",
+                format!("{violations:.2}"),
+                violations == 0.0,
+            ),
+            (
+                "SAC − MPC",
+                format!("{:.2}", mean - gap(t, Solver::Mpc)),
+                mean - gap(t, Solver::Mpc) <= 1.0,
+            ),
+            (
+                "SAC − day-ahead",
+                format!("{:.2}", mean - gap(t, Solver::DayAhead)),
+                mean - gap(t, Solver::DayAhead) <= 1.0,
+            ),
+            (
+                "generated families",
+                if failing.is_empty() {
+                    "all".to_string()
+                } else {
+                    failing.join(", ")
+                },
+                failing.is_empty(),
+            ),
+        ];
+        let row: Vec<String> = cells
+            .iter()
+            .map(|(goal, value, met)| {
+                if !met {
+                    missed.push(format!("{} {goal} {value}", r.region));
+                }
+                format!("{value} {}", if *met { "met" } else { "**missed**" })
+            })
+            .collect();
+        let _ = writeln!(md, "| {} | {} |", r.region, row.join(" | "));
+    }
+    let verdict = if missed.is_empty() {
+        "Every goal is met.".to_string()
+    } else {
+        format!("Missed: {}.", missed.join("; "))
+    };
+    let _ = writeln!(md, "\n{verdict}\n");
 }
 
 /// The test months in dollars: what the mean of per-day gaps hides. The gap divides by the
@@ -550,4 +638,80 @@ fn battery_worth_table(md: &mut String, regions: &[CalendarRegion], plot_dir: &P
         "months since January 2022",
         "$ / day",
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bess_core::evaluation::SolverSummary;
+    use bess_core::metrics::{DayMetrics, Summary};
+
+    /// A report of each solver's mean gap, every day meeting the end target, no violation.
+    fn report(gaps: &[(Solver, f64)]) -> PairReport {
+        let solvers = gaps
+            .iter()
+            .map(|&(solver, gap_pct)| SolverSummary {
+                solver,
+                summary: Summary {
+                    days: 30,
+                    mean: DayMetrics {
+                        gap_pct,
+                        ..Default::default()
+                    },
+                    worst: DayMetrics::default(),
+                    share_meeting_end_target: 1.0,
+                },
+                mean_soc_violations: 0.0,
+            })
+            .collect();
+        PairReport {
+            region: "VIC".into(),
+            distribution: "uniform".into(),
+            envelope: 0.1,
+            seeds: vec![],
+            dates: vec![],
+            tariff_family: None,
+            solvers,
+        }
+    }
+
+    fn region(sac_months: [f64; 2], sac_negative: f64) -> CalendarRegion {
+        use Solver::{DayAhead, Mpc, PriceRule, Sac};
+        let month = |sac| report(&[(Sac, sac), (PriceRule, 30.0), (Mpc, 0.3), (DayAhead, 0.3)]);
+        let family = |sac, rule| report(&[(Sac, sac), (PriceRule, rule), (Mpc, 1.0)]);
+        CalendarRegion {
+            region: "VIC".into(),
+            test_months: BTreeMap::from([
+                ("2024-01".into(), month(sac_months[0])),
+                ("2024-02".into(), month(sac_months[1])),
+            ]),
+            test_days: month((sac_months[0] + sac_months[1]) / 2.0),
+            paper_policy_months: BTreeMap::new(),
+            other_noise: vec![],
+            tariff_families: BTreeMap::from([
+                ("flat".into(), family(1.0, 10.0)),
+                ("negative".into(), family(sac_negative, 60.0)),
+            ]),
+            seeds: BTreeMap::new(),
+            battery_worth: BTreeMap::new(),
+        }
+    }
+
+    #[test]
+    fn the_goals_table_says_which_goals_the_figures_miss() {
+        let mut md = String::new();
+        goals_table(&mut md, &[region([3.5, 0.5], 5.8)]);
+        let verdict = md.lines().rfind(|l| !l.is_empty()).unwrap();
+        assert_eq!(
+            verdict,
+            "Missed: VIC worst month 3.50; VIC SAC − MPC 1.70; VIC SAC − day-ahead 1.70; VIC generated families negative."
+        );
+        assert!(
+            md.contains("| VIC | 2.00 met | 3.50 **missed** | 2 of 2 met |"),
+            "{md}"
+        );
+        let mut md = String::new();
+        goals_table(&mut md, &[region([0.9, 0.7], 2.0)]);
+        assert!(md.trim_end().ends_with("Every goal is met."), "{md}");
+    }
 }
