@@ -370,12 +370,35 @@ pub fn train(
     let last = curve.last().cloned().unwrap_or_default();
     let best = best.map(|(_, step, weights)| (step, weights));
     let (selected_step, selected) = restore_checkpoint(agent.as_mut(), best, &curve)?;
+    let manifest = trained_manifest(
+        &request,
+        agent.as_ref(),
+        (selected_step, &selected),
+        &last,
+        wall_time_s,
+    );
+    Ok(TrainedPolicy {
+        agent,
+        curve,
+        manifest,
+    })
+}
+
+/// The manifest of a finished training: the request, the agent's shape and settings, and the
+/// kept checkpoint's (`selected_step`, its curve point `selected`) validation figures.
+fn trained_manifest(
+    request: &TrainRequest<'_>,
+    agent: &dyn Agent,
+    (selected_step, selected): (u64, &CurvePoint),
+    last: &CurvePoint,
+    wall_time_s: f64,
+) -> PolicyManifest {
     let algorithm = request.agent.algorithm();
     let (sac, settings) = match &request.agent {
         AgentConfig::Sac(config) => (Some(config.clone()), None),
         _ => (None, Some(agent.settings())),
     };
-    let manifest = PolicyManifest {
+    PolicyManifest {
         format: POLICY_FORMAT.into(),
         format_version: POLICY_FORMAT_VERSION,
         algorithm,
@@ -392,7 +415,7 @@ pub fn train(
             settings,
             seed: request.agent.seed(),
             selected_step,
-            selection: selection_rule(&request).into(),
+            selection: selection_rule(request).into(),
             steps_per_second: last.step as f64 / wall_time_s,
             threads: candle_core::utils::get_num_threads(),
             trainer_version: env!("CARGO_PKG_VERSION").into(),
@@ -419,12 +442,7 @@ pub fn train(
         ensemble: Vec::new(),
         ensemble_action: Default::default(),
         ensemble_evaluation: None,
-    };
-    Ok(TrainedPolicy {
-        agent,
-        curve,
-        manifest,
-    })
+    }
 }
 
 /// The learning curve as CSV, one `CurvePoint` a row.
