@@ -242,6 +242,14 @@ struct TrainSacArgs {
     /// Initial entropy temperature (learned from there on).
     #[arg(long, default_value_t = SacConfig::default().alpha)]
     alpha: f64,
+    /// SAC's learning rate (actor, critics and temperature; SPEC §4.1: 5e-4).
+    #[arg(long, default_value_t = SacConfig::default().learning_rate)]
+    learning_rate: f64,
+    /// Start from a trained policy's weights, `<folder>/<name>` without `.json` (critics and
+    /// temperature too: a one-actor file of the same algorithm, network and observation), not
+    /// the seed's initial ones: a fine-tune. The replay buffer and the optimiser start empty.
+    #[arg(long)]
+    init_from: Option<PathBuf>,
     /// Polyak factor of the target critics.
     #[arg(long, default_value_t = SacConfig::default().tau)]
     tau: f64,
@@ -925,6 +933,7 @@ impl TrainSacArgs {
             gamma: self.gamma,
             tau: self.tau,
             alpha: self.alpha,
+            learning_rate: self.learning_rate,
             linear_lr_decay: self.linear_lr_decay,
             buffer_size: self.buffer_size,
             hidden: self.hidden.clone(),
@@ -953,6 +962,11 @@ impl TrainSacArgs {
             ("--regret-replay", self.regret_replay != 0.0, false),
             ("--day-replay", self.day_replay != 0.0, false),
             ("--linear-lr-decay", self.linear_lr_decay, false),
+            (
+                "--learning-rate",
+                self.learning_rate != SacConfig::default().learning_rate,
+                false,
+            ),
         ];
         let refused = restricted.iter().find(|(_, given, has)| *given && !has);
         if let (true, Some((flag, ..))) = (strict && algorithm != Algorithm::Sac, refused) {
@@ -1088,6 +1102,15 @@ fn train_run(
         select_best_checkpoint: !args.keep_last,
         select_on_pooled_gap: args.select_on_pooled_gap,
         command: command.to_string(),
+        init: None,
+    };
+    let request = training::TrainRequest {
+        init: args
+            .init_from
+            .as_ref()
+            .map(|stem| init_weights(stem, &request))
+            .transpose()?,
+        ..request
     };
     let trained = training::train(request, &mut |step, point| {
         bar.set_position(step);
@@ -1108,6 +1131,46 @@ fn train_run(
         path.display()
     ));
     Ok(())
+}
+
+/// The weights of `--init-from`'s policy, once its manifest says they fit the run `request`
+/// asks for (the same algorithm, network and observation), with the file's name for errors.
+fn init_weights(
+    stem: &std::path::Path,
+    request: &training::TrainRequest<'_>,
+) -> Result<(Vec<u8>, String)> {
+    use bess_core::policy::{POLICY_FORMAT_VERSION, PolicyManifest, observation_names};
+    let json = format!("{}.json", stem.display());
+    let text = std::fs::read_to_string(&json)
+        .with_context(|| format!("--init-from: cannot read {json}"))?;
+    let manifest = PolicyManifest::from_json(&text, &json)?;
+    let hidden = match &request.agent {
+        AgentConfig::Sac(c) => c.hidden.clone(),
+        _ => bail!("--init-from: only SAC starts from a trained policy"),
+    };
+    let fits = [
+        (
+            "format_version",
+            manifest.format_version == POLICY_FORMAT_VERSION,
+        ),
+        ("algorithm", manifest.algorithm == request.agent.algorithm()),
+        ("network.hidden", manifest.network.hidden == hidden),
+        (
+            "observation",
+            manifest.observation == observation_names(&request.env),
+        ),
+    ];
+    let differs: Vec<&str> = fits.iter().filter(|(_, ok)| !ok).map(|(f, _)| *f).collect();
+    if !differs.is_empty() {
+        bail!(
+            "--init-from {json}: its {} differ from this run's",
+            differs.join(", ")
+        );
+    }
+    let file = format!("{}.safetensors", stem.display());
+    let weights =
+        std::fs::read(&file).with_context(|| format!("--init-from: cannot read {file}"))?;
+    Ok((weights, file))
 }
 
 /// A run's training days and its validation days' forecasts (their noise is the run's first).

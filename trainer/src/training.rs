@@ -290,6 +290,9 @@ pub struct TrainRequest<'a> {
     /// the mean of per-day gaps.
     pub select_on_pooled_gap: bool,
     pub command: String,
+    /// Start from these weights (a policy file of the same algorithm, network and observation:
+    /// `--init-from`) instead of the seed's initial ones, with the file's name for errors.
+    pub init: Option<(Vec<u8>, String)>,
 }
 
 /// The end-target share a checkpoint needs on the validation days to be selectable.
@@ -341,6 +344,9 @@ pub fn train(
     // (validation gap, step, weights) of the best selectable checkpoint so far.
     let mut best: Option<(f64, u64, Vec<u8>)> = None;
     let mut agent = request.agent.build(request.env.clone())?;
+    if let Some((weights, file)) = &request.init {
+        agent.load_safetensors(weights, file)?;
+    }
     if agent.day_replay() > 0.0 && matches!(request.days, TrainingDays::Profile { .. }) {
         bail!(
             "day_replay replays the calendar's drawn days: it needs --calendar, not one profile day"

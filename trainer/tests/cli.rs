@@ -660,3 +660,68 @@ fn an_ensemble_is_scored_on_its_first_members_validation_days() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `train-sac --init-from`: a fine-tune starts from the named policy's weights (a run shorter
+/// than the warm-up never updates, so it keeps them to the bit), records its command, and a
+/// policy of another network or observation is refused naming the field.
+#[test]
+fn a_fine_tune_starts_from_the_policy_it_names() {
+    let dir = temp_dir("init-from");
+    let train = |extra: &[&str], out: &str| {
+        let out_dir = dir.join(out);
+        let args = [
+            &[
+                "train-sac",
+                "--steps",
+                "300",
+                "--eval-every",
+                "100",
+                "--validation-days",
+                "2",
+            ],
+            extra,
+            &["--out", out_dir.to_str().unwrap()],
+        ]
+        .concat();
+        trainer(&args)
+    };
+    let out = train(&["--hidden", "16,16"], "base");
+    assert!(out.status.success(), "{}", stderr(&out));
+    let base = dir.join("base/NSW_uniform");
+    let base_arg = base.to_str().unwrap();
+    let out = train(
+        &["--hidden", "16,16", "--seed", "9", "--init-from", base_arg],
+        "tuned",
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    let tensors = |stem: &Path| {
+        let bytes = std::fs::read(stem.with_extension("safetensors")).unwrap();
+        let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        let mut named: Vec<(String, Vec<u8>)> = file
+            .tensors()
+            .into_iter()
+            .map(|(name, view)| (name, view.data().to_vec()))
+            .collect();
+        named.sort();
+        named
+    };
+    let tuned = dir.join("tuned/NSW_uniform");
+    assert_eq!(
+        tensors(&tuned),
+        tensors(&base),
+        "300 steps < the 500-step warm-up"
+    );
+    let manifest = std::fs::read_to_string(tuned.with_extension("json")).unwrap();
+    assert!(
+        manifest.contains(&format!("--init-from {base_arg}")),
+        "{manifest}"
+    );
+    let out = train(&["--hidden", "32,32", "--init-from", base_arg], "wider");
+    assert!(!out.status.success());
+    let message = stderr(&out);
+    assert!(
+        message.contains("base/NSW_uniform.json") && message.contains("network.hidden"),
+        "{message}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -663,6 +663,7 @@ fn pool_run(seed: u64, day_replay: f64) -> anyhow::Result<training::TrainedPolic
         select_best_checkpoint: false,
         select_on_pooled_gap: false,
         command: "test".into(),
+        init: None,
     };
     training::train(request, &mut |_, _| {})
 }

@@ -46,6 +46,7 @@ pub fn nsw_request(
         select_best_checkpoint,
         select_on_pooled_gap: false,
         command: "test".into(),
+        init: None,
     }
 }
 
