@@ -419,38 +419,49 @@ fn shipped_battery_values_are_reproduced_by_their_command() {
     );
 }
 
+/// `train-sac` on NSW's January 2022 with mixed noise and the forecast observation, checkpoints
+/// kept on two weeks of January 2023: the calendar runs of these tests (their own flags follow).
+const CALENDAR_MONTH_NSW: &[&str] = &[
+    "train-sac",
+    "--region",
+    "NSW",
+    "--dist",
+    "mixed",
+    "--calendar",
+    "2022-01",
+    "--validation-dates",
+    "2023-01-07..2023-01-21",
+    "--obs-mode",
+    "forecast",
+];
+
 /// `train-sac --calendar`: one policy on a month of days with mixed noise and generated
 /// tariffs, the forecast observation in its manifest, and `evaluate` acting with it for a
 /// distribution it was not named after (the lookup's `<REGION>_mixed`).
 #[test]
 fn a_calendar_policy_is_trained_recorded_and_found() {
     let dir = temp_dir("calendar-policy");
-    let out = trainer(&[
-        "train-sac",
-        "--region",
-        "NSW",
-        "--dist",
-        "mixed",
-        "--calendar",
-        "2022-01",
-        "--validation-dates",
-        "2023-01-07..2023-01-21",
-        "--obs-mode",
-        "forecast",
-        "--real-tariff-share",
-        "0.5",
-        "--tariff-family-weight",
-        "negative=3",
-        "--per-day-reward-scale",
-        "--steps",
-        "1200",
-        "--eval-every",
-        "600",
-        "--validation-days",
-        "3",
-        "--out",
-        dir.to_str().unwrap(),
-    ]);
+    let out = trainer(
+        &[
+            CALENDAR_MONTH_NSW,
+            &[
+                "--real-tariff-share",
+                "0.5",
+                "--tariff-family-weight",
+                "negative=3",
+                "--per-day-reward-scale",
+                "--steps",
+                "1200",
+                "--eval-every",
+                "600",
+                "--validation-days",
+                "3",
+                "--out",
+                dir.to_str().unwrap(),
+            ],
+        ]
+        .concat(),
+    );
     assert!(out.status.success(), "{}", stderr(&out));
     let manifest: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("NSW_mixed.json")).unwrap())
@@ -574,29 +585,24 @@ fn every_tariff_family_is_scored_and_tabled() {
 fn an_ensemble_is_scored_on_its_first_members_validation_days() {
     let dir = temp_dir("ensemble-validation");
     for seed in ["1", "2"] {
-        let out = trainer(&[
-            "train-sac",
-            "--region",
-            "NSW",
-            "--dist",
-            "mixed",
-            "--calendar",
-            "2022-01",
-            "--validation-dates",
-            "2023-01-07..2023-01-21",
-            "--obs-mode",
-            "forecast",
-            "--steps",
-            "700",
-            "--eval-every",
-            "350",
-            "--validation-days",
-            "4",
-            "--seed",
-            seed,
-            "--out",
-            dir.join(format!("seed{seed}")).to_str().unwrap(),
-        ]);
+        let out = trainer(
+            &[
+                CALENDAR_MONTH_NSW,
+                &[
+                    "--steps",
+                    "700",
+                    "--eval-every",
+                    "350",
+                    "--validation-days",
+                    "4",
+                    "--seed",
+                    seed,
+                    "--out",
+                    dir.join(format!("seed{seed}")).to_str().unwrap(),
+                ],
+            ]
+            .concat(),
+        );
         assert!(out.status.success(), "{}", stderr(&out));
     }
     let stem = |seed: &str| dir.join(format!("seed{seed}/NSW_mixed"));
