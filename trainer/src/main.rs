@@ -1087,6 +1087,11 @@ fn train_run(
     );
     bar.set_prefix(label.clone());
     let (days, validation_nominals) = run_days(args, run)?;
+    let env = args.env_config()?;
+    let init = match &args.init_from {
+        Some(stem) => Some(init_weights(stem, &agent, &env)?),
+        None => None,
+    };
     let request = training::TrainRequest {
         region: run.region,
         distribution: run.distribution.clone(),
@@ -1094,7 +1099,7 @@ fn train_run(
         days,
         validation_nominals,
         validation_noise: run.noises[0],
-        env: args.env_config()?,
+        env,
         agent,
         eval_every: args.eval_every,
         validation_days: args.validation_days,
@@ -1102,15 +1107,7 @@ fn train_run(
         select_best_checkpoint: !args.keep_last,
         select_on_pooled_gap: args.select_on_pooled_gap,
         command: command.to_string(),
-        init: None,
-    };
-    let request = training::TrainRequest {
-        init: args
-            .init_from
-            .as_ref()
-            .map(|stem| init_weights(stem, &request))
-            .transpose()?,
-        ..request
+        init,
     };
     let trained = training::train(request, &mut |step, point| {
         bar.set_position(step);
@@ -1133,18 +1130,19 @@ fn train_run(
     Ok(())
 }
 
-/// The weights of `--init-from`'s policy, once its manifest says they fit the run `request`
-/// asks for (the same algorithm, network and observation), with the file's name for errors.
+/// The weights of `--init-from`'s policy, once its manifest says they fit a run of `agent` on
+/// `env` (the same algorithm, network and observation), with the file's name for errors.
 fn init_weights(
     stem: &std::path::Path,
-    request: &training::TrainRequest<'_>,
+    agent: &AgentConfig,
+    env: &EnvConfig,
 ) -> Result<(Vec<u8>, String)> {
     use bess_core::policy::{POLICY_FORMAT_VERSION, PolicyManifest, observation_names};
     let json = format!("{}.json", stem.display());
     let text = std::fs::read_to_string(&json)
         .with_context(|| format!("--init-from: cannot read {json}"))?;
     let manifest = PolicyManifest::from_json(&text, &json)?;
-    let hidden = match &request.agent {
+    let hidden = match agent {
         AgentConfig::Sac(c) => c.hidden.clone(),
         _ => bail!("--init-from: only SAC starts from a trained policy"),
     };
@@ -1153,11 +1151,11 @@ fn init_weights(
             "format_version",
             manifest.format_version == POLICY_FORMAT_VERSION,
         ),
-        ("algorithm", manifest.algorithm == request.agent.algorithm()),
+        ("algorithm", manifest.algorithm == agent.algorithm()),
         ("network.hidden", manifest.network.hidden == hidden),
         (
             "observation",
-            manifest.observation == observation_names(&request.env),
+            manifest.observation == observation_names(env),
         ),
     ];
     let differs: Vec<&str> = fits.iter().filter(|(_, ok)| !ok).map(|(f, _)| *f).collect();
