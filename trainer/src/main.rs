@@ -76,6 +76,11 @@ struct EnsembleArgs {
     /// where some would charge and others discharge, beyond `policy::SPLIT_ACTION` each way).
     #[arg(long, default_value = "mean", value_parser = ensemble_action)]
     action: EnsembleAction,
+    /// Write the ensemble without scoring it on its first member's validation days (no
+    /// `ensemble_evaluation`): for members whose recorded command is not a `train-sac` one
+    /// that can be read again (a `sweep`'s, say).
+    #[arg(long)]
+    unscored: bool,
 }
 
 fn ensemble_action(name: &str) -> Result<EnsembleAction, String> {
@@ -1232,8 +1237,17 @@ fn ensemble(args: EnsembleArgs) -> Result<()> {
     use bess_trainer::ensemble;
     let name = args.out.display().to_string();
     let mut built = ensemble::build(&args.members, args.action, &name)?;
+    if args.unscored {
+        ensemble::save(&built.manifest, &built.weights, &args.out)?;
+        println!(
+            "{name}.json / .safetensors: unscored ({} members)",
+            built.manifest.ensemble.len() + 1
+        );
+        return Ok(());
+    }
     let first = format!("{}.json", args.members[0].display());
-    let validation = recorded_validation(&built.manifest, &first)?;
+    let validation = recorded_validation(&built.manifest, &first)
+        .context("to write the ensemble without its own figures, add --unscored")?;
     let env = built.manifest.env.clone();
     let f = validation.policy_figures(&mut built.policy, &env)?;
     let days = &built.manifest.evaluation;

@@ -609,8 +609,12 @@ fn an_ensemble_is_scored_on_its_first_members_validation_days() {
     let read = |path: &Path| -> serde_json::Value {
         serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
     };
-    let ensemble = |members: &[PathBuf], out: &Path| {
-        let mut args = vec!["ensemble".to_string()];
+    let ensemble = |members: &[PathBuf], out: &Path, flags: &[&str]| {
+        let mut args: Vec<String> = ["ensemble"]
+            .iter()
+            .chain(flags)
+            .map(|f| f.to_string())
+            .collect();
         for m in members {
             args.extend(["--member".into(), m.display().to_string()]);
         }
@@ -618,7 +622,7 @@ fn an_ensemble_is_scored_on_its_first_members_validation_days() {
         trainer(&args.iter().map(String::as_str).collect::<Vec<_>>())
     };
     let twice = dir.join("twice/NSW_mixed");
-    let out = ensemble(&[stem("1"), stem("1")], &twice);
+    let out = ensemble(&[stem("1"), stem("1")], &twice, &[]);
     assert!(out.status.success(), "{}", stderr(&out));
     let (member, doubled) = (
         read(&stem("1").with_extension("json")),
@@ -634,7 +638,7 @@ fn an_ensemble_is_scored_on_its_first_members_validation_days() {
         assert_eq!(scored[field], member["evaluation"][field], "{field}");
     }
     let pair = dir.join("pair/NSW_mixed");
-    let out = ensemble(&[stem("1"), stem("2")], &pair);
+    let out = ensemble(&[stem("1"), stem("2")], &pair, &[]);
     assert!(out.status.success(), "{}", stderr(&out));
     let both = read(&pair.with_extension("json"));
     assert_eq!(both["ensemble_evaluation"]["validation_days"], 4);
@@ -653,7 +657,11 @@ fn an_ensemble_is_scored_on_its_first_members_validation_days() {
         copy.with_extension("safetensors"),
     )
     .unwrap();
-    let out = ensemble(&[copy.clone(), stem("2")], &dir.join("refused/NSW_mixed"));
+    let out = ensemble(
+        &[copy.clone(), stem("2")],
+        &dir.join("refused/NSW_mixed"),
+        &[],
+    );
     assert!(!out.status.success());
     let message = stderr(&out);
     assert!(
@@ -663,6 +671,16 @@ fn an_ensemble_is_scored_on_its_first_members_validation_days() {
     assert!(
         !dir.join("refused/NSW_mixed.json").exists(),
         "nothing is written when refused"
+    );
+    assert!(message.contains("--unscored"), "{message}");
+    // With --unscored it is written, without figures of its own.
+    let unscored = dir.join("unscored/NSW_mixed");
+    let out = ensemble(&[copy, stem("2")], &unscored, &["--unscored"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let written = read(&unscored.with_extension("json"));
+    assert!(
+        written.get("ensemble_evaluation").is_none(),
+        "--unscored writes no figures"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
