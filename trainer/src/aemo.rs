@@ -520,11 +520,12 @@ fn file_name(p: &Path) -> String {
 }
 
 /// Each region's fixed scale (SPEC §1b): from 13 June 2023 when the inputs hold it, otherwise
-/// from the shipped paper's-day manifest in `out`.
+/// from the shipped paper's-day manifest in `out`, otherwise from the calendar being added to.
 fn scales(
     rows: &AemoRows,
     regions: &[&'static str],
     out: &Path,
+    calendar: Option<&profiles::CalendarManifest>,
 ) -> Result<BTreeMap<&'static str, f64>> {
     let paper_day = bess_core::calendar::PAPER_DAY;
     let shipped = profiles::read_manifest(out, &paper_day.to_string()).ok();
@@ -538,6 +539,7 @@ fn scales(
                     .as_ref()
                     .and_then(|m| m.regions.iter().find(|r| r.region == region))
                     .map(|r| r.scale_kw_per_mw)
+                    .or_else(|| calendar?.regions.iter().find(|r| r.region == region).map(|r| r.scale_kw_per_mw))
                     .with_context(|| format!(
                         "{region}: the scale is fixed by {paper_day} (SPEC §1b), which the inputs cannot give ({missing}) and {} does not record",
                         profiles::manifest_path(out, &paper_day.to_string()).display()
@@ -573,7 +575,7 @@ pub fn import_day(
     let day = parse_date(date)?;
     let rows = read_inputs(request)?;
     refuse_bad_rows(&rows)?;
-    let scales = scales(&rows, &request.regions, &request.out)?;
+    let scales = scales(&rows, &request.regions, &request.out, None)?;
     let mut built = Vec::new();
     for &region in &request.regions {
         let id = region_id(region).expect("validated");
@@ -627,64 +629,54 @@ pub fn import_day(
 /// missing or conflicting interval is reported and left out; the rest imports. Rows that cannot
 /// be read at all stop it. It is written beside the old calendar and then moved over it, so an
 /// error leaves the old one whole; the same files give the same bytes.
-pub fn import_calendar(request: &ImportRequest, on_line: &mut dyn FnMut(String)) -> Result<()> {
+///
+/// With `add` (`--add`), the months the files hold are added to the calendar already in `OUT`
+/// (a month there already is replaced whole; every other month stays), for AEMO's months past
+/// the shipped calendar: their days are outside SPEC §1b's split, so nothing trains or chooses
+/// on them, and `evaluate --dates` scores them like any other.
+pub fn import_calendar(
+    request: &ImportRequest,
+    add: bool,
+    on_line: &mut dyn FnMut(String),
+) -> Result<()> {
     let rows = read_inputs(request)?;
     refuse_bad_rows(&rows)?;
-    let scales = scales(&rows, &request.regions, &request.out)?;
     let target = profiles::calendar_dir(&request.out);
     let staging = request.out.join(".calendar.partial");
     if staging.exists() {
         std::fs::remove_dir_all(&staging)
             .with_context(|| format!("cannot remove {}", staging.display()))?;
     }
-    let mut manifest = profiles::CalendarManifest {
-        source: profiles::SOURCE.into(),
-        generated_by: request.command.clone(),
-        trainer_version: env!("CARGO_PKG_VERSION").into(),
-        time_convention: profiles::TIME_CONVENTION.into(),
-        layout: "<REGION>/<YYYY-MM>.csv: date,interval,demand_kw,pv_kw,tariff,battery_cost, 48 rows a day".into(),
-        inputs: request.price_demand.iter().chain(&request.rooftop_pv).map(|p| file_name(p)).collect(),
-        regions: Vec::new(),
+    let existing = add
+        .then(|| calendar_to_add_to(&target, &staging))
+        .transpose()?;
+    let scales = scales(&rows, &request.regions, &request.out, existing.as_ref())?;
+    let inputs = request
+        .price_demand
+        .iter()
+        .chain(&request.rooftop_pv)
+        .map(|p| file_name(p));
+    let mut manifest = if let Some(mut manifest) = existing {
+        manifest.added_by.push(request.command.clone());
+        manifest.inputs.extend(inputs);
+        manifest
+    } else {
+        profiles::CalendarManifest {
+            source: profiles::SOURCE.into(),
+            generated_by: request.command.clone(),
+            added_by: Vec::new(),
+            trainer_version: env!("CARGO_PKG_VERSION").into(),
+            time_convention: profiles::TIME_CONVENTION.into(),
+            layout: "<REGION>/<YYYY-MM>.csv: date,interval,demand_kw,pv_kw,tariff,battery_cost, 48 rows a day".into(),
+            inputs: inputs.collect(),
+            regions: Vec::new(),
+        }
     };
     for &region in &request.regions {
-        let id = region_id(region).expect("validated");
-        let mut region_manifest = profiles::CalendarRegion {
-            region: region.to_string(),
-            region_id: id.to_string(),
-            scale_kw_per_mw: scales[region],
-            months: BTreeMap::new(),
-            left_out: Vec::new(),
-        };
-        let mut months: BTreeMap<String, BTreeMap<Date, Day>> = BTreeMap::new();
-        for date in rows
-            .dates(id)
-            .into_iter()
-            .filter(|d| bess_core::calendar::in_calendar(*d))
-        {
-            match rows.day_series(id, date) {
-                Ok(series) => {
-                    let profile = build_profile(id, date, &series, scales[region])?;
-                    months
-                        .entry(bess_core::calendar::month_of(date))
-                        .or_default()
-                        .insert(date, profile.day);
-                }
-                Err(problem) => region_manifest.left_out.push(profiles::LeftOut {
-                    date: date.to_string(),
-                    problem,
-                }),
-            }
-        }
-        let dir = staging.join(region);
-        std::fs::create_dir_all(&dir)
-            .with_context(|| format!("cannot create {}", dir.display()))?;
-        for (month, days) in &months {
-            let path = dir.join(format!("{month}.csv"));
-            std::fs::write(&path, bess_core::calendar::month_to_csv(days))
-                .with_context(|| format!("cannot write {}", path.display()))?;
-            region_manifest.months.insert(month.clone(), days.len());
-        }
-        for left in &region_manifest.left_out {
+        let imported = region_months(&rows, region, scales[region])?;
+        let entry = manifest_region(&mut manifest, region, scales[region])?;
+        write_region_months(&staging.join(region), &imported, entry)?;
+        for left in &imported.left_out {
             on_line(format!(
                 "{region} {}: left out: {}",
                 left.date, left.problem
@@ -692,13 +684,12 @@ pub fn import_calendar(request: &ImportRequest, on_line: &mut dyn FnMut(String))
         }
         on_line(format!(
             "{region}: {} days in {} months, {} left out (scale {:.6} kW/MW, fixed by {})",
-            months.values().map(BTreeMap::len).sum::<usize>(),
-            months.len(),
-            region_manifest.left_out.len(),
+            imported.months.values().map(BTreeMap::len).sum::<usize>(),
+            imported.months.len(),
+            imported.left_out.len(),
             scales[region],
             bess_core::calendar::PAPER_DAY
         ));
-        manifest.regions.push(region_manifest);
     }
     let manifest_path = staging.join(profiles::CALENDAR_MANIFEST);
     std::fs::write(
@@ -712,6 +703,125 @@ pub fn import_calendar(request: &ImportRequest, on_line: &mut dyn FnMut(String))
     }
     std::fs::rename(&staging, &target)
         .with_context(|| format!("cannot move {} to {}", staging.display(), target.display()))?;
+    Ok(())
+}
+
+/// One region's days from the files, by month, and the days left out with why.
+struct RegionMonths {
+    months: BTreeMap<String, BTreeMap<Date, Day>>,
+    left_out: Vec<profiles::LeftOut>,
+}
+
+impl RegionMonths {
+    /// Every month the files touch: a day built or left out in it.
+    fn touched(&self) -> std::collections::BTreeSet<String> {
+        let left = self.left_out.iter().filter_map(|l| l.date.parse().ok());
+        let left = left.map(bess_core::calendar::month_of);
+        self.months.keys().cloned().chain(left).collect()
+    }
+}
+
+fn region_months(rows: &AemoRows, region: &'static str, scale: f64) -> Result<RegionMonths> {
+    let id = region_id(region).expect("validated");
+    let mut imported = RegionMonths {
+        months: BTreeMap::new(),
+        left_out: Vec::new(),
+    };
+    for date in rows.dates(id) {
+        match rows.day_series(id, date) {
+            Ok(series) => {
+                let profile = build_profile(id, date, &series, scale)?;
+                imported
+                    .months
+                    .entry(bess_core::calendar::month_of(date))
+                    .or_default()
+                    .insert(date, profile.day);
+            }
+            Err(problem) => imported.left_out.push(profiles::LeftOut {
+                date: date.to_string(),
+                problem,
+            }),
+        }
+    }
+    Ok(imported)
+}
+
+/// The calendar in `target`, copied into `staging`, and its manifest: what `--add` adds to.
+fn calendar_to_add_to(target: &Path, staging: &Path) -> Result<profiles::CalendarManifest> {
+    let path = target.join(profiles::CALENDAR_MANIFEST);
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "--add: cannot read {}; build a calendar first (`trainer import-aemo --calendar`)",
+            path.display()
+        )
+    })?;
+    let manifest: profiles::CalendarManifest = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a calendar manifest", path.display()))?;
+    for region in &manifest.regions {
+        let (from, to) = (target.join(&region.region), staging.join(&region.region));
+        std::fs::create_dir_all(&to).with_context(|| format!("cannot create {}", to.display()))?;
+        for month in region.months.keys() {
+            let file = format!("{month}.csv");
+            std::fs::copy(from.join(&file), to.join(&file))
+                .with_context(|| format!("cannot copy {}", from.join(&file).display()))?;
+        }
+    }
+    Ok(manifest)
+}
+
+/// `region`'s entry of the manifest (a new one if it has none), its scale checked against the
+/// one the import fixed.
+fn manifest_region<'m>(
+    manifest: &'m mut profiles::CalendarManifest,
+    region: &'static str,
+    scale: f64,
+) -> Result<&'m mut profiles::CalendarRegion> {
+    let index = match manifest.regions.iter().position(|r| r.region == region) {
+        Some(index) => index,
+        None => {
+            manifest.regions.push(profiles::CalendarRegion {
+                region: region.to_string(),
+                region_id: region_id(region).expect("validated").to_string(),
+                scale_kw_per_mw: scale,
+                months: BTreeMap::new(),
+                left_out: Vec::new(),
+            });
+            manifest.regions.len() - 1
+        }
+    };
+    let entry = &mut manifest.regions[index];
+    anyhow::ensure!(
+        entry.scale_kw_per_mw == scale,
+        "{region}: the calendar's scale is {} kW/MW and these files' is {scale}: add to a calendar of the same 13 June 2023",
+        entry.scale_kw_per_mw
+    );
+    Ok(entry)
+}
+
+/// Write `imported`'s months into `dir`, replacing whatever `entry` held of every month the
+/// files touch (its days and its left-out days), and record them in `entry`.
+fn write_region_months(
+    dir: &Path,
+    imported: &RegionMonths,
+    entry: &mut profiles::CalendarRegion,
+) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    for month in imported.touched() {
+        if entry.months.remove(&month).is_some() {
+            let old = dir.join(format!("{month}.csv"));
+            std::fs::remove_file(&old)
+                .with_context(|| format!("cannot remove {}", old.display()))?;
+        }
+        entry.left_out.retain(|l| !l.date.starts_with(&month));
+    }
+    for (month, days) in &imported.months {
+        let path = dir.join(format!("{month}.csv"));
+        std::fs::write(&path, bess_core::calendar::month_to_csv(days))
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        entry.months.insert(month.clone(), days.len());
+    }
+    entry.left_out.extend(imported.left_out.iter().cloned());
+    entry.left_out.sort_by(|a, b| a.date.cmp(&b.date));
     Ok(())
 }
 
@@ -954,5 +1064,95 @@ mod tests {
         assert_eq!(region_id("nsw"), Some("NSW1"));
         assert_eq!(region_id("TAS1"), Some("TAS1"));
         assert_eq!(region_id("WA"), None);
+    }
+
+    /// `--add` puts a month after the calendar beside the months already there: the old
+    /// months' files stay byte for byte, the new month's days are the files' at the calendar's
+    /// scale, a day missing an interval is left out and named, and adding the month again
+    /// replaces it whole.
+    #[test]
+    fn a_later_month_is_added_to_the_calendar() {
+        let out = std::env::temp_dir().join(format!("bess-aemo-add-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        std::fs::create_dir_all(&out).unwrap();
+        let write = |name: &str, text: String| {
+            let path = out.join(name);
+            std::fs::write(&path, text).unwrap();
+            path
+        };
+        let request = |price: PathBuf, pv: PathBuf| ImportRequest {
+            price_demand: vec![price],
+            rooftop_pv: vec![pv],
+            regions: vec!["SA"],
+            command: "test".into(),
+            out: out.clone(),
+        };
+        let manifest = || -> profiles::CalendarManifest {
+            let text = std::fs::read_to_string(out.join("calendar/calendar.json")).unwrap();
+            serde_json::from_str(&text).unwrap()
+        };
+        // The calendar added to: 12 and 13 June 2023 (the paper's day fixes the scale).
+        let base = request(
+            write("p0.csv", price_fixture("SA1", 12..=13)),
+            write("pv0.csv", pv_fixture("SA1", 12..=13, &ORDER_2023)),
+        );
+        let err = import_calendar(&base, true, &mut |_| {}).unwrap_err();
+        assert!(format!("{err:#}").contains("calendar.json"), "{err:#}");
+        import_calendar(&base, false, &mut |_| {}).unwrap();
+        let june_2023 = std::fs::read(out.join("calendar/SA/2023-06.csv")).unwrap();
+
+        // 1 to 3 June 2024, outside the calendar; 2 June lacks its PV interval ending 10:00.
+        let later = 367..=369;
+        let gap = format!("\"{}\"", stamp(368, 600));
+        let pv: String = pv_fixture("SA1", later.clone(), &ORDER_2023)
+            .lines()
+            .filter(|l| !l.contains(&gap))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let price = write("p1.csv", price_fixture("SA1", later.clone()));
+        let mut lines = Vec::new();
+        import_calendar(
+            &request(price.clone(), write("pv1.csv", pv)),
+            true,
+            &mut |l| lines.push(l),
+        )
+        .unwrap();
+        assert!(
+            lines.iter().any(|l| l.starts_with(
+                "SA 2024-06-02: left out: no rooftop PV (MEASUREMENT) row for the interval ending 10:00"
+            )),
+            "{lines:?}"
+        );
+        assert_eq!(
+            std::fs::read(out.join("calendar/SA/2023-06.csv")).unwrap(),
+            june_2023
+        );
+        let sa = manifest().regions[0].clone();
+        let months = |pairs: &[(&str, usize)]| -> BTreeMap<String, usize> {
+            pairs.iter().map(|(m, n)| (m.to_string(), *n)).collect()
+        };
+        assert_eq!(sa.months, months(&[("2023-06", 2), ("2024-06", 2)]));
+        let left: Vec<&str> = sa.left_out.iter().map(|l| l.date.as_str()).collect();
+        assert_eq!(left, ["2024-06-02"]);
+        assert_eq!(manifest().added_by, ["test"]);
+        let text = std::fs::read_to_string(out.join("calendar/SA/2024-06.csv")).unwrap();
+        let month = bess_core::calendar::month_from_csv(&text, "SA/2024-06.csv").unwrap();
+        let whole = rows(
+            &[&price_fixture("SA1", later.clone())],
+            &[&pv_fixture("SA1", later.clone(), &ORDER_2023)],
+        );
+        let june_3 = date("2024-06-03");
+        let series = whole.day_series("SA1", june_3).unwrap();
+        let expected = build_profile("SA1", june_3, &series, sa.scale_kw_per_mw).unwrap();
+        assert_eq!(month[&june_3], expected.day);
+
+        // The month again, its gap filled: replaced whole, nothing left out.
+        let pv = write("pv2.csv", pv_fixture("SA1", later, &ORDER_2023));
+        import_calendar(&request(price, pv), true, &mut |_| {}).unwrap();
+        let sa = manifest().regions[0].clone();
+        assert_eq!(sa.months, months(&[("2023-06", 2), ("2024-06", 3)]));
+        assert!(sa.left_out.is_empty());
+        assert_eq!(manifest().added_by.len(), 2);
+        std::fs::remove_dir_all(&out).unwrap();
     }
 }

@@ -153,8 +153,9 @@ pub fn lay_tariffs(
     let family = bess_core::tariffs::TariffFamily::from_name(family)
         .with_context(|| format!("--tariff-family `{family}`: not one of {}", names()))?;
     for (date, day) in forecasts {
+        // Days before the calendar (a month the user imported) count back from it.
         let index = (*date - bess_core::calendar::FIRST_DAY).get_days();
-        family.apply_seeded(day, seed_base + index as u64);
+        family.apply_seeded(day, seed_base.wrapping_add_signed(i64::from(index)));
     }
     Ok(())
 }

@@ -376,6 +376,11 @@ struct ImportArgs {
     /// Without files, every month in ../shared/data/aemo/months/.
     #[arg(long)]
     calendar: bool,
+    /// With --calendar: add the months the files hold (AEMO's months after April 2024, say) to
+    /// the calendar already in OUT, replacing those months and keeping every other, instead of
+    /// building it anew. Such days are outside SPEC §1b's split: nothing trains or chooses on them.
+    #[arg(long, requires = "calendar", requires = "price_demand")]
+    add: bool,
     /// Regions to build (NSW, QLD, SA, TAS, VIC, or all).
     #[arg(long, default_value = "all")]
     region: String,
@@ -674,11 +679,15 @@ fn import_aemo(args: ImportArgs) -> Result<()> {
         price_demand,
         rooftop_pv,
         regions: regions(&args.region)?,
-        command: format!("trainer import-aemo --calendar --region {}", args.region),
+        command: format!(
+            "trainer import-aemo --calendar{} --region {}",
+            if args.add { " --add" } else { "" },
+            args.region
+        ),
         out: args.out,
     };
     if args.calendar {
-        return aemo::import_calendar(&request, &mut |line| emit(&line));
+        return aemo::import_calendar(&request, args.add, &mut |line| emit(&line));
     }
     request.command = format!(
         "trainer import-aemo --date {} --region {}",
@@ -790,10 +799,7 @@ fn evaluate_dates(
     let mut reports = Vec::new();
     for &(region, dist) in &pairs {
         bar.set_prefix(format!("{region}/{}", dist.name()));
-        let real = dates
-            .iter()
-            .map(|d| Ok((*d, args.day_args.profile_on(&days, region, &d.to_string())?)))
-            .collect::<Result<Vec<_>>>()?;
+        let real = range_days(&args.day_args, &days, region, &dates)?;
         // Calendar days: the policies trained across the calendar act first. Loaded once a
         // pair; every family is scored by the same solvers.
         let mut evaluation = evaluation::pair_evaluation(
@@ -833,6 +839,37 @@ fn evaluate_dates(
         emit(&evaluation::format_families(&reports));
     }
     Ok(reports)
+}
+
+/// `region`'s days of a `--dates` range. A day the import left out (AEMO's files lacked or
+/// duplicated an interval: `calendar.json` says which) is skipped, and said so, rather than
+/// failing the range; any other problem (a month not imported, a bad file) is an error.
+fn range_days(
+    day_args: &DayArgs,
+    days: &profiles::Days,
+    region: &str,
+    dates: &[jiff::civil::Date],
+) -> Result<Vec<(jiff::civil::Date, Day)>> {
+    let mut out = Vec::with_capacity(dates.len());
+    for date in dates {
+        match day_args.profile_on(days, region, &date.to_string()) {
+            Ok(day) => out.push((*date, day)),
+            Err(e)
+                if matches!(
+                    e.downcast_ref::<bess_core::calendar::CalendarError>(),
+                    Some(bess_core::calendar::CalendarError::LeftOut { .. })
+                ) =>
+            {
+                eprintln!("{e}: skipped")
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    anyhow::ensure!(
+        !out.is_empty(),
+        "{region}: none of the range's days is in the calendar's data"
+    );
+    Ok(out)
 }
 
 /// Every (region, distribution) pair of two `--region` and `--dist` arguments.

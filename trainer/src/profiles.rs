@@ -62,15 +62,22 @@ impl Days {
         let parsed: Date = date
             .parse()
             .with_context(|| format!("date `{date}` is not a date like 2023-06-13"))?;
-        if !calendar::in_calendar(parsed) {
-            bail!(calendar::CalendarError::OutsideCalendar(parsed));
-        }
         let month = calendar::month_of(parsed);
         let mut loaded = self.calendar.borrow_mut();
         if !loaded.has_month(region, &month) {
             let path = calendar_dir(&self.data_dir)
                 .join(region)
                 .join(format!("{month}.csv"));
+            if !path.exists() && !calendar::in_calendar(parsed) {
+                bail!(
+                    "{}, and {} is not there: import that month from AEMO's files with `trainer import-aemo --calendar --add --price-demand <PRICE_AND_DEMAND_{}{:02}_{}1.csv> --rooftop-pv <its ROOFTOP_PV_ACTUAL file>`",
+                    calendar::CalendarError::OutsideCalendar(parsed),
+                    path.display(),
+                    parsed.year(),
+                    parsed.month(),
+                    region
+                );
+            }
             let text = std::fs::read_to_string(&path).with_context(|| {
                 format!(
                     "cannot read {}; rebuild the calendar with `trainer import-aemo --calendar`",
@@ -84,22 +91,17 @@ impl Days {
 }
 
 /// The days `--dates` names: `FROM..TO` (inclusive), `YYYY-MM` (a month), or a split of SPEC
-/// §1b (`train`, `validation`, `test`). Each must lie in the calendar.
+/// §1b (`train`, `validation`, `test`). A range may reach past the calendar (a month the user
+/// imported with `import-aemo --calendar --add`); its days are then loaded as any other, and
+/// a month that is not there is an error naming it.
 pub fn dates(arg: &str) -> Result<Vec<Date>> {
     if let Some(split) = calendar::Split::from_name(arg.trim()) {
         return Ok(split.days());
     }
     let parse = |text: &str| -> Result<Date> {
-        let date: Date = text.trim().parse().with_context(|| {
+        text.trim().parse().with_context(|| {
             format!("--dates `{arg}`: `{text}` is not a date like 2024-01-31; expected FROM..TO, YYYY-MM, train, validation or test")
-        })?;
-        if !calendar::in_calendar(date) {
-            bail!(
-                "--dates `{arg}`: {}",
-                calendar::CalendarError::OutsideCalendar(date)
-            );
-        }
-        Ok(date)
+        })
     };
     let (first, last) = match arg.split_once("..") {
         Some((a, b)) => (parse(a)?, parse(b)?),
@@ -111,7 +113,7 @@ pub fn dates(arg: &str) -> Result<Vec<Date>> {
     if first > last {
         bail!("--dates `{arg}`: {first} is after {last}");
     }
-    Ok(calendar::days_between(first, last.min(calendar::LAST_DAY)))
+    Ok(calendar::days_between(first, last))
 }
 
 pub fn load_day_csv(path: &Path) -> Result<Day> {
@@ -152,6 +154,9 @@ pub fn calendar_dir(data_dir: &Path) -> PathBuf {
 pub struct CalendarManifest {
     pub source: String,
     pub generated_by: String,
+    /// The `import-aemo --calendar --add` commands that added months since.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub added_by: Vec<String>,
     pub trainer_version: String,
     pub time_convention: String,
     pub layout: String,

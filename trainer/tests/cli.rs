@@ -394,6 +394,123 @@ fn shipped_calendar_rebuilds_from_the_raw_aemo_months() {
     assert!(manifest(&out_dir.join("calendar")) == manifest(&shipped));
 }
 
+/// AEMO's files for SA, 1 and 2 June 2024 (after the calendar): demand 1,500 MW, RRP 80 $/MWh
+/// at night and −20 from 10:00 to 15:00, PV 400 MW from 09:00 to 16:00.
+fn later_aemo_month(dir: &Path) -> (PathBuf, PathBuf) {
+    let stamp = |day: u32, minutes: u32| {
+        let (day, minutes) = (day + minutes / 1440, minutes % 1440);
+        format!(
+            "2024/06/{day:02} {:02}:{:02}:00",
+            minutes / 60,
+            minutes % 60
+        )
+    };
+    let mut price = String::from("REGION,SETTLEMENTDATE,TOTALDEMAND,RRP,PERIODTYPE\n");
+    let mut pv = String::from(
+        "C,SETP.WORLD,DVD_ROOFTOP_PV_ACTUAL,AEMO,PUBLIC\nI,ROOFTOP,ACTUAL,2,INTERVAL_DATETIME,REGIONID,POWER,QI,TYPE,LASTCHANGED\n",
+    );
+    for day in 1..=2 {
+        for m in (5..=1440).step_by(5) {
+            let rrp = if (600..900).contains(&m) { -20 } else { 80 };
+            price.push_str(&format!("SA1,{},1500,{rrp},TRADE\n", stamp(day, m)));
+        }
+        for m in (30..=1440).step_by(30) {
+            let power = if (540..960).contains(&m) { 400 } else { 0 };
+            pv.push_str(&format!(
+                "D,ROOFTOP,ACTUAL,2,\"{}\",SA1,{power},1,MEASUREMENT,\"x\"\n",
+                stamp(day, m)
+            ));
+        }
+    }
+    pv.push_str("C,\"END OF REPORT\",3\n");
+    let paths = (
+        dir.join("PRICE_AND_DEMAND_202406_SA1.csv"),
+        dir.join("PUBLIC_DVD_ROOFTOP_PV_ACTUAL_202406010000.CSV"),
+    );
+    std::fs::write(&paths.0, price).unwrap();
+    std::fs::write(&paths.1, pv).unwrap();
+    paths
+}
+
+/// A month after the calendar, added with `import-aemo --calendar --add`, is scored by
+/// `evaluate --dates` like any other; a range holding a day the import left out skips it and
+/// says so; a month not imported is an error naming the command that imports it.
+#[test]
+fn a_month_after_the_calendar_is_imported_and_scored() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let dir = temp_dir("later-month");
+    let data = dir.join("data");
+    // SA's May 2022 of the shipped calendar (it has a day left out) and the paper's day.
+    std::fs::create_dir_all(data.join("calendar/SA")).unwrap();
+    std::fs::create_dir_all(data.join("2023-06-13")).unwrap();
+    for file in ["calendar/SA/2022-05.csv", "2023-06-13/profiles.json"] {
+        std::fs::copy(root.join("data").join(file), data.join(file)).unwrap();
+    }
+    let shipped = std::fs::read_to_string(root.join("data/calendar/calendar.json")).unwrap();
+    let mut manifest: serde_json::Value = serde_json::from_str(&shipped).unwrap();
+    let regions = manifest["regions"].as_array_mut().unwrap();
+    regions.retain(|r| r["region"] == "SA");
+    let may = regions[0]["months"]["2022-05"].clone();
+    regions[0]["months"] = serde_json::json!({ "2022-05": may });
+    std::fs::write(data.join("calendar/calendar.json"), manifest.to_string()).unwrap();
+
+    let (price, pv) = later_aemo_month(&dir);
+    let data_arg = data.to_str().unwrap();
+    let import = trainer(&[
+        "import-aemo",
+        "--calendar",
+        "--add",
+        "--region",
+        "SA",
+        "--price-demand",
+        price.to_str().unwrap(),
+        "--rooftop-pv",
+        pv.to_str().unwrap(),
+        "--out",
+        data_arg,
+    ]);
+    assert!(import.status.success(), "{}", stderr(&import));
+    assert!(String::from_utf8_lossy(&import.stdout).contains("SA: 2 days in 1 months, 0 left out"));
+    let evaluate = |dates: &str| {
+        trainer(&[
+            "evaluate", "--data", data_arg, "--dates", dates, "--region", "SA", "--dist", "none",
+        ])
+    };
+    let out = evaluate("2024-06-01..2024-06-02");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stdout.contains("2 days (2024-06-01 to 2024-06-02"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("\nsac "),
+        "SAC acts on a day outside the split: {stdout}"
+    );
+
+    let out = evaluate("2022-05-22..2022-05-24");
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("SA 2022-05-23: not in the calendar's data"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("2 days (2022-05-22 to 2022-05-24"));
+
+    let out = evaluate("2024-07");
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("2024-07-01 is outside the calendar"),
+        "{}",
+        stderr(&out)
+    );
+    assert!(
+        stderr(&out).contains("import-aemo --calendar --add"),
+        "{}",
+        stderr(&out)
+    );
+}
+
 /// `data/battery_value.json` is what `trainer battery-value` writes from the shipped calendar,
 /// byte for byte, and its values are the grid-only cost less the optimum's.
 #[test]

@@ -168,14 +168,16 @@ impl Calendar {
             .map(|((region, date), day)| (region.as_str(), *date, day))
     }
 
-    /// `region`'s day `date`: outside the calendar, of a month not loaded, or left out at
-    /// import, an error that says which.
+    /// `region`'s day `date`: of a month not loaded (outside the calendar, or not fetched), or
+    /// left out at import, an error that says which. A month loaded from the caller's own files
+    /// serves its days wherever they lie: a day after the test months (AEMO's later months,
+    /// imported by the user) is a day outside the split, used by no training or choice.
     pub fn day(&self, region: &str, date: Date) -> Result<&Day, CalendarError> {
-        if !in_calendar(date) {
-            return Err(CalendarError::OutsideCalendar(date));
-        }
         let month = month_of(date);
         if !self.has_month(region, &month) {
+            if !in_calendar(date) {
+                return Err(CalendarError::OutsideCalendar(date));
+            }
             return Err(CalendarError::NotLoaded {
                 region: region.to_string(),
                 date,
@@ -322,6 +324,17 @@ mod tests {
         assert!(matches!(
             calendar.add_month("SA", "2023-07", &text, "x"),
             Err(CalendarError::WrongMonth { .. })
+        ));
+        // A later month the user imported serves its days; they are outside the split.
+        let later = month_to_csv(&BTreeMap::from([(date(2024, 5, 1), day.clone())]));
+        calendar
+            .add_month("SA", "2024-05", &later, "SA/2024-05.csv")
+            .unwrap();
+        assert_eq!(calendar.day("SA", date(2024, 5, 1)).unwrap(), &day);
+        assert_eq!(Split::of(date(2024, 5, 1)), None);
+        assert!(matches!(
+            calendar.day("SA", date(2024, 5, 2)),
+            Err(CalendarError::LeftOut { .. })
         ));
     }
 
