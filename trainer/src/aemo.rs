@@ -520,7 +520,9 @@ fn file_name(p: &Path) -> String {
 }
 
 /// Each region's fixed scale (SPEC §1b): from 13 June 2023 when the inputs hold it, otherwise
-/// from the shipped paper's-day manifest in `out`, otherwise from the calendar being added to.
+/// from the first record of it: the paper's-day manifest in `out`, the calendar being added
+/// to, the shipped paper's day (`data/2023-06-13/profiles.json`). So a month of AEMO's files
+/// imports into any folder at the shipped calendar's scale.
 fn scales(
     rows: &AemoRows,
     regions: &[&'static str],
@@ -528,22 +530,32 @@ fn scales(
     calendar: Option<&profiles::CalendarManifest>,
 ) -> Result<BTreeMap<&'static str, f64>> {
     let paper_day = bess_core::calendar::PAPER_DAY;
-    let shipped = profiles::read_manifest(out, &paper_day.to_string()).ok();
+    let manifests = [out.to_path_buf(), profiles::default_data_dir()]
+        .map(|dir| profiles::read_manifest(&dir, &paper_day.to_string()).ok());
+    let recorded = |region: &str| {
+        let in_day = |m: &Option<profiles::Manifest>| {
+            let entry = m.as_ref()?.regions.iter().find(|r| r.region == region)?;
+            Some(entry.scale_kw_per_mw)
+        };
+        let in_calendar = || {
+            let entry = calendar?.regions.iter().find(|r| r.region == region)?;
+            Some(entry.scale_kw_per_mw)
+        };
+        in_day(&manifests[0])
+            .or_else(in_calendar)
+            .or_else(|| in_day(&manifests[1]))
+    };
     regions
         .iter()
         .map(|&region| {
             let id = region_id(region).expect("validated");
             let scale = match rows.day_series(id, paper_day) {
                 Ok(series) => fixed_scale(&series).with_context(|| format!("{region} {paper_day}"))?,
-                Err(missing) => shipped
-                    .as_ref()
-                    .and_then(|m| m.regions.iter().find(|r| r.region == region))
-                    .map(|r| r.scale_kw_per_mw)
-                    .or_else(|| calendar?.regions.iter().find(|r| r.region == region).map(|r| r.scale_kw_per_mw))
-                    .with_context(|| format!(
-                        "{region}: the scale is fixed by {paper_day} (SPEC §1b), which the inputs cannot give ({missing}) and {} does not record",
-                        profiles::manifest_path(out, &paper_day.to_string()).display()
-                    ))?,
+                Err(missing) => recorded(region).with_context(|| format!(
+                    "{region}: the scale is fixed by {paper_day} (SPEC §1b), which the inputs cannot give ({missing}) and neither {} nor {} records",
+                    profiles::manifest_path(out, &paper_day.to_string()).display(),
+                    profiles::manifest_path(&profiles::default_data_dir(), &paper_day.to_string()).display()
+                ))?,
             };
             Ok((region, scale))
         })

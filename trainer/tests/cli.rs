@@ -440,12 +440,11 @@ fn a_month_after_the_calendar_is_imported_and_scored() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let dir = temp_dir("later-month");
     let data = dir.join("data");
-    // SA's May 2022 of the shipped calendar (it has a day left out) and the paper's day.
+    // SA's May 2022 of the shipped calendar (it has a day left out); the scale comes from the
+    // calendar's manifest, the folder holding no paper's day.
     std::fs::create_dir_all(data.join("calendar/SA")).unwrap();
-    std::fs::create_dir_all(data.join("2023-06-13")).unwrap();
-    for file in ["calendar/SA/2022-05.csv", "2023-06-13/profiles.json"] {
-        std::fs::copy(root.join("data").join(file), data.join(file)).unwrap();
-    }
+    let may = "calendar/SA/2022-05.csv";
+    std::fs::copy(root.join("data").join(may), data.join(may)).unwrap();
     let shipped = std::fs::read_to_string(root.join("data/calendar/calendar.json")).unwrap();
     let mut manifest: serde_json::Value = serde_json::from_str(&shipped).unwrap();
     let regions = manifest["regions"].as_array_mut().unwrap();
