@@ -458,7 +458,7 @@ async function runOnce() {
     clearTimeout(busy);
   }
   showMessage('');
-  $('split').textContent = state.uploaded ? `your day: ${state.uploaded}` : (last.split ? `${last.split} day` : '');
+  $('split').textContent = state.uploaded ? `your day: ${state.uploaded}` : (last.split ? `${last.split} day` : 'a day after the calendar: outside the split');
   renderNote();
   renderTable(last);
   buildCharts(last);
@@ -467,13 +467,30 @@ async function runOnce() {
   return true;
 }
 
+// The days the page opens: the shipped calendar (SPEC §1b), widened to every month that
+// calendar/calendar.json lists (AEMO's later months, added with `import-aemo --calendar --add`
+// before the page was built: days outside the split).
+const dayRange = { first: '', last: '' };
+async function loadDayRange() {
+  Object.assign(dayRange, { first: catalog.first_day, last: catalog.last_day });
+  try {
+    const manifest = await fetchBody('calendar/calendar.json', 'json');
+    for (const month of manifest.regions.flatMap((r) => Object.keys(r.months))) {
+      const [year, m] = month.split('-').map(Number);
+      const lastDay = new Date(Date.UTC(year, m, 0)).getUTCDate();
+      if (`${month}-01` < dayRange.first) dayRange.first = `${month}-01`;
+      if (`${month}-${lastDay}` > dayRange.last) dayRange.last = `${month}-${lastDay}`;
+    }
+  } catch { /* without the manifest the shipped calendar's range stands */ }
+}
+
 // Whether the chosen day is loaded; if not, its month is fetched and the run comes after.
 function ensureMonthSync() {
   if (state.uploaded) return true;
   const date = $('date').value;
   if (!date) { showMessage('Date: choose a day.'); return false; }
-  if (date < catalog.first_day || date > catalog.last_day) {
-    showMessage(`Date: ${date} is outside the calendar (${catalog.first_day} to ${catalog.last_day}).`);
+  if (date < dayRange.first || date > dayRange.last) {
+    showMessage(`Date: ${date} is outside the calendar (${dayRange.first} to ${dayRange.last}).`);
     return false;
   }
   const key = `${$('region').value}/${date.slice(0, 7)}`;
@@ -683,7 +700,7 @@ function applyCatalog() {
     if (Number.isFinite(max)) el.max = String(max);
   }
   $('envelope').value = String(catalog.default_envelope);
-  Object.assign($('date'), { min: catalog.first_day, max: catalog.last_day, value: catalog.date });
+  Object.assign($('date'), { min: dayRange.first, max: dayRange.last, value: catalog.date });
   $('tariff-interval').max = String(INTERVALS - 1);
 }
 
@@ -692,6 +709,7 @@ async function main() {
   INTERVALS = catalog.intervals;
   for (const r of catalog.regions) $('region').append(new Option(r, r));
   for (const d of catalog.distributions) $('dist').append(new Option(d, d));
+  await loadDayRange();
   applyCatalog();
   $('dist').value = 'uniform';
   applySettings(new URLSearchParams(location.hash.slice(1)));

@@ -164,6 +164,34 @@ test('a calendar day: its month is fetched, its split shown, its figures equal t
   assert.deepEqual(Object.keys(await kpi()), Object.keys(native));
 });
 
+test('a month added after the calendar opens in the page, outside the split, as the CLI scores it', async () => {
+  // A build whose calendar holds SA's June 2024 (`import-aemo --calendar --add`): here June
+  // 2023's days under June 2024's dates, served in place of the files such a build would copy.
+  const june = fs.readFileSync(path.join(repo, 'dist/calendar/SA/2023-06.csv'), 'utf8').replaceAll('\n2023-06-', '\n2024-06-');
+  const data = fs.mkdtempSync(path.join(os.tmpdir(), 'bess-e2e-later-'));
+  fs.mkdirSync(path.join(data, 'calendar/SA'), { recursive: true });
+  fs.writeFileSync(path.join(data, 'calendar/SA/2024-06.csv'), june);
+  const manifest = JSON.parse(fs.readFileSync(path.join(repo, 'dist/calendar/calendar.json'), 'utf8'));
+  manifest.regions.find((r) => r.region === 'SA').months['2024-06'] = 30;
+  const other = await browser.newPage();
+  await other.route('**/calendar/calendar.json', (route) => route.fulfill({ json: manifest }));
+  await other.route('**/calendar/SA/2024-06.csv', (route) => route.fulfill({ body: june, contentType: 'text/csv' }));
+  await other.goto(`${url}#region=SA&date=2024-06-13&dist=uniform&seed=1000006`);
+  await other.waitForSelector('body[data-ready="true"]');
+  await other.waitForFunction(() => document.getElementById('split').textContent.includes('outside the split')
+    && document.getElementById('note').textContent.includes('policy ALL_mixed') && document.body.dataset.busy === 'false');
+  assert.equal(await other.getAttribute('#date', 'max'), '2024-06-30');
+  const shown = await other.$$eval('#kpi tbody tr', (rows) => Object.fromEntries(rows.map((r) => [r.dataset.solver,
+    Number(r.querySelector('td[data-field="cost"]').dataset.value)])));
+  const native = nativeFigures(['--data', data, '--region', 'SA', '--dist', 'uniform', '--date', '2024-06-13', '--seed-base', '1000006', '--days', '1']);
+  assert.ok('sac' in shown, 'SAC acts on a day outside the split');
+  assert.deepEqual(Object.keys(shown), Object.keys(native));
+  for (const [solver, m] of Object.entries(native)) {
+    assert.ok(Math.abs(shown[solver] - m.cost) <= 1e-9 * Math.max(1, Math.abs(m.cost)), `${solver} cost: page ${shown[solver]} vs native ${m.cost}`);
+  }
+  await other.close();
+});
+
 test('the year at a glance shows every day of the region and opens the one clicked', async () => {
   await page.waitForSelector('#year rect.day');
   assert.equal(await page.$$eval('#year rect.day', (cells) => cells.length), 851);

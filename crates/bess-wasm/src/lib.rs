@@ -80,20 +80,14 @@ impl RunOptions {
 }
 
 impl RunOptions {
-    /// The day asked for, checked against the calendar.
+    /// The day asked for. Whether its month is there is the calendar's to say (`nominal_day`):
+    /// outside SPEC §1b's calendar only a month the page loaded (one added after it) serves.
     pub fn date(&self) -> Result<Date, RunError> {
         let Some(text) = &self.date else {
             return Ok(calendar::PAPER_DAY);
         };
-        let date: Date = text
-            .parse()
-            .map_err(|_| RunError::Date(format!("`{text}` is not a date like 2023-06-13")))?;
-        if !calendar::in_calendar(date) {
-            return Err(RunError::Date(
-                calendar::CalendarError::OutsideCalendar(date).to_string(),
-            ));
-        }
-        Ok(date)
+        text.parse()
+            .map_err(|_| RunError::Date(format!("`{text}` is not a date like 2023-06-13")))
     }
 
     fn on_paper_day(&self) -> bool {
@@ -897,6 +891,34 @@ mod tests {
             simulate(&options, &policies, &|| 0.0).unwrap().date,
             "mine.csv"
         );
+    }
+
+    /// A day after the calendar is refused until its month is loaded (a month added with
+    /// `import-aemo --calendar --add` before the page was built), then scored, outside the split.
+    #[test]
+    fn a_month_after_the_calendar_serves_once_loaded() {
+        let mut policies = Policies::default();
+        let options =
+            parse_options(r#"{"region": "SA", "date": "2024-06-13", "distribution": "none"}"#)
+                .unwrap();
+        let err = simulate(&options, &policies, &|| 0.0)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("2024-06-13 is outside the calendar"), "{err}");
+        let day = profile("SA").unwrap();
+        let month = calendar::month_to_csv(&std::collections::BTreeMap::from([(
+            jiff::civil::date(2024, 6, 13),
+            day.clone(),
+        )]));
+        assert_eq!(
+            policies
+                .load_month("SA", "2024-06", &month, "calendar/SA/2024-06.csv")
+                .unwrap(),
+            1
+        );
+        let result = simulate(&options, &policies, &|| 0.0).unwrap();
+        assert_eq!((result.date.as_str(), result.split), ("2024-06-13", None));
+        assert_eq!(result.nominal, day);
     }
 
     #[test]
