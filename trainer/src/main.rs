@@ -229,6 +229,12 @@ struct TrainSacArgs {
     /// `Q* - V*`, in the reward's units), AggreVaTe's cost-sensitive imitation (0: off).
     #[arg(long, default_value_t = 0.0)]
     regret_weight: f64,
+    /// SAC: where the forecast day has several optimal moves, imitate the near-optimal one
+    /// nearest the actor's action (the regret table's moves within this share of the row's
+    /// range above its least, and the DP's own) instead of the DP's tie-break (0: off). Needs
+    /// --demo-weight and --regret-weight.
+    #[arg(long, default_value_t = 0.0)]
+    demo_nearest_optimal: f64,
     /// Share of each of SAC's replay batches drawn in proportion to the square root of the
     /// regret term's regret at the row's state when last replayed (prioritised replay); the
     /// rest uniform (0: all uniform). Needs --regret-weight.
@@ -981,6 +987,7 @@ impl TrainSacArgs {
             hidden: self.hidden.clone(),
             demo_weight: self.demo_weight,
             regret_weight: self.regret_weight,
+            demo_nearest_optimal: self.demo_nearest_optimal,
             regret_replay: self.regret_replay,
             day_replay: self.day_replay,
             hand_written_update: self.hand_written_update,
@@ -1001,6 +1008,11 @@ impl TrainSacArgs {
             ("--alpha", self.alpha != SacConfig::default().alpha, false),
             ("--demo-weight", self.demo_weight != 0.0, imitates),
             ("--regret-weight", self.regret_weight != 0.0, false),
+            (
+                "--demo-nearest-optimal",
+                self.demo_nearest_optimal != 0.0,
+                false,
+            ),
             ("--regret-replay", self.regret_replay != 0.0, false),
             ("--day-replay", self.day_replay != 0.0, false),
             ("--linear-lr-decay", self.linear_lr_decay, false),

@@ -537,6 +537,50 @@ pub fn interpolate_regret(action: &Tensor, regrets: &Tensor) -> Result<Tensor> {
     Ok((hats * regrets)?.sum_keepdim(1)?)
 }
 
+/// `SacConfig::demo_nearest_optimal`'s imitation targets, `(batch, 1)`: for each row, of the
+/// DP's own action and the grid actions whose regret is within `share` of the row's range above
+/// its least, the one nearest the row's `action` (the actor's, detached). A row with one optimal
+/// move gets about the DP's action; a row with two (a ridge between) the side the actor is on.
+pub fn nearest_optimal_targets(
+    action: &Tensor,
+    demo_actions: &Tensor,
+    regrets: &Tensor,
+    share: f64,
+) -> Result<Tensor> {
+    let actions = action.detach().flatten_all()?.to_vec1::<f32>()?;
+    let demos = demo_actions.flatten_all()?.to_vec1::<f32>()?;
+    let table = regrets.to_vec2::<f32>()?;
+    let targets: Vec<f32> = actions
+        .iter()
+        .zip(&demos)
+        .zip(&table)
+        .map(|((&a, &demo), row)| nearest_optimal(a, demo, row, share as f32))
+        .collect();
+    Ok(Tensor::from_vec(
+        targets,
+        demo_actions.shape(),
+        demo_actions.device(),
+    )?)
+}
+
+/// One row of `nearest_optimal_targets`.
+fn nearest_optimal(action: f32, demo: f32, regrets: &[f32], share: f32) -> f32 {
+    let least = regrets.iter().copied().fold(f32::INFINITY, f32::min);
+    let most = regrets.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let bound = least + share * (most - least);
+    let grid = (0..regrets.len()).map(|k| regret_action(k) as f32);
+    grid.zip(regrets)
+        .filter(|&(_, &r)| r <= bound)
+        .map(|(a, _)| a)
+        .fold(demo, |best, a| {
+            if (a - action).abs() < (best - action).abs() {
+                a
+            } else {
+                best
+            }
+        })
+}
+
 /// The safetensors crate writes the header's metadata from a `HashMap`, so two identical
 /// trainings gave files whose header keys came in different orders. Rewrite the header with
 /// its keys sorted (serde_json's maps are ordered by key), space-padded to a multiple of 8 bytes

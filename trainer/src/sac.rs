@@ -59,6 +59,22 @@ fn validate(config: &SacConfig) -> Result<()> {
             config.day_replay
         );
     }
+    if !(0.0..=1.0).contains(&config.demo_nearest_optimal) {
+        bail!(
+            "SAC setting demo_nearest_optimal = {} must be a share in [0, 1]",
+            config.demo_nearest_optimal
+        );
+    }
+    if config.demo_nearest_optimal > 0.0
+        && (config.demo_weight == 0.0 || config.regret_weight == 0.0)
+    {
+        bail!(
+            "SAC setting demo_nearest_optimal needs demo_weight (its target) and regret_weight (the regret table it reads)"
+        );
+    }
+    if config.hand_written_update && config.demo_nearest_optimal > 0.0 {
+        bail!("SAC setting demo_nearest_optimal: the hand-written update does not run it");
+    }
     if config.regret_replay > 0.0 && config.regret_weight == 0.0 {
         bail!("SAC setting regret_replay needs regret_weight: the priority is that term's regret");
     }
@@ -469,7 +485,16 @@ impl Sac {
             .as_ref()
             .filter(|_| self.config.demo_weight > 0.0)
         {
-            let imitation = (action - demo_actions)?.sqr()?.mean_all()?;
+            let target = match demo_regrets.filter(|_| self.config.demo_nearest_optimal > 0.0) {
+                Some(table) => nn::nearest_optimal_targets(
+                    action,
+                    demo_actions,
+                    table,
+                    self.config.demo_nearest_optimal,
+                )?,
+                None => demo_actions.clone(),
+            };
+            let imitation = (action - target)?.sqr()?.mean_all()?;
             actor_loss = (actor_loss + (imitation * self.config.demo_weight)?)?;
         }
         // The same oracle's price of each mistake (off by default): the regret of the

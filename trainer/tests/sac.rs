@@ -607,6 +607,48 @@ fn the_regret_table_is_read_by_linear_interpolation() {
 }
 
 #[test]
+fn the_nearest_optimal_target_takes_the_actors_side_of_a_ridge() {
+    // Row 0: two optimal moves (full discharge and full charge), idle the worst: the target is
+    // the end the actor is nearer, whichever the DP chose. Row 1: one optimum at +0.5 (the
+    // DP's action, off the grid's best by a hair): the target stays by it, whatever the actor
+    // does. Row 2: every move the same: nothing to imitate, the target is the actor's action
+    // (to the grid's spacing).
+    use bess_trainer::nn::{REGRET_ACTIONS, nearest_optimal_targets, regret_action};
+    use candle_core::{Device, Tensor};
+    let ridge: Vec<f32> = (0..REGRET_ACTIONS)
+        .map(|k| 1.0 - regret_action(k).abs() as f32)
+        .collect();
+    let single: Vec<f32> = (0..REGRET_ACTIONS)
+        .map(|k| (regret_action(k) as f32 - 0.5).abs())
+        .collect();
+    let flat = vec![0.0; REGRET_ACTIONS];
+    let table = [ridge, single, flat].concat();
+    let regrets = Tensor::from_vec(table, (3, REGRET_ACTIONS), &Device::Cpu).unwrap();
+    let targets = |actions: [f32; 3], demos: [f32; 3]| -> Vec<f32> {
+        let action = Tensor::from_vec(actions.to_vec(), (3, 1), &Device::Cpu).unwrap();
+        let demo = Tensor::from_vec(demos.to_vec(), (3, 1), &Device::Cpu).unwrap();
+        let t = nearest_optimal_targets(&action, &demo, &regrets, 0.02).unwrap();
+        t.flatten_all().unwrap().to_vec1().unwrap()
+    };
+    assert_eq!(
+        targets([0.1, -0.8, 0.33], [-1.0, 0.5, 0.0]),
+        [1.0, 0.5, 0.35]
+    );
+    assert_eq!(
+        targets([-0.1, 0.9, -0.61], [1.0, 0.49, 0.0]),
+        [-1.0, 0.5, -0.6]
+    );
+    // Share 0 keeps only the least regrets (and the DP's own action).
+    let action = Tensor::from_vec(vec![0.9f32, 0.9, 0.9], (3, 1), &Device::Cpu).unwrap();
+    let demo = Tensor::from_vec(vec![-1.0f32, 0.49, 0.0], (3, 1), &Device::Cpu).unwrap();
+    let t = nearest_optimal_targets(&action, &demo, &regrets, 0.0).unwrap();
+    assert_eq!(
+        t.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+        [1.0, 0.5, 0.9]
+    );
+}
+
+#[test]
 fn regret_replay_is_refused_without_its_regret_or_outside_a_share() {
     let env = EnvConfig::default();
     let err = bess_trainer::sac::Sac::new(imitation(1.0, 0.0, 0.5), env.clone())

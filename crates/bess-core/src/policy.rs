@@ -331,6 +331,16 @@ pub struct SacConfig {
     /// 0 leaves it out.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub regret_weight: f64,
+    /// Where the forecast day has several optimal moves (at the top of a negative-price window
+    /// a full charge and a full discharge cost the same, idle between them the most), the
+    /// imitation target of `demo_weight` is the near-optimal move nearest the actor's own
+    /// action rather than the one the DP's tie-break chose: the moves of the regret table
+    /// whose regret lies within this share of the row's range above its least, and the DP's
+    /// own. So the squared distance no longer pulls the actor onto the ridge between two answers
+    /// (multiple-choice imitation, Guzman-Rivera et al. 2012). Needs `demo_weight` and
+    /// `regret_weight` (the table); 0 leaves the DP's action as the target.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub demo_nearest_optimal: f64,
     /// Share of each replay batch drawn in proportion to the square root of the regret the
     /// deterministic action had at the row's state when the row was last in a batch (proportional
     /// prioritised replay, Schaul et al. 2016, with the imitation's regret as the priority);
@@ -380,6 +390,7 @@ impl Default for SacConfig {
             seed: 1,
             demo_weight: 0.0,
             regret_weight: 0.0,
+            demo_nearest_optimal: 0.0,
             regret_replay: 0.0,
             day_replay: 0.0,
             hand_written_update: false,
