@@ -326,7 +326,7 @@ test('the other algorithms answer beside SAC on the paper\'s day and off it, as 
   await settle(n);
 });
 
-test('every classroom exercise runs with a SAC row, and the negative-window one shows the optimum cycling', async () => {
+test('every classroom exercise runs with a SAC row; the negative-window one shows the optimum cycling, the covered-load one MPC behind SAC', async () => {
   const exercises = JSON.parse(fs.readFileSync(path.join(repo, 'web/exercises.json'), 'utf8'));
   for (const ex of exercises) {
     const n = await runs();
@@ -338,6 +338,11 @@ test('every classroom exercise runs with a SAC row, and the negative-window one 
     if (ex.id === 'negative-cycling') {
       // The exercise's point: the optimum moves more energy through the battery than SAC.
       assert.ok(shown.optimum.throughput_kwh > shown.sac.throughput_kwh, `${ex.id}: throughput`);
+    }
+    if (ex.id === 'plan-covers-load') {
+      // The exercise's point: with noise, the plans that cover the forecast load cost more
+      // than SAC, which proposes past the load and lets the safety layer cut it back.
+      assert.ok(shown.mpc.gap_pct > shown.sac.gap_pct && shown['day-ahead'].gap_pct > shown.sac.gap_pct, `${ex.id}: MPC ${shown.mpc.gap_pct}, SAC ${shown.sac.gap_pct}`);
     }
   }
   const n = await runs();
