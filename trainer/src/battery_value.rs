@@ -52,9 +52,10 @@ pub fn compute(data: &Path, regions: &[&str], generated_by: &str) -> Result<Batt
     for &region in regions {
         let mut row = Vec::with_capacity(dates.len());
         for date in &dates {
-            row.push(match days.day(region, &date.to_string()) {
-                Ok(day) => Some((100.0 * of_day(day, &system)?).round() / 100.0),
-                Err(_) => None, // left out at import (data/calendar/calendar.json says why)
+            // None: left out at import (data/calendar/calendar.json says why).
+            row.push(match days.day_unless_left_out(region, &date.to_string())? {
+                Some(day) => Some((100.0 * of_day(day, &system)?).round() / 100.0),
+                None => None,
             });
         }
         values.insert(region.to_string(), row);

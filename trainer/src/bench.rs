@@ -157,7 +157,7 @@ fn calendar_optimum(args: &BenchArgs) -> Result<()> {
     let (mut nonconvex, mut slowest) = (0, (0.0, String::new()));
     for (region, _) in crate::aemo::REGIONS {
         for date in &dates {
-            let Ok(day) = days.day(region, &date.to_string()) else {
+            let Some(day) = days.day_unless_left_out(region, &date.to_string())? else {
                 continue; // left out at import
             };
             let (solution, seconds) = timed(|| optimum::solve(&system, &day))?;

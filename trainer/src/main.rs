@@ -858,18 +858,12 @@ fn range_days(
 ) -> Result<Vec<(jiff::civil::Date, Day)>> {
     let mut out = Vec::with_capacity(dates.len());
     for date in dates {
-        match day_args.profile_on(days, region, &date.to_string()) {
-            Ok(day) => out.push((*date, day)),
-            Err(e)
-                if matches!(
-                    e.downcast_ref::<bess_core::calendar::CalendarError>(),
-                    Some(bess_core::calendar::CalendarError::LeftOut { .. })
-                ) =>
-            {
-                eprintln!("{e}: skipped")
-            }
-            Err(e) => return Err(e),
+        let text = date.to_string();
+        if days.day_unless_left_out(region, &text)?.is_none() {
+            eprintln!("{region} {date}: left out at import (calendar.json says why): skipped");
+            continue;
         }
+        out.push((*date, day_args.profile_on(days, region, &text)?));
     }
     anyhow::ensure!(
         !out.is_empty(),

@@ -88,6 +88,24 @@ impl Days {
         }
         Ok(loaded.day(region, parsed)?.clone())
     }
+
+    /// `day`, or `None` for a day the import left out (AEMO's files lacked or duplicated an
+    /// interval: `calendar.json` says which). Callers over a range skip it; any other problem
+    /// (a month not imported, a bad file) stays an error, so no day is dropped unsaid.
+    pub fn day_unless_left_out(&self, region: &str, date: &str) -> Result<Option<Day>> {
+        match self.day(region, date) {
+            Ok(day) => Ok(Some(day)),
+            Err(e)
+                if matches!(
+                    e.downcast_ref::<calendar::CalendarError>(),
+                    Some(calendar::CalendarError::LeftOut { .. })
+                ) =>
+            {
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        }
+    }
 }
 
 /// The days `--dates` names: `FROM..TO` (inclusive), `YYYY-MM` (a month), or a split of SPEC

@@ -172,7 +172,7 @@ pub fn calendar_days(
         let mut out = Vec::new();
         for date in crate::profiles::dates(arg)? {
             for region in regions {
-                if let Ok(day) = days.day(region, &date.to_string()) {
+                if let Some(day) = days.day_unless_left_out(region, &date.to_string())? {
                     out.push(day);
                 }
             }

@@ -490,7 +490,7 @@ fn a_month_after_the_calendar_is_imported_and_scored() {
     let out = evaluate("2022-05-22..2022-05-24");
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(
-        stderr(&out).contains("SA 2022-05-23: not in the calendar's data"),
+        stderr(&out).contains("SA 2022-05-23: left out at import"),
         "{}",
         stderr(&out)
     );

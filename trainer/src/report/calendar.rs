@@ -66,14 +66,17 @@ impl CalendarRegion {
     }
 }
 
-/// The region's test days that the data folder holds.
-pub(super) fn test_days(data: &Path, region: &str) -> Vec<(Date, Day)> {
+/// The region's test days that the data folder holds (a day the import left out is skipped;
+/// a month that cannot be read is an error).
+pub(super) fn test_days(data: &Path, region: &str) -> Result<Vec<(Date, Day)>> {
     let days = profiles::Days::new(data);
-    Split::Test
-        .days()
-        .iter()
-        .filter_map(|d| days.day(region, &d.to_string()).ok().map(|day| (*d, day)))
-        .collect()
+    let mut out = Vec::new();
+    for date in Split::Test.days() {
+        if let Some(day) = days.day_unless_left_out(region, &date.to_string())? {
+            out.push((date, day));
+        }
+    }
+    Ok(out)
 }
 
 /// Score `forecasts` with the standard solvers and the policy `setting` asks for (`standard`
@@ -129,7 +132,7 @@ fn calendar_region(
     region: &str,
     system: &SystemConfig,
 ) -> Result<CalendarRegion> {
-    let forecasts = test_days(data, region);
+    let forecasts = test_days(data, region)?;
     let uniform = (region, Distribution::Uniform);
     let any_day = (PolicySetting::AnyDay, true);
     let (test_days, test_months) = score(policies, uniform, any_day, &forecasts, system)?;

@@ -61,7 +61,7 @@ struct TestDays {
 fn test_days(data: &Path, region: &CalendarRegion, system: &SystemConfig) -> Result<TestDays> {
     let noise = NoiseModel::new(Distribution::Uniform, DEFAULT_ENVELOPE)?;
     let (mut optimum, timer) = (Evaluation::default(), clock());
-    let days = calendar::test_days(data, region.name())
+    let days = calendar::test_days(data, region.name())?
         .into_iter()
         .map(|(date, nominal)| {
             let scenario = Scenario::sample(&nominal, &noise, EVALUATION_SEED_BASE);
