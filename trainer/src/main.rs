@@ -470,12 +470,11 @@ impl DayArgs {
 
     /// The region's profile on `--date` with the `--set-tariff` edits applied.
     fn profile(&self, region: &str) -> Result<Day> {
-        self.profile_on(&profiles::Days::new(&self.data), region, &self.date)
+        self.with_tariff_edits(profiles::Days::new(&self.data).day(region, &self.date)?)
     }
 
-    /// The region's profile on `date` with the `--set-tariff` edits applied.
-    fn profile_on(&self, days: &profiles::Days, region: &str, date: &str) -> Result<Day> {
-        let mut day = days.day(region, date)?;
+    /// `day` with the `--set-tariff` edits applied.
+    fn with_tariff_edits(&self, mut day: Day) -> Result<Day> {
         for edit in &self.set_tariff {
             let parsed = edit.split_once('=').and_then(|(t, p)| {
                 Some((
@@ -858,12 +857,12 @@ fn range_days(
 ) -> Result<Vec<(jiff::civil::Date, Day)>> {
     let mut out = Vec::with_capacity(dates.len());
     for date in dates {
-        let text = date.to_string();
-        if days.day_unless_left_out(region, &text)?.is_none() {
-            eprintln!("{region} {date}: left out at import (calendar.json says why): skipped");
-            continue;
+        match days.day_unless_left_out(region, &date.to_string())? {
+            Some(day) => out.push((*date, day_args.with_tariff_edits(day)?)),
+            None => {
+                eprintln!("{region} {date}: left out at import (calendar.json says why): skipped")
+            }
         }
-        out.push((*date, day_args.profile_on(days, region, &text)?));
     }
     anyhow::ensure!(
         !out.is_empty(),
