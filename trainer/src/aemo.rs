@@ -670,7 +670,12 @@ pub fn import_calendar(
         .map(|p| file_name(p));
     let mut manifest = if let Some(mut manifest) = existing {
         manifest.added_by.push(request.command.clone());
-        manifest.inputs.extend(inputs);
+        // A file given again (a month re-added) is listed once.
+        for input in inputs {
+            if !manifest.inputs.contains(&input) {
+                manifest.inputs.push(input);
+            }
+        }
         manifest
     } else {
         profiles::CalendarManifest {
@@ -1165,6 +1170,10 @@ mod tests {
         assert_eq!(sa.months, months(&[("2023-06", 2), ("2024-06", 3)]));
         assert!(sa.left_out.is_empty());
         assert_eq!(manifest().added_by.len(), 2);
+        let inputs = manifest().inputs;
+        let p1 = inputs.iter().filter(|name| *name == "p1.csv").count();
+        assert_eq!(p1, 1, "{inputs:?}");
+        assert!(inputs.contains(&"pv2.csv".to_string()), "{inputs:?}");
         std::fs::remove_dir_all(&out).unwrap();
     }
 }
