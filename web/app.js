@@ -569,14 +569,17 @@ function renderYear() {
     const split = batteryValues.splits[Number(batteryValues.split_of_day[i])];
     const rect = svgNode('rect', { x, y, width: cell - 2, height: cell - 2, rx: 2, class: `day${iso(d) === chosen ? ' chosen' : ''}`,
       fill: v === null ? '#e4e4e4' : valueColor(v, top), 'data-date': iso(d) });
-    rect.append(Object.assign(svgNode('title', {}), { textContent: `${iso(d)} (${split}): ${v === null ? 'left out at import' : `$${v.toFixed(0)}`}` }));
+    const missing = split === 'outside' ? 'not imported' : 'left out at import';
+    const label = split === 'outside' ? 'after the calendar, outside the split' : split;
+    rect.append(Object.assign(svgNode('title', {}), { textContent: `${iso(d)} (${label}): ${v === null ? missing : `$${v.toFixed(0)}`}` }));
     svg.append(rect);
     if (d.getUTCDate() === 1) svg.append(Object.assign(svgNode('text', { x, y: row * rowHeight + 9 }), { textContent: d.toLocaleString('en', { month: 'short', timeZone: 'UTC' }) }));
     if (split === 'validation') svg.append(svgNode('circle', { cx: x + (cell - 2) / 2, cy: y + (cell - 2) / 2, r: 1.6, fill: '#fff', 'pointer-events': 'none' }));
   });
   $('year').replaceChildren(svg);
   $('year-legend').textContent = `Lightest: $0 a day; darkest: $${top.toFixed(0)} or more (the region's 98th percentile). `
-    + 'Grey: a day the import left out. A white dot: a validation day; 2024 is the test period (SPEC §1b).';
+    + 'Grey: a day the import left out. A white dot: a validation day; January to April 2024 is the test period (SPEC §1b)'
+    + (batteryValues.splits.includes('outside') ? ', and the days after it are months added to the calendar, outside the split.' : '.');
 }
 
 async function loadBatteryValues() {

@@ -164,7 +164,7 @@ test('a calendar day: its month is fetched, its split shown, its figures equal t
   assert.deepEqual(Object.keys(await kpi()), Object.keys(native));
 });
 
-test('a month added after the calendar opens in the page, outside the split, as the CLI scores it', async () => {
+test('a month added after the calendar opens in the page, outside the split, as the CLI scores it, and in the year at a glance', async () => {
   // A build whose calendar holds SA's June 2024 (`import-aemo --calendar --add`): here June
   // 2023's days under June 2024's dates, served in place of the files such a build would copy.
   const june = fs.readFileSync(path.join(repo, 'dist/calendar/SA/2023-06.csv'), 'utf8').replaceAll('\n2023-06-', '\n2024-06-');
@@ -173,7 +173,14 @@ test('a month added after the calendar opens in the page, outside the split, as 
   fs.writeFileSync(path.join(data, 'calendar/SA/2024-06.csv'), june);
   const manifest = JSON.parse(fs.readFileSync(path.join(repo, 'dist/calendar/calendar.json'), 'utf8'));
   manifest.regions.find((r) => r.region === 'SA').months['2024-06'] = 30;
+  // Its year at a glance (`trainer battery-value` on it): May 2024 not imported, June's cells.
+  const values = JSON.parse(fs.readFileSync(path.join(repo, 'dist/calendar/battery_value.json'), 'utf8'));
+  const cellsBefore = values.regions.SA.length;
+  Object.assign(values, { last_day: '2024-06-30', splits: [...values.splits, 'outside'], split_of_day: values.split_of_day + '3'.repeat(61) });
+  for (const row of Object.values(values.regions)) row.push(...Array(61).fill(null));
+  values.regions.SA.splice(-30, 30, ...Array.from({ length: 30 }, (_, i) => 1000 + 10 * i));
   const other = await browser.newPage();
+  await other.route('**/calendar/battery_value.json', (route) => route.fulfill({ json: values }));
   await other.route('**/calendar/calendar.json', (route) => route.fulfill({ json: manifest }));
   await other.route('**/calendar/SA/2024-06.csv', (route) => route.fulfill({ body: june, contentType: 'text/csv' }));
   await other.goto(`${url}#region=SA&date=2024-06-13&dist=uniform&seed=1000006`);
@@ -189,6 +196,16 @@ test('a month added after the calendar opens in the page, outside the split, as 
   for (const [solver, m] of Object.entries(native)) {
     assert.ok(Math.abs(shown[solver] - m.cost) <= 1e-9 * Math.max(1, Math.abs(m.cost)), `${solver} cost: page ${shown[solver]} vs native ${m.cost}`);
   }
+  await other.waitForSelector('#year rect[data-date="2024-06-30"]');
+  assert.equal(await other.$$eval('#year rect.day', (cells) => cells.length), cellsBefore + 61);
+  const title = (date) => other.textContent(`#year rect[data-date="${date}"] title`);
+  assert.equal(await title('2024-05-10'), '2024-05-10 (after the calendar, outside the split): not imported');
+  assert.equal(await other.getAttribute('#year rect[data-date="2024-05-10"]', 'fill'), '#e4e4e4');
+  assert.equal(await title('2024-06-20'), '2024-06-20 (after the calendar, outside the split): $1190');
+  assert.match(await other.textContent('#year-legend'), /months added to the calendar, outside the split/);
+  await other.click('#year rect[data-date="2024-06-20"]');
+  await other.waitForFunction(() => document.getElementById('date').value === '2024-06-20' && document.body.dataset.busy === 'false');
+  assert.match(await other.textContent('#split'), /outside the split/);
   await other.close();
 });
 

@@ -660,7 +660,7 @@ pub fn import_calendar(
             .with_context(|| format!("cannot remove {}", staging.display()))?;
     }
     let existing = add
-        .then(|| calendar_to_add_to(&target, &staging))
+        .then(|| calendar_to_add_to(&request.out, &staging))
         .transpose()?;
     let scales = scales(&rows, &request.regions, &request.out, existing.as_ref())?;
     let inputs = request
@@ -763,17 +763,10 @@ fn region_months(rows: &AemoRows, region: &'static str, scale: f64) -> Result<Re
     Ok(imported)
 }
 
-/// The calendar in `target`, copied into `staging`, and its manifest: what `--add` adds to.
-fn calendar_to_add_to(target: &Path, staging: &Path) -> Result<profiles::CalendarManifest> {
-    let path = target.join(profiles::CALENDAR_MANIFEST);
-    let text = std::fs::read_to_string(&path).with_context(|| {
-        format!(
-            "--add: cannot read {}; build a calendar first (`trainer import-aemo --calendar`)",
-            path.display()
-        )
-    })?;
-    let manifest: profiles::CalendarManifest = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a calendar manifest", path.display()))?;
+/// The calendar in `out`, copied into `staging`, and its manifest: what `--add` adds to.
+fn calendar_to_add_to(out: &Path, staging: &Path) -> Result<profiles::CalendarManifest> {
+    let manifest = profiles::read_calendar_manifest(out).context("--add")?;
+    let target = profiles::calendar_dir(out);
     for region in &manifest.regions {
         let (from, to) = (target.join(&region.region), staging.join(&region.region));
         std::fs::create_dir_all(&to).with_context(|| format!("cannot create {}", to.display()))?;

@@ -3,7 +3,7 @@
 //! year-at-a-glance view reads `data/battery_value.json`; the report's month table is the mean
 //! of the same figures.
 
-use crate::profiles::Days;
+use crate::profiles::{self, Days};
 use anyhow::{Context, Result};
 use bess_core::calendar;
 use bess_core::{Evaluation, Scenario, Solver, SystemConfig};
@@ -43,42 +43,97 @@ pub fn of_day(day: bess_core::Day, system: &SystemConfig) -> Result<f64> {
     Ok(grid_only.metrics.cost - scored.optimum_cost)
 }
 
-/// Every day of the calendar for `regions`, the SPEC's battery.
+/// The split name of a day after the calendar (a month `import-aemo --calendar --add` added).
+pub const OUTSIDE: &str = "outside";
+
+/// Every day of the calendar for `regions`, the SPEC's battery, and after it every day up to
+/// the end of the last month `data`'s calendar lists (added with `import-aemo --calendar
+/// --add`; a day of a month not imported there is `null`, its split `outside`).
 pub fn compute(data: &Path, regions: &[&str], generated_by: &str) -> Result<BatteryValueFile> {
     let days = Days::new(data);
     let system = SystemConfig::default();
-    let dates = calendar::days_between(calendar::FIRST_DAY, calendar::LAST_DAY);
+    let added = added_months(data, regions)?;
+    let mut last = calendar::LAST_DAY;
+    for (_, month) in &added {
+        last = last.max(month_end(month)?);
+    }
+    let dates = calendar::days_between(calendar::FIRST_DAY, last);
     let mut values = BTreeMap::new();
     for &region in regions {
         let mut row = Vec::with_capacity(dates.len());
         for date in &dates {
-            // None: left out at import (data/calendar/calendar.json says why).
-            row.push(match days.day_unless_left_out(region, &date.to_string())? {
+            let imported = calendar::in_calendar(*date)
+                || added.contains(&(region.to_string(), calendar::month_of(*date)));
+            // None: left out at import (data/calendar/calendar.json says why), or not imported.
+            let day = match imported {
+                true => days.day_unless_left_out(region, &date.to_string())?,
+                false => None,
+            };
+            row.push(match day {
                 Some(day) => Some((100.0 * of_day(day, &system)?).round() / 100.0),
                 None => None,
             });
         }
         values.insert(region.to_string(), row);
     }
-    let splits = calendar::Split::ALL;
+    let mut splits: Vec<String> = calendar::Split::ALL
+        .iter()
+        .map(|s| s.name().into())
+        .collect();
+    if last > calendar::LAST_DAY {
+        splits.push(OUTSIDE.into());
+    }
     let split_of_day = dates
         .iter()
         .map(|&d| {
-            let split = calendar::Split::of(d).expect("a calendar day");
-            let index = splits.iter().position(|&s| s == split).expect("in ALL");
+            let name = calendar::Split::of(d).map_or(OUTSIDE, calendar::Split::name);
+            let index = splits.iter().position(|s| s == name).expect("listed");
             char::from(b'0' + index as u8)
         })
         .collect();
     Ok(BatteryValueFile {
-        about: "grid-only cost less the optimum's on each calendar day as AEMO gave it (no noise), SPEC battery; null: a day the import left out".into(),
+        about: about(last),
         generated_by: generated_by.into(),
         unit: "$/day".into(),
         first_day: calendar::FIRST_DAY.to_string(),
-        last_day: calendar::LAST_DAY.to_string(),
-        splits: splits.iter().map(|s| s.name().to_string()).collect(),
+        last_day: last.to_string(),
+        splits,
         split_of_day,
         regions: values,
     })
+}
+
+fn about(last: jiff::civil::Date) -> String {
+    let about = "grid-only cost less the optimum's on each calendar day as AEMO gave it (no noise), SPEC battery; null: a day the import left out";
+    match last > calendar::LAST_DAY {
+        // The shipped file's text stays as it was.
+        false => about.into(),
+        true => format!("{about}, or after the calendar a month not imported (split {OUTSIDE})"),
+    }
+}
+
+/// `(region, YYYY-MM)` of every month after the calendar that `data`'s calendar lists.
+fn added_months(data: &Path, regions: &[&str]) -> Result<Vec<(String, String)>> {
+    let manifest = profiles::read_calendar_manifest(data)?;
+    let last = calendar::month_of(calendar::LAST_DAY);
+    Ok(manifest
+        .regions
+        .iter()
+        .filter(|r| regions.contains(&r.region.as_str()))
+        .flat_map(|r| r.months.keys().map(|m| (r.region.clone(), m.clone())))
+        .filter(|(_, month)| *month > last)
+        .collect())
+}
+
+/// The last day of `YYYY-MM` (a month of the calendar's manifest).
+fn month_end(month: &str) -> Result<jiff::civil::Date> {
+    let first: jiff::civil::Date = format!("{month}-01").parse().with_context(|| {
+        format!(
+            "{}: month `{month}` is not YYYY-MM",
+            profiles::CALENDAR_MANIFEST
+        )
+    })?;
+    Ok(first.last_of_month())
 }
 
 /// Write `file` as `data/battery_value.json` (compact JSON: it is fetched by the page).
@@ -106,4 +161,63 @@ pub fn monthly_means(file: &BatteryValueFile, region: &str) -> BTreeMap<String, 
         .into_iter()
         .map(|(m, (n, sum))| (m, (n, sum / n as f64)))
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The shipped SA calendar with June 2024 added (its first two days SA's 1 and 2 April 2024,
+    /// renamed), in a temporary data folder.
+    fn sa_with_june_2024(dir: &Path) {
+        let shipped = profiles::default_data_dir();
+        let (from, to) = (shipped.join("calendar/SA"), dir.join("calendar/SA"));
+        std::fs::create_dir_all(&to).unwrap();
+        for entry in std::fs::read_dir(&from).unwrap() {
+            let path = entry.unwrap().path();
+            std::fs::copy(&path, to.join(path.file_name().unwrap())).unwrap();
+        }
+        let april = std::fs::read_to_string(from.join("2024-04.csv")).unwrap();
+        let mut june = String::from("date,interval,demand_kw,pv_kw,tariff,battery_cost\n");
+        for (was, is) in [("2024-04-01", "2024-06-01"), ("2024-04-02", "2024-06-02")] {
+            for line in april.lines().filter(|l| l.starts_with(was)) {
+                june += &format!("{is}{}\n", &line[was.len()..]);
+            }
+        }
+        std::fs::write(to.join("2024-06.csv"), june).unwrap();
+        let path = shipped.join("calendar").join(profiles::CALENDAR_MANIFEST);
+        let mut manifest: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+        let regions = manifest["regions"].as_array_mut().unwrap();
+        regions.retain(|r| r["region"] == "SA");
+        regions[0]["months"]["2024-06"] = 2.into();
+        let path = dir.join("calendar").join(profiles::CALENDAR_MANIFEST);
+        std::fs::write(path, manifest.to_string()).unwrap();
+    }
+
+    #[test]
+    fn a_month_added_after_the_calendar_is_covered_and_the_months_between_are_null() {
+        let dir = std::env::temp_dir().join(format!("bess-battery-value-{}", std::process::id()));
+        sa_with_june_2024(&dir);
+        let file = compute(&dir, &["SA"], "test").unwrap();
+        std::fs::remove_dir_all(&dir).unwrap();
+        assert_eq!(file.last_day, "2024-06-30");
+        assert_eq!(file.splits, ["train", "validation", "test", OUTSIDE]);
+        let first: jiff::civil::Date = file.first_day.parse().unwrap();
+        let at = |date: &str| {
+            let d: jiff::civil::Date = date.parse().unwrap();
+            let i = calendar::days_between(first, d).len() - 1;
+            (file.regions["SA"][i], file.split_of_day.as_bytes()[i])
+        };
+        let (april_1, test) = at("2024-04-01");
+        assert_eq!(test, b'2');
+        assert!(april_1.is_some());
+        // The same day under another date is worth the same.
+        assert_eq!(at("2024-06-01"), (april_1, b'3'));
+        assert!(at("2024-06-02").0.is_some());
+        for not_imported in ["2024-05-01", "2024-05-31", "2024-06-03", "2024-06-30"] {
+            assert_eq!(at(not_imported), (None, b'3'), "{not_imported}");
+        }
+        assert_eq!(file.split_of_day.len(), file.regions["SA"].len());
+    }
 }

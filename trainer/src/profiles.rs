@@ -165,6 +165,19 @@ pub fn calendar_dir(data_dir: &Path) -> PathBuf {
     data_dir.join("calendar")
 }
 
+/// `data_dir`'s `calendar/calendar.json`.
+pub fn read_calendar_manifest(data_dir: &Path) -> Result<CalendarManifest> {
+    let path = calendar_dir(data_dir).join(CALENDAR_MANIFEST);
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "cannot read {}; build a calendar with `trainer import-aemo --calendar`",
+            path.display()
+        )
+    })?;
+    serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a calendar manifest", path.display()))
+}
+
 /// What `data/calendar/calendar.json` records: how the calendar was built, each region's fixed
 /// scale, its days per month, and the days left out with why.
 #[derive(Debug, Clone, Serialize, Deserialize)]
