@@ -103,6 +103,7 @@ pub fn compute(data: &Path, regions: &[&str], generated_by: &str) -> Result<Batt
     })
 }
 
+/// The file's `about`, naming the `outside` split only when the file has such days.
 fn about(last: jiff::civil::Date) -> String {
     let about = "grid-only cost less the optimum's on each calendar day as AEMO gave it (no noise), SPEC battery; null: a day the import left out";
     match last > calendar::LAST_DAY {
@@ -112,7 +113,8 @@ fn about(last: jiff::civil::Date) -> String {
     }
 }
 
-/// `(region, YYYY-MM)` of every month after the calendar that `data`'s calendar lists.
+/// `(region, YYYY-MM)` of every month after the calendar that `data`'s calendar lists (a month
+/// added before January 2022 has no cells: the view starts with the calendar).
 fn added_months(data: &Path, regions: &[&str]) -> Result<Vec<(String, String)>> {
     let manifest = profiles::read_calendar_manifest(data)?;
     let last = calendar::month_of(calendar::LAST_DAY);
