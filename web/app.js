@@ -577,9 +577,10 @@ function renderYear() {
     if (split === 'validation') svg.append(svgNode('circle', { cx: x + (cell - 2) / 2, cy: y + (cell - 2) / 2, r: 1.6, fill: '#fff', 'pointer-events': 'none' }));
   });
   $('year').replaceChildren(svg);
+  const added = batteryValues.splits.includes('outside');
   $('year-legend').textContent = `Lightest: $0 a day; darkest: $${top.toFixed(0)} or more (the region's 98th percentile). `
-    + 'Grey: a day the import left out. A white dot: a validation day; January to April 2024 is the test period (SPEC §1b)'
-    + (batteryValues.splits.includes('outside') ? ', and the days after it are months added to the calendar, outside the split.' : '.');
+    + `Grey: a day the import left out${added ? ', or of a month not imported' : ''}. A white dot: a validation day; January to April 2024 is the test period (SPEC §1b)`
+    + (added ? ', and the days after it are months added to the calendar, outside the split.' : '.');
 }
 
 async function loadBatteryValues() {

@@ -202,7 +202,7 @@ test('a month added after the calendar opens in the page, outside the split, as 
   assert.equal(await title('2024-05-10'), '2024-05-10 (after the calendar, outside the split): not imported');
   assert.equal(await other.getAttribute('#year rect[data-date="2024-05-10"]', 'fill'), '#e4e4e4');
   assert.equal(await title('2024-06-20'), '2024-06-20 (after the calendar, outside the split): $1190');
-  assert.match(await other.textContent('#year-legend'), /months added to the calendar, outside the split/);
+  assert.match(await other.textContent('#year-legend'), /or of a month not imported.*months added to the calendar, outside the split/);
   await other.click('#year rect[data-date="2024-06-20"]');
   await other.waitForFunction(() => document.getElementById('date').value === '2024-06-20' && document.body.dataset.busy === 'false');
   assert.match(await other.textContent('#split'), /outside the split/);
