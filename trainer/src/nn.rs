@@ -563,8 +563,8 @@ pub fn nearest_optimal_targets(
     )?)
 }
 
-/// One row of `nearest_optimal_targets`.
-fn nearest_optimal(action: f32, demo: f32, regrets: &[f32], share: f32) -> f32 {
+/// One row of `nearest_optimal_targets` (the hand-written update calls it row by row).
+pub(crate) fn nearest_optimal(action: f32, demo: f32, regrets: &[f32], share: f32) -> f32 {
     let least = regrets.iter().copied().fold(f32::INFINITY, f32::min);
     let most = regrets.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let bound = least + share * (most - least);

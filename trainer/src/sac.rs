@@ -72,9 +72,6 @@ fn validate(config: &SacConfig) -> Result<()> {
             "SAC setting demo_nearest_optimal needs demo_weight (its target) and regret_weight (the regret table it reads)"
         );
     }
-    if config.hand_written_update && config.demo_nearest_optimal > 0.0 {
-        bail!("SAC setting demo_nearest_optimal: the hand-written update does not run it");
-    }
     if config.regret_replay > 0.0 && config.regret_weight == 0.0 {
         bail!("SAC setting regret_replay needs regret_weight: the priority is that term's regret");
     }
@@ -698,13 +695,15 @@ mod tests {
 
     /// A SAC agent at 8 inputs, 2 × 64, whose buffer holds 400 random transitions (a tenth of
     /// them terminal), the critics moved off their targets so the two differ; with
-    /// `imitation`, the shipped recipe's imitation weights and random demonstrations.
-    fn filled(hand_written_update: bool, imitation: bool) -> Sac {
-        let weight = |w: f64| if imitation { w } else { 0.0 };
+    /// `imitation: Some(share)`, the shipped recipe's imitation weights and random
+    /// demonstrations, with `share` as `demo_nearest_optimal` (0: the DP's own action).
+    fn filled(hand_written_update: bool, imitation: Option<f64>) -> Sac {
+        let weight = |w: f64| if imitation.is_some() { w } else { 0.0 };
         let config = SacConfig {
             hand_written_update,
             demo_weight: weight(1.0),
             regret_weight: weight(500.0),
+            demo_nearest_optimal: imitation.unwrap_or(0.0),
             ..SacConfig::default()
         };
         let mut sac = Sac::new(config, EnvConfig::default()).unwrap();
@@ -734,7 +733,9 @@ mod tests {
 
     #[test]
     fn hand_written_gradients_equal_candles_autograd() {
-        for imitation in [false, true] {
+        // No imitation; the shipped recipe's; the same with the nearest-optimal target (a
+        // share of 0.2 so that the random regret tables' bands hold several grid actions).
+        for imitation in [None, Some(0.0), Some(0.2)] {
             assert_both_halves_agree(&mut filled(true, imitation));
         }
     }
@@ -786,7 +787,7 @@ mod tests {
     fn hand_written_steps_follow_the_autograd_steps() {
         // Ten whole updates from the same state, rows and noise (the imitation terms on): the
         // losses agree to rounding and the weights stay within Adam's rounding of each other.
-        let (mut hand, mut autograd) = (filled(true, true), filled(false, true));
+        let (mut hand, mut autograd) = (filled(true, Some(0.0)), filled(false, Some(0.0)));
         for _ in 0..10 {
             let (a, b) = (
                 hand.gradient_step().unwrap(),
@@ -812,7 +813,7 @@ mod tests {
     fn the_hand_written_step_takes_the_products_its_flop_count_says() {
         // What `bench`'s ceiling at each product's shape counts: a step's products, tallied as
         // `dense::matmul` takes them, against the count `sac_hand::flop_per_update` writes out.
-        let mut sac = filled(true, false);
+        let mut sac = filled(true, None);
         let (_, counts) = crate::dense::count_products(|| sac.gradient_step().unwrap());
         let tallied: f64 = counts.iter().map(|(s, &n)| n as f64 * s.flop()).sum();
         let (obs_len, hidden) = (sac.env_config.obs_len(), &sac.config.hidden);

@@ -11,8 +11,9 @@
 //! candle's autograd. It is `SacConfig::hand_written_update`, off by default: the shipped
 //! policies were trained by the autograd update and retrain bit-identically with it.
 //!
-//! The imitation terms (`demo_weight`, `regret_weight`) are here too, so the shipped calendar
-//! recipe can run on it; `regret_replay` is not (`sac.rs` refuses it with this update by name).
+//! The imitation terms (`demo_weight`, `regret_weight`, `demo_nearest_optimal`) are here too, so
+//! the shipped calendar recipe and its variants can run on it; `regret_replay` is not (`sac.rs`
+//! refuses it with this update by name).
 
 use crate::dense::{Net, Slots, concat, squared_error_gradient};
 use crate::nn::{self, BatchValues, Params};
@@ -156,6 +157,8 @@ pub struct HandUpdate {
     target_entropy: f32,
     demo_weight: f32,
     regret_weight: f32,
+    /// `SacConfig::demo_nearest_optimal`: 0 imitates the DP's own action.
+    demo_nearest_optimal: f32,
 }
 
 impl HandUpdate {
@@ -192,6 +195,7 @@ impl HandUpdate {
             target_entropy: -(action_len as f32),
             demo_weight: config.demo_weight as f32,
             regret_weight: config.regret_weight as f32,
+            demo_nearest_optimal: config.demo_nearest_optimal as f32,
         };
         update.read_params(params)?;
         Ok(update)
@@ -377,14 +381,23 @@ impl HandUpdate {
             let at = r * 2 * action_len + j;
             let action = head[at].tanh();
             let mut d_action = 0.0;
+            // The regret table is there whenever regret_weight is (one action: `new` checks).
+            let table = (self.regret_weight > 0.0)
+                .then(|| &batch.demo_regrets[r * nn::REGRET_ACTIONS..(r + 1) * nn::REGRET_ACTIONS]);
             if self.demo_weight > 0.0 {
-                let error = action - batch.demo_actions[k];
+                let demo = batch.demo_actions[k];
+                // `Sac::add_imitation_terms`'s target; it is detached, so no gradient of its own.
+                let target = match table.filter(|_| self.demo_nearest_optimal > 0.0) {
+                    Some(table) => {
+                        nn::nearest_optimal(action, demo, table, self.demo_nearest_optimal)
+                    }
+                    None => demo,
+                };
+                let error = action - target;
                 imitation += error * error;
                 d_action += self.demo_weight * 2.0 * error / (rows * action_len) as f32;
             }
-            if self.regret_weight > 0.0 {
-                let table =
-                    &batch.demo_regrets[r * nn::REGRET_ACTIONS..(r + 1) * nn::REGRET_ACTIONS];
+            if let Some(table) = table {
                 let (value, slope) = interpolate_regret(action, table);
                 regret += value;
                 d_action += self.regret_weight * slope / rows as f32;
