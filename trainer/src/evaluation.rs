@@ -87,6 +87,7 @@ pub fn score_pair(
 
 /// Score `evaluation` on each forecast day of `forecasts`, `draws` realised days each (seeds
 /// `seed_base..`): the whole range as one report (its `dates` named), and one per month.
+/// `on_day` sees each day as it is scored, with its date.
 pub fn score_dates(
     evaluation: &mut Evaluation,
     (region, distribution): (&str, Distribution),
@@ -94,7 +95,7 @@ pub fn score_dates(
     noise: &NoiseModel,
     (seed_base, draws): (u64, u64),
     system: &SystemConfig,
-    on_day: &mut dyn FnMut(),
+    on_day: &mut dyn FnMut(jiff::civil::Date, &Scenario, &ScoredDay) -> Result<()>,
 ) -> Result<(PairReport, BTreeMap<String, PairReport>)> {
     let mut all = Tally::default();
     let mut months: BTreeMap<String, Tally> = BTreeMap::new();
@@ -111,7 +112,7 @@ pub fn score_dates(
                 .entry(bess_core::calendar::month_of(*date))
                 .or_default()
                 .add(&scored);
-            on_day();
+            on_day(*date, &scenario, &scored)?;
         }
     }
     let report = |dates: Vec<String>, tally: &Tally| PairReport {
@@ -384,54 +385,58 @@ pub fn figure_cells(s: &SolverSummary) -> [String; 16] {
     ]
 }
 
+/// The figures of `DayMetrics` the CSV outputs carry, in their column order.
+const CSV_FIGURES: [&str; 15] = [
+    "cost",
+    "adjusted_cost",
+    "gap_pct",
+    "grid_kwh",
+    "throughput_kwh",
+    "soc_violations",
+    "window_excursion_kwh",
+    "soc_min",
+    "soc_end",
+    "unserved_kwh",
+    "curtailed_kwh",
+    "clip_interventions",
+    "rescale_interventions",
+    "repair_interventions",
+    "wall_time_s",
+];
+
+/// `m`'s figures in `CSV_FIGURES`' order.
+fn csv_figures(m: &DayMetrics) -> [f64; 15] {
+    [
+        m.cost,
+        m.adjusted_cost,
+        m.gap_pct,
+        m.grid_kwh,
+        m.throughput_kwh,
+        m.soc_violations as f64,
+        m.window_excursion_kwh,
+        m.soc_min,
+        m.soc_end,
+        m.unserved_kwh,
+        m.curtailed_kwh,
+        m.clip_interventions as f64,
+        m.rescale_interventions as f64,
+        m.repair_interventions as f64,
+        m.wall_time_s,
+    ]
+}
+
 /// CSV: one row per pair and solver, mean and worst of every figure.
 pub fn csv_rows(reports: &[PairReport]) -> String {
-    let fields = [
-        "cost",
-        "adjusted_cost",
-        "gap_pct",
-        "grid_kwh",
-        "throughput_kwh",
-        "soc_violations",
-        "window_excursion_kwh",
-        "soc_min",
-        "soc_end",
-        "unserved_kwh",
-        "curtailed_kwh",
-        "clip_interventions",
-        "rescale_interventions",
-        "repair_interventions",
-        "wall_time_s",
-    ];
     let mut out = String::from("region,distribution,envelope,days,solver,share_meeting_end_target");
-    for f in fields {
+    for f in CSV_FIGURES {
         out.push_str(&format!(",mean_{f},worst_{f}"));
     }
     out.push('\n');
     for r in reports {
         for s in &r.solvers {
-            let row = |m: &DayMetrics| -> [f64; 15] {
-                [
-                    m.cost,
-                    m.adjusted_cost,
-                    m.gap_pct,
-                    m.grid_kwh,
-                    m.throughput_kwh,
-                    m.soc_violations as f64,
-                    m.window_excursion_kwh,
-                    m.soc_min,
-                    m.soc_end,
-                    m.unserved_kwh,
-                    m.curtailed_kwh,
-                    m.clip_interventions as f64,
-                    m.rescale_interventions as f64,
-                    m.repair_interventions as f64,
-                    m.wall_time_s,
-                ]
-            };
-            let mut mean = row(&s.summary.mean);
+            let mut mean = csv_figures(&s.summary.mean);
             mean[5] = s.mean_soc_violations;
-            let worst = row(&s.summary.worst);
+            let worst = csv_figures(&s.summary.worst);
             out.push_str(&format!(
                 "{},{},{},{},{},{}",
                 r.region,
@@ -448,4 +453,85 @@ pub fn csv_rows(reports: &[PairReport]) -> String {
         }
     }
     out
+}
+
+/// `evaluate --days-csv` and `--intervals-csv`: one row per day, draw and solver, and one per
+/// interval of each, so the day behind a mean or a worst figure can be found by its date (the
+/// summaries keep no dates) and read move by move.
+#[derive(Default)]
+pub struct DayRows {
+    days: Option<String>,
+    intervals: Option<String>,
+}
+
+impl DayRows {
+    /// The columns naming a row's day, the same in both files.
+    const KEY: &str = "date,region,distribution,tariff_family,seed,solver";
+
+    /// Rows for the files asked for: per day (`days`), per interval (`intervals`).
+    pub fn new(days: bool, intervals: bool) -> Self {
+        let days = days.then(|| {
+            let figures: String = CSV_FIGURES.iter().map(|f| format!(",{f}")).collect();
+            format!("{},meets_end_target{figures}\n", Self::KEY)
+        });
+        let intervals = intervals.then(|| {
+            format!(
+                "{},t,forecast_tariff,tariff,required_kw,grid_kw,battery_kw,soc_after,cost\n",
+                Self::KEY
+            )
+        });
+        Self { days, intervals }
+    }
+
+    /// Every solver of `scored`, the day `scenario` of `date` in `(region, distribution)`
+    /// under `family`'s tariff (`real`: the day's own).
+    pub fn add(
+        &mut self,
+        (date, region, distribution, family): (jiff::civil::Date, &str, &str, &str),
+        scenario: &Scenario,
+        scored: &ScoredDay,
+    ) {
+        let seed = scenario.seed.map_or(String::new(), |s| s.to_string());
+        for run in &scored.runs {
+            let key = format!(
+                "{date},{region},{distribution},{family},{seed},{}",
+                run.solver()
+            );
+            if let Some(out) = self.days.as_mut() {
+                let m = &run.metrics;
+                out.push_str(&format!("{key},{}", m.meets_end_target));
+                for v in csv_figures(m) {
+                    out.push_str(&format!(",{v}"));
+                }
+                out.push('\n');
+            }
+            if let Some(out) = self.intervals.as_mut() {
+                for i in &run.trace.intervals {
+                    let safety = &i.safety;
+                    out.push_str(&format!(
+                        "{key},{},{},{},{},{},{},{},{}\n",
+                        i.t,
+                        scenario.nominal.tariff[i.t],
+                        i.tariff,
+                        safety.required_kw,
+                        safety.grid_kw,
+                        safety.battery_kw,
+                        i.soc_after,
+                        i.cost
+                    ));
+                }
+            }
+        }
+    }
+
+    /// Write the files asked for in `new` to these paths.
+    pub fn write(&self, days: Option<&PathBuf>, intervals: Option<&PathBuf>) -> Result<()> {
+        for (rows, path) in [(&self.days, days), (&self.intervals, intervals)] {
+            if let (Some(rows), Some(path)) = (rows, path) {
+                std::fs::write(path, rows)
+                    .with_context(|| format!("cannot write {}", path.display()))?;
+            }
+        }
+        Ok(())
+    }
 }

@@ -550,6 +550,15 @@ struct EvaluateArgs {
     /// Write one CSV row per pair and solver here.
     #[arg(long)]
     csv: Option<PathBuf>,
+    /// With --dates: write one CSV row per day, draw and solver here (its date, region,
+    /// tariff family, seed and every figure), to find the day behind a mean or a worst figure
+    #[arg(long)]
+    days_csv: Option<PathBuf>,
+    /// With --dates: write one CSV row per interval of every day, draw and solver here (the
+    /// forecast and realised tariff, the net demand, the executed grid and battery power, the
+    /// SOC after and the interval's cost), to read what each solver did on a day
+    #[arg(long)]
+    intervals_csv: Option<PathBuf>,
     /// Folder of trained policies; SAC is scored with the most specific one there:
     /// <REGION>_<dist>, <REGION>_mixed, ALL_<dist>, ALL_mixed, or last <REGION>_uniform.
     #[arg(long, default_value_os_t = profiles::default_policies_dir())]
@@ -728,6 +737,9 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
     if args.tariff_family.is_some() && args.dates.is_none() {
         bail!("--tariff-family needs --dates (it lays a tariff over calendar days)");
     }
+    if (args.days_csv.is_some() || args.intervals_csv.is_some()) && args.dates.is_none() {
+        bail!("--days-csv and --intervals-csv need --dates (their rows are named by date)");
+    }
     let mut reports = Vec::new();
     if let Some(path) = &args.day {
         // SAC acts with the policy of the one pair --region and --dist name, as on the page.
@@ -802,6 +814,8 @@ fn evaluate_dates(
         "{prefix:>12} [{bar:30}] {pos}/{len} days, {per_sec}, eta {eta}",
     );
     let mut reports = Vec::new();
+    let (days_csv, intervals_csv) = (args.days_csv.as_ref(), args.intervals_csv.as_ref());
+    let mut day_rows = evaluation::DayRows::new(days_csv.is_some(), intervals_csv.is_some());
     for &(region, dist) in &pairs {
         bar.set_prefix(format!("{region}/{}", dist.name()));
         let real = range_days(&args.day_args, &days, region, &dates)?;
@@ -826,7 +840,12 @@ fn evaluate_dates(
                 &noise(dist, args.day_args.envelope)?,
                 (args.seed_base, args.draws),
                 system,
-                &mut || bar.inc(1),
+                &mut |date, scenario, scored| {
+                    bar.inc(1);
+                    let family = family.unwrap_or("real");
+                    day_rows.add((date, region, dist.name(), family), scenario, scored);
+                    Ok(())
+                },
             )?;
             report.tariff_family = family.map(String::from);
             bar.suspend(|| {
@@ -840,6 +859,7 @@ fn evaluate_dates(
         }
     }
     bar.finish_and_clear();
+    day_rows.write(days_csv, intervals_csv)?;
     if families.len() > 1 {
         emit(&evaluation::format_families(&reports));
     }

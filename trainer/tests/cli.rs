@@ -693,6 +693,102 @@ fn every_tariff_family_is_scored_and_tabled() {
     );
 }
 
+/// `--days-csv` names every day, draw and solver, and its rows are the days the summaries are
+/// of: their mean and worst gap are the JSON's; `--intervals-csv`'s rows add up to them.
+#[test]
+fn day_rows_name_the_days_behind_the_summaries() {
+    let dir = temp_dir("day-rows");
+    let (json, days) = (dir.join("spike.json"), dir.join("days.csv"));
+    let intervals = dir.join("intervals.csv");
+    let out = trainer(&[
+        "evaluate",
+        "--region",
+        "SA",
+        "--dates",
+        "2023-08-05..2023-08-07",
+        "--tariff-family",
+        "spike",
+        "--json",
+        json.to_str().unwrap(),
+        "--days-csv",
+        days.to_str().unwrap(),
+        "--intervals-csv",
+        intervals.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let file: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let solvers = file["reports"][0]["solvers"].as_array().unwrap();
+    let csv = std::fs::read_to_string(&days).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let column = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 3 * solvers.len(), "{csv}");
+    for solver in solvers {
+        let name = solver["solver"].as_str().unwrap();
+        let gaps: Vec<f64> = rows
+            .iter()
+            .filter(|r| r[column("solver")] == name)
+            .map(|r| r[column("gap_pct")].parse().unwrap())
+            .collect();
+        let dates: Vec<&str> = rows
+            .iter()
+            .filter(|r| r[column("solver")] == name)
+            .map(|r| r[column("date")])
+            .collect();
+        assert_eq!(dates, ["2023-08-05", "2023-08-06", "2023-08-07"]);
+        let mean = gaps.iter().sum::<f64>() / 3.0;
+        let worst = gaps.iter().copied().fold(f64::MIN, f64::max);
+        let summary = &solver["summary"];
+        assert!(
+            (mean - summary["mean"]["gap_pct"].as_f64().unwrap()).abs() < 1e-9,
+            "{name}"
+        );
+        assert!(
+            (worst - summary["worst"]["gap_pct"].as_f64().unwrap()).abs() < 1e-9,
+            "{name}"
+        );
+    }
+    assert!(rows.iter().all(|r| r[column("tariff_family")] == "spike"
+        && r[column("region")] == "SA"
+        && r[column("seed")] == "1000000"));
+
+    // Each day row's cost is the sum of its intervals' costs, 48 of them.
+    let interval_csv = std::fs::read_to_string(&intervals).unwrap();
+    let mut lines = interval_csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let at = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let steps: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(steps.len(), 48 * rows.len());
+    for row in &rows {
+        let of_day: Vec<&Vec<&str>> = steps
+            .iter()
+            .filter(|s| {
+                s[at("date")] == row[column("date")] && s[at("solver")] == row[column("solver")]
+            })
+            .collect();
+        assert_eq!(of_day.len(), 48);
+        let sum: f64 = of_day
+            .iter()
+            .map(|s| s[at("cost")].parse::<f64>().unwrap())
+            .sum();
+        let cost: f64 = row[column("cost")].parse().unwrap();
+        assert!(
+            (sum - cost).abs() < 1e-6 * cost.abs().max(1.0),
+            "{sum} against {cost}"
+        );
+    }
+
+    let out = trainer(&["evaluate", "--days-csv", days.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("--days-csv and --intervals-csv need --dates"),
+        "{}",
+        stderr(&out)
+    );
+}
+
 /// `trainer ensemble` scores the ensemble as it acts on its first member's validation days,
 /// rebuilt from that member's recorded command: an ensemble of one member twice acts as that
 /// member, so its figures must be the member's own record to the bit; a member whose command

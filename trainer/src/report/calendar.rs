@@ -105,7 +105,7 @@ fn score(
         &noise,
         (EVALUATION_SEED_BASE, 1),
         system,
-        &mut || {},
+        &mut |_, _, _| Ok(()),
     )
 }
 
