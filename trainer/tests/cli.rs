@@ -693,6 +693,13 @@ fn every_tariff_family_is_scored_and_tabled() {
     );
 }
 
+/// A CSV file's header and rows, split at commas (the trainer's files quote nothing).
+fn csv_table(text: &str) -> (Vec<&str>, Vec<Vec<&str>>) {
+    let mut lines = text.lines();
+    let header = lines.next().unwrap().split(',').collect();
+    (header, lines.map(|l| l.split(',').collect()).collect())
+}
+
 /// `--days-csv` names every day, draw and solver, and its rows are the days the summaries are
 /// of: their mean and worst gap are the JSON's; `--intervals-csv`'s rows add up to them.
 #[test]
@@ -720,10 +727,8 @@ fn day_rows_name_the_days_behind_the_summaries() {
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let solvers = file["reports"][0]["solvers"].as_array().unwrap();
     let csv = std::fs::read_to_string(&days).unwrap();
-    let mut lines = csv.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let (header, rows) = csv_table(&csv);
     let column = |name: &str| header.iter().position(|h| *h == name).unwrap();
-    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     assert_eq!(rows.len(), 3 * solvers.len(), "{csv}");
     for solver in solvers {
         let name = solver["solver"].as_str().unwrap();
@@ -756,10 +761,8 @@ fn day_rows_name_the_days_behind_the_summaries() {
 
     // Each day row's cost is the sum of its intervals' costs, 48 of them.
     let interval_csv = std::fs::read_to_string(&intervals).unwrap();
-    let mut lines = interval_csv.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let at = |name: &str| header.iter().position(|h| *h == name).unwrap();
-    let steps: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let (interval_header, steps) = csv_table(&interval_csv);
+    let at = |name: &str| interval_header.iter().position(|h| *h == name).unwrap();
     assert_eq!(steps.len(), 48 * rows.len());
     for row in &rows {
         let of_day: Vec<&Vec<&str>> = steps
