@@ -356,6 +356,11 @@ test('every classroom exercise runs with a SAC row; the negative-window one show
       // The exercise's point: the optimum moves more energy through the battery than SAC.
       assert.ok(shown.optimum.throughput_kwh > shown.sac.throughput_kwh, `${ex.id}: throughput`);
     }
+    if (ex.id === 'late-spike') {
+      // The exercise's point: a plan to the end of the day charges ahead and sells into the
+      // whole spike (the optimum's own gap is 0 by definition; grid-only pays the spike).
+      assert.ok(shown.mpc.gap_pct < 0.1 && shown['grid-only'].gap_pct > 50, `${ex.id}: MPC ${shown.mpc.gap_pct}, grid-only ${shown['grid-only'].gap_pct}`);
+    }
     if (ex.id === 'plan-covers-load') {
       // The exercise's point: with noise, the plans that cover the forecast load cost more
       // than SAC, which proposes past the load and lets the safety layer cut it back.
