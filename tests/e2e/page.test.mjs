@@ -343,7 +343,7 @@ test('the other algorithms answer beside SAC on the paper\'s day and off it, as 
   await settle(n);
 });
 
-test('every classroom exercise runs with a SAC row; the negative-window one shows the optimum cycling, the covered-load one MPC behind SAC', async () => {
+test('every classroom exercise runs with a SAC row; the negative-window one shows the optimum cycling, the covered-load one MPC behind SAC, the late-spike one MPC selling into it', async () => {
   const exercises = JSON.parse(fs.readFileSync(path.join(repo, 'web/exercises.json'), 'utf8'));
   for (const ex of exercises) {
     const n = await runs();
