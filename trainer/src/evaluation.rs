@@ -458,7 +458,6 @@ pub fn csv_rows(reports: &[PairReport]) -> String {
 /// `evaluate --days-csv` and `--intervals-csv`: one row per day, draw and solver, and one per
 /// interval of each, so the day behind a mean or a worst figure can be found by its date (the
 /// summaries keep no dates) and read move by move.
-#[derive(Default)]
 pub struct DayRows {
     days: Option<String>,
     intervals: Option<String>,
@@ -491,6 +490,9 @@ impl DayRows {
         scenario: &Scenario,
         scored: &ScoredDay,
     ) {
+        if self.days.is_none() && self.intervals.is_none() {
+            return;
+        }
         let seed = scenario.seed.map_or(String::new(), |s| s.to_string());
         for run in &scored.runs {
             let key = format!(
