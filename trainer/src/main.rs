@@ -303,6 +303,11 @@ struct TrainSacArgs {
     /// FAMILY=WEIGHT (repeatable; every family weighs 1 unless named), e.g. `negative=3`.
     #[arg(long, value_name = "FAMILY=WEIGHT", requires = "calendar")]
     tariff_family_weight: Vec<String>,
+    /// With --calendar: the share of the spike days whose spike ends at midnight, over a
+    /// binding end target (0–1; by default none but the 1 in about 45 a uniform start gives).
+    /// The evaluation's spike family keeps its uniform start.
+    #[arg(long, default_value_t = 0.0, requires = "calendar")]
+    late_spike_share: f64,
     /// With --calendar: lay the tariff families (real, flat, two- and three-level time of use,
     /// spike, negative, scaled) over the validation days in turn, so the checkpoint is kept on
     /// every family; `--validation-days 140` gives each family 20 days. With
@@ -911,7 +916,8 @@ fn progress_bar(len: u64, template: &str) -> ProgressBar {
 }
 
 impl TrainSacArgs {
-    /// The training days' tariffs: `--real-tariff-share` and `--tariff-family-weight`.
+    /// The training days' tariffs: `--real-tariff-share`, `--tariff-family-weight` and
+    /// `--late-spike-share`.
     fn tariff_variety(&self) -> Result<TariffVariety> {
         let share = self.real_tariff_share;
         anyhow::ensure!(
@@ -940,6 +946,9 @@ impl TrainSacArgs {
                 .map_err(|_| bad(format!("`{weight}` is not a number")))?;
             variety.weigh(family, weight).map_err(bad)?;
         }
+        variety
+            .end_spikes_at_midnight(self.late_spike_share)
+            .map_err(|why| anyhow::anyhow!("--late-spike-share: {why}"))?;
         Ok(variety)
     }
 

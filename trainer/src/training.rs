@@ -217,6 +217,12 @@ fn describe_variety(variety: &TariffVariety) -> String {
             .collect();
         out += &format!(" (family weights {})", weights.join(", "));
     }
+    if variety.late_spike_share > 0.0 {
+        out += &format!(
+            " (share {} of the spikes ending at midnight)",
+            variety.late_spike_share
+        );
+    }
     out
 }
 

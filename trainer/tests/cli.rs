@@ -209,6 +209,7 @@ fn bad_input_is_a_clear_error() {
             "1.5",
             "--real-tariff-share must be within",
         ),
+        ("--late-spike-share", "1.5", "--late-spike-share: "),
     ] {
         let out = trainer(&[
             "train-sac",
@@ -241,6 +242,7 @@ fn bad_input_is_a_clear_error() {
     for args in [
         &["--real-tariff-share", "0.6"][..],
         &["--tariff-family-weight", "negative=6"],
+        &["--late-spike-share", "0.5"],
         &["--pool-regions"],
         &["--validation-dates", "validation"],
         &["--validation-tariff-families"],
@@ -565,6 +567,8 @@ fn a_calendar_policy_is_trained_recorded_and_found() {
                 "0.5",
                 "--tariff-family-weight",
                 "negative=3",
+                "--late-spike-share",
+                "0.5",
                 "--per-day-reward-scale",
                 "--steps",
                 "1200",
@@ -594,7 +598,8 @@ fn a_calendar_policy_is_trained_recorded_and_found() {
     assert!(days.contains("6 noise models"), "{days}");
     assert!(
         days.contains(
-            "(family weights flat 1, two-level 1, three-level 1, spike 1, negative 3, scaled 1)"
+            "(family weights flat 1, two-level 1, three-level 1, spike 1, negative 3, scaled 1) \
+             (share 0.5 of the spikes ending at midnight)"
         ),
         "{days}"
     );

@@ -227,7 +227,7 @@ impl DayPool {
     fn draw<'a>(&'a self, rng: &mut ChaCha8Rng, nominal: &mut Day) -> &'a NoiseModel {
         let day = &self.days[rng.random_range(0..self.days.len())];
         nominal.clone_from(day);
-        self.variety.draw(rng).apply(nominal, rng);
+        self.variety.lay(nominal, rng);
         self.draw_noise(rng)
     }
 

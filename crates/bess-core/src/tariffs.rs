@@ -96,7 +96,7 @@ impl TariffFamily {
             }
             TariffFamily::Spike => {
                 let height = rng.random_range(0.5..15.0);
-                let w = window(rng, 0.5, 3.0);
+                let w = window(rng, SPIKE_HOURS.0, SPIKE_HOURS.1);
                 day.tariff[w].fill(height);
             }
             TariffFamily::Negative => {
@@ -112,6 +112,20 @@ impl TariffFamily {
     }
 }
 
+/// A spike lasts 0.5–3 hours.
+const SPIKE_HOURS: (f64, f64) = (0.5, 3.0);
+
+/// A spike of the family's heights and lengths whose window ends with the day, where the end
+/// target binds and no hour is left to recharge after it (a uniform start ends there on about
+/// 1 in 45 spike days).
+fn lay_spike_ending_at_midnight<R: Rng + ?Sized>(day: &mut Day, rng: &mut R) {
+    let n = day.len();
+    let height = rng.random_range(0.5..15.0);
+    let hours = rng.random_range(SPIKE_HOURS.0..=SPIKE_HOURS.1);
+    let len = ((hours / day.dt_h).round() as usize).clamp(1, n);
+    day.tariff[n - len..].fill(height);
+}
+
 /// How often each family is drawn for a training day: `real_share` of days keep their AEMO
 /// tariff, the rest go to the generated families in proportion to `generated_weights` (in the
 /// order of `TariffFamily::ALL[1..]`; equal unless a recipe weighs one family up).
@@ -121,6 +135,10 @@ pub struct TariffVariety {
     pub real_share: f64,
     #[serde(default = "equal_weights")]
     pub generated_weights: [f64; GENERATED],
+    /// The share of spike days whose spike ends at midnight (training only: the evaluation's
+    /// families draw every spike with a uniform start). 0 draws nothing more from the stream.
+    #[serde(default)]
+    pub late_spike_share: f64,
 }
 
 /// The number of generated families (every family but `Real`).
@@ -139,7 +157,33 @@ impl TariffVariety {
         TariffVariety {
             real_share,
             generated_weights: equal_weights(),
+            late_spike_share: 0.0,
         }
+    }
+
+    /// Let `share` of the spike days end their spike at midnight.
+    pub fn end_spikes_at_midnight(&mut self, share: f64) -> Result<(), String> {
+        if !(0.0..=1.0).contains(&share) {
+            return Err(format!(
+                "the share of spikes ending at midnight must be within 0..=1, not {share}"
+            ));
+        }
+        self.late_spike_share = share;
+        Ok(())
+    }
+
+    /// Draw a family and lay a tariff of it over `day`, as a training day's reset does.
+    pub fn lay<R: Rng + ?Sized>(&self, day: &mut Day, rng: &mut R) -> TariffFamily {
+        let family = self.draw(rng);
+        let late = family == TariffFamily::Spike
+            && self.late_spike_share > 0.0
+            && rng.random_range(0.0..1.0) < self.late_spike_share;
+        if late {
+            lay_spike_ending_at_midnight(day, rng);
+        } else {
+            family.apply(day, rng);
+        }
+        family
     }
 
     /// Give the generated `family` relative weight `weight` (1 for every family by default).
@@ -282,6 +326,50 @@ mod tests {
                 TariffFamily::ALL[1..][b.random_range(0..GENERATED)]
             };
             assert_eq!(variety.draw(&mut a), old);
+        }
+    }
+
+    #[test]
+    fn a_late_spike_share_ends_that_share_of_spikes_at_midnight_and_0_changes_no_draw() {
+        let mut only_spikes = TariffVariety::with_real_share(0.0);
+        for f in &TariffFamily::ALL[1..] {
+            only_spikes
+                .weigh(*f, if *f == TariffFamily::Spike { 1.0 } else { 0.0 })
+                .unwrap();
+        }
+        let ends_at_midnight = |variety: &TariffVariety, seed| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            (0..2_000)
+                .filter(|_| {
+                    let mut d = day();
+                    assert_eq!(variety.lay(&mut d, &mut rng), TariffFamily::Spike);
+                    d.validate("late spike").unwrap();
+                    d.tariff[47] != day().tariff[47]
+                })
+                .count()
+        };
+        let uniform = ends_at_midnight(&only_spikes, 7);
+        assert!((10..90).contains(&uniform), "{uniform}");
+        let mut late = only_spikes;
+        late.end_spikes_at_midnight(0.5).unwrap();
+        let count = ends_at_midnight(&late, 7);
+        assert!((950..1_100).contains(&count), "{count}");
+        late.end_spikes_at_midnight(1.0).unwrap();
+        assert_eq!(ends_at_midnight(&late, 8), 2_000);
+        assert!(
+            late.end_spikes_at_midnight(1.5)
+                .unwrap_err()
+                .contains("0..=1")
+        );
+
+        // Share 0 lays what the family's own `apply` lays, from the same stream.
+        let variety = TariffVariety::with_real_share(0.6);
+        let (mut a, mut b) = (ChaCha8Rng::seed_from_u64(9), ChaCha8Rng::seed_from_u64(9));
+        for _ in 0..500 {
+            let (mut da, mut db) = (day(), day());
+            variety.lay(&mut da, &mut a);
+            variety.draw(&mut b).apply(&mut db, &mut b);
+            assert_eq!(da, db);
         }
     }
 
