@@ -66,10 +66,9 @@ impl TariffFamily {
     /// Lay a tariff of this family, drawn from `rng`, over `day`'s forecast.
     pub fn apply<R: Rng + ?Sized>(self, day: &mut Day, rng: &mut R) {
         let n = day.len();
-        let per_hour = 1.0 / day.dt_h;
         // A window of `hours` starting at a random interval, as the intervals it covers.
         let window = |rng: &mut R, min_h: f64, max_h: f64| {
-            let len = ((rng.random_range(min_h..=max_h) * per_hour).round() as usize).clamp(1, n);
+            let len = window_len(rng, day, min_h, max_h);
             let start = rng.random_range(0..=n - len);
             start..start + len
         };
@@ -95,7 +94,7 @@ impl TariffFamily {
                 day.tariff[inner_start..inner_start + inner_len].fill(peak);
             }
             TariffFamily::Spike => {
-                let height = rng.random_range(0.5..15.0);
+                let height = rng.random_range(SPIKE_PRICES);
                 let w = window(rng, SPIKE_HOURS.0, SPIKE_HOURS.1);
                 day.tariff[w].fill(height);
             }
@@ -112,17 +111,23 @@ impl TariffFamily {
     }
 }
 
-/// A spike lasts 0.5–3 hours.
+/// A spike lasts 0.5–3 hours, at 0.5–15 $/kWh.
 const SPIKE_HOURS: (f64, f64) = (0.5, 3.0);
+const SPIKE_PRICES: std::ops::Range<f64> = 0.5..15.0;
+
+/// A window's length in intervals, `min_h..=max_h` hours drawn from `rng`, at least one.
+fn window_len<R: Rng + ?Sized>(rng: &mut R, day: &Day, min_h: f64, max_h: f64) -> usize {
+    let per_hour = 1.0 / day.dt_h;
+    ((rng.random_range(min_h..=max_h) * per_hour).round() as usize).clamp(1, day.len())
+}
 
 /// A spike of the family's heights and lengths whose window ends with the day, where the end
 /// target binds and no hour is left to recharge after it (a uniform start ends there on about
 /// 1 in 45 spike days).
 fn lay_spike_ending_at_midnight<R: Rng + ?Sized>(day: &mut Day, rng: &mut R) {
     let n = day.len();
-    let height = rng.random_range(0.5..15.0);
-    let hours = rng.random_range(SPIKE_HOURS.0..=SPIKE_HOURS.1);
-    let len = ((hours / day.dt_h).round() as usize).clamp(1, n);
+    let height = rng.random_range(SPIKE_PRICES);
+    let len = window_len(rng, day, SPIKE_HOURS.0, SPIKE_HOURS.1);
     day.tariff[n - len..].fill(height);
 }
 
