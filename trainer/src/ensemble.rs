@@ -7,12 +7,14 @@
 //! (N from 2). The manifest is the first member's with each further member's training and
 //! validation records beside it, and `trainer ensemble` adds the ensemble's own figures on the
 //! first member's validation days (`ensemble_evaluation`). An ensemble has no one learning
-//! curve: each member's stays beside its own files.
+//! curve: each member's stays beside its own files. Members trained for late spikes may follow
+//! the others, acting only on a day whose forecast holds one (`build_gated`,
+//! `ensemble_late_spike`).
 
 use anyhow::{Context, Result, bail, ensure};
 use bess_core::policy::{
-    ENSEMBLE_FORMAT_VERSION, EnsembleAction, EnsembleMember, LearnedPolicy, POLICY_FORMAT_VERSION,
-    PolicyManifest, PolicyNet,
+    ENSEMBLE_FORMAT_VERSION, EnsembleAction, EnsembleMember, LateSpikeMembers, LearnedPolicy,
+    POLICY_FORMAT_VERSION, PolicyManifest, PolicyNet,
 };
 use safetensors::SafeTensors;
 use safetensors::tensor::TensorView;
@@ -38,19 +40,47 @@ pub struct Built {
     pub policy: LearnedPolicy,
 }
 
+/// Members that act only on a late spike's day, and their gate (`policy::LateSpikeMembers`).
+pub struct LateSpikeGroup {
+    pub members: Vec<PathBuf>,
+    pub last_hours: f64,
+    pub above_median: f64,
+}
+
 /// Read `members` (stems: `<folder>/<name>`, without `.json`), check they are one recipe, and
 /// build the ensemble acting with their actions combined by `action`.
 pub fn build(members: &[PathBuf], action: EnsembleAction, name: &str) -> Result<Built> {
+    build_gated(members, None, action, name)
+}
+
+/// As `build`, with `late`'s members after `members`, acting instead of them on a day its gate
+/// opens on (each group's actions combined by `action`).
+pub fn build_gated(
+    members: &[PathBuf],
+    late: Option<&LateSpikeGroup>,
+    action: EnsembleAction,
+    name: &str,
+) -> Result<Built> {
+    let everyday = members.len();
+    let stems: Vec<&PathBuf> = members
+        .iter()
+        .chain(late.iter().flat_map(|g| &g.members))
+        .collect();
     ensure!(
-        members.len() >= 2,
+        stems.len() >= 2,
         "an ensemble needs at least two members, got {}",
-        members.len()
+        stems.len()
     );
-    let members: Vec<Member> = members.iter().map(|s| read(s)).collect::<Result<_>>()?;
+    let members: Vec<Member> = stems.iter().map(|s| read(s)).collect::<Result<_>>()?;
     for member in &members[1..] {
         same_recipe(&members[0], member)?;
     }
-    let manifest = manifest(&members, action);
+    let mut manifest = manifest(&members, action);
+    manifest.ensemble_late_spike = late.map(|g| LateSpikeMembers {
+        first_actor: everyday,
+        last_hours: g.last_hours,
+        above_median: g.above_median,
+    });
     let weights = weights(&members)?;
     let json = serde_json::to_string_pretty(&manifest)?;
     let (policy, _) = LearnedPolicy::load(&json, &weights, name)?;

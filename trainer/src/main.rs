@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 use bess_core::env::{ActionMode, EnvConfig, ObsMode, RewardConfig, RewardMode, SocGuard};
 use bess_core::forecast::ForecastSlots;
 use bess_core::policy::PolicySetting;
-use bess_core::policy::{Algorithm, EnsembleAction};
+use bess_core::policy::{Algorithm, EnsembleAction, LateSpikeMembers};
 use bess_core::tariffs::{TariffFamily, TariffVariety};
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
 use bess_trainer::agent::AgentConfig;
@@ -76,6 +76,16 @@ struct EnsembleArgs {
     /// where some would charge and others discharge, beyond `policy::SPLIT_ACTION` each way).
     #[arg(long, default_value = "mean", value_parser = ensemble_action)]
     action: EnsembleAction,
+    /// A member that acts only on a day whose forecast holds a late spike (the gate below),
+    /// instead of the `--member`s, which act on every other day; once or more. Same recipe.
+    #[arg(long = "late-spike-member")]
+    late_spike_members: Vec<PathBuf>,
+    /// The gate: a forecast price in an interval starting in the day's last this many hours ...
+    #[arg(long, default_value_t = LateSpikeMembers::LAST_HOURS)]
+    late_spike_hours: f64,
+    /// ... at least this many $/kWh above the day's median forecast price.
+    #[arg(long, default_value_t = LateSpikeMembers::ABOVE_MEDIAN)]
+    late_spike_above_median: f64,
     /// Write the ensemble without scoring it on its first member's validation days (no
     /// `ensemble_evaluation`): for members whose recorded command is not a `train-sac` one
     /// that can be read again (a `sweep`'s, say).
@@ -1307,7 +1317,12 @@ fn recorded_validation(
 fn ensemble(args: EnsembleArgs) -> Result<()> {
     use bess_trainer::ensemble;
     let name = args.out.display().to_string();
-    let mut built = ensemble::build(&args.members, args.action, &name)?;
+    let late = (!args.late_spike_members.is_empty()).then(|| ensemble::LateSpikeGroup {
+        members: args.late_spike_members.clone(),
+        last_hours: args.late_spike_hours,
+        above_median: args.late_spike_above_median,
+    });
+    let mut built = ensemble::build_gated(&args.members, late.as_ref(), args.action, &name)?;
     if args.unscored {
         ensemble::save(&built.manifest, &built.weights, &args.out)?;
         println!(

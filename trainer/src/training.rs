@@ -453,6 +453,7 @@ fn trained_manifest(
         },
         ensemble: Vec::new(),
         ensemble_action: Default::default(),
+        ensemble_late_spike: None,
         ensemble_evaluation: None,
     }
 }

@@ -17,11 +17,12 @@ use crate::action::ChargeReach;
 use crate::config::SystemConfig;
 use crate::env::EnvConfig;
 use crate::observation::{ObsMode, observe};
-use crate::scenario::Scenario;
+use crate::scenario::{Day, Scenario};
 use crate::solver::{Controller, DecisionContext, PlanReport, SetPoint, Solver, SolverError};
 use nalgebra::{DMatrix, DVector};
 use safetensors::SafeTensors;
 use serde::{Deserialize, Serialize};
+use std::ops::Range;
 use thiserror::Error;
 
 /// Bumped whenever the tensor layout or the manifest's meaning changes.
@@ -208,6 +209,69 @@ impl EnsembleAction {
     }
 }
 
+/// An ensemble's late-spike members and the gate that lets them act instead of the others
+/// (EXPERIMENTS.md, "Late-spike members that act only on a late spike's day"). The members
+/// trained for a spike at the day's end pay for it on the days without one, so they act only
+/// on a day whose forecast holds one, and the day-to-day members on every other day. The gate
+/// reads the day's forecast once, before the first interval, so one group acts the whole day,
+/// including the hours it must charge ahead.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LateSpikeMembers {
+    /// The first of them among the actors (0 is the file's first actor); the actors before it
+    /// are the day-to-day members.
+    pub first_actor: usize,
+    /// The gate opens on a forecast price in an interval starting in the day's last
+    /// `last_hours` hours, where the end target binds ...
+    pub last_hours: f64,
+    /// ... at least this many $/kWh above the day's median forecast price (so a flat day of any
+    /// level, or a real tariff scaled up, keeps it shut).
+    pub above_median: f64,
+}
+
+impl LateSpikeMembers {
+    /// The gate of the shipped ensemble: the last two hours, 1 $/kWh above the median.
+    pub const LAST_HOURS: f64 = 2.0;
+    pub const ABOVE_MEDIAN: f64 = 1.0;
+
+    /// Whether `day`'s forecast opens the gate.
+    pub fn opens(&self, day: &Day) -> bool {
+        let mut sorted = day.tariff.clone();
+        sorted.sort_by(f64::total_cmp);
+        let n = sorted.len();
+        let median = (sorted[(n - 1) / 2] + sorted[n / 2]) / 2.0;
+        let from_h = n as f64 * day.dt_h - self.last_hours;
+        day.tariff
+            .iter()
+            .enumerate()
+            .any(|(i, &p)| i as f64 * day.dt_h >= from_h - 1e-9 && p >= median + self.above_median)
+    }
+
+    /// Its fields are in range for an ensemble of `actors`: both groups non-empty, a window
+    /// within the day, a finite margin.
+    fn check(&self, actors: usize) -> Result<(), String> {
+        if !(1..actors).contains(&self.first_actor) {
+            return Err(format!(
+                "ensemble_late_spike.first_actor {} must leave at least one actor on each side (1..{actors})",
+                self.first_actor
+            ));
+        }
+        if !(self.last_hours > 0.0 && self.last_hours <= 24.0) {
+            return Err(format!(
+                "ensemble_late_spike.last_hours {} is not in (0, 24]",
+                self.last_hours
+            ));
+        }
+        if !(self.above_median.is_finite() && self.above_median >= 0.0) {
+            return Err(format!(
+                "ensemble_late_spike.above_median {} is not a finite price of 0 $/kWh or more",
+                self.above_median
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Members are split when one asks more than this each way of idle (an action in [-1, 1]:
 /// at the calendar policy's headroom of 1.2, 360 kW of a 1,000 kW battery).
 pub const SPLIT_ACTION: f64 = 0.3;
@@ -255,6 +319,10 @@ pub struct PolicyManifest {
     /// Format 2: how the actors' actions become one (absent: their mean).
     #[serde(default, skip_serializing_if = "EnsembleAction::is_mean")]
     pub ensemble_action: EnsembleAction,
+    /// Format 2: the actors from `first_actor` on act only on a day whose forecast holds a late
+    /// spike, the others on every other day (absent: every actor acts every day).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ensemble_late_spike: Option<LateSpikeMembers>,
     /// Format 2: the ensemble itself, acting as it acts, on the validation days its first
     /// member's checkpoint was chosen on (`evaluation` is that member's, not the ensemble's).
     /// Absent in ensembles written before `trainer ensemble` scored them.
@@ -599,6 +667,9 @@ impl PolicyManifest {
                 "ensemble_evaluation in a one-actor file (format version {POLICY_FORMAT_VERSION}): its figures are `evaluation`"
             )));
         }
+        if let Some(late) = &self.ensemble_late_spike {
+            late.check(self.ensemble.len() + 1).map_err(mismatch)?;
+        }
         let mut prefixes = vec![""];
         for member in &self.ensemble {
             let prefix = member.tensor_prefix.as_str();
@@ -642,6 +713,7 @@ struct Actor {
 pub struct PolicyNet {
     actors: Vec<Actor>,
     combine: EnsembleAction,
+    late_spike: Option<LateSpikeMembers>,
 }
 
 fn dense(
@@ -723,12 +795,33 @@ impl PolicyNet {
         Ok(Self {
             actors,
             combine: EnsembleAction::Mean,
+            late_spike: None,
         })
     }
 
     /// The same actors, their actions combined by `combine` (the manifest's `ensemble_action`).
     pub fn combining(self, combine: EnsembleAction) -> Self {
         Self { combine, ..self }
+    }
+
+    /// The same actors, `late_spike`'s acting only on a late spike's day (the manifest's
+    /// `ensemble_late_spike`, checked against the actor count when the manifest was read).
+    pub fn with_late_spike_members(self, late_spike: Option<LateSpikeMembers>) -> Self {
+        Self { late_spike, ..self }
+    }
+
+    pub fn late_spike_members(&self) -> Option<LateSpikeMembers> {
+        self.late_spike
+    }
+
+    /// The actors that act on the day of forecast `day`: all of them, or, in an ensemble with
+    /// late-spike members, the group the day's gate chooses.
+    pub fn acting_members(&self, day: &Day) -> Range<usize> {
+        match self.late_spike {
+            None => 0..self.actors.len(),
+            Some(late) if late.opens(day) => late.first_actor..self.actors.len(),
+            Some(late) => 0..late.first_actor,
+        }
     }
 
     pub fn obs_len(&self) -> usize {
@@ -749,19 +842,32 @@ impl PolicyNet {
         self.combine
     }
 
-    /// Each actor's own deterministic action at `obs`, in order (one for a single actor).
-    pub fn member_actions(&self, obs: &[f64]) -> Vec<Vec<f64>> {
-        self.actors.iter().map(|a| a.act(obs)).collect()
+    /// The deterministic action of each of `members` (`acting_members`) at `obs`, in order.
+    pub fn member_actions(&self, obs: &[f64], members: Range<usize>) -> Vec<Vec<f64>> {
+        self.actors[members].iter().map(|a| a.act(obs)).collect()
     }
 
-    /// The deterministic action in [-1, 1]^n for an observation: the actor's, or an
-    /// ensemble's actors' combined component by component (`EnsembleAction`; each squashed
-    /// first, so the result is an action each could take).
+    /// The day-to-day members: every actor but an ensemble's late-spike members.
+    pub fn everyday_members(&self) -> Range<usize> {
+        0..self
+            .late_spike
+            .map_or(self.actors.len(), |late| late.first_actor)
+    }
+
+    /// The deterministic action in [-1, 1]^n for an observation, by the day-to-day members
+    /// (`act_members` with `acting_members` lets the day's forecast choose).
     pub fn act(&self, obs: &[f64]) -> Vec<f64> {
-        if self.actors.len() == 1 {
-            return self.actors[0].act(obs);
+        self.act_members(obs, self.everyday_members())
+    }
+
+    /// The deterministic action in [-1, 1]^n of `members`: one actor's, or theirs combined
+    /// component by component (`EnsembleAction`; each squashed first, so the result is an
+    /// action each could take).
+    pub fn act_members(&self, obs: &[f64], members: Range<usize>) -> Vec<f64> {
+        if members.len() == 1 {
+            return self.actors[members.start].act(obs);
         }
-        let actions = self.member_actions(obs);
+        let actions = self.member_actions(obs, members);
         let mut values = vec![0.0; actions.len()];
         (0..actions[0].len())
             .map(|k| {
@@ -832,28 +938,41 @@ impl Actor {
     }
 }
 
-/// A trained policy acting online: it sees only the observation of SPEC §3.
+/// A trained policy acting online: it sees only the observation of SPEC §3 (and, in an
+/// ensemble with late-spike members, their gate reads the day's forecast: `LateSpikeMembers`).
 pub struct LearnedPolicy {
     pub net: PolicyNet,
     pub env: EnvConfig,
     /// Which row it is (`Solver::learned`).
     pub algorithm: Algorithm,
-    /// The manifest's mapping on the day's system (the page may change it) and the day's
-    /// `ChargeReach`, set by `begin_day`.
-    day: (EnvConfig, ChargeReach),
+    day: PolicyDay,
+}
+
+/// What `begin_day` sets: the manifest's mapping on the day's system (the page may change it),
+/// the day's `ChargeReach`, and the actors that act that day (`PolicyNet::acting_members`).
+struct PolicyDay {
+    mapping: EnvConfig,
+    reach: ChargeReach,
+    members: Range<usize>,
 }
 
 impl LearnedPolicy {
     /// The observation on the day's system, not the manifest's: the SOC and end rooms
     /// (`EnvConfig::soc_room`, `end_room`) count hours at the full power of the battery that acts.
     fn observe(&self, ctx: &DecisionContext<'_>) -> crate::env::Observation {
-        observe(&self.day.0, ctx.scenario, ctx.t, ctx.soc)
+        observe(&self.day.mapping, ctx.scenario, ctx.t, ctx.soc)
     }
 
     pub fn new(net: PolicyNet, env: EnvConfig, algorithm: Algorithm) -> Self {
+        // Until a day begins, the day-to-day members.
+        let members = net.everyday_members();
         Self {
             net,
-            day: (env.clone(), ChargeReach::default()),
+            day: PolicyDay {
+                mapping: env.clone(),
+                reach: ChargeReach::default(),
+                members,
+            },
             env,
             algorithm,
         }
@@ -872,7 +991,8 @@ impl LearnedPolicy {
             &manifest.tensor_prefixes(),
             &format!("{file}.safetensors"),
         )?
-        .combining(manifest.ensemble_action);
+        .combining(manifest.ensemble_action)
+        .with_late_spike_members(manifest.ensemble_late_spike);
         let policy = Self::new(net, manifest.env.clone(), manifest.algorithm);
         Ok((policy, manifest))
     }
@@ -892,15 +1012,20 @@ impl Controller for LearnedPolicy {
             system: system.clone(),
             ..self.env.clone()
         };
-        let reach = ChargeReach::new(system, &scenario.nominal);
-        self.day = (mapping, reach);
+        self.day = PolicyDay {
+            reach: ChargeReach::new(system, &scenario.nominal),
+            members: self.net.acting_members(&scenario.nominal),
+            mapping,
+        };
         Ok(PlanReport::default())
     }
 
     fn act(&mut self, ctx: &DecisionContext<'_>) -> SetPoint {
         let obs = self.observe(ctx);
-        let action = self.net.act(obs.as_slice());
-        let (mapping, reach) = &self.day;
+        let action = self
+            .net
+            .act_members(obs.as_slice(), self.day.members.clone());
+        let PolicyDay { mapping, reach, .. } = &self.day;
         let (grid_kw, battery_kw) =
             mapping.set_points(ctx.scenario, reach, ctx.t, ctx.soc, &action);
         SetPoint::GridAndBattery {
@@ -1012,6 +1137,7 @@ mod tests {
                 clip: false,
             }],
             combine: EnsembleAction::Mean,
+            late_spike: None,
         };
         let mut policy = LearnedPolicy::new(net, env.clone(), Algorithm::Sac);
         let smaller = SystemConfig {
@@ -1030,5 +1156,138 @@ mod tests {
         let room = &obs.as_slice()[env.obs_len() - crate::env::SOC_ROOM_LEN..];
         assert_eq!(room, crate::env::soc_room_hours(&smaller, 0.7));
         assert_ne!(room, crate::env::soc_room_hours(&env.system, 0.7));
+    }
+
+    /// A day of `n` intervals at 0.1 $/kWh, `price` from `from_h` hours on for `hours`.
+    fn day_with_spike(n: usize, from_h: f64, hours: f64, price: f64) -> Day {
+        let dt = 24.0 / n as f64;
+        let tariff = (0..n)
+            .map(|i| {
+                let h = i as f64 * dt;
+                if h >= from_h - 1e-9 && h < from_h + hours - 1e-9 {
+                    price
+                } else {
+                    0.1
+                }
+            })
+            .collect();
+        crate::forecast::tests::day(tariff)
+    }
+
+    #[test]
+    fn the_late_spike_gate_opens_on_a_dear_price_in_the_last_hours_only() {
+        let gate = LateSpikeMembers {
+            first_actor: 1,
+            last_hours: LateSpikeMembers::LAST_HOURS,
+            above_median: LateSpikeMembers::ABOVE_MEDIAN,
+        };
+        for n in [48, 288] {
+            // A spike of 1.5 $/kWh reaching 22:00 or later opens it, at either resolution.
+            assert!(gate.opens(&day_with_spike(n, 22.0, 2.0, 1.5)), "{n}");
+            assert!(gate.opens(&day_with_spike(n, 20.5, 2.0, 1.5)), "{n}");
+            assert!(gate.opens(&day_with_spike(n, 23.5, 0.5, 13.5)), "{n}");
+            // One that ends at 22:00, or one less than 1 $/kWh above the median, does not.
+            assert!(!gate.opens(&day_with_spike(n, 20.0, 2.0, 13.5)), "{n}");
+            assert!(!gate.opens(&day_with_spike(n, 22.0, 2.0, 1.05)), "{n}");
+        }
+        // A flat day of any level, and a day dear all evening, keep it shut.
+        assert!(!gate.opens(&crate::forecast::tests::day(vec![3.0; 48])));
+        assert!(!gate.opens(&day_with_spike(48, 0.0, 24.0, 15.0)));
+        assert!(!gate.opens(&day_with_spike(48, 8.0, 16.0, 2.0)));
+    }
+
+    #[test]
+    fn an_ensemble_with_late_spike_members_acts_with_the_group_its_gate_chooses() {
+        let env = EnvConfig::default();
+        // Actors whose action is tanh of their output bias, whatever they observe.
+        let actor = |bias: f32| Actor {
+            hidden: vec![
+                Dense {
+                    weight: DMatrix::zeros(2, env.obs_len()),
+                    bias: DVector::zeros(2),
+                },
+                Dense {
+                    weight: DMatrix::zeros(2, 2),
+                    bias: DVector::zeros(2),
+                },
+            ],
+            mean: Dense {
+                weight: DMatrix::zeros(1, 2),
+                bias: DVector::from_element(1, bias),
+            },
+            clip: false,
+        };
+        let gate = LateSpikeMembers {
+            first_actor: 2,
+            last_hours: 2.0,
+            above_median: 1.0,
+        };
+        let net = PolicyNet {
+            actors: vec![actor(0.2), actor(0.4), actor(-0.6)],
+            combine: EnsembleAction::Mean,
+            late_spike: Some(gate),
+        };
+        let everyday = (libm::tanhf(0.2) as f64 + libm::tanhf(0.4) as f64) / 2.0;
+        let late = libm::tanhf(-0.6) as f64;
+        let spike = day_with_spike(48, 22.0, 2.0, 13.5);
+        let quiet = day_with_spike(48, 18.0, 2.0, 13.5);
+        assert_eq!(net.acting_members(&spike), 2..3);
+        assert_eq!(net.acting_members(&quiet), 0..2);
+        let obs = vec![0.0; env.obs_len()];
+        assert_eq!(net.act(&obs), vec![everyday]);
+        assert_eq!(
+            net.act_members(&obs, net.acting_members(&spike)),
+            vec![late]
+        );
+        // Online, `begin_day` reads the gate once and the chosen group acts every interval, as
+        // the group alone would.
+        let alone = |actors: Vec<Actor>| {
+            let net = PolicyNet {
+                actors,
+                combine: EnsembleAction::Mean,
+                late_spike: None,
+            };
+            LearnedPolicy::new(net, env.clone(), Algorithm::Sac)
+        };
+        let mut policy = LearnedPolicy::new(net, env.clone(), Algorithm::Sac);
+        let days = [
+            (spike, alone(vec![actor(-0.6)])),
+            (quiet, alone(vec![actor(0.2), actor(0.4)])),
+        ];
+        for (day, mut group) in days {
+            let scenario = Scenario::from_realised(day);
+            policy.begin_day(&scenario, &env.system).unwrap();
+            group.begin_day(&scenario, &env.system).unwrap();
+            for t in [0, 30, 47] {
+                let ctx = DecisionContext {
+                    t,
+                    soc: 0.5,
+                    scenario: &scenario,
+                    system: &env.system,
+                };
+                assert_eq!(policy.act(&ctx), group.act(&ctx), "t = {t}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_late_spike_gate_out_of_range_is_refused_by_field() {
+        let gate = |first_actor, last_hours, above_median| LateSpikeMembers {
+            first_actor,
+            last_hours,
+            above_median,
+        };
+        assert!(gate(1, 2.0, 1.0).check(3).is_ok());
+        for (bad, field) in [
+            (gate(0, 2.0, 1.0), "first_actor"),
+            (gate(3, 2.0, 1.0), "first_actor"),
+            (gate(1, 0.0, 1.0), "last_hours"),
+            (gate(1, 25.0, 1.0), "last_hours"),
+            (gate(1, 2.0, f64::NAN), "above_median"),
+            (gate(1, 2.0, -0.1), "above_median"),
+        ] {
+            let message = bad.check(3).unwrap_err();
+            assert!(message.contains(field), "{message}");
+        }
     }
 }

@@ -152,7 +152,7 @@ fn ridge_reading(
             let obs = observe(&policy.env, &scenario, t, interval.soc_before);
             let first: Vec<f64> = policy
                 .net
-                .member_actions(obs.as_slice())
+                .member_actions(obs.as_slice(), policy.net.acting_members(day))
                 .iter()
                 .map(|a| a[0])
                 .collect();
