@@ -406,8 +406,16 @@ function renderNote() {
     const combined = last.sac_combine === 'median-where-split'
       ? 'their mean action, or the middle one where they split between charging and discharging'
       : 'their mean action';
-    const ensemble = last.sac_actors > 1 ? ` (${last.sac_actors} trainings, seeds of one recipe: ${combined})` : '';
+    const late = last.sac_late_spike;
+    const everyday = last.sac_actors - (late ? late.members : 0);
+    const ensemble = everyday > 1 ? ` (${everyday} trainings, seeds of one recipe: ${combined})` : '';
     notes.push(`SAC acts with the policy ${last.sac_policy}${ensemble}.`);
+    if (late) {
+      const gate = `a forecast price in the day's last ${late.last_hours} hours at least ${late.above_median} $/kWh above the day's median`;
+      notes.push(late.acting
+        ? `This day's forecast holds ${gate}: the policy's ${late.members} late-spike members, trained with spikes that end at midnight, act instead, all day (a rule over learned policies: policies/EXPERIMENTS.md, "Late-spike members").`
+        : `Its ${late.members} late-spike members act only on a day whose forecast holds ${gate}; not on this one.`);
+    }
   }
   if (last?.sac_outside_training) notes.push('Its training used the default battery, a 0.1 envelope and its own noise (and, for the paper\'s policies, 13 June 2023 only): with these settings it acts outside its training.');
   if ($('others-on').checked) {

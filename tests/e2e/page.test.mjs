@@ -360,6 +360,12 @@ test('every classroom exercise runs with a SAC row; the negative-window one show
       // The exercise's point: a plan to the end of the day charges ahead and sells into the
       // whole spike (the optimum's own gap is 0 by definition; grid-only pays the spike).
       assert.ok(shown.mpc.gap_pct < 0.1 && shown['grid-only'].gap_pct > 50, `${ex.id}: MPC ${shown.mpc.gap_pct}, grid-only ${shown['grid-only'].gap_pct}`);
+      // The day's forecast opens the late-spike members' gate, the note says so, and they
+      // charge ahead too (the day-to-day members alone are 76 % above the optimum here).
+      assert.match(await page.textContent('#note'), /3 late-spike members, trained with spikes that end at midnight, act instead/, ex.id);
+      assert.ok(shown.sac.gap_pct < 1, `${ex.id}: SAC ${shown.sac.gap_pct}`);
+    } else if ((await page.textContent('#note')).includes('policy ALL_mixed')) {
+      assert.match(await page.textContent('#note'), /late-spike members act only on a day whose forecast holds .*; not on this one/, ex.id);
     }
     if (ex.id === 'plan-covers-load') {
       // The exercise's point: with noise, the plans that cover the forecast load cost more

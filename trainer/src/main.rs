@@ -1348,7 +1348,7 @@ fn ensemble(args: EnsembleArgs) -> Result<()> {
     ensemble::save(&built.manifest, &built.weights, &args.out)?;
     let m = &built.manifest;
     println!(
-        "{name}.json / .safetensors: {} members, seeds {}, acting with their {}; on the first member's {} validation days {:.2} $/day, mean gap {:.3} %, pooled {:.3} % (the first member alone: {:.2} $/day, {:.3} %)",
+        "{name}.json / .safetensors: {} members, seeds {}, acting with their {}{}; on the first member's {} validation days {:.2} $/day, mean gap {:.3} %, pooled {:.3} % (the first member alone: {:.2} $/day, {:.3} %)",
         m.ensemble.len() + 1,
         std::iter::once(m.training.seed)
             .chain(m.ensemble.iter().map(|e| e.training.seed))
@@ -1356,6 +1356,13 @@ fn ensemble(args: EnsembleArgs) -> Result<()> {
             .collect::<Vec<_>>()
             .join(", "),
         args.action.name(),
+        m.ensemble_late_spike.map_or(String::new(), |late| format!(
+            " (members {}–{} only on a day with a price at least {} $/kWh above its median in its last {} hours)",
+            late.first_actor + 1,
+            m.ensemble.len() + 1,
+            late.above_median,
+            late.last_hours
+        )),
         days.validation_days,
         f.mean_cost,
         f.mean_gap_pct,

@@ -338,6 +338,23 @@ pub struct RunResult {
     /// absent for one actor.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sac_combine: Option<&'static str>,
+    /// An ensemble's late-spike members (`policy::LateSpikeMembers`) and whether they act on
+    /// this day; absent without them.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sac_late_spike: Option<LateSpikeToday>,
+}
+
+/// What the page says of an ensemble's late-spike members on the day run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LateSpikeToday {
+    /// How many of `sac_actors` they are (the rest are the day-to-day members).
+    pub members: usize,
+    /// The day's forecast opens their gate: they act, the others do not.
+    pub acting: bool,
+    /// The gate: a price in the day's last `last_hours` hours, `above_median` $/kWh or more
+    /// above the day's median.
+    pub last_hours: f64,
+    pub above_median: f64,
 }
 
 /// The region's name as the shipped data spells it.
@@ -460,6 +477,7 @@ pub fn simulate(
     let mut sac_policy = None;
     let mut sac_actors = 0;
     let mut sac_combine = None;
+    let mut sac_late_spike = None;
     if let Some((name, policy)) = policies.for_run(options) {
         // A forecast-mode policy is trained across the calendar; the others on the paper's day.
         let paper_day_policy = policy.env.obs_mode != bess_core::ObsMode::Forecast;
@@ -470,6 +488,12 @@ pub fn simulate(
         sac_policy = Some(name.to_string());
         sac_actors = policy.net.actor_count();
         sac_combine = (sac_actors > 1).then(|| policy.net.combine().name());
+        sac_late_spike = policy.net.late_spike_members().map(|late| LateSpikeToday {
+            members: sac_actors - late.first_actor,
+            acting: late.opens(&scenario.nominal),
+            last_hours: late.last_hours,
+            above_median: late.above_median,
+        });
         evaluation.push(Box::new(LearnedPolicy::new(
             policy.net.clone(),
             policy.env.clone(),
@@ -517,6 +541,7 @@ pub fn simulate(
         sac_policy,
         sac_actors,
         sac_combine,
+        sac_late_spike,
     })
 }
 
