@@ -242,7 +242,7 @@ pub fn calendar_section(
 fn training_table(md: &mut String, policies: &Path) -> Result<()> {
     let _ = writeln!(
         md,
-        "## How the calendar policy was trained\n\nThe policies that act on any day but the paper's (`policy::policy_names_for` with `PolicySetting::AnyDay`), from their manifests. Each was chosen by its checkpoint's cost on SPEC §1b's validation days (`training_days` and `validation` below); `policies/EXPERIMENTS.md` has the runs that chose the recipe. An ensemble (`trainer ensemble`) has a row for each member: it acts with the mean of their actions, or, if its manifest's `ensemble_action` is `median-where-split`, with their median where they split between charging and discharging (`policy::EnsembleAction`); its own row is the ensemble acting so on its first member's validation days (`ensemble_evaluation`, scored by `trainer ensemble`).\n\n| policy | regions | steps | kept step | wall s | steps/s | validation $/day | validation mean gap % | command |\n|---|---|---|---|---|---|---|---|---|"
+        "## How the calendar policy was trained\n\nThe policies that act on any day but the paper's (`policy::policy_names_for` with `PolicySetting::AnyDay`), from their manifests. Each was chosen by its checkpoint's cost on SPEC §1b's validation days (`training_days` and `validation` below); `policies/EXPERIMENTS.md` has the runs that chose the recipe. An ensemble (`trainer ensemble`) has a row for each member: it acts with the mean of their actions, or, if its manifest's `ensemble_action` is `median-where-split`, with their median where they split between charging and discharging (`policy::EnsembleAction`); its own row is the ensemble acting so on its first member's validation days (`ensemble_evaluation`, scored by `trainer ensemble`). Late-spike members (the manifest's `ensemble_late_spike`, `policy::LateSpikeMembers`) act instead of the others, and only, on a day whose forecast holds a price at least `above_median` $/kWh above its median in its last `last_hours` hours.\n\n| policy | regions | steps | kept step | wall s | steps/s | validation $/day | validation mean gap % | command |\n|---|---|---|---|---|---|---|---|---|"
     );
     let mut seen: BTreeMap<String, Vec<&str>> = BTreeMap::new();
     let mut rows = Vec::new();
@@ -265,10 +265,12 @@ fn training_table(md: &mut String, policies: &Path) -> Result<()> {
         let members = std::iter::once((&m.training, &m.evaluation))
             .chain(m.ensemble.iter().map(|e| (&e.training, &e.evaluation)));
         for (k, (t, e)) in members.enumerate() {
+            let late = m.ensemble_late_spike.is_some_and(|l| k >= l.first_actor);
             let label = if m.ensemble.is_empty() {
                 name.clone()
             } else {
-                format!("{name}, member {} (seed {})", k + 1, t.seed)
+                let role = if late { ", late-spike member" } else { "" };
+                format!("{name}, member {} (seed {}{role})", k + 1, t.seed)
             };
             training_row(md, &label, &seen[&name], t, e);
         }
@@ -568,7 +570,7 @@ fn seeds_table(md: &mut String, regions: &[CalendarRegion]) {
     }
     let _ = writeln!(
         md,
-        "### Training seeds\n\nThe shipped recipe's command with `--seed N --out policies/{SEEDS_DIR}/seedN`, each seed's policy alone, on the same test days (uniform noise), beside the shipped policy (the ensemble of these seeds when it is one): mean gap % (pooled gap %), and the spread of the mean gap over the seeds.\n\n| region | shipped | {} | spread, points |\n|---|---|{}---|",
+        "### Training seeds\n\nThe shipped recipe's command with `--seed N --out policies/{SEEDS_DIR}/seedN`, each seed's policy alone, on the same test days (uniform noise), beside the shipped policy (the ensemble of these seeds when it is one, with its late-spike members where it has them): mean gap % (pooled gap %), and the spread of the mean gap over the seeds.\n\n| region | shipped | {} | spread, points |\n|---|---|{}---|",
         folders
             .iter()
             .map(|f| f.as_str())
