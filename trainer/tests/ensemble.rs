@@ -224,3 +224,44 @@ fn a_manifest_whose_version_or_tensors_do_not_fit_its_ensemble_is_an_error() {
     ));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn late_spike_members_follow_the_others_in_the_file_and_act_only_when_their_gate_opens() {
+    let dir = scratch("late");
+    let everyday: Vec<PathBuf> = (1..=2).map(|seed| member(&dir, seed, 16)).collect();
+    let late = ensemble::LateSpikeGroup {
+        members: vec![member(&dir, 3, 16)],
+        last_hours: 2.0,
+        above_median: 1.0,
+    };
+    let out = dir.join("gated").join("NSW_uniform");
+    let built =
+        ensemble::build_gated(&everyday, Some(&late), EnsembleAction::Mean, "gated").unwrap();
+    ensemble::save(&built.manifest, &built.weights, &out).unwrap();
+    let (policy, manifest) = load(&out);
+    let gate = manifest.ensemble_late_spike.expect("the gate is written");
+    assert_eq!((gate.first_actor, gate.last_hours, gate.above_median), (2, 2.0, 1.0));
+    assert_eq!(manifest.ensemble[1].policy, late.members[0].display().to_string());
+    // A day of the NSW profile, and the same day with 13.5 $/kWh over its last two hours.
+    let quiet = common::nsw_day();
+    let mut spike = quiet.clone();
+    let n = spike.len();
+    spike.tariff[n - 4..].fill(13.5);
+    assert_eq!(policy.net.acting_members(&quiet), 0..2);
+    assert_eq!(policy.net.acting_members(&spike), 2..3);
+    // On the spike's day the ensemble acts as the late-spike member alone.
+    let alone = load(&late.members[0]).0.net;
+    let obs: Vec<f64> = (0..policy.net.obs_len()).map(|i| 0.1 * i as f64).collect();
+    let members = policy.net.acting_members(&spike);
+    assert_eq!(policy.net.act_members(&obs, members), alone.act(&obs));
+    // A gate outside its range is refused by field, and nothing is written.
+    let bad = ensemble::LateSpikeGroup {
+        last_hours: 0.0,
+        ..late
+    };
+    let err = ensemble::build_gated(&everyday, Some(&bad), EnsembleAction::Mean, "bad")
+        .err()
+        .expect("refused");
+    assert!(format!("{err:#}").contains("ensemble_late_spike.last_hours"), "{err:#}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
