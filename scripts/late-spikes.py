@@ -8,6 +8,10 @@ where SAC's gap exceeds the price rule's, and MPC's mean gap; then the mean $/da
 starts, the figure the SW rule judges (starts 41-44 by default).
 
     python3 scripts/late-spikes.py --policies DIR [--starts 41,42,43,44] [--trainer PATH]
+        [--dates validation]
+
+`--dates test` sweeps the test months instead (for the report, once a choice is made on the
+validation days: never to choose).
 """
 import argparse
 import csv
@@ -20,12 +24,12 @@ HEIGHT = 13.5
 LENGTH = 4
 
 
-def sweep_one(trainer, policies, start, folder):
+def sweep_one(trainer, policies, start, folder, dates):
     rows_path = os.path.join(folder, f"start-{start}.csv")
     edits = []
     for t in range(start, start + LENGTH):
         edits += ["--set-tariff", f"{t}={HEIGHT}"]
-    command = [trainer, "evaluate", "--dates", "validation", "--region", "all",
+    command = [trainer, "evaluate", "--dates", dates, "--region", "all",
                "--policies", policies, "--days-csv", rows_path] + edits
     subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
     return list(csv.DictReader(open(rows_path)))
@@ -55,12 +59,13 @@ def main():
     parser.add_argument("--policies", required=True)
     parser.add_argument("--starts", default="41,42,43,44")
     parser.add_argument("--trainer", default="target/release/trainer")
+    parser.add_argument("--dates", default="validation")
     args = parser.parse_args()
     starts = [int(s) for s in args.starts.split(",")]
     figures = []
     with tempfile.TemporaryDirectory() as folder:
         for start in starts:
-            s = summarise(sweep_one(args.trainer, args.policies, start, folder))
+            s = summarise(sweep_one(args.trainer, args.policies, start, folder, args.dates))
             figures.append(s["usd_per_day"])
             print(f"start {start}: {s['usd_per_day']:.1f} $/day above the optimum, "
                   f"{s['above_2pct']} of {s['days']} days above 2 %, "
