@@ -240,8 +240,14 @@ fn late_spike_members_follow_the_others_in_the_file_and_act_only_when_their_gate
     ensemble::save(&built.manifest, &built.weights, &out).unwrap();
     let (policy, manifest) = load(&out);
     let gate = manifest.ensemble_late_spike.expect("the gate is written");
-    assert_eq!((gate.first_actor, gate.last_hours, gate.above_median), (2, 2.0, 1.0));
-    assert_eq!(manifest.ensemble[1].policy, late.members[0].display().to_string());
+    assert_eq!(
+        (gate.first_actor, gate.last_hours, gate.above_median),
+        (2, 2.0, 1.0)
+    );
+    assert_eq!(
+        manifest.ensemble[1].policy,
+        late.members[0].display().to_string()
+    );
     // A day of the NSW profile, and the same day with 13.5 $/kWh over its last two hours.
     let quiet = common::nsw_day();
     let mut spike = quiet.clone();
@@ -262,6 +268,9 @@ fn late_spike_members_follow_the_others_in_the_file_and_act_only_when_their_gate
     let err = ensemble::build_gated(&everyday, Some(&bad), EnsembleAction::Mean, "bad")
         .err()
         .expect("refused");
-    assert!(format!("{err:#}").contains("ensemble_late_spike.last_hours"), "{err:#}");
+    assert!(
+        format!("{err:#}").contains("ensemble_late_spike.last_hours"),
+        "{err:#}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
