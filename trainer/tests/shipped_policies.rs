@@ -58,3 +58,28 @@ fn paper_day(region: &str) -> bess_core::Day {
         .day(region, "2023-06-13")
         .unwrap()
 }
+
+/// The shipped calendar policy's late-spike members (EXPERIMENTS.md, "Late-spike members that
+/// act only on a late spike's day") act on no real validation day: on those days it is the
+/// day-to-day ensemble its rule compared against, and a spike over the last two hours of any of
+/// them opens the gate.
+#[test]
+fn the_shipped_late_spike_gate_opens_on_a_late_spike_and_on_no_real_validation_day() {
+    let dir = profiles::default_policies_dir();
+    let found = training::load_policy(&dir, "SA", Distribution::Uniform, PolicySetting::AnyDay);
+    let (policy, manifest) = found.unwrap().expect("the calendar policy ships");
+    let gate = manifest
+        .ensemble_late_spike
+        .expect("the shipped ensemble has late-spike members");
+    assert_eq!(policy.net.actor_count() - gate.first_actor, 3);
+    let days = profiles::Days::new(&profiles::default_data_dir());
+    for (region, _) in aemo::REGIONS {
+        for date in bess_core::calendar::Split::Validation.days() {
+            let mut day = days.day(region, &date.to_string()).unwrap();
+            assert_eq!(policy.net.acting_members(&day), 0..3, "{region} {date}");
+            let n = day.len();
+            day.tariff[n - 4..].fill(13.5);
+            assert_eq!(policy.net.acting_members(&day), 3..6, "{region} {date}");
+        }
+    }
+}
