@@ -364,6 +364,10 @@ test('every classroom exercise runs with a SAC row; the negative-window one show
       // charge ahead too (the day-to-day members alone are 76 % above the optimum here).
       assert.match(await page.textContent('#note'), /3 late-spike members, trained with spikes that end at midnight, act instead/, ex.id);
       assert.ok(shown.sac.gap_pct < 1, `${ex.id}: SAC ${shown.sac.gap_pct}`);
+      // The gated members act in wasm as natively: the CLI's SAC on the same day and spike.
+      const spike = [44, 45, 46, 47].flatMap((t) => ['--set-tariff', `${t}=13.5`]);
+      const native = nativeFigures(['--region', 'VIC', '--dist', 'uniform', '--date', '2023-05-20', '--seed-base', '1000000', '--days', '1', ...spike]);
+      assert.ok(Math.abs(shown.sac.cost - native.sac.cost) <= 1e-9 * Math.abs(native.sac.cost), `${ex.id}: SAC cost page ${shown.sac.cost} vs native ${native.sac.cost}`);
     } else if ((await page.textContent('#note')).includes('policy ALL_mixed')) {
       assert.match(await page.textContent('#note'), /late-spike members act only on a day whose forecast holds .*; not on this one/, ex.id);
     }
