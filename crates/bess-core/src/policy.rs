@@ -236,11 +236,8 @@ impl LateSpikeMembers {
 
     /// Whether `day`'s forecast opens the gate.
     pub fn opens(&self, day: &Day) -> bool {
-        let mut sorted = day.tariff.clone();
-        sorted.sort_by(f64::total_cmp);
-        let n = sorted.len();
-        let median = (sorted[(n - 1) / 2] + sorted[n / 2]) / 2.0;
-        let from_h = n as f64 * day.dt_h - self.last_hours;
+        let median = crate::baselines::percentile(&day.tariff, 0.5);
+        let from_h = day.len() as f64 * day.dt_h - self.last_hours;
         day.tariff
             .iter()
             .enumerate()
@@ -818,9 +815,8 @@ impl PolicyNet {
     /// late-spike members, the group the day's gate chooses.
     pub fn acting_members(&self, day: &Day) -> Range<usize> {
         match self.late_spike {
-            None => 0..self.actors.len(),
             Some(late) if late.opens(day) => late.first_actor..self.actors.len(),
-            Some(late) => 0..late.first_actor,
+            _ => self.everyday_members(),
         }
     }
 
