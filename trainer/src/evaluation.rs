@@ -5,7 +5,7 @@ use crate::{profiles, training};
 use anyhow::{Context, Result, bail};
 use bess_core::evaluation::{Evaluation, ScoredDay, SolverSummary, Tally};
 use bess_core::metrics::DayMetrics;
-use bess_core::policy::PolicySetting;
+use bess_core::policy::{LateSpikeMembers, PolicySetting};
 use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -38,6 +38,53 @@ pub struct PairReport {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tariff_family: Option<String>,
     pub solvers: Vec<SolverSummary>,
+    /// On how many of the days scored an ensemble's late-spike members acted instead of its
+    /// day-to-day members; none when the policy has no late-spike members.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub late_spike: Option<LateSpikeDays>,
+}
+
+/// The days a policy's late-spike members acted on (`LateSpikeMembers`: their gate reads each
+/// day's forecast, so every draw of a date counts alike).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LateSpikeDays {
+    /// The gate, as the policy's manifest gives it (`ensemble_late_spike`).
+    pub gate: LateSpikeMembers,
+    /// The ensemble's actors, both groups.
+    pub actors: usize,
+    /// Days scored whose forecast opened it.
+    pub days: usize,
+}
+
+/// The solvers one pair is scored by, and the gate of its policy's late-spike members when it
+/// has them, so that its report can say on how many days they acted.
+pub struct PairSolvers {
+    pub evaluation: Evaluation,
+    /// The gate and the ensemble's actor count.
+    pub late_spike: Option<(LateSpikeMembers, usize)>,
+}
+
+impl PairSolvers {
+    /// `evaluation`'s solvers, no late-spike gate among them.
+    pub fn without_gate(evaluation: Evaluation) -> Self {
+        Self {
+            evaluation,
+            late_spike: None,
+        }
+    }
+
+    /// The gate's count for `days` scored days of the forecast `day` each, `opened` of them
+    /// before: none without a gate.
+    fn count_late_spike(&self, day: &Day, days: usize, opened: &mut usize) {
+        if self.late_spike.is_some_and(|(gate, _)| gate.opens(day)) {
+            *opened += days;
+        }
+    }
+
+    fn late_spike_days(&self, days: usize) -> Option<LateSpikeDays> {
+        let to_days = |(gate, actors)| LateSpikeDays { gate, actors, days };
+        self.late_spike.map(to_days)
+    }
 }
 
 impl PairReport {
@@ -56,7 +103,7 @@ pub struct EvaluationFile {
 /// Score `evaluation` on the days `seeds` draw from `nominal` and `noise`. `on_day` sees each
 /// day as it is scored (the report keeps some traces; the CLI moves its progress bar).
 pub fn score_pair(
-    evaluation: &mut Evaluation,
+    solvers: &mut PairSolvers,
     (region, distribution): (&str, Distribution),
     nominal: &Day,
     noise: &NoiseModel,
@@ -68,12 +115,15 @@ pub fn score_pair(
     let clock = clock();
     for (i, &seed) in seeds.iter().enumerate() {
         let scenario = Scenario::sample(nominal, noise, seed);
-        let scored = evaluation
+        let scored = solvers
+            .evaluation
             .score(&scenario, system, &clock)
             .with_context(|| format!("{region}/{} seed {seed}", distribution.name()))?;
         on_day(i, &scenario, &scored)?;
         tally.add(&scored);
     }
+    let mut opened = 0;
+    solvers.count_late_spike(nominal, seeds.len(), &mut opened);
     Ok(PairReport {
         region: region.to_string(),
         distribution: distribution.name().to_string(),
@@ -82,6 +132,7 @@ pub fn score_pair(
         dates: Vec::new(),
         tariff_family: None,
         solvers: tally.summaries(),
+        late_spike: solvers.late_spike_days(opened),
     })
 }
 
@@ -89,7 +140,7 @@ pub fn score_pair(
 /// `seed_base..`): the whole range as one report (its `dates` named), and one per month.
 /// `on_day` sees each day as it is scored, with its date.
 pub fn score_dates(
-    evaluation: &mut Evaluation,
+    solvers: &mut PairSolvers,
     (region, distribution): (&str, Distribution),
     forecasts: &[(jiff::civil::Date, Day)],
     noise: &NoiseModel,
@@ -97,25 +148,29 @@ pub fn score_dates(
     system: &SystemConfig,
     on_day: &mut dyn FnMut(jiff::civil::Date, &Scenario, &ScoredDay) -> Result<()>,
 ) -> Result<(PairReport, BTreeMap<String, PairReport>)> {
-    let mut all = Tally::default();
-    let mut months: BTreeMap<String, Tally> = BTreeMap::new();
+    // Each tally with the days the late-spike gate opened on.
+    let mut all = (Tally::default(), 0);
+    let mut months: BTreeMap<String, (Tally, usize)> = BTreeMap::new();
     let clock = clock();
     let seeds: Vec<u64> = (0..draws).map(|k| seed_base + k).collect();
     for (date, nominal) in forecasts {
+        let month = months
+            .entry(bess_core::calendar::month_of(*date))
+            .or_default();
         for &seed in &seeds {
             let scenario = Scenario::sample(nominal, noise, seed);
-            let scored = evaluation
+            let scored = solvers
+                .evaluation
                 .score(&scenario, system, &clock)
                 .with_context(|| format!("{region}/{} {date} seed {seed}", distribution.name()))?;
-            all.add(&scored);
-            months
-                .entry(bess_core::calendar::month_of(*date))
-                .or_default()
-                .add(&scored);
+            all.0.add(&scored);
+            month.0.add(&scored);
             on_day(*date, &scenario, &scored)?;
         }
+        solvers.count_late_spike(nominal, seeds.len(), &mut all.1);
+        solvers.count_late_spike(nominal, seeds.len(), &mut month.1);
     }
-    let report = |dates: Vec<String>, tally: &Tally| PairReport {
+    let report = |dates: Vec<String>, (tally, opened): &(Tally, usize)| PairReport {
         region: region.to_string(),
         distribution: distribution.name().to_string(),
         envelope: noise.envelope(),
@@ -123,6 +178,7 @@ pub fn score_dates(
         dates,
         tariff_family: None,
         solvers: tally.summaries(),
+        late_spike: solvers.late_spike_days(*opened),
     };
     let dates = |month: Option<&str>| -> Vec<String> {
         forecasts
@@ -252,8 +308,9 @@ pub fn pair_evaluation(
     setting: PolicySetting,
     system: &SystemConfig,
     with_adam: bool,
-) -> Result<Evaluation> {
+) -> Result<PairSolvers> {
     let mut evaluation = Evaluation::standard();
+    let mut late_spike = None;
     if let Some((policy, manifest)) =
         training::load_policy(policies, region, distribution, setting)?
     {
@@ -263,26 +320,34 @@ pub fn pair_evaluation(
                 distribution.name()
             );
         }
+        late_spike = manifest
+            .ensemble_late_spike
+            .map(|gate| (gate, policy.net.actor_count()));
         evaluation.push(Box::new(policy));
     }
     if with_adam {
         evaluation.push(Box::new(crate::adam::AdamReference::default()));
     }
-    Ok(evaluation)
+    Ok(PairSolvers {
+        evaluation,
+        late_spike,
+    })
 }
 
-/// `evaluate --day FILE`: `evaluation`'s solvers on a realised day given as CSV (its forecast
-/// is the day itself).
+/// `evaluate --day FILE`: `solvers` on a realised day given as CSV (its forecast is the day
+/// itself).
 pub fn evaluate_day_file(
     path: &Path,
-    evaluation: &mut Evaluation,
+    solvers: &mut PairSolvers,
     system: &SystemConfig,
 ) -> Result<PairReport> {
     let day = profiles::load_day_csv(path)?;
     let scenario = Scenario::from_realised(day);
-    let scored = evaluation.score(&scenario, system, &clock())?;
+    let scored = solvers.evaluation.score(&scenario, system, &clock())?;
     let mut tally = Tally::default();
     tally.add(&scored);
+    let mut opened = 0;
+    solvers.count_late_spike(&scenario.nominal, 1, &mut opened);
     Ok(PairReport {
         region: path.display().to_string(),
         distribution: "given".into(),
@@ -291,6 +356,7 @@ pub fn evaluate_day_file(
         dates: Vec::new(),
         tariff_family: None,
         solvers: tally.summaries(),
+        late_spike: solvers.late_spike_days(opened),
     })
 }
 
@@ -353,7 +419,23 @@ pub fn format_table(report: &PairReport) -> String {
         out.push_str(&padded.join(" "));
         out.push('\n');
     }
+    if let Some(late) = &report.late_spike {
+        out.push_str(&late_spike_line(late, days));
+    }
     out
+}
+
+/// Under the table of a policy with late-spike members: on how many of the `days` they acted.
+fn late_spike_line(late: &LateSpikeDays, days: usize) -> String {
+    let gate = late.gate;
+    format!(
+        "sac: its late-spike members (actors {} to {} of the ensemble) acted on {} of {days} days, those whose forecast holds a price at least {} $/kWh above the day's median in the last {} h; the day-to-day members on the rest\n",
+        gate.first_actor + 1,
+        late.actors,
+        late.days,
+        gate.above_median,
+        gate.last_hours,
+    )
 }
 
 /// The SPEC §5 figures of one solver as text cells, in the order of every table's columns:

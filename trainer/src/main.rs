@@ -761,14 +761,14 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
         let [(region, dist)] = pairs(&args.region, &args.dist)?[..] else {
             bail!("--day takes one --region and one --dist: SAC acts with that pair's policy");
         };
-        let mut evaluation = evaluation::pair_evaluation(
+        let mut solvers = evaluation::pair_evaluation(
             &args.policies,
             (region, dist),
             PolicySetting::AnyDay,
             &system,
             args.with_adam,
         )?;
-        let report = evaluation::evaluate_day_file(path, &mut evaluation, &system)?;
+        let report = evaluation::evaluate_day_file(path, &mut solvers, &system)?;
         emit(&evaluation::format_table(&report));
         reports.push(report);
     } else if let Some(range) = &args.dates {
@@ -782,7 +782,7 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
         let seeds: Vec<u64> = (0..args.days).map(|i| args.seed_base + i).collect();
         for (region, dist) in pairs {
             bar.set_prefix(format!("{region}/{}", dist.name()));
-            let mut evaluation = evaluation::pair_evaluation(
+            let mut solvers = evaluation::pair_evaluation(
                 &args.policies,
                 (region, dist),
                 args.day_args.policy_setting(),
@@ -790,7 +790,7 @@ fn evaluate(args: EvaluateArgs) -> Result<()> {
                 args.with_adam,
             )?;
             let report = evaluation::score_pair(
-                &mut evaluation,
+                &mut solvers,
                 (region, dist),
                 &args.day_args.profile(region)?,
                 &noise(dist, args.day_args.envelope)?,
@@ -836,7 +836,7 @@ fn evaluate_dates(
         let real = range_days(&args.day_args, &days, region, &dates)?;
         // Calendar days: the policies trained across the calendar act first. Loaded once a
         // pair; every family is scored by the same solvers.
-        let mut evaluation = evaluation::pair_evaluation(
+        let mut solvers = evaluation::pair_evaluation(
             &args.policies,
             (region, dist),
             PolicySetting::AnyDay,
@@ -849,7 +849,7 @@ fn evaluate_dates(
                 evaluation::lay_tariffs(&mut forecasts, family, args.seed_base)?;
             }
             let (mut report, months) = evaluation::score_dates(
-                &mut evaluation,
+                &mut solvers,
                 (region, dist),
                 &forecasts,
                 &noise(dist, args.day_args.envelope)?,

@@ -969,3 +969,34 @@ fn a_fine_tune_starts_from_the_policy_it_names() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `evaluate` says on how many days the shipped ensemble's late-spike members acted (their gate
+/// reads each day's forecast, so every draw of a date counts), in its table and its JSON: on
+/// none of these real days, and on every one once a spike fills the last two hours.
+#[test]
+fn evaluate_says_on_how_many_days_the_late_spike_members_acted() {
+    let dir = temp_dir("late-spike-days");
+    let late_spike = ["44=13.5", "45=13.5", "46=13.5", "47=13.5"];
+    for (edits, acted) in [(&late_spike[..0], 0), (&late_spike[..], 4)] {
+        let json = dir.join(format!("{acted}.json"));
+        let mut args = vec!["evaluate", "--region", "VIC", "--dist", "none"];
+        args.extend(["--dates", "2023-05-20..2023-05-21", "--draws", "2"]);
+        args.extend(["--json", json.to_str().unwrap()]);
+        for edit in edits {
+            args.extend(["--set-tariff", edit]);
+        }
+        let out = trainer(&args);
+        assert!(out.status.success(), "{}", stderr(&out));
+        let file: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let late = &file["reports"][0]["late_spike"];
+        assert_eq!(late["days"], acted, "{late}");
+        assert_eq!(late["actors"], 6, "{late}");
+        assert_eq!(late["gate"]["last_hours"], 2.0, "{late}");
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let said = format!(
+            "late-spike members (actors 4 to 6 of the ensemble) acted on {acted} of 4 days"
+        );
+        assert!(stdout.contains(&said), "{stdout}");
+    }
+}

@@ -6,7 +6,7 @@
 //! None of these days chose anything: checkpoints and recipes are chosen on validation days.
 
 use super::plots;
-use crate::evaluation::{self, EVALUATION_SEED_BASE, PairReport, score_dates};
+use crate::evaluation::{self, EVALUATION_SEED_BASE, PairReport, PairSolvers, score_dates};
 use crate::{profiles, training};
 use anyhow::Result;
 use bess_core::calendar::Split;
@@ -88,14 +88,14 @@ fn score(
     forecasts: &[(Date, Day)],
     system: &SystemConfig,
 ) -> Result<(PairReport, BTreeMap<String, PairReport>)> {
-    let mut scored = Evaluation::default();
+    let mut scored = PairSolvers::without_gate(Evaluation::default());
     if standard {
         scored =
             evaluation::pair_evaluation(policies, (region, distribution), setting, system, false)?;
     } else if let Some((policy, _)) =
         training::load_policy(policies, region, distribution, setting)?
     {
-        scored.push(Box::new(policy));
+        scored.evaluation.push(Box::new(policy));
     }
     let noise = NoiseModel::new(distribution, DEFAULT_ENVELOPE)?;
     score_dates(
@@ -234,6 +234,7 @@ pub fn calendar_section(
     dollar_gap_table(md, regions);
     other_noise_table(md, regions);
     tariff_family_table(md, regions);
+    tariff_family_dollar_table(md, regions);
     seeds_table(md, regions);
     battery_worth_table(md, regions, plot_dir)
 }
@@ -390,7 +391,7 @@ fn months_below_rule(r: &CalendarRegion) -> usize {
 fn goals_table(md: &mut String, regions: &[CalendarRegion]) {
     let _ = writeln!(
         md,
-        "### Against issue 14's goals (test months, uniform noise)\n\nEach cell is a figure of the tables above or below beside the goal it answers (the stretch goals: SAC's mean gap less MPC's or the day-ahead schedule's, in points; the generated tariffs: the families where SAC is above 3 % or not below the price rule). Read the dollar table below before a missed worst month: a month's mean can be carried by one day whose optimum nets out near zero.\n\n| region | mean gap ≤ 2 % | worst month ≤ 3 % | below the price rule, months | end target met, days | soft-window violations a day | SAC − MPC ≤ 1 point (stretch) | SAC − day-ahead ≤ 1 point (stretch) | generated families ≤ 3 % and below the rule |\n|---|---|---|---|---|---|---|---|---|"
+        "### Against issue 14's goals (test months, uniform noise)\n\nEach cell is a figure of the tables above or below beside the goal it answers (the stretch goals: SAC's mean gap less MPC's or the day-ahead schedule's, in points; the generated tariffs: the families where SAC is above 3 % or not below the price rule). Read the dollar tables below before a missed worst month or family: a month's or a family's mean can be carried by one day whose optimum nets out near zero.\n\n| region | mean gap ≤ 2 % | worst month ≤ 3 % | below the price rule, months | end target met, days | soft-window violations a day | SAC − MPC ≤ 1 point (stretch) | SAC − day-ahead ≤ 1 point (stretch) | generated families ≤ 3 % and below the rule |\n|---|---|---|---|---|---|---|---|---|"
     );
     let mut missed = Vec::new();
     for r in regions {
@@ -475,27 +476,92 @@ fn dollar_gap_table(md: &mut String, regions: &[CalendarRegion]) {
     );
     for r in regions {
         for (month, report) in &r.test_months {
-            let summary = |s: Solver| report.get(s).map(|s| &s.summary);
-            let adjusted = |s: Solver| summary(s).map_or(f64::NAN, |s| s.mean.adjusted_cost);
-            let optimum = adjusted(Solver::Optimum);
-            let grid = adjusted(Solver::GridOnly);
-            let solvers = [Solver::Sac, Solver::Mpc, Solver::PriceRule];
-            let above = solvers.map(|s| format!("{:.1}", adjusted(s) - optimum));
-            let earned =
-                solvers.map(|s| format!("{:.1}", 100.0 * (grid - adjusted(s)) / (grid - optimum)));
-            let (n, mean) = (report.dates.len() as f64, gap(report, Solver::Sac));
-            let worst = summary(Solver::Sac).map_or(f64::NAN, |s| s.worst.gap_pct);
-            let without = (mean * n - worst) / (n - 1.0);
+            let f = DollarFigures::of(report);
             let _ = writeln!(
                 md,
-                "| {} | {month} | {optimum:.0} | {mean:.2} | {worst:.2} | {without:.2} | {} | {} |",
+                "| {} | {month} | {:.0} | {:.2} | {:.2} | {:.2} | {} | {} |",
                 r.region,
-                above.join(" / "),
-                earned.join(" / "),
+                f.optimum,
+                f.mean,
+                f.worst,
+                f.without_worst,
+                f.above.map(|x| format!("{x:.1}")).join(" / "),
+                f.earned.map(|x| format!("{x:.1}")).join(" / "),
             );
         }
     }
     md.push('\n');
+}
+
+/// The generated families in dollars, as `dollar_gap_table` gives the test months: a family's
+/// mean gap can be carried by one day whose optimum nets out near zero (a negative window over
+/// a sunny day) as well as a month's. And the days the late-spike members acted on.
+fn tariff_family_dollar_table(md: &mut String, regions: &[CalendarRegion]) {
+    let _ = writeln!(
+        md,
+        "The same days in dollars, as the test months' dollar table gives them (diagnostics beside the mean gap, not the goal), and the days the shipped ensemble's late-spike members acted on (their gate, `LateSpikeMembers`, reads each day's forecast; on the days' own tariffs they acted on {} of {} region-days).\n\n| region | family | optimum $/day | SAC gap % | SAC worst day % | SAC gap % without that day | $/day above the optimum: SAC / MPC / price rule | days the late-spike members acted |\n|---|---|---|---|---|---|---|---|",
+        late_spike_cell(regions.iter().map(|r| &r.test_days)),
+        regions
+            .iter()
+            .map(|r| r.test_days.dates.len())
+            .sum::<usize>(),
+    );
+    for r in regions {
+        for (family, report) in &r.tariff_families {
+            let f = DollarFigures::of(report);
+            let _ = writeln!(
+                md,
+                "| {} | {family} | {:.0} | {:.2} | {:.2} | {:.2} | {} | {} of {} |",
+                r.region,
+                f.optimum,
+                f.mean,
+                f.worst,
+                f.without_worst,
+                f.above.map(|x| format!("{x:.1}")).join(" / "),
+                late_spike_cell(std::iter::once(report)),
+                report.dates.len(),
+            );
+        }
+    }
+    md.push('\n');
+}
+
+/// The days `reports`' late-spike members acted on, summed; "none" for a policy without them.
+fn late_spike_cell<'a>(reports: impl Iterator<Item = &'a PairReport>) -> String {
+    let days: Option<usize> = reports.map(|r| r.late_spike.map(|l| l.days)).sum();
+    days.map_or("none (no late-spike members)".into(), |d| d.to_string())
+}
+
+/// One report's figures in dollars: the optimum's cost a day, SAC's mean gap, its worst day's
+/// and the mean without that day, and SAC's, MPC's and the price rule's cost above the optimum
+/// a day and share of the battery's worth (adjusted for the end target as the gap is).
+struct DollarFigures {
+    optimum: f64,
+    mean: f64,
+    worst: f64,
+    without_worst: f64,
+    above: [f64; 3],
+    earned: [f64; 3],
+}
+
+impl DollarFigures {
+    fn of(report: &PairReport) -> Self {
+        let summary = |s: Solver| report.get(s).map(|s| &s.summary);
+        let adjusted = |s: Solver| summary(s).map_or(f64::NAN, |s| s.mean.adjusted_cost);
+        let optimum = adjusted(Solver::Optimum);
+        let grid = adjusted(Solver::GridOnly);
+        let solvers = [Solver::Sac, Solver::Mpc, Solver::PriceRule];
+        let (n, mean) = (report.dates.len() as f64, gap(report, Solver::Sac));
+        let worst = summary(Solver::Sac).map_or(f64::NAN, |s| s.worst.gap_pct);
+        Self {
+            optimum,
+            mean,
+            worst,
+            without_worst: (mean * n - worst) / (n - 1.0),
+            above: solvers.map(|s| adjusted(s) - optimum),
+            earned: solvers.map(|s| 100.0 * (grid - adjusted(s)) / (grid - optimum)),
+        }
+    }
 }
 
 /// A region × variant table whose cells are three solvers' mean gaps, `a / b / c`, under a
@@ -677,6 +743,7 @@ mod tests {
             dates: vec![],
             tariff_family: None,
             solvers,
+            late_spike: None,
         }
     }
 
@@ -718,5 +785,57 @@ mod tests {
         let mut md = String::new();
         goals_table(&mut md, &[region([0.9, 0.7], 2.0)]);
         assert!(md.trim_end().ends_with("Every goal is met."), "{md}");
+    }
+
+    /// `report`'s days named (four of them), its solvers' mean adjusted costs set, SAC's worst
+    /// day at `worst` %, and the late-spike members acting on `late_spike` days.
+    fn in_dollars(
+        mut report: PairReport,
+        costs: &[(Solver, f64)],
+        worst: f64,
+        late_spike: usize,
+    ) -> PairReport {
+        report.dates = (1..=4).map(|d| format!("2024-01-0{d}")).collect();
+        for s in &mut report.solvers {
+            s.summary.mean.adjusted_cost =
+                costs.iter().find(|c| c.0 == s.solver).map_or(0.0, |c| c.1);
+            if s.solver == Solver::Sac {
+                s.summary.worst.gap_pct = worst;
+            }
+        }
+        let gate = bess_core::policy::LateSpikeMembers {
+            first_actor: 3,
+            last_hours: 2.0,
+            above_median: 1.0,
+        };
+        report.late_spike = Some(crate::evaluation::LateSpikeDays {
+            gate,
+            actors: 6,
+            days: late_spike,
+        });
+        report
+    }
+
+    #[test]
+    fn the_families_in_dollars_give_the_mean_without_the_worst_day_and_the_late_spike_days() {
+        use Solver::{GridOnly, Mpc, Optimum, PriceRule, Sac};
+        let mut vic = region([0.9, 0.7], 5.0);
+        let costs = [
+            (Optimum, 100.0),
+            (Sac, 130.0),
+            (Mpc, 110.0),
+            (PriceRule, 200.0),
+            (GridOnly, 300.0),
+        ];
+        let negative = report(&[(Optimum, 0.0), (Sac, 5.0), (Mpc, 1.0), (PriceRule, 60.0)]);
+        let negative = in_dollars(negative, &costs, 14.0, 1);
+        vic.tariff_families = BTreeMap::from([("negative".into(), negative)]);
+        vic.test_days = in_dollars(vic.test_days, &costs, 1.0, 0);
+        let mut md = String::new();
+        tariff_family_dollar_table(&mut md, &[vic]);
+        // Four days at a mean of 5 % with one at 14 %: the other three average 2 %.
+        let row = "| VIC | negative | 100 | 5.00 | 14.00 | 2.00 | 30.0 / 10.0 / 100.0 | 1 of 4 |";
+        assert!(md.contains(row), "{md}");
+        assert!(md.contains("they acted on 0 of 4 region-days"), "{md}");
     }
 }

@@ -144,14 +144,14 @@ fn evaluate_pair(
     system: &SystemConfig,
 ) -> Result<(PairReport, Option<PairReport>, Vec<DayTrace>)> {
     let noise = NoiseModel::new(pair.1, settings.envelope)?;
-    let mut evaluation =
+    let mut solvers =
         evaluation::pair_evaluation(policies, pair, PolicySetting::PaperDay, system, false)?;
     let seeds = held_out_seeds(settings);
     let mut adam_rows: BTreeMap<Solver, Vec<DayMetrics>> = BTreeMap::new();
     let mut first_day = Vec::new();
     let timer = clock();
     let report = score_pair(
-        &mut evaluation,
+        &mut solvers,
         pair,
         nominal,
         &noise,
