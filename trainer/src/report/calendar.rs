@@ -477,17 +477,8 @@ fn dollar_gap_table(md: &mut String, regions: &[CalendarRegion]) {
     for r in regions {
         for (month, report) in &r.test_months {
             let f = DollarFigures::of(report);
-            let _ = writeln!(
-                md,
-                "| {} | {month} | {:.0} | {:.2} | {:.2} | {:.2} | {} | {} |",
-                r.region,
-                f.optimum,
-                f.mean,
-                f.worst,
-                f.without_worst,
-                f.above.map(|x| format!("{x:.1}")).join(" / "),
-                f.earned.map(|x| format!("{x:.1}")).join(" / "),
-            );
+            let earned = f.earned.map(|x| format!("{x:.1}")).join(" / ");
+            let _ = writeln!(md, "| {} | {month} | {} | {earned} |", r.region, f.cells());
         }
     }
     md.push('\n');
@@ -508,18 +499,13 @@ fn tariff_family_dollar_table(md: &mut String, regions: &[CalendarRegion]) {
     );
     for r in regions {
         for (family, report) in &r.tariff_families {
-            let f = DollarFigures::of(report);
+            let cells = DollarFigures::of(report).cells();
+            let acted = late_spike_cell(std::iter::once(report));
+            let days = report.dates.len();
             let _ = writeln!(
                 md,
-                "| {} | {family} | {:.0} | {:.2} | {:.2} | {:.2} | {} | {} of {} |",
-                r.region,
-                f.optimum,
-                f.mean,
-                f.worst,
-                f.without_worst,
-                f.above.map(|x| format!("{x:.1}")).join(" / "),
-                late_spike_cell(std::iter::once(report)),
-                report.dates.len(),
+                "| {} | {family} | {cells} | {acted} of {days} |",
+                r.region
             );
         }
     }
@@ -561,6 +547,16 @@ impl DollarFigures {
             above: solvers.map(|s| adjusted(s) - optimum),
             earned: solvers.map(|s| 100.0 * (grid - adjusted(s)) / (grid - optimum)),
         }
+    }
+
+    /// The cells both dollar tables share: optimum, mean gap, worst day, the mean without it,
+    /// and the three solvers' $/day above the optimum.
+    fn cells(&self) -> String {
+        let above = self.above.map(|x| format!("{x:.1}")).join(" / ");
+        format!(
+            "{:.0} | {:.2} | {:.2} | {:.2} | {above}",
+            self.optimum, self.mean, self.worst, self.without_worst
+        )
     }
 }
 
