@@ -384,7 +384,8 @@ pub fn write_outputs(
 
 /// The SPEC §5 table for one pair, as plain text.
 pub fn format_table(report: &PairReport) -> String {
-    let days = report.seeds.len() * report.dates.len().max(1);
+    // The days the solvers scored (a `--day` file's report has no seeds, and one day).
+    let days = report.solvers.first().map_or(0, |s| s.summary.days);
     let range = match (report.dates.first(), report.dates.last()) {
         (Some(first), Some(last)) => format!(" ({first} to {last}, {} a date)", report.seeds.len()),
         _ => String::new(),
@@ -429,10 +430,11 @@ pub fn format_table(report: &PairReport) -> String {
 fn late_spike_line(late: &LateSpikeDays, days: usize) -> String {
     let gate = late.gate;
     format!(
-        "sac: its late-spike members (actors {} to {} of the ensemble) acted on {} of {days} days, those whose forecast holds a price at least {} $/kWh above the day's median in the last {} h; the day-to-day members on the rest\n",
+        "sac: its late-spike members (actors {} to {} of the ensemble) acted on {} of {days} day{}, those whose forecast holds a price at least {} $/kWh above the day's median in the last {} h; the day-to-day members on the rest\n",
         gate.first_actor + 1,
         late.actors,
         late.days,
+        if days == 1 { "" } else { "s" },
         gate.above_median,
         gate.last_hours,
     )

@@ -55,6 +55,7 @@ fn exported_day_is_scored_like_the_sampled_one() {
     for solver in ["optimum", "day-ahead", "price-rule", "grid-only"] {
         assert!(stdout.contains(solver), "{stdout}");
     }
+    assert!(stdout.contains("/ given (envelope 0), 1 day\n"), "{stdout}");
     let doc: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let solvers = doc["reports"][0]["solvers"].as_array().unwrap();
