@@ -1001,3 +1001,60 @@ fn evaluate_says_on_how_many_days_the_late_spike_members_acted() {
         assert!(stdout.contains(&said), "{stdout}");
     }
 }
+
+/// `scripts/paired-days.py` pairs two `evaluate --days-csv` files day by day: a file against
+/// itself differs by nothing in every family and pooled, and files of other days are refused
+/// by name.
+#[test]
+fn paired_days_pairs_the_same_days_and_refuses_others() {
+    let dir = temp_dir("paired-days");
+    let days_csv = |range: &str| {
+        let path = dir.join(format!("{range}.csv"));
+        let out = trainer(&[
+            "evaluate",
+            "--region",
+            "VIC",
+            "--dist",
+            "none",
+            "--dates",
+            range,
+            "--tariff-family",
+            "negative",
+            "--days-csv",
+            path.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+        path
+    };
+    let (a, b) = (
+        days_csv("2023-05-20..2023-05-21"),
+        days_csv("2023-05-22..2023-05-23"),
+    );
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scripts/paired-days.py");
+    let paired = |x: &Path, y: &Path| {
+        Command::new("python3")
+            .args([script.as_os_str(), x.as_os_str(), y.as_os_str()])
+            .output()
+            .expect("python3 runs")
+    };
+    let out = paired(&a, &a);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    for family in ["negative", "all families"] {
+        let row = stdout.lines().find(|l| l.starts_with(family));
+        let row = row.unwrap_or_else(|| panic!("{stdout}"));
+        let cells = row.split_whitespace().collect::<Vec<_>>().join(" ");
+        // B less A, in $/day and in points, each with its interval.
+        assert!(
+            cells.ends_with(" 0.0 [0.0, 0.0] 0.000 [0.000, 0.000]"),
+            "{row}"
+        );
+    }
+    let out = paired(&a, &b);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("do not hold the same days"),
+        "{}",
+        stderr(&out)
+    );
+}
