@@ -466,7 +466,8 @@ async function runOnce() {
     clearTimeout(busy);
   }
   showMessage('');
-  $('split').textContent = state.uploaded ? `your day: ${state.uploaded}` : (last.split ? `${last.split} day` : 'a day after the calendar: outside the split');
+  const side = $('date').value < catalog.first_day ? 'before' : 'after';
+  $('split').textContent = state.uploaded ? `your day: ${state.uploaded}` : (last.split ? `${last.split} day` : `a day ${side} the calendar: outside the split`);
   renderNote();
   renderTable(last);
   buildCharts(last);
@@ -578,7 +579,7 @@ function renderYear() {
     const rect = svgNode('rect', { x, y, width: cell - 2, height: cell - 2, rx: 2, class: `day${iso(d) === chosen ? ' chosen' : ''}`,
       fill: v === null ? '#e4e4e4' : valueColor(v, top), 'data-date': iso(d) });
     const missing = split === 'outside' ? 'not imported' : 'left out at import';
-    const label = split === 'outside' ? 'after the calendar, outside the split' : split;
+    const label = split === 'outside' ? `${iso(d) < catalog.first_day ? 'before' : 'after'} the calendar, outside the split` : split;
     rect.append(Object.assign(svgNode('title', {}), { textContent: `${iso(d)} (${label}): ${v === null ? missing : `$${v.toFixed(0)}`}` }));
     svg.append(rect);
     if (d.getUTCDate() === 1) svg.append(Object.assign(svgNode('text', { x, y: row * rowHeight + 9 }), { textContent: d.toLocaleString('en', { month: 'short', timeZone: 'UTC' }) }));
@@ -588,7 +589,14 @@ function renderYear() {
   const added = batteryValues.splits.includes('outside');
   $('year-legend').textContent = `Lightest: $0 a day; darkest: $${top.toFixed(0)} or more (the region's 98th percentile). `
     + `Grey: a day the import left out${added ? ', or of a month not imported' : ''}. A white dot: a validation day; January to April 2024 is the test period (SPEC §1b)`
-    + (added ? ', and the days after it are months added to the calendar, outside the split.' : '.');
+    + (added ? `, and the days ${addedSides()} are months added to the calendar, outside the split.` : '.');
+}
+
+// Where the year at a glance holds months added to the calendar: before it, after it, or both.
+function addedSides() {
+  const before = batteryValues.first_day < catalog.first_day && 'before the calendar';
+  const after = batteryValues.last_day > catalog.last_day && 'after the test period';
+  return [before, after].filter(Boolean).join(' and ');
 }
 
 async function loadBatteryValues() {

@@ -209,6 +209,46 @@ test('a month added after the calendar opens in the page, outside the split, as 
   await other.close();
 });
 
+test('a month added before the calendar opens in the page, outside the split, as the CLI scores it, and in the year at a glance', async () => {
+  // A build whose calendar holds SA's December 2021: here January 2022's days under December's
+  // dates (both have 31), served in place of the files such a build would copy.
+  const december = fs.readFileSync(path.join(repo, 'dist/calendar/SA/2022-01.csv'), 'utf8').replaceAll('\n2022-01-', '\n2021-12-');
+  const data = fs.mkdtempSync(path.join(os.tmpdir(), 'bess-e2e-earlier-'));
+  fs.mkdirSync(path.join(data, 'calendar/SA'), { recursive: true });
+  fs.writeFileSync(path.join(data, 'calendar/SA/2021-12.csv'), december);
+  const manifest = JSON.parse(fs.readFileSync(path.join(repo, 'dist/calendar/calendar.json'), 'utf8'));
+  manifest.regions.find((r) => r.region === 'SA').months['2021-12'] = 31;
+  // Its year at a glance (`trainer battery-value` on it): 31 cells more, first.
+  const values = JSON.parse(fs.readFileSync(path.join(repo, 'dist/calendar/battery_value.json'), 'utf8'));
+  const cellsBefore = values.regions.SA.length;
+  Object.assign(values, { first_day: '2021-12-01', splits: [...values.splits, 'outside'], split_of_day: '3'.repeat(31) + values.split_of_day });
+  for (const [region, row] of Object.entries(values.regions)) row.unshift(...Array.from({ length: 31 }, (_, i) => (region === 'SA' ? 2000 + i : null)));
+  const other = await browser.newPage();
+  await other.route('**/calendar/battery_value.json', (route) => route.fulfill({ json: values }));
+  await other.route('**/calendar/calendar.json', (route) => route.fulfill({ json: manifest }));
+  await other.route('**/calendar/SA/2021-12.csv', (route) => route.fulfill({ body: december, contentType: 'text/csv' }));
+  await other.goto(`${url}#region=SA&date=2021-12-13&dist=uniform&seed=1000006`);
+  await other.waitForSelector('body[data-ready="true"]');
+  await other.waitForFunction(() => document.getElementById('split').textContent.includes('outside the split') && document.body.dataset.busy === 'false');
+  assert.equal(await other.textContent('#split'), 'a day before the calendar: outside the split');
+  assert.equal(await other.getAttribute('#date', 'min'), '2021-12-01');
+  const shown = await other.$$eval('#kpi tbody tr', (rows) => Object.fromEntries(rows.map((r) => [r.dataset.solver,
+    Number(r.querySelector('td[data-field="cost"]').dataset.value)])));
+  const native = nativeFigures(['--data', data, '--region', 'SA', '--dist', 'uniform', '--date', '2021-12-13', '--seed-base', '1000006', '--days', '1']);
+  assert.ok('sac' in shown, 'SAC acts on a day before the split');
+  assert.deepEqual(Object.keys(shown), Object.keys(native));
+  for (const [solver, m] of Object.entries(native)) {
+    assert.ok(Math.abs(shown[solver] - m.cost) <= 1e-9 * Math.max(1, Math.abs(m.cost)), `${solver} cost: page ${shown[solver]} vs native ${m.cost}`);
+  }
+  await other.waitForSelector('#year rect[data-date="2021-12-01"]');
+  assert.equal(await other.$$eval('#year rect.day', (cells) => cells.length), cellsBefore + 31);
+  const title = (date) => other.textContent(`#year rect[data-date="${date}"] title`);
+  assert.equal(await title('2021-12-20'), '2021-12-20 (before the calendar, outside the split): $2019');
+  assert.equal(await title('2022-01-01'), `2022-01-01 (train): $${values.regions.SA[31].toFixed(0)}`);
+  assert.match(await other.textContent('#year-legend'), /the days before the calendar are months added to the calendar, outside the split\./);
+  await other.close();
+});
+
 test('the year at a glance shows every day of the region and opens the one clicked', async () => {
   await page.waitForSelector('#year rect.day');
   assert.equal(await page.$$eval('#year rect.day', (cells) => cells.length), 851);
