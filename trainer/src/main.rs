@@ -112,7 +112,7 @@ struct ReportArgs {
     #[command(flatten)]
     day: DayArgs,
     /// Held-out days per region and distribution.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..))]
     days: u64,
     /// Of those, how many Adam also solves (uniform only; under a second each).
     #[arg(long, default_value_t = 10)]
@@ -537,7 +537,7 @@ struct EvaluateArgs {
     #[arg(long, default_value = "uniform")]
     dist: String,
     /// Held-out days per pair (seeds from --seed-base on).
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
     days: u64,
     /// With --dates: lay a tariff of this family over every day before noise (real, flat,
     /// two-level, three-level, spike, negative, scaled), drawn per date from --seed-base; or
@@ -557,7 +557,7 @@ struct EvaluateArgs {
     #[arg(long, conflicts_with = "days")]
     dates: Option<String>,
     /// With --dates: realised days drawn per date.
-    #[arg(long, default_value_t = 1, requires = "dates")]
+    #[arg(long, default_value_t = 1, requires = "dates", value_parser = clap::value_parser!(u64).range(1..))]
     draws: u64,
     /// Write the summaries as JSON here.
     #[arg(long)]

@@ -149,6 +149,22 @@ fn bad_input_is_a_clear_error() {
         stderr(&out)
     );
 
+    // No days to score is refused by flag, not printed as an empty table.
+    for args in [
+        &["evaluate", "--days", "0"][..],
+        &["evaluate", "--dates", "2023-05", "--draws", "0"],
+        &["report", "--days", "0"],
+    ] {
+        let out = trainer(args);
+        let flag = args[args.len() - 2];
+        assert!(
+            !out.status.success()
+                && stderr(&out).contains(&format!("invalid value '0' for '{flag}")),
+            "{args:?}: {}",
+            stderr(&out)
+        );
+    }
+
     let out = trainer(&[
         "scenario",
         "--region",
