@@ -466,8 +466,7 @@ async function runOnce() {
     clearTimeout(busy);
   }
   showMessage('');
-  const side = $('date').value < catalog.first_day ? 'before' : 'after';
-  $('split').textContent = state.uploaded ? `your day: ${state.uploaded}` : (last.split ? `${last.split} day` : `a day ${side} the calendar: outside the split`);
+  $('split').textContent = state.uploaded ? `your day: ${state.uploaded}` : (last.split ? `${last.split} day` : `a day ${sideOfCalendar($('date').value)} the calendar: outside the split`);
   renderNote();
   renderTable(last);
   buildCharts(last);
@@ -579,7 +578,7 @@ function renderYear() {
     const rect = svgNode('rect', { x, y, width: cell - 2, height: cell - 2, rx: 2, class: `day${iso(d) === chosen ? ' chosen' : ''}`,
       fill: v === null ? '#e4e4e4' : valueColor(v, top), 'data-date': iso(d) });
     const missing = split === 'outside' ? 'not imported' : 'left out at import';
-    const label = split === 'outside' ? `${iso(d) < catalog.first_day ? 'before' : 'after'} the calendar, outside the split` : split;
+    const label = split === 'outside' ? `${sideOfCalendar(iso(d))} the calendar, outside the split` : split;
     rect.append(Object.assign(svgNode('title', {}), { textContent: `${iso(d)} (${label}): ${v === null ? missing : `$${v.toFixed(0)}`}` }));
     svg.append(rect);
     if (d.getUTCDate() === 1) svg.append(Object.assign(svgNode('text', { x, y: row * rowHeight + 9 }), { textContent: d.toLocaleString('en', { month: 'short', timeZone: 'UTC' }) }));
@@ -591,6 +590,9 @@ function renderYear() {
     + `Grey: a day the import left out${added ? ', or of a month not imported' : ''}. A white dot: a validation day; January to April 2024 is the test period (SPEC §1b)`
     + (added ? `, and the days ${addedSides()} are months added to the calendar, outside the split.` : '.');
 }
+
+// A day outside the calendar (a month added with `import-aemo --calendar --add`) lies before or after it.
+function sideOfCalendar(date) { return date < catalog.first_day ? 'before' : 'after'; }
 
 // Where the year at a glance holds months added to the calendar: before it, after it, or both.
 function addedSides() {
