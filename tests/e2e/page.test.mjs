@@ -164,6 +164,19 @@ test('a calendar day: its month is fetched, its split shown, its figures equal t
   assert.deepEqual(Object.keys(await kpi()), Object.keys(native));
 });
 
+// The page `p` shows every solver the native CLI scores for `args`, SAC among them, each at the
+// CLI's cost to 1e-9.
+async function costsEqualNative(p, args) {
+  const shown = await p.$$eval('#kpi tbody tr', (rows) => Object.fromEntries(rows.map((r) => [r.dataset.solver,
+    Number(r.querySelector('td[data-field="cost"]').dataset.value)])));
+  const native = nativeFigures(args);
+  assert.ok('sac' in shown, `SAC acts (${args.join(' ')})`);
+  assert.deepEqual(Object.keys(shown), Object.keys(native));
+  for (const [solver, m] of Object.entries(native)) {
+    assert.ok(Math.abs(shown[solver] - m.cost) <= 1e-9 * Math.max(1, Math.abs(m.cost)), `${solver} cost: page ${shown[solver]} vs native ${m.cost}`);
+  }
+}
+
 test('a month added after the calendar opens in the page, outside the split, as the CLI scores it, and in the year at a glance', async () => {
   // A build whose calendar holds SA's June 2024 (`import-aemo --calendar --add`): here June
   // 2023's days under June 2024's dates, served in place of the files such a build would copy.
@@ -188,14 +201,7 @@ test('a month added after the calendar opens in the page, outside the split, as 
   await other.waitForFunction(() => document.getElementById('split').textContent.includes('outside the split')
     && document.getElementById('note').textContent.includes('policy ALL_mixed') && document.body.dataset.busy === 'false');
   assert.equal(await other.getAttribute('#date', 'max'), '2024-06-30');
-  const shown = await other.$$eval('#kpi tbody tr', (rows) => Object.fromEntries(rows.map((r) => [r.dataset.solver,
-    Number(r.querySelector('td[data-field="cost"]').dataset.value)])));
-  const native = nativeFigures(['--data', data, '--region', 'SA', '--dist', 'uniform', '--date', '2024-06-13', '--seed-base', '1000006', '--days', '1']);
-  assert.ok('sac' in shown, 'SAC acts on a day outside the split');
-  assert.deepEqual(Object.keys(shown), Object.keys(native));
-  for (const [solver, m] of Object.entries(native)) {
-    assert.ok(Math.abs(shown[solver] - m.cost) <= 1e-9 * Math.max(1, Math.abs(m.cost)), `${solver} cost: page ${shown[solver]} vs native ${m.cost}`);
-  }
+  await costsEqualNative(other, ['--data', data, '--region', 'SA', '--dist', 'uniform', '--date', '2024-06-13', '--seed-base', '1000006', '--days', '1']);
   await other.waitForSelector('#year rect[data-date="2024-06-30"]');
   assert.equal(await other.$$eval('#year rect.day', (cells) => cells.length), cellsBefore + 61);
   const title = (date) => other.textContent(`#year rect[data-date="${date}"] title`);
@@ -232,14 +238,7 @@ test('a month added before the calendar opens in the page, outside the split, as
   await other.waitForFunction(() => document.getElementById('split').textContent.includes('outside the split') && document.body.dataset.busy === 'false');
   assert.equal(await other.textContent('#split'), 'a day before the calendar: outside the split');
   assert.equal(await other.getAttribute('#date', 'min'), '2021-12-01');
-  const shown = await other.$$eval('#kpi tbody tr', (rows) => Object.fromEntries(rows.map((r) => [r.dataset.solver,
-    Number(r.querySelector('td[data-field="cost"]').dataset.value)])));
-  const native = nativeFigures(['--data', data, '--region', 'SA', '--dist', 'uniform', '--date', '2021-12-13', '--seed-base', '1000006', '--days', '1']);
-  assert.ok('sac' in shown, 'SAC acts on a day before the split');
-  assert.deepEqual(Object.keys(shown), Object.keys(native));
-  for (const [solver, m] of Object.entries(native)) {
-    assert.ok(Math.abs(shown[solver] - m.cost) <= 1e-9 * Math.max(1, Math.abs(m.cost)), `${solver} cost: page ${shown[solver]} vs native ${m.cost}`);
-  }
+  await costsEqualNative(other, ['--data', data, '--region', 'SA', '--dist', 'uniform', '--date', '2021-12-13', '--seed-base', '1000006', '--days', '1']);
   await other.waitForSelector('#year rect[data-date="2021-12-01"]');
   assert.equal(await other.$$eval('#year rect.day', (cells) => cells.length), cellsBefore + 31);
   const title = (date) => other.textContent(`#year rect[data-date="${date}"] title`);
