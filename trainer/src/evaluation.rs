@@ -73,11 +73,12 @@ impl PairSolvers {
         }
     }
 
-    /// The gate's count for `days` scored days of the forecast `day` each, `opened` of them
-    /// before: none without a gate.
-    fn count_late_spike(&self, day: &Day, days: usize, opened: &mut usize) {
-        if self.late_spike.is_some_and(|(gate, _)| gate.opens(day)) {
-            *opened += days;
+    /// Of `days` scored days of the forecast `day`, how many the late-spike members act on:
+    /// all of them when its forecast opens their gate, else (or without a gate) none.
+    fn late_spike_share(&self, day: &Day, days: usize) -> usize {
+        match self.late_spike {
+            Some((gate, _)) if gate.opens(day) => days,
+            _ => 0,
         }
     }
 
@@ -122,8 +123,7 @@ pub fn score_pair(
         on_day(i, &scenario, &scored)?;
         tally.add(&scored);
     }
-    let mut opened = 0;
-    solvers.count_late_spike(nominal, seeds.len(), &mut opened);
+    let opened = solvers.late_spike_share(nominal, seeds.len());
     Ok(PairReport {
         region: region.to_string(),
         distribution: distribution.name().to_string(),
@@ -167,8 +167,9 @@ pub fn score_dates(
             month.0.add(&scored);
             on_day(*date, &scenario, &scored)?;
         }
-        solvers.count_late_spike(nominal, seeds.len(), &mut all.1);
-        solvers.count_late_spike(nominal, seeds.len(), &mut month.1);
+        let opened = solvers.late_spike_share(nominal, seeds.len());
+        all.1 += opened;
+        month.1 += opened;
     }
     let report = |dates: Vec<String>, (tally, opened): &(Tally, usize)| PairReport {
         region: region.to_string(),
@@ -346,8 +347,7 @@ pub fn evaluate_day_file(
     let scored = solvers.evaluation.score(&scenario, system, &clock())?;
     let mut tally = Tally::default();
     tally.add(&scored);
-    let mut opened = 0;
-    solvers.count_late_spike(&scenario.nominal, 1, &mut opened);
+    let opened = solvers.late_spike_share(&scenario.nominal, 1);
     Ok(PairReport {
         region: path.display().to_string(),
         distribution: "given".into(),
