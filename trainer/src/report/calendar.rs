@@ -386,84 +386,157 @@ fn months_below_rule(r: &CalendarRegion) -> usize {
         .count()
 }
 
+/// The calendar's lines of the report's summary: the calendar policy on every test day beside
+/// MPC, the price rule and the paper's 13 June policy, then issue 14's goals on those days.
+pub fn summary(md: &mut String, regions: &[CalendarRegion]) {
+    if regions.is_empty() {
+        return;
+    }
+    let days: usize = regions.iter().map(|r| r.test_days.dates.len()).sum();
+    let by_region = |gap: &dyn Fn(&CalendarRegion) -> f64| {
+        let cells: Vec<String> = regions
+            .iter()
+            .map(|r| format!("{} {:.2}", r.region, gap(r)))
+            .collect();
+        cells.join(", ")
+    };
+    let _ = writeln!(
+        md,
+        "- **Any real day** (\"The calendar: the test months\"): the calendar policy, trained on SPEC §1b's train days and chosen on its validation days, on every day of the test months January–April 2024 ({days} region-days, uniform noise, never used to choose anything). Mean gap to the optimum, %: SAC {}; MPC {}; the price rule {}; the paper's 13 June 2023 policies on the same days {}.",
+        by_region(&|r| r.test_gap(Solver::Sac)),
+        by_region(&|r| r.test_gap(Solver::Mpc)),
+        by_region(&|r| r.test_gap(Solver::PriceRule)),
+        by_region(&paper_policy_gap),
+    );
+    let goals: Vec<Goal> = regions.iter().flat_map(goals).collect();
+    let met = goals.iter().filter(|g| g.met).count();
+    let _ = writeln!(
+        md,
+        "- **Issue 14's goals** on those days (\"Against issue 14's goals\", two of the eight a region stretch goals): {met} of {} met. {}",
+        goals.len(),
+        goals_verdict(regions)
+    );
+}
+
+/// The paper's 13 June policy's mean gap over every test day of `r` (its months weighed by
+/// their days); NaN without one.
+fn paper_policy_gap(r: &CalendarRegion) -> f64 {
+    let (sum, days) = r
+        .paper_policy_months
+        .values()
+        .fold((0.0, 0), |(sum, days), m| {
+            (
+                sum + gap(m, Solver::Sac) * m.dates.len() as f64,
+                days + m.dates.len(),
+            )
+        });
+    if days == 0 {
+        f64::NAN
+    } else {
+        sum / days as f64
+    }
+}
+
+/// One of issue 14's goals in one region: the figure it is about, and whether it is met.
+struct Goal {
+    name: &'static str,
+    value: String,
+    met: bool,
+}
+
+/// Issue 14's goals for the calendar policy in `r`, in the goals table's column order: met or
+/// missed as measured in this run, never written by hand.
+fn goals(r: &CalendarRegion) -> [Goal; 8] {
+    let t = &r.test_days;
+    let sac = t.get(Solver::Sac);
+    let end = sac.map_or(f64::NAN, |s| s.summary.share_meeting_end_target);
+    let violations = sac.map_or(f64::NAN, |s| s.mean_soc_violations);
+    let mean = gap(t, Solver::Sac);
+    let failing: Vec<&str> = r
+        .tariff_families
+        .iter()
+        .filter(|(_, f)| {
+            !(gap(f, Solver::Sac) <= 3.0 && gap(f, Solver::Sac) < gap(f, Solver::PriceRule))
+        })
+        .map(|(family, _)| family.as_str())
+        .collect();
+    let (months, worst, below) = (r.test_months.len(), worst_month(r), months_below_rule(r));
+    let behind = |solver| mean - gap(t, solver);
+    let goal = |name, value, met| Goal { name, value, met };
+    [
+        goal("mean gap", format!("{mean:.2}"), mean <= 2.0),
+        goal("worst month", format!("{worst:.2}"), worst <= 3.0),
+        goal(
+            "months below the rule",
+            format!("{below} of {months}"),
+            below == months,
+        ),
+        goal("end target", format!("{:.0} %", 100.0 * end), end == 1.0),
+        goal(
+            "soft-window violations",
+            format!("{violations:.2}"),
+            violations == 0.0,
+        ),
+        goal(
+            "SAC − MPC",
+            format!("{:.2}", behind(Solver::Mpc)),
+            behind(Solver::Mpc) <= 1.0,
+        ),
+        goal(
+            "SAC − day-ahead",
+            format!("{:.2}", behind(Solver::DayAhead)),
+            behind(Solver::DayAhead) <= 1.0,
+        ),
+        goal(
+            "generated families",
+            if failing.is_empty() {
+                "all".to_string()
+            } else {
+                failing.join(", ")
+            },
+            failing.is_empty(),
+        ),
+    ]
+}
+
+/// Every goal some region misses, as "REGION goal figure".
+fn missed_goals(regions: &[CalendarRegion]) -> Vec<String> {
+    regions
+        .iter()
+        .flat_map(|r| {
+            goals(r)
+                .into_iter()
+                .filter(|g| !g.met)
+                .map(|g| format!("{} {} {}", r.region, g.name, g.value))
+        })
+        .collect()
+}
+
+/// "Every goal is met." or "Missed: ...".
+fn goals_verdict(regions: &[CalendarRegion]) -> String {
+    let missed = missed_goals(regions);
+    if missed.is_empty() {
+        "Every goal is met.".to_string()
+    } else {
+        format!("Missed: {}.", missed.join("; "))
+    }
+}
+
 /// Issue 14's goals for the calendar policy, each beside the figure of the tables here that it
-/// is about: met or missed as measured in this run, never written by hand.
+/// is about.
 fn goals_table(md: &mut String, regions: &[CalendarRegion]) {
     let _ = writeln!(
         md,
         "### Against issue 14's goals (test months, uniform noise)\n\nEach cell is a figure of the tables above or below beside the goal it answers (the stretch goals: SAC's mean gap less MPC's or the day-ahead schedule's, in points; the generated tariffs: the families where SAC is above 3 % or not below the price rule). Read the dollar tables below before a missed worst month or family: a month's or a family's mean can be carried by one day whose optimum nets out near zero.\n\n| region | mean gap ≤ 2 % | worst month ≤ 3 % | below the price rule, months | end target met, days | soft-window violations a day | SAC − MPC ≤ 1 point (stretch) | SAC − day-ahead ≤ 1 point (stretch) | generated families ≤ 3 % and below the rule |\n|---|---|---|---|---|---|---|---|---|"
     );
-    let mut missed = Vec::new();
     for r in regions {
-        let t = &r.test_days;
-        let sac = t.get(Solver::Sac);
-        let end = sac.map_or(f64::NAN, |s| s.summary.share_meeting_end_target);
-        let violations = sac.map_or(f64::NAN, |s| s.mean_soc_violations);
-        let mean = gap(t, Solver::Sac);
-        let failing: Vec<&str> = r
-            .tariff_families
+        let row: Vec<String> = goals(r)
             .iter()
-            .filter(|(_, f)| {
-                !(gap(f, Solver::Sac) <= 3.0 && gap(f, Solver::Sac) < gap(f, Solver::PriceRule))
-            })
-            .map(|(family, _)| family.as_str())
-            .collect();
-        let months = r.test_months.len();
-        let cells = [
-            ("mean gap", format!("{mean:.2}"), mean <= 2.0),
-            (
-                "worst month",
-                format!("{:.2}", worst_month(r)),
-                worst_month(r) <= 3.0,
-            ),
-            (
-                "months below the rule",
-                format!("{} of {months}", months_below_rule(r)),
-                months_below_rule(r) == months,
-            ),
-            ("end target", format!("{:.0} %", 100.0 * end), end == 1.0),
-            (
-                "soft-window violations",
-                format!("{violations:.2}"),
-                violations == 0.0,
-            ),
-            (
-                "SAC − MPC",
-                format!("{:.2}", mean - gap(t, Solver::Mpc)),
-                mean - gap(t, Solver::Mpc) <= 1.0,
-            ),
-            (
-                "SAC − day-ahead",
-                format!("{:.2}", mean - gap(t, Solver::DayAhead)),
-                mean - gap(t, Solver::DayAhead) <= 1.0,
-            ),
-            (
-                "generated families",
-                if failing.is_empty() {
-                    "all".to_string()
-                } else {
-                    failing.join(", ")
-                },
-                failing.is_empty(),
-            ),
-        ];
-        let row: Vec<String> = cells
-            .iter()
-            .map(|(goal, value, met)| {
-                if !met {
-                    missed.push(format!("{} {goal} {value}", r.region));
-                }
-                format!("{value} {}", if *met { "met" } else { "**missed**" })
-            })
+            .map(|g| format!("{} {}", g.value, if g.met { "met" } else { "**missed**" }))
             .collect();
         let _ = writeln!(md, "| {} | {} |", r.region, row.join(" | "));
     }
-    let verdict = if missed.is_empty() {
-        "Every goal is met.".to_string()
-    } else {
-        format!("Missed: {}.", missed.join("; "))
-    };
-    let _ = writeln!(md, "\n{verdict}\n");
+    let _ = writeln!(md, "\n{}\n", goals_verdict(regions));
 }
 
 /// The test months in dollars: what the mean of per-day gaps hides. The gap divides by the
@@ -763,6 +836,24 @@ mod tests {
             seeds: BTreeMap::new(),
             battery_worth: BTreeMap::new(),
         }
+    }
+
+    #[test]
+    fn the_summary_weighs_the_paper_policy_s_months_by_their_days_and_counts_the_goals() {
+        let mut r = region([3.5, 0.5], 5.8);
+        let month = |gap: f64, days: usize| PairReport {
+            dates: vec!["2024-01-01".into(); days],
+            ..report(&[(Solver::Sac, gap)])
+        };
+        r.paper_policy_months = BTreeMap::from([
+            ("2024-01".into(), month(10.0, 30)),
+            ("2024-02".into(), month(40.0, 10)),
+        ]);
+        assert_eq!(paper_policy_gap(&r), 17.5);
+        let mut md = String::new();
+        summary(&mut md, &[r]);
+        assert!(md.contains("the paper's 13 June 2023 policies on the same days VIC 17.50."));
+        assert!(md.contains("stretch goals): 4 of 8 met. Missed: VIC worst month 3.50;"));
     }
 
     #[test]

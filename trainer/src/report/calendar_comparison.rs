@@ -185,7 +185,7 @@ pub fn section(
     let _ = writeln!(
         md,
         "## The algorithm comparison across the calendar\n\n\
-         The five algorithms as published (SAC without the imitation terms; the others with the settings of the comparison above), on the shipped calendar policy's days and environment: one policy each for the train days of all five regions (SPEC §1b), the forecast observation, mixed noise, real tariffs, each checkpoint chosen by its pooled cost on the 100 validation days. Then scored here, once, on every test day of every region (uniform noise, the draws of the calendar tables above). Made by\n\n`{}`\n\n(each manifest records the command line of the process that trained it, with its shard and a scratch folder as `--out`). **SAC + imitation** is the shipped calendar policy (`ALL_mixed`, the same budget with the optimum's actions and what each move loses against them as imitation terms), on the same days, for reference: it is not one of the five as published.\n",
+         The five algorithms as published (SAC without the imitation terms; the others with the settings of the paper's-setting comparison, \"The algorithm comparison: SAC, DDPG, TD3, PPO and A2C\" below), on the shipped calendar policy's days and environment: one policy each for the train days of all five regions (SPEC §1b), the forecast observation, mixed noise, real tariffs, each checkpoint chosen by its pooled cost on the 100 validation days. Then scored here, once, on every test day of every region (uniform noise, the draws of the calendar tables above). Made by\n\n`{}`\n\n(each manifest records the command line of the process that trained it, with its shard and a scratch folder as `--out`). **SAC + imitation** is the shipped calendar policy (`ALL_mixed`, the same budget with the optimum's actions and what each move loses against them as imitation terms), on the same days, for reference: it is not one of the five as published.\n",
         command(&dir, &index)?
     );
     algorithm_table(md, pieces, regions);
@@ -265,27 +265,48 @@ fn algorithm_table(md: &mut String, pieces: &[CalendarPiece], regions: &[Calenda
             .flat_map(|r| r.monthly_gaps(Solver::Sac).into_values())
             .fold(f64::NAN, f64::max),
     );
-    let ranked = |key: &dyn Fn(&[&CalendarPiece]) -> f64, unit: &str| {
-        let scores = algorithms(pieces)
-            .into_iter()
-            .map(|a| {
-                let mine: Vec<&CalendarPiece> = pieces
-                    .iter()
-                    .filter(|p| p.entry.piece.algorithm == a)
-                    .collect();
-                (a, key(&mine))
-            })
-            .collect();
-        super::comparison::ranking(scores, unit)
-    };
     let _ = writeln!(
         md,
         "Ranked by validation $/day (what chose the checkpoints): {}. Ranked by the test months' mean gap %: {}.\n",
-        ranked(&|m| mean(m.iter().map(|p| p.validation_cost)), ""),
-        ranked(
-            &|m| mean(m.iter().flat_map(|p| &p.regions).map(|r| r.mean_gap_pct)),
-            " %"
-        ),
+        ranked(pieces, &|m| mean(m.iter().map(|p| p.validation_cost)), ""),
+        ranked(pieces, &test_gap, " %"),
+    );
+}
+
+/// The mean gap over the test days of every region and seed of one algorithm's pieces.
+fn test_gap(pieces: &[&CalendarPiece]) -> f64 {
+    mean(
+        pieces
+            .iter()
+            .flat_map(|p| &p.regions)
+            .map(|r| r.mean_gap_pct),
+    )
+}
+
+/// The algorithms lowest first by `key` of each one's pieces (`comparison::ranking`).
+fn ranked(pieces: &[CalendarPiece], key: &dyn Fn(&[&CalendarPiece]) -> f64, unit: &str) -> String {
+    let scores = algorithms(pieces)
+        .into_iter()
+        .map(|a| {
+            let mine: Vec<&CalendarPiece> = pieces
+                .iter()
+                .filter(|p| p.entry.piece.algorithm == a)
+                .collect();
+            (a, key(&mine))
+        })
+        .collect();
+    super::comparison::ranking(scores, unit)
+}
+
+/// The comparison's line of the report's summary.
+pub fn summary(md: &mut String, pieces: &[CalendarPiece]) {
+    if pieces.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        md,
+        "- **The five algorithms across the calendar** (\"The algorithm comparison across the calendar\", as published, without the shipped policy's imitation terms), ranked by the test months' mean gap: {}.",
+        ranked(pieces, &test_gap, " %")
     );
 }
 

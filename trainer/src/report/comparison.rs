@@ -348,7 +348,7 @@ pub(super) fn sweep_command(recorded: &str, out_dir: &str) -> String {
 }
 
 /// SAC's place among the five, and against the best other, from the figures.
-fn sac_standing(rows: &[ComparisonRow]) -> String {
+pub(super) fn sac_standing(rows: &[ComparisonRow]) -> String {
     let gap = |a: Algorithm| {
         mean(
             rows.iter()

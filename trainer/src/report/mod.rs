@@ -661,24 +661,182 @@ fn reward_modes(inputs: &Inputs<'_>) -> Result<Vec<LabelledSummary>> {
     Ok(rows)
 }
 
-fn header_section(md: &mut String, command: &str, settings: &ReportSettings) {
+fn header_section(md: &mut String, command: &str) {
     let _ = writeln!(
         md,
-        "# Evaluation report\n\nWritten by `{command}` (trainer {}, commit {}). Every figure below comes from that command on this checkout's `data/` and `policies/`; rerun it to reproduce.\n",
+        "# Evaluation report\n\nWritten by `{command}` (trainer {}, commit {}). Every figure below comes from that command on this checkout's `data/` and `policies/`; rerun it to reproduce. Costs are true dollars per day; `gap %` is against the optimum on the same day after buying back any end-SOC shortfall (SPEC §5).\n",
         env!("CARGO_PKG_VERSION"),
         training::git_commit()
     );
+}
+
+/// The report's first section: a few lines of what it found, each naming the section it comes
+/// from, then the sections of `body` (what follows it) as links.
+fn summary_section(md: &mut String, found: &Summary<'_>, body: &str) {
+    let _ = writeln!(md, "## At a glance\n");
+    calendar::summary(md, found.calendar);
+    calendar_comparison::summary(md, found.calendar_comparison);
+    let tally = BaselineTally::of(found.reports);
+    if tally.pairs_with_sac > 0 {
+        let (lo, hi) = range(
+            found
+                .reports
+                .iter()
+                .filter_map(|r| r.get(Solver::Sac))
+                .map(|s| s.summary.mean.gap_pct),
+        );
+        let _ = writeln!(
+            md,
+            "- **The paper's day** (\"The paper's setting\"): the policies trained on 13 June 2023 alone, on held-out noise draws of that day, are {lo:.2}–{hi:.2} % above the optimum, below the price rule in {} of {} region × distribution pairs and within 1 point of the day-ahead schedule in {}.",
+            tally.beats_rule, tally.pairs_with_sac, tally.within_one
+        );
+    }
+    if !found.comparison.is_empty() {
+        let _ = writeln!(
+            md,
+            "- **Was SAC the right pick?** In the paper's setting, ranked by the held-out gap: {}. {}",
+            comparison::verdict(found.comparison),
+            comparison::sac_standing(found.comparison)
+        );
+    }
+    let _ = writeln!(md, "\nContents:\n");
+    for (heading, anchor) in section_links(body) {
+        let _ = writeln!(md, "- [{heading}](#{anchor})");
+    }
+    md.push('\n');
+}
+
+/// What the summary reads: the figures of the sections it sums up.
+struct Summary<'a> {
+    calendar: &'a [calendar::CalendarRegion],
+    calendar_comparison: &'a [calendar_comparison::CalendarPiece],
+    reports: &'a [PairReport],
+    comparison: &'a [comparison::ComparisonRow],
+}
+
+/// Each `## ` heading of `md` outside code fences, with the anchor GitHub gives it: lower
+/// case, letters, digits, `-` and `_` kept, spaces to `-`, and `-1`, `-2`, ... after a
+/// repeat of an earlier heading of any level.
+fn section_links(md: &str) -> Vec<(String, String)> {
+    let mut seen: BTreeMap<String, usize> = BTreeMap::new();
+    let mut links = Vec::new();
+    for line in outside_fences(md) {
+        let Some(text) = line.strip_prefix('#').map(|l| l.trim_start_matches('#')) else {
+            continue;
+        };
+        let Some(text) = text.strip_prefix(' ') else {
+            continue;
+        };
+        let slug: String = text
+            .trim()
+            .to_lowercase()
+            .chars()
+            .filter_map(|c| match c {
+                ' ' => Some('-'),
+                c if c.is_alphanumeric() || c == '-' || c == '_' => Some(c),
+                _ => None,
+            })
+            .collect();
+        let repeats = seen.entry(slug.clone()).or_default();
+        let anchor = match *repeats {
+            0 => slug,
+            n => format!("{slug}-{n}"),
+        };
+        *repeats += 1;
+        if line.starts_with("## ") {
+            links.push((text.trim().to_string(), anchor));
+        }
+    }
+    links
+}
+
+/// The lines of `md` that are not inside a fenced code block (where a `#` is no heading).
+fn outside_fences(md: &str) -> impl Iterator<Item = &str> {
+    let mut fenced = false;
+    md.lines().filter(move |line| {
+        if line.trim_start().starts_with("```") {
+            fenced = !fenced;
+            return false;
+        }
+        !fenced
+    })
+}
+
+/// `text` with every heading one level down (`## ` to `### `), code fences left alone.
+fn demoted(text: &str) -> String {
+    let mut fenced = false;
+    let mut out = String::with_capacity(text.len() + 64);
+    for line in text.lines() {
+        if line.trim_start().starts_with("```") {
+            fenced = !fenced;
+        }
+        if !fenced && line.starts_with('#') {
+            out.push('#');
+        }
+        out.push_str(line);
+        out.push('\n');
+    }
+    out
+}
+
+/// The paper's own experiment, under its own heading: the policies trained on 13 June 2023,
+/// scored on held-out noise draws of that day, with the recipe's checks, Adam and the paper's
+/// claims, and the algorithm comparison in the same setting.
+fn paper_setting_section(
+    md: &mut String,
+    inputs: &Inputs<'_>,
+    held_out: &HeldOut,
+    ablation: &[LabelledSummary],
+    comparison: &[comparison::ComparisonRow],
+) -> Result<()> {
+    let settings = inputs.settings;
+    let trained = training_rows(inputs.policies)?;
+    let seeds = variant_rows(inputs, "seeds")?;
+    let mappings = variant_rows(inputs, "mapping")?;
+    let mut paper = String::new();
+    baselines_section(&mut paper, &held_out.reports);
+    training_section(&mut paper, &trained);
+    let reports = &held_out.reports;
+    variant_section(
+        &mut paper,
+        SEEDS_INTRO,
+        &seeds,
+        reports,
+        &trained,
+        &SEED_VARIANTS,
+    );
+    let intro = RECIPE_INTRO.trim_end();
+    variant_section(
+        &mut paper,
+        intro,
+        &mappings,
+        reports,
+        &trained,
+        &RECIPE_VARIANTS,
+    );
+    reward_modes_section(&mut paper, ablation);
+    adam_section(&mut paper, held_out, &trained, settings);
+    let (days, envelope) = (settings.days, settings.envelope);
+    comparison::comparison_section(
+        &mut paper,
+        comparison,
+        days,
+        inputs.policies,
+        &inputs.plot_dir,
+    )?;
+    comparison::entropy_section(&mut paper, inputs.data, inputs.date, "NSW", days, envelope)?;
     let _ = writeln!(
         md,
-        "Held-out days: seeds {EVALUATION_SEED_BASE}..{} ({} per pair), never used in training (SAC trains on days drawn from its own seed's stream and validates on seeds 900,000 on). Envelope {}. Costs are true dollars per day; `gap %` is against the optimum on the same day after buying back any end-SOC shortfall (SPEC §5).\n",
-        EVALUATION_SEED_BASE + settings.days - 1,
-        settings.days,
-        settings.envelope
+        "## The paper's setting: one day, 13 June 2023\n\nThe paper's own experiment: a policy for each region and noise distribution, trained on that region's 13 June 2023 alone (SPEC §4.1), scored on held-out noise draws of the same day: seeds {EVALUATION_SEED_BASE}..{} ({days} per pair), never used in training (SAC trains on days drawn from its own seed's stream and validates on seeds 900,000 on), envelope {envelope}. The page and `evaluate` act with these policies on that day, with its own tariff and the default battery (`PolicySetting::PaperDay`); on any other day, tariff or setting the calendar policy above acts. The paper's Tables V–VII are reproduced here; the test months above show what these policies do on other days (the column \"SAC, 13 June\").\n",
+        EVALUATION_SEED_BASE + days - 1,
     );
+    md.push_str(&demoted(&paper));
+    md.push('\n');
+    Ok(())
 }
 
 /// One row of the baselines table, and what the counts below it need.
-fn baselines_row(md: &mut String, r: &PairReport, tally: &mut BaselineTally) {
+fn baselines_row(md: &mut String, r: &PairReport) {
     let (Some(opt), Some(da), Some(rule)) = (
         r.get(Solver::Optimum),
         r.get(Solver::DayAhead),
@@ -696,14 +854,6 @@ fn baselines_row(md: &mut String, r: &PairReport, tally: &mut BaselineTally) {
         return;
     };
     let s = &sac.summary.mean;
-    tally.pairs_with_sac += 1;
-    tally.beats_rule += usize::from(s.gap_pct < p.gap_pct);
-    tally.within_one += usize::from(s.gap_pct <= d.gap_pct + 1.0);
-    tally.meets_end += usize::from(sac.summary.share_meeting_end_target >= 0.95);
-    let dollars = s.adjusted_cost - d.adjusted_cost;
-    let (shortfalls, days) = tally.behind.entry(r.region.clone()).or_default();
-    shortfalls.push(dollars);
-    days.push(o.cost);
     let _ = writeln!(
         md,
         "| {} | {} | {:.2} | {:.2} | {:.2} | {:.0} | {:.1} | {:.0} % | {:.2} | {:.0} | {:.0} | {:.0} |",
@@ -713,7 +863,7 @@ fn baselines_row(md: &mut String, r: &PairReport, tally: &mut BaselineTally) {
         d.gap_pct,
         p.gap_pct,
         o.cost,
-        dollars,
+        s.adjusted_cost - d.adjusted_cost,
         100.0 * sac.summary.share_meeting_end_target,
         sac.mean_soc_violations,
         sac.summary.worst.window_excursion_kwh,
@@ -733,15 +883,39 @@ struct BaselineTally {
     behind: BTreeMap<String, (Vec<f64>, Vec<f64>)>,
 }
 
+impl BaselineTally {
+    fn of(reports: &[PairReport]) -> Self {
+        let mut tally = Self::default();
+        for r in reports {
+            let (Some(opt), Some(da), Some(rule), Some(sac)) = (
+                r.get(Solver::Optimum),
+                r.get(Solver::DayAhead),
+                r.get(Solver::PriceRule),
+                r.get(Solver::Sac),
+            ) else {
+                continue;
+            };
+            let (s, d, p) = (&sac.summary.mean, &da.summary.mean, &rule.summary.mean);
+            tally.pairs_with_sac += 1;
+            tally.beats_rule += usize::from(s.gap_pct < p.gap_pct);
+            tally.within_one += usize::from(s.gap_pct <= d.gap_pct + 1.0);
+            tally.meets_end += usize::from(sac.summary.share_meeting_end_target >= 0.95);
+            let (shortfalls, days) = tally.behind.entry(r.region.clone()).or_default();
+            shortfalls.push(s.adjusted_cost - d.adjusted_cost);
+            days.push(opt.summary.mean.cost);
+        }
+        tally
+    }
+}
+
 /// SAC against the price rule and the day-ahead schedule, pair by pair.
 fn baselines_section(md: &mut String, reports: &[PairReport]) {
     let _ = writeln!(
         md,
         "## SAC against the baselines (mean gap to the optimum, %)\n\n| region | distribution | SAC | day-ahead | price rule | optimum $/day | SAC − day-ahead $/day | SAC end ≥ 0.5 | SAC SOC viol. | SAC worst kWh past window | SAC throughput kWh | optimum throughput kWh |\n|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
-    let mut tally = BaselineTally::default();
     for r in reports {
-        baselines_row(md, r, &mut tally);
+        baselines_row(md, r);
     }
     let BaselineTally {
         beats_rule,
@@ -749,7 +923,7 @@ fn baselines_section(md: &mut String, reports: &[PairReport]) {
         pairs_with_sac,
         meets_end,
         behind,
-    } = tally;
+    } = BaselineTally::of(reports);
     let _ = writeln!(
         md,
         "\nSAC beats the price rule in {beats_rule} of {pairs_with_sac} pairs, is within 1 percentage point of the day-ahead schedule in {within_one}, and meets the end target on at least 95 % of days in {meets_end}.\n"
@@ -904,10 +1078,7 @@ fn experiments_section(md: &mut String, policies: &Path) -> Result<()> {
     }
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("cannot read {}", path.display()))?;
-    for line in text.lines() {
-        let demoted = if line.starts_with('#') { "#" } else { "" };
-        let _ = writeln!(md, "{demoted}{line}");
-    }
+    md.push_str(&demoted(&text));
     md.push('\n');
     Ok(())
 }
@@ -915,7 +1086,7 @@ fn experiments_section(md: &mut String, policies: &Path) -> Result<()> {
 fn every_pair_section(md: &mut String, reports: &[PairReport]) {
     let _ = writeln!(
         md,
-        "## Every pair, every solver (mean and worst over the held-out days)\n"
+        "## Every pair of the paper's setting, every solver (mean and worst over the held-out days)\n"
     );
     for r in reports {
         let _ = writeln!(md, "### {} / {}\n\n{HEADER}", r.region, r.distribution);
@@ -927,7 +1098,7 @@ fn every_pair_section(md: &mut String, reports: &[PairReport]) {
 }
 
 fn plots_section(md: &mut String) {
-    let _ = writeln!(md, "## Plots\n");
+    let _ = writeln!(md, "## Plots of the paper's setting\n");
     for (region, _) in crate::aemo::REGIONS {
         let _ = writeln!(
             md,
@@ -970,9 +1141,6 @@ pub fn write(
         .with_context(|| format!("cannot create {}", plot_dir.display()))?;
     let held_out = held_out(&inputs)?;
     let ablation = reward_modes(&inputs)?;
-    let trained = training_rows(policies)?;
-    let seeds = variant_rows(&inputs, "seeds")?;
-    let mappings = variant_rows(&inputs, "mapping")?;
     let calendar = calendar::calendar_regions(data, policies, &inputs.system)?;
     let calendar_regrets = regret::regret_regions(data, policies, &inputs.system)?;
     let calendar_comparison =
@@ -987,37 +1155,30 @@ pub fn write(
         &inputs.system,
     )?;
 
+    let mut body = String::new();
+    calendar::calendar_section(&mut body, &calendar, policies, plot_dir)?;
+    regret::section(&mut body, &calendar_regrets);
+    calendar_comparison::section(
+        &mut body,
+        &calendar_comparison,
+        &calendar,
+        policies,
+        plot_dir,
+    )?;
+    paper_setting_section(&mut body, &inputs, &held_out, &ablation, &comparison)?;
+    experiments_section(&mut body, policies)?;
+    every_pair_section(&mut body, &held_out.reports);
+    plots_section(&mut body);
     let mut md = String::new();
-    header_section(&mut md, command, settings);
-    baselines_section(&mut md, &held_out.reports);
-    training_section(&mut md, &trained);
-    let (reports, intro) = (&held_out.reports, RECIPE_INTRO.trim_end());
-    variant_section(
-        &mut md,
-        SEEDS_INTRO,
-        &seeds,
-        reports,
-        &trained,
-        &SEED_VARIANTS,
-    );
-    variant_section(
-        &mut md,
-        intro,
-        &mappings,
-        reports,
-        &trained,
-        &RECIPE_VARIANTS,
-    );
-    reward_modes_section(&mut md, &ablation);
-    adam_section(&mut md, &held_out, &trained, settings);
-    calendar::calendar_section(&mut md, &calendar, policies, plot_dir)?;
-    regret::section(&mut md, &calendar_regrets);
-    comparison::comparison_section(&mut md, &comparison, settings.days, policies, plot_dir)?;
-    comparison::entropy_section(&mut md, data, date, "NSW", settings.days, settings.envelope)?;
-    calendar_comparison::section(&mut md, &calendar_comparison, &calendar, policies, plot_dir)?;
-    experiments_section(&mut md, policies)?;
-    every_pair_section(&mut md, &held_out.reports);
-    plots_section(&mut md);
+    header_section(&mut md, command);
+    let found = Summary {
+        calendar: &calendar,
+        calendar_comparison: &calendar_comparison,
+        reports: &held_out.reports,
+        comparison: &comparison,
+    };
+    summary_section(&mut md, &found, &body);
+    md.push_str(&body);
     std::fs::write(policies.join("REPORT.md"), md)?;
     let file = ReportFile {
         adam: &held_out.adam_reports,
@@ -1035,4 +1196,39 @@ pub fn write(
         serde_json::to_string_pretty(&file)? + "\n",
     )?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_contents_link_each_top_section_by_github_s_anchor() {
+        let body = "## The calendar: the test months (January–April 2024)\n\
+                    ### Training seeds\n\
+                    ```\n## not a heading\n```\n\
+                    ## Training seeds\n\
+                    ## SA's 2 × 128 policy\n";
+        assert_eq!(
+            section_links(body),
+            [
+                (
+                    "The calendar: the test months (January–April 2024)",
+                    "the-calendar-the-test-months-januaryapril-2024"
+                ),
+                ("Training seeds", "training-seeds-1"),
+                ("SA's 2 × 128 policy", "sas-2--128-policy"),
+            ]
+            .map(|(h, a)| (h.to_string(), a.to_string()))
+        );
+    }
+
+    #[test]
+    fn a_section_moved_down_a_level_keeps_its_code_blocks() {
+        let text = "## Seeds\ntext # not a heading\n```\n# a shell comment\n```\n### Runs\n";
+        assert_eq!(
+            demoted(text),
+            "### Seeds\ntext # not a heading\n```\n# a shell comment\n```\n#### Runs\n"
+        );
+    }
 }
