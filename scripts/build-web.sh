@@ -27,7 +27,17 @@ for weights in policies/*.safetensors; do
 done
 [ ${#names[@]} -gt 0 ] || echo "[build-web] no policies in policies/: the page runs without SAC"
 (IFS=,; echo "[${names[*]}]") > dist/policies/index.json
-if [ -d policies/adam ]; then cp -r policies/adam dist/policies/adam; fi
+# The Adam reference schedules, with index.json naming the pairs they exist for (the page
+# asks for no other, so a pair without any is not a failed request).
+if [ -d policies/adam ]; then
+  cp -r policies/adam dist/policies/adam
+  adam=()
+  for schedule in policies/adam/*.json; do
+    [ -e "$schedule" ] || continue
+    adam+=("\"$(basename "$schedule" .json)\"")
+  done
+  (IFS=,; echo "[${adam[*]}]") > dist/policies/adam/index.json
+fi
 # The algorithm comparisons' seed-1 policies of DDPG, TD3, PPO and A2C (`trainer sweep`): the
 # paper's day (policies/comparison, <algo>/<REGION>_<dist>) and the calendar
 # (policies/calendar/comparison, <algo>/ALL_mixed); comparison/index.json lists them.

@@ -384,10 +384,14 @@ async function ensureMonth(region, date) {
 
 // The shipped Adam schedules exist for a few seeds of each pair; Rust replays one only on
 // exactly the day it was solved for (default battery, AEMO tariff, the SPEC envelope).
+// dist/policies/adam/index.json names the pairs that have them (none without the file).
+let adamIndex = null;
 async function ensureAdam(region, distribution) {
   const stem = `${region}_${distribution}`;
   if (adamFiles.has(stem)) return;
   adamFiles.add(stem);
+  adamIndex ??= fetch('policies/adam/index.json').then((r) => (r.ok ? r.json() : []), () => []);
+  if (!(await adamIndex).includes(stem)) return;
   const done = loadStarted();
   try {
     const text = await fetch(`policies/adam/${stem}.json`).then((r) => (r.ok ? r.text() : Promise.reject()));

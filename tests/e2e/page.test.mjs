@@ -12,6 +12,8 @@ import { serve, CHROMIUM_ARGS } from './serve.mjs';
 
 const repo = path.resolve(path.dirname(fileURLToPath(import.meta.url)), '../..');
 let server, url, browser, page;
+// Every request the page made that the site answered with an error (the last test reads it).
+const failedRequests = [];
 
 before(async () => {
   ({ server, url } = await serve(path.join(repo, 'dist')));
@@ -19,6 +21,7 @@ before(async () => {
   browser = await chromium.launch({ executablePath: process.env.CHROMIUM ?? '/usr/bin/chromium', args: CHROMIUM_ARGS });
   page = await browser.newPage({ viewport: { width: 1280, height: 900 } });
   page.on('pageerror', (e) => { throw e; });
+  page.on('response', (r) => { if (r.status() >= 400) failedRequests.push(`${r.status()} ${r.url()}`); });
   await page.goto(url);
   await page.waitForSelector('body[data-ready="true"]');
 });
@@ -420,4 +423,11 @@ test('every classroom exercise runs with a SAC row; the negative-window one show
   await page.selectOption('#exercise', '');
   await page.selectOption('#region', 'NSW');
   await settle(n);
+});
+
+// Last: after every test above (each region, distribution, exercise and calendar day they
+// open), the page has asked only for files the site has: what it may lack (an Adam schedule,
+// a policy) it looks up in the site's indexes first, so a visitor's console shows no error.
+test('the page asks only for files the site has', () => {
+  assert.deepEqual(failedRequests, []);
 });
