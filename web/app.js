@@ -13,7 +13,7 @@ const COLORS = {
 const FIELD_INPUTS = {
   'system.capacity_kwh': 'capacity', 'system.battery_power_kw': 'power', 'system.soc_initial': 'soc0',
   'system.eta_charge': 'efficiency', 'system.eta_discharge': 'efficiency', envelope: 'envelope',
-  region: 'region', date: 'date', tariff: 'tariff-value', user_battery_kw: 'user-on',
+  region: 'region', date: 'date', dist: 'dist', tariff: 'tariff-value', user_battery_kw: 'user-on',
 };
 const $ = (id) => document.getElementById(id);
 
@@ -136,12 +136,17 @@ async function readOptions() {
   return options;
 }
 
+// The label of the input that sets a settings field Rust names (`system.capacity_kwh`), if any.
+function fieldLabel(field) {
+  const input = FIELD_INPUTS[field];
+  return (input && $(input)?.closest('label')?.childNodes[0]?.textContent)?.trim();
+}
+
 // Rust's errors carry `field`, the setting at fault: say the message beside that input's label.
 function friendly(error) {
-  const input = FIELD_INPUTS[error.field];
-  const labelText = input && $(input)?.closest('label')?.childNodes[0]?.textContent;
+  const labelText = fieldLabel(error.field);
   const message = String(error.message ?? error);
-  return labelText ? `${labelText.trim()}: ${message}` : message;
+  return labelText ? `${labelText}: ${message}` : message;
 }
 
 function showMessage(text) { $('message').textContent = text; }
@@ -421,7 +426,10 @@ function renderNote() {
         : `Its ${late.members} late-spike members act only on a day whose forecast holds ${gate}; not on this one.`);
     }
   }
-  if (last?.sac_outside_training) notes.push('Its training used the default battery, a 0.1 envelope and its own noise (and, for the paper\'s policies, 13 June 2023 only): with these settings it acts outside its training.');
+  // Rust names each setting outside the policy's training; both efficiencies share one input.
+  const departures = new Set((last?.sac_outside_training ?? [])
+    .map((d) => `${fieldLabel(d.field) ?? d.field} ${d.value} (trained on ${d.trained})`));
+  if (departures.size) notes.push(`It acts outside its training here: ${[...departures].join('; ')}.`);
   if ($('others-on').checked) {
     const shown = last?.solvers.some((s) => ['ddpg', 'td3', 'ppo', 'a2c'].includes(s.solver));
     if (othersState.get(stem) === 'none') notes.push(`The algorithm comparison has no policies for ${$('region').value} / ${$('dist').value} (it trained on uniform noise).`);

@@ -321,6 +321,11 @@ test('the paper\'s policy acts in the paper\'s setting, the calendar policy on a
   await page.waitForFunction(() => document.getElementById('note').textContent.includes('policy ALL_mixed'));
   // The calendar policy is an ensemble, and the page says so; the paper's policies are not.
   assert.match(await note(), /policy ALL_mixed \(3 trainings, seeds of one recipe: their mean action, or the middle one where they split between charging and discharging\)/);
+  // Outside its training the note names each setting, and what the policy was trained on.
+  await type('#capacity', '40000');
+  assert.match(await note(), /It acts outside its training here: Capacity \(kWh\) 40000 \(trained on 20000\)\./);
+  await type('#capacity', '20000');
+  assert.doesNotMatch(await note(), /outside its training/);
   // Back on the paper's day, a tariff edit hands over to the policy that reads the forecast.
   await type('#date', '2023-06-13');
   await page.waitForFunction(() => document.getElementById('note').textContent.includes('policy NSW_uniform'));

@@ -191,6 +191,16 @@ pub const SYSTEM_LIMITS: [FieldLimit; 9] = [
 ];
 
 impl SystemConfig {
+    /// The fields where `self` differs from `other`, in `SYSTEM_LIMITS`' order: each field's
+    /// name and the two values, `self`'s first.
+    pub fn differences(&self, other: &SystemConfig) -> Vec<(&'static str, f64, f64)> {
+        SYSTEM_LIMITS
+            .iter()
+            .map(|limit| (limit.field, (limit.get)(self), (limit.get)(other)))
+            .filter(|(_, mine, theirs)| mine != theirs)
+            .collect()
+    }
+
     /// The paper's lossless model (efficiencies 1.0).
     pub fn lossless() -> Self {
         Self {

@@ -13,7 +13,7 @@ use bess_core::safety::Correction;
 use bess_core::scenario::ScenarioError;
 use bess_core::schedules::AdamScheduleFile;
 use bess_core::solver::{Schedule, ScheduleReplay, SetPoint, Solver};
-use bess_core::{Day, Distribution, NoiseModel, Scenario, SystemConfig};
+use bess_core::{Day, Distribution, EnvConfig, NoiseModel, Scenario, SystemConfig};
 use jiff::civil::Date;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -327,9 +327,10 @@ pub struct RunResult {
     pub realised: Day,
     pub entropy_bits: [f64; 4],
     pub solvers: Vec<SolverRun>,
-    /// SAC ran outside what it was trained on: another battery or grid, envelope, or (for a
-    /// policy of the paper's setting, trained on 13 June 2023) another day.
-    pub sac_outside_training: bool,
+    /// Where SAC ran outside what it was trained on, setting by setting: another battery or
+    /// grid, envelope or noise, or (for a policy of the paper's setting, trained on 13 June
+    /// 2023) another day. Empty inside its training.
+    pub sac_outside_training: Vec<TrainingDeparture>,
     /// The policy SAC acted with (`<REGION>_<dist>`), if one is loaded for the pair.
     pub sac_policy: Option<String>,
     /// How many trainings' actors it combines (1, or an ensemble's members; 0 without one).
@@ -463,6 +464,62 @@ fn replay(solver: Solver, set_points: Vec<SetPoint>) -> Box<ScheduleReplay> {
 
 /// Run every solver on the requested day. `clock` returns seconds (the page passes
 /// `performance.now()`, tests a constant so results are reproducible).
+/// One setting of a run outside what the acting policy was trained on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainingDeparture {
+    /// The setting, as `RunError::field` names it (`system.capacity_kwh`, `envelope`, `dist`,
+    /// `date`).
+    pub field: String,
+    /// The run's value, and what the policy was trained on.
+    pub value: String,
+    pub trained: String,
+}
+
+/// Every setting of `options` outside the training of the policy `name` with environment
+/// `env`: the battery and grid field by field, the envelope, the noise, and the day for a
+/// policy of the paper's setting (one not reading the forecast: trained on 13 June 2023).
+fn training_departures(
+    name: &str,
+    env: &EnvConfig,
+    options: &RunOptions,
+) -> Vec<TrainingDeparture> {
+    let departure = |field: &str, value: String, trained: String| TrainingDeparture {
+        field: field.to_string(),
+        value,
+        trained,
+    };
+    let mut departures: Vec<TrainingDeparture> = options
+        .system
+        .differences(&env.system)
+        .into_iter()
+        .map(|(field, run, trained)| {
+            departure(
+                &format!("system.{field}"),
+                run.to_string(),
+                trained.to_string(),
+            )
+        })
+        .collect();
+    if options.envelope != default_envelope() {
+        let (run, trained) = (options.envelope, default_envelope());
+        departures.push(departure("envelope", run.to_string(), trained.to_string()));
+    }
+    let noise = options.distribution.name();
+    if !bess_core::policy::trained_for(name, noise) {
+        let trained = name.rsplit_once('_').map_or(name, |(_, noise)| noise);
+        departures.push(departure("dist", noise.to_string(), trained.to_string()));
+    }
+    let paper_day_policy = env.obs_mode != bess_core::ObsMode::Forecast;
+    if paper_day_policy && !options.on_paper_day() {
+        let day = match options.date() {
+            Ok(date) if !options.uploaded => date.to_string(),
+            _ => "your uploaded day".to_string(),
+        };
+        departures.push(departure("date", day, calendar::PAPER_DAY.to_string()));
+    }
+    departures
+}
+
 pub fn simulate(
     options: &RunOptions,
     policies: &Policies,
@@ -473,18 +530,13 @@ pub fn simulate(
     let nominal = nominal_day(options, policies)?;
     let scenario = Scenario::sample(&nominal, &noise, options.seed);
     let mut evaluation = Evaluation::standard();
-    let mut sac_outside_training = false;
+    let mut sac_outside_training = Vec::new();
     let mut sac_policy = None;
     let mut sac_actors = 0;
     let mut sac_combine = None;
     let mut sac_late_spike = None;
     if let Some((name, policy)) = policies.for_run(options) {
-        // A forecast-mode policy is trained across the calendar; the others on the paper's day.
-        let paper_day_policy = policy.env.obs_mode != bess_core::ObsMode::Forecast;
-        sac_outside_training = policy.env.system != options.system
-            || options.envelope != default_envelope()
-            || !bess_core::policy::trained_for(name, options.distribution.name())
-            || (paper_day_policy && !options.on_paper_day());
+        sac_outside_training = training_departures(name, &policy.env, options);
         sac_policy = Some(name.to_string());
         sac_actors = policy.net.actor_count();
         sac_combine = (sac_actors > 1).then(|| policy.net.combine().name());
@@ -866,6 +918,41 @@ mod tests {
             options.system.eta_discharge,
             SystemConfig::default().eta_discharge
         );
+    }
+
+    #[test]
+    fn a_run_outside_the_policy_s_training_names_each_setting_and_what_it_was_trained_on() {
+        let run = r#"{"region": "SA", "date": "2024-02-14", "distribution": "none",
+            "envelope": 0.2, "system": {"capacity_kwh": 40000, "eta_charge": 0.9}}"#;
+        let options = parse_options(run).unwrap();
+        let paper_policy = EnvConfig::default();
+        assert_ne!(paper_policy.obs_mode, bess_core::ObsMode::Forecast);
+        let named = |name, env: &EnvConfig, options: &RunOptions| -> Vec<[String; 3]> {
+            training_departures(name, env, options)
+                .into_iter()
+                .map(|d| [d.field, d.value, d.trained])
+                .collect()
+        };
+        let expected = [
+            ["system.capacity_kwh", "40000", "20000"],
+            ["system.eta_charge", "0.9", "0.95"],
+            ["envelope", "0.2", "0.1"],
+            ["dist", "none", "uniform"],
+            ["date", "2024-02-14", "2023-06-13"],
+        ]
+        .map(|d| d.map(String::from));
+        assert_eq!(named("SA_uniform", &paper_policy, &options), expected);
+        // A policy trained across the calendar on mixed noise: any day, and `none` too.
+        let calendar_policy = EnvConfig {
+            obs_mode: bess_core::ObsMode::Forecast,
+            ..EnvConfig::default()
+        };
+        assert_eq!(
+            named("ALL_mixed", &calendar_policy, &options),
+            expected[..3]
+        );
+        let inside = parse_options(r#"{"region": "SA", "date": "2024-02-14"}"#).unwrap();
+        assert!(named("ALL_mixed", &calendar_policy, &inside).is_empty());
     }
 
     #[test]
