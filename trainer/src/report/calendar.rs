@@ -412,7 +412,7 @@ pub fn summary(md: &mut String, regions: &[CalendarRegion]) {
     let met = goals.iter().filter(|g| g.met).count();
     let _ = writeln!(
         md,
-        "- **Issue 14's goals** on those days (\"Against issue 14's goals\", two of the eight a region stretch goals): {met} of {} met. {}",
+        "- **Issue 14's goals** on those days (\"Against issue 14's goals\": eight a region, two of them stretch goals): {met} of {} met. {}",
         goals.len(),
         goals_verdict(regions)
     );
@@ -853,7 +853,9 @@ mod tests {
         let mut md = String::new();
         summary(&mut md, &[r]);
         assert!(md.contains("the paper's 13 June 2023 policies on the same days VIC 17.50."));
-        assert!(md.contains("stretch goals): 4 of 8 met. Missed: VIC worst month 3.50;"));
+        assert!(
+            md.contains("two of them stretch goals): 4 of 8 met. Missed: VIC worst month 3.50;")
+        );
     }
 
     #[test]
