@@ -408,6 +408,28 @@ pub fn summary(md: &mut String, regions: &[CalendarRegion]) {
         by_region(&|r| r.test_gap(Solver::PriceRule)),
         by_region(&paper_policy_gap),
     );
+    let dollars: Vec<DollarFigures> = regions
+        .iter()
+        .map(|r| DollarFigures::of(&r.test_days))
+        .collect();
+    let span = |figure: &dyn Fn(&DollarFigures) -> f64| {
+        let (lo, hi) = dollars
+            .iter()
+            .map(figure)
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+                (lo.min(x), hi.max(x))
+            });
+        format!("{lo:.1}–{hi:.1}")
+    };
+    let _ = writeln!(
+        md,
+        "- **In dollars** (\"The test months in dollars\", the regions' means): SAC is {} $/day above the optimum, MPC {}, the price rule {}; SAC earns {} % of what the battery is worth with perfect foresight (grid-only cost less the optimum's), MPC {}.",
+        span(&|d| d.above[0]),
+        span(&|d| d.above[1]),
+        span(&|d| d.above[2]),
+        span(&|d| d.earned[0]),
+        span(&|d| d.earned[1]),
+    );
     let goals: Vec<Goal> = regions.iter().flat_map(goals).collect();
     let met = goals.iter().filter(|g| g.met).count();
     let _ = writeln!(
