@@ -1074,3 +1074,38 @@ fn paired_days_pairs_the_same_days_and_refuses_others() {
         stderr(&out)
     );
 }
+
+#[test]
+fn a_shipped_13_june_policy_retrains_to_its_bytes_from_its_recorded_command() {
+    // "Weights in the repo are reproducible from the commands written beside them": run one
+    // shipped policy's recorded command (its manifest's `training.command`, only `--out`
+    // changed) at this commit and compare the weights byte for byte. A change to the training
+    // stream (the days drawn, the agent's noise, the update's rounding) breaks it, as the
+    // environment's own stream once did unnoticed (policies/EXPERIMENTS.md, "The 13 June
+    // policies retrained at the current commit"). A one-pair command, about a minute.
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let shipped = repo.join("policies/seeds/seed2/NSW_uniform");
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(shipped.with_extension("json")).unwrap(),
+    )
+    .unwrap();
+    let command = manifest["training"]["command"].as_str().unwrap();
+    let dir = temp_dir("retrain");
+    let mut args: Vec<&str> = command.split_whitespace().skip(1).collect();
+    let out_flag = args.iter().position(|a| *a == "--out").unwrap();
+    args[out_flag + 1] = dir.to_str().unwrap();
+    assert!(!args.contains(&"all"), "a one-pair command: {command}");
+    let out = Command::new(env!("CARGO_BIN_EXE_trainer"))
+        .current_dir(&repo)
+        .args(&args)
+        .output()
+        .expect("trainer runs");
+    assert!(out.status.success(), "{}", stderr(&out));
+    let weights = |base: &Path| std::fs::read(base.with_extension("safetensors")).unwrap();
+    assert!(
+        weights(&dir.join("NSW_uniform")) == weights(&shipped),
+        "`{command}` at this commit gives other weights than {}: retrain the policies whose \
+         recorded commands changed meaning, or restore the stream",
+        shipped.display()
+    );
+}
