@@ -1085,10 +1085,9 @@ fn a_shipped_13_june_policy_retrains_to_its_bytes_from_its_recorded_command() {
     // policies retrained at the current commit"). A one-pair command, about a minute.
     let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let shipped = repo.join("policies/seeds/seed2/NSW_uniform");
-    let manifest: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(shipped.with_extension("json")).unwrap(),
-    )
-    .unwrap();
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(shipped.with_extension("json")).unwrap())
+            .unwrap();
     let command = manifest["training"]["command"].as_str().unwrap();
     let dir = temp_dir("retrain");
     let mut args: Vec<&str> = command.split_whitespace().skip(1).collect();
