@@ -835,7 +835,7 @@ fn paper_setting_section(
     Ok(())
 }
 
-/// One row of the baselines table, and what the counts below it need.
+/// One row of the baselines table (`BaselineTally` counts the pairs apart).
 fn baselines_row(md: &mut String, r: &PairReport) {
     let (Some(opt), Some(da), Some(rule)) = (
         r.get(Solver::Optimum),
